@@ -1,0 +1,54 @@
+"""The agent model: what a robot is and which commands it accepts.
+
+Every agent is a disc with a radius ``r``, a preferred (and maximum) speed ``v_pref`` and a goal.
+It is driven by the unicycle command of the paper's Eq. (3): ``a = [v, dtheta]``,
+
+* ``v``      -- commanded speed in m/s, limited to ``[0, v_pref]`` (no reversing);
+* ``dtheta`` -- heading change applied at the start of the step, in rad, limited to
+  ``[-max_heading_change, +max_heading_change]``.
+
+The limits belong to the agent, not to a policy, so the simulator enforces them on every
+command it receives (expert, learned or from the network).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+ACTION_DIM = 2
+"""``[speed, heading change]``."""
+
+
+class AgentLimits(BaseModel):
+    """Command limits of the agent model.
+
+    ``max_heading_change`` defaults to pi (any new heading in one step). That is the reference
+    environment's behaviour (gym-collision-avoidance enforces no turn limit, and SA-CADRL picks
+    headings from a full circle). Lower it (e.g. ``pi/6``) for robots with a real turn-rate limit;
+    ``benchmarks/expert_fidelity.py --max-heading-change`` measures what that costs the expert.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_heading_change: float = Field(math.pi, gt=0.0, le=math.pi, description="rad per step")
+    min_speed: float = Field(0.0, ge=0.0, description="m/s; speeds below are clipped up")
+
+    def clip(self, actions: np.ndarray, pref_speed: np.ndarray) -> np.ndarray:
+        """Clip commands to the agent model.
+
+        actions: [..., 2] (speed, heading change); pref_speed: [...] -> [..., 2] (new array).
+        Non-finite commands become "stop, keep heading".
+        """
+        actions = np.asarray(actions, dtype=np.float64)
+        out = np.where(np.isfinite(actions), actions, 0.0)
+        speed = np.clip(out[..., 0], self.min_speed, np.maximum(pref_speed, self.min_speed))
+        turn = np.clip(out[..., 1], -self.max_heading_change, self.max_heading_change)
+        return np.stack([speed, turn], axis=-1)
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi

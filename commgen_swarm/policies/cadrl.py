@@ -1,0 +1,172 @@
+"""SA-CADRL, the privileged expert, from the pretrained weights in ``gym-collision-avoidance``.
+
+The package ships the 4-agent SA-CADRL value network of Chen et al. (2017) ("no_constr / none",
+RL self-play iteration 1000) together with its legacy query code. We load that network through
+the package and feed it from our own world state:
+
+* every agent is described by the legacy 10-vector
+  ``[x, y, vx, vy, heading, v_pref, goal_x, goal_y, radius, turning_dir]`` in the world frame;
+* the expert sees the 3 nearest other agents (surface distance; done agents included: they are
+  obstacles), ordered farthest first as the network was trained, with their velocities averaged over
+  the last two steps (the velocity filter that was needed to reproduce SA-CADRL's results);
+* ``turning_dir`` is the hysteresis state the reference dynamics keep for CADRL; this adapter keeps
+  it per agent from the headings it observes;
+* the network returns ``[speed, absolute heading]``; we turn it into ``[speed, heading change]``.
+
+The package is an optional dependency of the library (``pip install --no-deps
+gym-collision-avoidance==0.0.3 gym==0.26.2``; the project's install script does it); importing
+this module without it raises an ImportError that says how to install it.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+
+from commgen_swarm.agent_model import wrap_angle
+from commgen_swarm.simulator import SimConfig, WorldState
+
+MAX_OBSERVED = 3
+_NET_LOCK = threading.Lock()
+_NET_CACHE: dict[str, object] = {}
+
+INSTALL_HINT = (
+    "SA-CADRL needs the package gym-collision-avoidance: "
+    "pip install --no-deps gym-collision-avoidance==0.0.3 gym==0.26.2 "
+    "(or run scripts/install.sh)"
+)
+
+
+def load_value_network(mode: str = "no_constr", passing_side: str = "none", iteration: int = 1000):
+    """The package's pretrained SA-CADRL value network (loaded once per process)."""
+    key = f"{mode}_{passing_side}_{iteration}"
+    with _NET_LOCK:
+        if key not in _NET_CACHE:
+            try:
+                import gym_collision_avoidance.envs.policies.CADRL.scripts.multi.nn_navigation_value_multi as nn_nav
+            except ImportError as exc:  # pragma: no cover - exercised on machines without the expert
+                raise ImportError(INSTALL_HINT) from exc
+            folder = os.path.dirname(nn_nav.__file__)
+            filename = f"4_agents_policy_iter_{iteration}.p"
+            _NET_CACHE[key] = nn_nav.load_NN_navigation_value(
+                folder, 4, mode, passing_side, filename=filename, ifPrint=False
+            )
+        return _NET_CACHE[key]
+
+
+def update_turning_dir(turning_dir: np.ndarray, new_heading: np.ndarray) -> np.ndarray:
+    """The reference dynamics' CADRL hysteresis term, vectorised (it is driven by the *absolute*
+    new heading, exactly as the pretrained network saw it in training)."""
+    small = np.abs(turning_dir) < 1e-5
+    flips = turning_dir * new_heading < 0
+    out = np.where(
+        small,
+        0.11 * np.sign(new_heading),
+        np.where(
+            flips,
+            np.clip(-turning_dir + new_heading, -np.pi, np.pi),
+            np.sign(turning_dir) * np.maximum(0.0, np.abs(turning_dir) - 0.1),
+        ),
+    )
+    return out
+
+
+def legacy_states(state: WorldState, turning_dir: np.ndarray) -> np.ndarray:
+    """[B, N, 10] legacy CADRL state vectors of every agent."""
+    s = state
+    return np.concatenate(
+        [
+            s.position,
+            s.velocity,
+            s.heading[..., None],
+            s.pref_speed[..., None],
+            s.goal,
+            s.radius[..., None],
+            turning_dir[..., None],
+        ],
+        axis=-1,
+    )
+
+
+def observed_neighbours(state: WorldState, b: int, i: int) -> list[int]:
+    """Indices of the (up to 3) agents SA-CADRL considers for agent i of episode b, ordered as the
+    network expects: farthest first, nearest last (ties by lateral offset in i's goal frame)."""
+    s = state
+    n = s.num_agents
+    pos_i, r_i = s.position[b, i], s.radius[b, i]
+    to_goal = s.goal[b, i] - pos_i
+    dist_goal = np.linalg.norm(to_goal)
+    e_par = to_goal / dist_goal if dist_goal > 1e-8 else to_goal
+    e_perp = np.array([-e_par[1], e_par[0]])
+    keyed = []
+    for j in range(n):
+        if j == i:
+            continue
+        rel = s.position[b, j] - pos_i
+        surface = round(float(np.linalg.norm(rel) - r_i - s.radius[b, j]), 2)
+        keyed.append((-surface, float(rel @ e_perp), j))
+    keyed.sort()
+    return [j for _, _, j in keyed[-MAX_OBSERVED:]]
+
+
+def filtered_velocity(velocity: np.ndarray, prev_velocity: np.ndarray) -> np.ndarray:
+    """[speed, angle] of the mean of the last two velocities (the expert's velocity filter)."""
+    mean = 0.5 * (velocity + prev_velocity)
+    return np.array([np.linalg.norm(mean), np.arctan2(mean[1], mean[0])])
+
+
+class CADRLPolicy:
+    """Privileged SA-CADRL expert over the batched world state."""
+
+    name = "cadrl"
+    privileged = True
+
+    def __init__(self) -> None:
+        self.net = load_value_network()
+        self.turning_dir: np.ndarray | None = None
+        self._last_step = 0
+        self._was_active: np.ndarray | None = None
+
+    def reset(self, state: WorldState, controlled: np.ndarray, config: SimConfig) -> None:
+        self.turning_dir = np.zeros(state.heading.shape)
+        self._last_step = state.step
+        self._was_active = state.active.copy()
+
+    def _track_turning(self, state: WorldState) -> None:
+        """Advance turning_dir for the agents that moved since the last call, as the reference
+        dynamics do after every step."""
+        fresh = self.turning_dir is None or self.turning_dir.shape != state.heading.shape
+        if fresh or state.step < self._last_step:
+            self.turning_dir = np.zeros(state.heading.shape)
+        elif state.step > self._last_step:
+            updated = update_turning_dir(self.turning_dir, state.heading)
+            self.turning_dir = np.where(self._was_active, updated, self.turning_dir)
+        self._last_step = state.step
+        self._was_active = state.active.copy()
+
+    def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
+        self._track_turning(state)
+        legacy = legacy_states(state, self.turning_dir)
+        out = np.zeros(state.position.shape)
+        todo = np.argwhere(controlled & state.active)
+        for b, i in todo:
+            out[b, i] = self.decide(state, legacy, int(b), int(i))
+        return out
+
+    def decide(self, state: WorldState, legacy: np.ndarray, b: int, i: int) -> np.ndarray:
+        """One decision for agent i of episode b: [speed, heading change]."""
+        others = observed_neighbours(state, b, i)
+        if not others:
+            to_goal = state.goal[b, i] - state.position[b, i]
+            return np.array([
+                state.pref_speed[b, i],
+                float(wrap_angle(np.arctan2(to_goal[1], to_goal[0]) - state.heading[b, i])),
+            ])
+        other_states = [legacy[b, j] for j in others]
+        other_actions = [
+            filtered_velocity(state.velocity[b, j], state.prev_velocity[b, j]) for j in others
+        ]
+        speed, heading = self.net.find_next_action(legacy[b, i], other_states, other_actions)
+        return np.array([float(speed), float(wrap_angle(heading - state.heading[b, i]))])
