@@ -1,0 +1,50 @@
+"""Configuration of the communication-conditioned flow-matching policy (paper Section III).
+
+Two typed configs: :class:`ModelConfig` fixes the network (it is saved in a checkpoint's
+``config.json``), :class:`InferenceConfig` holds the receding-horizon settings of Section III-E
+that may change at test time without retraining (S, the guidance weight w, the no-message
+fallback).
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from commgen_swarm.agent_model import ACTION_DIM
+from commgen_swarm.observation import GLOBAL_REF_DIM, OBS_DIM
+
+
+class ModelConfig(BaseModel):
+    """Sizes of every part of the network."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    obs_dim: int = Field(OBS_DIM, description="raw local observation o_i (Sec. II-B)")
+    global_ref_dim: int = Field(GLOBAL_REF_DIM, description="privileged g_i of the teacher")
+    action_dim: int = Field(ACTION_DIM, description="[speed, heading change]")
+    horizon: int = Field(8, gt=0, description="K, actions per plan A: [K, 2]")
+    message_dim: int = Field(32, gt=0, description="d_m, the broadcast message m_i")
+    comm_dim: int = Field(64, gt=0, description="interaction token z_ij and aggregate m_bar_i")
+    comm_hidden: int = Field(128, gt=0, description="hidden width of M, I and alpha")
+    field_hidden: int = Field(256, gt=0, description="hidden width of the velocity field u")
+    field_layers: int = Field(3, ge=1, description="residual blocks of the velocity field")
+    tau_embed_dim: int = Field(32, gt=0, description="sinusoidal embedding of tau (even)")
+    teacher_dim: int = Field(64, gt=0, description="transformer width of the teacher T")
+    teacher_layers: int = Field(2, ge=1)
+    teacher_heads: int = Field(4, ge=1)
+    decoder_hidden: int = Field(128, gt=0, description="hidden width of the decoder D")
+
+
+class InferenceConfig(BaseModel):
+    """Receding-horizon inference of Section III-E."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    euler_steps: int = Field(10, ge=1, description="S: Euler steps from noise; warm start alpha = 1 - 1/S")
+    guidance_weight: float = Field(
+        1.0, description="w in u = (1-w) u_uncond + w u_cond (0 independent, 1 conditioned, >1 extrapolated)"
+    )
+    refine_without_messages: bool = Field(
+        True, description="no message received: refine the warm-started plan with the unconditioned field "
+        "(False: execute the shifted plan as is)"
+    )
