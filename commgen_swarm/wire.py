@@ -1,0 +1,694 @@
+"""The swarm runtime's wire protocol: Zenoh key expressions and msgpack message schemas.
+
+Every process of a run (world, agents, relay, recorder, launcher) talks only through the keys
+below, all under one per-run prefix, so two runs on one host never cross-talk::
+
+    commgen/<run_id>/world/meta          Meta        world -> all        once, after start-up (also a queryable)
+    commgen/<run_id>/world/state         State       world -> recorder   every tick (the global state)
+    commgen/<run_id>/world/events        Event       world -> recorder   arrival / collision / timeout / late action
+    commgen/<run_id>/world/outcome       Outcome     world -> launcher   once, at the end
+    commgen/<run_id>/world/end           End         world -> all        the run is over: exit
+    commgen/<run_id>/obs/<i>             Obs         world -> agent i    every tick (reliable; privileged state for experts)
+    commgen/<run_id>/act/<i>             Act         agent i -> world    every tick the agent is active (reliable)
+    commgen/<run_id>/telemetry/<i>       Telemetry   agent i -> recorder every tick (plan, peers heard)
+    commgen/<run_id>/radio/<i>           Radio       agent i -> agents   every tick (RADIO PLANE: lossy UDP relay)
+    commgen/<run_id>/radio_stats         LinkStats   relay -> recorder   ~5 Hz, cumulative per-link counters
+    commgen/<run_id>/ctrl/radio          RadioControl anyone -> relay    change the loss model while running
+    commgen/<run_id>/alive/<role>/<i>    (liveliness token, no payload)  role in agent|recorder|relay|world
+
+Payloads are msgpack maps with string keys. Every map carries ``"v": PROTOCOL_VERSION`` and
+``"t": <type tag>`` (so a message published on the wrong key is rejected). Numeric arrays are
+msgpack *bin* fields holding the raw little-endian bytes, row-major, with the dtype and shape the
+schema gives (``f8`` = float64, ``f4`` = float32, ``i1`` = int8); lists of small integers are
+msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio message's length.
+
+    Meta       run_id:str n:int dt:float seed:int mode:str policies:[str]*N start:f8[N,2]
+               goal:f8[N,2] radius:f8[N] pref_speed:f8[N] max_steps:int
+    State      tick:int time:float position:f8[N,2] heading:f8[N] velocity:f8[N,2] goal:f8[N,2]
+               radius:f8[N] pref_speed:f8[N] status:i1[N] action:f8[N,2] alive:[bool]*N
+               late_actions:int (cumulative) delivered_fraction:float (this tick; -1 if no radio)
+    Event      tick:int time:float kind:str agent:int other:int (-1 if none)
+    Outcome    steps:int time:float status:[str]*N success:[bool]*N collision:[bool]*N
+               late_actions:int actions_expected:int reason:str
+    End        tick:int reason:str
+    Obs        tick:int agent:int obs:f8[8] active:bool [state: Privileged]
+    Privileged position:f8[N,2] heading:f8[N] velocity:f8[N,2] prev_velocity:f8[N,2] goal:f8[N,2]
+               radius:f8[N] pref_speed:f8[N] status:i1[N] last_action:f8[N,2] step:int time:float
+    Act        tick:int agent:int action:f8[2]
+    Telemetry  tick:int agent:int plan:f4[K,2] (K = plan_len, 0..MAX_PLAN) plan_len:int
+               heard:[int] (peers whose tick message arrived in the window) late:int
+               rejected:int (cumulative) compute_ms:float
+    Radio      tick:int sender:int msg:f4[d] (1 <= d <= MAX_MESSAGE_DIM) pad:bin (ignored)
+    LinkStats  time:float tick:int agents:[int] up_sent up_dropped down_sent down_dropped
+               down_delivered exempt:[int] (one per agent link, cumulative datagram counts)
+               settings:map (the NetworkSection in force)
+    RadioControl  any subset of the NetworkSection fields (validated by the relay)
+
+Every ``decode_*`` validates strictly and raises :class:`WireError` (never anything else) on:
+malformed msgpack, payloads over the type's byte limit, a missing, unknown or mistyped field, a
+wrong array size, NaN/inf, an agent id out of range or different from the key's, and (with
+:func:`check_tick`) a stale or far-future tick. Receivers count rejections in a
+:class:`RejectCounter` and carry on. The radio payload is padded to at least
+``RADIO_MIN_PAYLOAD`` bytes so its datagram is never mistaken for a handshake/keep-alive frame by
+the relay's size exemption.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import threading
+from collections import Counter
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+
+PROTOCOL_VERSION = 1
+MAX_AGENTS = 1024
+MAX_MESSAGE_DIM = 256
+MAX_PLAN = 128
+OBS_DIM = 8
+RADIO_MIN_PAYLOAD = 72
+_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+ROLES = ("agent", "recorder", "relay", "world")
+EVENT_KINDS = ("arrival", "collision", "timeout", "late_action", "agent_lost")
+STATUS_NAMES = ("active", "arrived", "collided", "timed_out")
+
+# byte limits per message type (N <= MAX_AGENTS); a payload above its limit is rejected unparsed
+_F8 = 8
+
+
+def _state_limit(n: int = MAX_AGENTS) -> int:
+    return 512 + n * (14 * _F8 + 8)
+
+
+LIMITS = {
+    "meta": 4096 + MAX_AGENTS * (6 * _F8 + 32),
+    "state": _state_limit(),
+    "event": 256,
+    "outcome": 1024 + MAX_AGENTS * 16,
+    "end": 256,
+    "obs": 256 + _state_limit(),
+    "act": 128,
+    "telemetry": 512 + MAX_PLAN * 8 + MAX_AGENTS * 3,
+    "radio": 128 + MAX_MESSAGE_DIM * 4 + RADIO_MIN_PAYLOAD,
+    "link_stats": 2048 + MAX_AGENTS * 6 * 9,
+    "radio_control": 2048,
+}
+
+
+class WireError(ValueError):
+    """A message that failed validation. ``reason`` is one of: malformed, oversized, version,
+    type, field, shape, nonfinite, agent, stale, future."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+        self.detail = detail
+
+
+class RejectCounter:
+    """Thread-safe counts of rejected messages by (message type, reason)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.counts: Counter = Counter()
+
+    def add(self, kind: str, error: WireError) -> None:
+        with self._lock:
+            self.counts[(kind, error.reason)] += 1
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())
+
+    def as_dict(self) -> dict[str, int]:
+        with self._lock:
+            return {f"{k}:{r}": c for (k, r), c in sorted(self.counts.items())}
+
+
+# ---------------------------------------------------------------------------------------- keys
+class Keys:
+    """Key expressions of one run (see the module docstring)."""
+
+    def __init__(self, run_id: str) -> None:
+        if not isinstance(run_id, str) or not _RUN_ID.match(run_id):
+            raise ValueError(f"run id must match {_RUN_ID.pattern}, got {run_id!r}")
+        self.run_id = run_id
+        self.prefix = f"commgen/{run_id}"
+        p = self.prefix
+        self.meta = f"{p}/world/meta"
+        self.state = f"{p}/world/state"
+        self.events = f"{p}/world/events"
+        self.outcome = f"{p}/world/outcome"
+        self.end = f"{p}/world/end"
+        self.radio_stats = f"{p}/radio_stats"
+        self.radio_control = f"{p}/ctrl/radio"
+        self.act_all = f"{p}/act/*"
+        self.radio_all = f"{p}/radio/*"
+        self.telemetry_all = f"{p}/telemetry/*"
+        self.obs_all = f"{p}/obs/*"
+        self.alive_all = f"{p}/alive/**"
+
+    def obs(self, i: int) -> str:
+        return f"{self.prefix}/obs/{int(i)}"
+
+    def act(self, i: int) -> str:
+        return f"{self.prefix}/act/{int(i)}"
+
+    def radio(self, i: int) -> str:
+        return f"{self.prefix}/radio/{int(i)}"
+
+    def telemetry(self, i: int) -> str:
+        return f"{self.prefix}/telemetry/{int(i)}"
+
+    def alive(self, role: str, i: int = 0) -> str:
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        return f"{self.prefix}/alive/{role}/{int(i)}"
+
+    @staticmethod
+    def last_index(key_expr) -> int:
+        """The trailing integer of a key (``.../act/3`` -> 3); WireError('agent') otherwise."""
+        tail = str(key_expr).rsplit("/", 1)[-1]
+        if not tail.isdigit() or len(tail) > 6:
+            raise WireError("agent", f"key {str(key_expr)[:80]!r} has no agent index")
+        return int(tail)
+
+    @staticmethod
+    def alive_role(key_expr) -> tuple[str, int]:
+        """(role, index) of a liveliness key; WireError otherwise."""
+        parts = str(key_expr).split("/")
+        if len(parts) < 2 or parts[-2] not in ROLES or not parts[-1].isdigit():
+            raise WireError("field", f"bad liveliness key {str(key_expr)[:80]!r}")
+        return parts[-2], int(parts[-1])
+
+
+# ------------------------------------------------------------------------------ field helpers
+def _pack(kind: str, body: dict) -> bytes:
+    body["v"] = PROTOCOL_VERSION
+    body["t"] = kind
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _unpack(payload, kind: str, required: set[str], optional: set[str] = frozenset()) -> dict:
+    if isinstance(payload, memoryview):
+        payload = payload.tobytes()
+    elif hasattr(payload, "to_bytes") and not isinstance(payload, (bytes, bytearray)):
+        payload = payload.to_bytes()  # zenoh.ZBytes
+    if not isinstance(payload, (bytes, bytearray)):
+        raise WireError("malformed", f"payload of type {type(payload).__name__}")
+    if len(payload) > LIMITS[kind]:
+        raise WireError("oversized", f"{kind} payload of {len(payload)} bytes > {LIMITS[kind]}")
+    try:
+        obj = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise WireError("malformed", f"{type(exc).__name__}") from None
+    if not isinstance(obj, dict):
+        raise WireError("malformed", f"{kind}: not a map")
+    if obj.get("v") != PROTOCOL_VERSION:
+        raise WireError("version", f"{kind}: protocol version {obj.get('v')!r}")
+    if obj.get("t") != kind:
+        raise WireError("type", f"expected {kind}, got {str(obj.get('t'))[:32]!r}")
+    keys = set(obj) - {"v", "t"}
+    missing = required - keys
+    if missing:
+        raise WireError("field", f"{kind}: missing {sorted(missing)}")
+    unknown = keys - required - set(optional)
+    if unknown:
+        raise WireError("field", f"{kind}: unknown {sorted(map(str, unknown))[:4]}")
+    return obj
+
+
+def _int(obj: dict, key: str, lo: int, hi: int) -> int:
+    v = obj[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise WireError("field", f"{key} must be an int")
+    if not lo <= v <= hi:
+        raise WireError("agent" if key in ("agent", "sender") else "field", f"{key}={v} outside [{lo}, {hi}]")
+    return v
+
+
+def _float(obj: dict, key: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    v = obj[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise WireError("field", f"{key} must be a number")
+    v = float(v)
+    if not math.isfinite(v):
+        raise WireError("nonfinite", key)
+    if not lo <= v <= hi:
+        raise WireError("field", f"{key}={v} outside [{lo}, {hi}]")
+    return v
+
+
+def _bool(obj: dict, key: str) -> bool:
+    v = obj[key]
+    if not isinstance(v, bool):
+        raise WireError("field", f"{key} must be a bool")
+    return v
+
+
+def _str(obj: dict, key: str, choices=None, max_len: int = 256) -> str:
+    v = obj[key]
+    if not isinstance(v, str) or len(v) > max_len:
+        raise WireError("field", f"{key} must be a string of at most {max_len} characters")
+    if choices is not None and v not in choices:
+        raise WireError("field", f"{key}={v[:32]!r} not in {choices}")
+    return v
+
+
+def _arr(obj: dict, key: str, dtype: str, shape: tuple[int, ...], finite: bool = True) -> np.ndarray:
+    v = obj[key]
+    if not isinstance(v, (bytes, bytearray)):
+        raise WireError("field", f"{key} must be bin")
+    dt = np.dtype(dtype).newbyteorder("<")
+    count = int(np.prod(shape)) if shape else 1
+    if len(v) != count * dt.itemsize:
+        raise WireError("shape", f"{key}: {len(v)} bytes, expected {shape} x {dt.itemsize}")
+    a = np.frombuffer(v, dtype=dt).reshape(shape).astype(dt.newbyteorder("="))
+    if finite and a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+        raise WireError("nonfinite", key)
+    return a
+
+
+def _int_list(obj: dict, key: str, n: int, lo: int, hi: int) -> list[int]:
+    v = obj[key]
+    if not isinstance(v, list) or len(v) != n:
+        raise WireError("shape", f"{key} must be a list of {n}")
+    for x in v:
+        if isinstance(x, bool) or not isinstance(x, int) or not lo <= x <= hi:
+            raise WireError("field", f"{key} entries must be ints in [{lo}, {hi}]")
+    return v
+
+
+def _bool_list(obj: dict, key: str, n: int) -> list[bool]:
+    v = obj[key]
+    if not isinstance(v, list) or len(v) != n or not all(isinstance(x, bool) for x in v):
+        raise WireError("shape", f"{key} must be a list of {n} bools")
+    return v
+
+
+def _bin(a, dtype: str) -> bytes:
+    return np.ascontiguousarray(a, dtype=np.dtype(dtype).newbyteorder("<")).tobytes()
+
+
+def _n(n: int) -> int:
+    if not 1 <= int(n) <= MAX_AGENTS:
+        raise WireError("field", f"n={n} outside [1, {MAX_AGENTS}]")
+    return int(n)
+
+
+MAX_TICK = 2**40
+
+
+def check_tick(tick: int, current: int, ahead: int = 1) -> None:
+    """Reject a message for a past tick (``stale``) or more than ``ahead`` ticks in the future
+    (``future``) relative to the receiver's current tick."""
+    if tick < current:
+        raise WireError("stale", f"tick {tick} < current {current}")
+    if tick > current + ahead:
+        raise WireError("future", f"tick {tick} > current {current} + {ahead}")
+
+
+def _agent_matches(agent: int, key_agent: int | None) -> None:
+    if key_agent is not None and agent != key_agent:
+        raise WireError("agent", f"payload agent {agent} on the key of agent {key_agent}")
+
+
+# ------------------------------------------------------------------------------------ messages
+@dataclass
+class Meta:
+    run_id: str
+    n: int
+    dt: float
+    seed: int
+    mode: str
+    policies: list[str]
+    start: np.ndarray
+    goal: np.ndarray
+    radius: np.ndarray
+    pref_speed: np.ndarray
+    max_steps: int
+
+
+def encode_meta(m: Meta) -> bytes:
+    return _pack("meta", {
+        "run_id": m.run_id, "n": int(m.n), "dt": float(m.dt), "seed": int(m.seed), "mode": m.mode,
+        "policies": list(m.policies), "start": _bin(m.start, "f8"), "goal": _bin(m.goal, "f8"),
+        "radius": _bin(m.radius, "f8"), "pref_speed": _bin(m.pref_speed, "f8"),
+        "max_steps": int(m.max_steps),
+    })
+
+
+def decode_meta(payload) -> Meta:
+    o = _unpack(payload, "meta", {"run_id", "n", "dt", "seed", "mode", "policies", "start", "goal",
+                                  "radius", "pref_speed", "max_steps"})
+    n = _n(_int(o, "n", 1, MAX_AGENTS))
+    pol = o["policies"]
+    if not isinstance(pol, list) or len(pol) != n or not all(isinstance(p, str) and len(p) < 64 for p in pol):
+        raise WireError("shape", f"policies must be {n} strings")
+    return Meta(
+        run_id=_str(o, "run_id", max_len=64), n=n, dt=_float(o, "dt", 1e-6, 3600.0),
+        seed=_int(o, "seed", -(2**63), 2**63 - 1), mode=_str(o, "mode", ("lockstep", "realtime")),
+        policies=pol, start=_arr(o, "start", "f8", (n, 2)), goal=_arr(o, "goal", "f8", (n, 2)),
+        radius=_arr(o, "radius", "f8", (n,)), pref_speed=_arr(o, "pref_speed", "f8", (n,)),
+        max_steps=_int(o, "max_steps", 0, MAX_TICK),
+    )
+
+
+@dataclass
+class State:
+    tick: int
+    time: float
+    position: np.ndarray
+    heading: np.ndarray
+    velocity: np.ndarray
+    goal: np.ndarray
+    radius: np.ndarray
+    pref_speed: np.ndarray
+    status: np.ndarray
+    action: np.ndarray
+    alive: list[bool]
+    late_actions: int = 0
+    delivered_fraction: float = -1.0
+
+
+_STATE_F8 = {"position": 2, "heading": 0, "velocity": 2, "goal": 2, "radius": 0, "pref_speed": 0,
+             "action": 2}
+
+
+def encode_state(s: State) -> bytes:
+    body = {k: _bin(getattr(s, k), "f8") for k in _STATE_F8}
+    body.update(tick=int(s.tick), time=float(s.time), status=_bin(s.status, "i1"),
+                alive=[bool(a) for a in s.alive], late_actions=int(s.late_actions),
+                delivered_fraction=float(s.delivered_fraction))
+    return _pack("state", body)
+
+
+def decode_state(payload, n: int) -> State:
+    n = _n(n)
+    o = _unpack(payload, "state", set(_STATE_F8) | {"tick", "time", "status", "alive",
+                                                     "late_actions", "delivered_fraction"})
+    arrays = {k: _arr(o, k, "f8", (n, 2) if d else (n,)) for k, d in _STATE_F8.items()}
+    status = _arr(o, "status", "i1", (n,))
+    if np.any((status < 0) | (status > 3)):
+        raise WireError("field", "status outside 0..3")
+    return State(tick=_int(o, "tick", 0, MAX_TICK), time=_float(o, "time", 0.0), status=status,
+                 alive=_bool_list(o, "alive", n), late_actions=_int(o, "late_actions", 0, MAX_TICK),
+                 delivered_fraction=_float(o, "delivered_fraction", -1.0, 1.0), **arrays)
+
+
+@dataclass
+class Event:
+    tick: int
+    time: float
+    kind: str
+    agent: int
+    other: int = -1
+
+
+def encode_event(e: Event) -> bytes:
+    return _pack("event", {"tick": int(e.tick), "time": float(e.time), "kind": e.kind,
+                           "agent": int(e.agent), "other": int(e.other)})
+
+
+def decode_event(payload, n: int) -> Event:
+    o = _unpack(payload, "event", {"tick", "time", "kind", "agent", "other"})
+    return Event(tick=_int(o, "tick", 0, MAX_TICK), time=_float(o, "time", 0.0),
+                 kind=_str(o, "kind", EVENT_KINDS), agent=_int(o, "agent", 0, _n(n) - 1),
+                 other=_int(o, "other", -1, n - 1))
+
+
+@dataclass
+class Outcome:
+    steps: int
+    time: float
+    status: list[str]
+    success: list[bool]
+    collision: list[bool]
+    late_actions: int
+    actions_expected: int
+    reason: str
+
+
+def encode_outcome(o: Outcome) -> bytes:
+    return _pack("outcome", {"steps": int(o.steps), "time": float(o.time), "status": list(o.status),
+                             "success": [bool(x) for x in o.success],
+                             "collision": [bool(x) for x in o.collision],
+                             "late_actions": int(o.late_actions),
+                             "actions_expected": int(o.actions_expected), "reason": o.reason})
+
+
+def decode_outcome(payload, n: int) -> Outcome:
+    n = _n(n)
+    o = _unpack(payload, "outcome", {"steps", "time", "status", "success", "collision",
+                                     "late_actions", "actions_expected", "reason"})
+    st = o["status"]
+    if not isinstance(st, list) or len(st) != n or not all(s in STATUS_NAMES for s in st):
+        raise WireError("shape", f"status must be {n} of {STATUS_NAMES}")
+    return Outcome(steps=_int(o, "steps", 0, MAX_TICK), time=_float(o, "time", 0.0), status=st,
+                   success=_bool_list(o, "success", n), collision=_bool_list(o, "collision", n),
+                   late_actions=_int(o, "late_actions", 0, MAX_TICK),
+                   actions_expected=_int(o, "actions_expected", 0, MAX_TICK),
+                   reason=_str(o, "reason", max_len=128))
+
+
+def encode_end(tick: int, reason: str) -> bytes:
+    return _pack("end", {"tick": int(tick), "reason": str(reason)[:128]})
+
+
+def decode_end(payload) -> tuple[int, str]:
+    o = _unpack(payload, "end", {"tick", "reason"})
+    return _int(o, "tick", 0, MAX_TICK), _str(o, "reason", max_len=128)
+
+
+@dataclass
+class Privileged:
+    """The full world state of one episode (B=1 rows), for expert agents only."""
+
+    position: np.ndarray
+    heading: np.ndarray
+    velocity: np.ndarray
+    prev_velocity: np.ndarray
+    goal: np.ndarray
+    radius: np.ndarray
+    pref_speed: np.ndarray
+    status: np.ndarray
+    last_action: np.ndarray
+    step: int
+    time: float
+
+    @classmethod
+    def from_world_state(cls, ws, b: int = 0) -> "Privileged":
+        return cls(ws.position[b], ws.heading[b], ws.velocity[b], ws.prev_velocity[b], ws.goal[b],
+                   ws.radius[b], ws.pref_speed[b], ws.status[b], ws.last_action[b], int(ws.step),
+                   float(ws.time))
+
+    def to_world_state(self):
+        """A B=1 :class:`~commgen_swarm.simulator.WorldState` (arrays copied)."""
+        from commgen_swarm.simulator import WorldState
+
+        return WorldState(
+            position=self.position[None].copy(), heading=self.heading[None].copy(),
+            velocity=self.velocity[None].copy(), prev_velocity=self.prev_velocity[None].copy(),
+            goal=self.goal[None].copy(), radius=self.radius[None].copy(),
+            pref_speed=self.pref_speed[None].copy(), status=self.status[None].astype(np.int8),
+            step=self.step, time=self.time, last_action=self.last_action[None].copy(),
+        )
+
+
+_PRIV_F8 = {"position": 2, "heading": 0, "velocity": 2, "prev_velocity": 2, "goal": 2,
+            "radius": 0, "pref_speed": 0, "last_action": 2}
+
+
+def _encode_priv(p: Privileged) -> dict:
+    body = {k: _bin(getattr(p, k), "f8") for k in _PRIV_F8}
+    body.update(status=_bin(p.status, "i1"), step=int(p.step), time=float(p.time))
+    return body
+
+
+def _decode_priv(o, n: int) -> Privileged:
+    if not isinstance(o, dict):
+        raise WireError("field", "state must be a map")
+    expected = set(_PRIV_F8) | {"status", "step", "time"}
+    if set(o) != expected:
+        raise WireError("field", f"state fields {sorted(map(str, set(o) ^ expected))[:4]}")
+    arrays = {k: _arr(o, k, "f8", (n, 2) if d else (n,)) for k, d in _PRIV_F8.items()}
+    status = _arr(o, "status", "i1", (n,))
+    if np.any((status < 0) | (status > 3)):
+        raise WireError("field", "status outside 0..3")
+    return Privileged(status=status, step=_int(o, "step", 0, MAX_TICK), time=_float(o, "time", 0.0),
+                      **arrays)
+
+
+@dataclass
+class Obs:
+    tick: int
+    agent: int
+    obs: np.ndarray
+    active: bool
+    state: Privileged | None = None
+
+
+def encode_obs(m: Obs) -> bytes:
+    body = {"tick": int(m.tick), "agent": int(m.agent), "obs": _bin(m.obs, "f8"),
+            "active": bool(m.active)}
+    if m.state is not None:
+        body["state"] = _encode_priv(m.state)
+    return _pack("obs", body)
+
+
+def decode_obs(payload, n: int, key_agent: int | None = None) -> Obs:
+    n = _n(n)
+    o = _unpack(payload, "obs", {"tick", "agent", "obs", "active"}, {"state"})
+    agent = _int(o, "agent", 0, n - 1)
+    _agent_matches(agent, key_agent)
+    return Obs(tick=_int(o, "tick", 0, MAX_TICK), agent=agent, obs=_arr(o, "obs", "f8", (OBS_DIM,)),
+               active=_bool(o, "active"),
+               state=_decode_priv(o["state"], n) if "state" in o else None)
+
+
+@dataclass
+class Act:
+    tick: int
+    agent: int
+    action: np.ndarray
+
+
+def encode_act(m: Act) -> bytes:
+    return _pack("act", {"tick": int(m.tick), "agent": int(m.agent), "action": _bin(m.action, "f8")})
+
+
+def decode_act(payload, n: int, key_agent: int | None = None) -> Act:
+    o = _unpack(payload, "act", {"tick", "agent", "action"})
+    agent = _int(o, "agent", 0, _n(n) - 1)
+    _agent_matches(agent, key_agent)
+    return Act(tick=_int(o, "tick", 0, MAX_TICK), agent=agent, action=_arr(o, "action", "f8", (2,)))
+
+
+@dataclass
+class Telemetry:
+    tick: int
+    agent: int
+    plan: np.ndarray  # [K, 2] float32, K may be 0
+    heard: list[int]
+    late: int = 0
+    rejected: int = 0
+    compute_ms: float = 0.0
+
+
+def encode_telemetry(m: Telemetry) -> bytes:
+    plan = np.asarray(m.plan if m.plan is not None else np.zeros((0, 2)), dtype=np.float32)
+    plan = plan.reshape(-1, 2)[:MAX_PLAN]
+    return _pack("telemetry", {
+        "tick": int(m.tick), "agent": int(m.agent), "plan": _bin(plan, "f4"),
+        "plan_len": int(plan.shape[0]), "heard": [int(h) for h in m.heard], "late": int(m.late),
+        "rejected": int(m.rejected), "compute_ms": float(m.compute_ms),
+    })
+
+
+def decode_telemetry(payload, n: int, key_agent: int | None = None) -> Telemetry:
+    n = _n(n)
+    o = _unpack(payload, "telemetry", {"tick", "agent", "plan", "plan_len", "heard", "late",
+                                       "rejected", "compute_ms"})
+    agent = _int(o, "agent", 0, n - 1)
+    _agent_matches(agent, key_agent)
+    k = _int(o, "plan_len", 0, MAX_PLAN)
+    heard = o["heard"]
+    if not isinstance(heard, list) or len(heard) > n:
+        raise WireError("shape", "heard must be a list of at most n ids")
+    _int_list(o, "heard", len(heard), 0, n - 1)
+    return Telemetry(tick=_int(o, "tick", 0, MAX_TICK), agent=agent,
+                     plan=_arr(o, "plan", "f4", (k, 2)), heard=heard,
+                     late=_int(o, "late", 0, MAX_TICK), rejected=_int(o, "rejected", 0, MAX_TICK),
+                     compute_ms=_float(o, "compute_ms", 0.0))
+
+
+@dataclass
+class Radio:
+    tick: int
+    sender: int
+    msg: np.ndarray  # [d] float32
+
+
+def encode_radio(m: Radio) -> bytes:
+    msg = np.asarray(m.msg, dtype=np.float32).reshape(-1)
+    if not 1 <= msg.shape[0] <= MAX_MESSAGE_DIM:
+        raise ValueError(f"radio message length must be 1..{MAX_MESSAGE_DIM}, got {msg.shape[0]}")
+    body = {"tick": int(m.tick), "sender": int(m.sender), "msg": _bin(msg, "f4"), "pad": b""}
+    raw = _pack("radio", body)
+    if len(raw) < RADIO_MIN_PAYLOAD:
+        body["pad"] = b"\0" * (RADIO_MIN_PAYLOAD - len(raw))
+        raw = _pack("radio", body)
+    return raw
+
+
+def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> Radio:
+    o = _unpack(payload, "radio", {"tick", "sender", "msg", "pad"})
+    sender = _int(o, "sender", 0, _n(n) - 1)
+    _agent_matches(sender, key_agent)
+    raw = o["msg"]
+    if not isinstance(raw, (bytes, bytearray)) or len(raw) % 4 or not 1 <= len(raw) // 4 <= MAX_MESSAGE_DIM:
+        raise WireError("shape", "msg must be 1..MAX_MESSAGE_DIM float32")
+    d = len(raw) // 4
+    if dim is not None and d != dim:
+        raise WireError("shape", f"msg has {d} numbers, expected {dim}")
+    if not isinstance(o["pad"], (bytes, bytearray)):
+        raise WireError("field", "pad must be bin")
+    return Radio(tick=_int(o, "tick", 0, MAX_TICK), sender=sender, msg=_arr(o, "msg", "f4", (d,)))
+
+
+@dataclass
+class LinkStats:
+    time: float
+    tick: int
+    agents: list[int]
+    up_sent: list[int]
+    up_dropped: list[int]
+    down_sent: list[int]
+    down_dropped: list[int]
+    down_delivered: list[int]
+    exempt: list[int]
+    settings: dict = field(default_factory=dict)
+
+
+_LINK_FIELDS = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt")
+
+
+def encode_link_stats(m: LinkStats) -> bytes:
+    body = {k: [int(x) for x in getattr(m, k)] for k in _LINK_FIELDS}
+    body.update(time=float(m.time), tick=int(m.tick), agents=[int(a) for a in m.agents],
+                settings=dict(m.settings))
+    return _pack("link_stats", body)
+
+
+def decode_link_stats(payload, n: int) -> LinkStats:
+    n = _n(n)
+    o = _unpack(payload, "link_stats", set(_LINK_FIELDS) | {"time", "tick", "agents", "settings"})
+    agents = o["agents"]
+    if not isinstance(agents, list) or len(agents) > n:
+        raise WireError("shape", "agents must be a list of at most n ids")
+    k = len(_int_list(o, "agents", len(agents), 0, n - 1))
+    lists = {f: _int_list(o, f, k, 0, 2**62) for f in _LINK_FIELDS}
+    if not isinstance(o["settings"], dict):
+        raise WireError("field", "settings must be a map")
+    return LinkStats(time=_float(o, "time", 0.0), tick=_int(o, "tick", -1, MAX_TICK), agents=agents,
+                     settings=o["settings"], **lists)
+
+
+def encode_radio_control(settings: dict) -> bytes:
+    return _pack("radio_control", {"settings": dict(settings)})
+
+
+def decode_radio_control(payload) -> dict:
+    """The raw settings map; the relay validates it against NetworkSection."""
+    o = _unpack(payload, "radio_control", {"settings"})
+    s = o["settings"]
+    if not isinstance(s, dict) or not all(isinstance(k, str) for k in s):
+        raise WireError("field", "settings must be a map with string keys")
+    for k, v in s.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            raise WireError("nonfinite", k)
+    return s
