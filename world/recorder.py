@@ -90,6 +90,8 @@ _EVENT_LEVEL = {
     "arrival": rr.TextLogLevel.INFO,
     "collision": rr.TextLogLevel.ERROR,
     "timeout": rr.TextLogLevel.WARN,
+    "late_action": rr.TextLogLevel.WARN,
+    "agent_lost": rr.TextLogLevel.ERROR,
 }
 _STATUS_EVENT = {ARRIVED: "arrival", COLLIDED: "collision", TIMED_OUT: "timeout"}
 _EVENT_ALIASES = {"arrived": "arrival", "collided": "collision", "timed_out": "timeout"}
@@ -254,21 +256,31 @@ def _as_array(name: str, value: Any, shape: tuple[int | None, ...], dtype=np.flo
     return arr
 
 
-def _link_counts(name: str, value: Any) -> dict[tuple[int, int], float]:
-    """Per-link counters as ``{(sender, receiver): count}`` from a mapping or an [N, N] array."""
+def _link_label(link: Any) -> str:
+    if isinstance(link, str):
+        return link
+    if isinstance(link, (tuple, list)):
+        s, r = (int(x) for x in link)
+        return f"{s}-{r}"
+    return str(int(link))
+
+
+def _link_counts(name: str, value: Any, links: Sequence[Any] | None = None) -> dict[str, float]:
+    """Per-link counters as ``{label: count}``. value: a ``{link: count}`` mapping (link an agent
+    radio link id, a (sender, receiver) pair or a label), a sequence [L] (links named by ``links``,
+    default 0..L-1) or an [N, N] array indexed [sender, receiver] (the diagonal is skipped)."""
     if isinstance(value, Mapping):
-        out = {}
-        for key, count in value.items():
-            if isinstance(key, str):
-                s, r = (int(x) for x in key.replace("->", "-").split("-"))
-            else:
-                s, r = (int(x) for x in key)
-            out[(s, r)] = float(count)
-        return out
+        return {_link_label(k): float(v) for k, v in value.items()}
     arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
-        raise ValueError(f"{name} must be a {{(sender, receiver): count}} mapping or [N, N], got {arr.shape}")
-    return {(s, r): float(arr[s, r]) for s in range(arr.shape[0]) for r in range(arr.shape[1]) if s != r}
+    if arr.ndim == 1:
+        names = list(links) if links is not None else list(range(arr.shape[0]))
+        if len(names) != arr.shape[0]:
+            raise ValueError(f"{name} has {arr.shape[0]} links but {len(names)} link names")
+        return {_link_label(k): float(v) for k, v in zip(names, arr)}
+    if arr.ndim == 2 and arr.shape[0] == arr.shape[1]:
+        n = arr.shape[0]
+        return {f"{s}-{r}": float(arr[s, r]) for s in range(n) for r in range(n) if s != r}
+    raise ValueError(f"{name} must be a {{link: count}} mapping, [L] or [N, N]; got shape {arr.shape}")
 
 
 class Recorder:
@@ -340,6 +352,7 @@ class Recorder:
         self._announced: set[tuple[int, str]] = set()
         self._link_series: set[tuple[int, int]] = set()
         self._series_styled: set[str] = set()
+        self._styled_agents: set[int] = set()
         atexit.register(self.close)
 
     # ---- time ----
@@ -440,25 +453,31 @@ class Recorder:
             direction = np.stack([np.cos(headings), np.sin(headings)], axis=-1)
             for i in range(n):
                 status = int(statuses[i])
-                color = STATUS_COLORS.get(status, agent_color(i))
-                self.rec.log(
-                    f"world/agents/{i}",
-                    rr.Points2D(positions[i : i + 1], radii=[radii[i]], colors=[color],
-                                labels=[self._name(i)]),
-                )
-                self.rec.log(
-                    f"world/agents/{i}/heading",
-                    rr.Arrows2D(origins=positions[i : i + 1], vectors=direction[i : i + 1] * 1.5 * radii[i],
-                                colors=[(20, 20, 20, 255)], radii=[0.02]),
-                )
+                agent = f"world/agents/{i}"
+                if i not in self._styled_agents:
+                    # constant per agent: logged once, static (cuts the per-tick cost to one
+                    # small call per entity, see the module docstring)
+                    self._styled_agents.add(i)
+                    self.rec.log(agent, rr.Points2D.from_fields(radii=[radii[i]], labels=[self._name(i)]),
+                                 static=True)
+                    self.rec.log(f"{agent}/heading",
+                                 rr.Arrows2D.from_fields(colors=[(20, 20, 20, 255)], radii=[0.02]), static=True)
+                    self.rec.log(f"world/trails/{i}",
+                                 rr.LineStrips2D.from_fields(colors=[agent_color(i, 160)], radii=[0.02]),
+                                 static=True)
+                new_status = previous is None or len(previous) != n or int(previous[i]) != status
+                if new_status:  # colour by status, only when it changes
+                    self.rec.log(agent, rr.Points2D.from_fields(
+                        positions=positions[i : i + 1], colors=[STATUS_COLORS.get(status, agent_color(i))]))
+                else:
+                    self.rec.log(agent, rr.Points2D.from_fields(positions=positions[i : i + 1]))
+                self.rec.log(f"{agent}/heading", rr.Arrows2D.from_fields(
+                    origins=positions[i : i + 1], vectors=direction[i : i + 1] * 1.5 * radii[i]))
                 trail = self._trails[i]
                 p = (float(positions[i, 0]), float(positions[i, 1]))
                 if not trail or trail[-1] != p:
                     trail.append(p)
-                    self.rec.log(
-                        f"world/trails/{i}",
-                        rr.LineStrips2D([self._decimate(trail)], colors=[agent_color(i, 160)], radii=[0.02]),
-                    )
+                    self.rec.log(f"world/trails/{i}", rr.LineStrips2D.from_fields(strips=[self._decimate(trail)]))
                 if self.derive_events and previous is not None and len(previous) == n:
                     if int(previous[i]) == ACTIVE and status in _STATUS_EVENT:
                         self._event(tick, _STATUS_EVENT[status], i,
@@ -487,11 +506,12 @@ class Recorder:
             if self._dt is None:
                 self._dt = float(dt)
             self._set_time(tick)
-            self.rec.log(
-                f"world/plans/{int(agent)}",
-                rr.LineStrips2D([points], colors=[agent_color(int(agent), 220)], radii=[0.03]),
-                rr.Points2D(points[1:], colors=[agent_color(int(agent), 220)], radii=[0.04]),
-            )
+            path = f"world/plans/{int(agent)}"
+            if path not in self._series_styled:
+                self._series_styled.add(path)
+                self.rec.log(path, rr.LineStrips2D.from_fields(colors=[agent_color(int(agent), 220)],
+                                                               radii=[0.03]), static=True)
+            self.rec.log(path, rr.LineStrips2D.from_fields(strips=[points]))
             return points
 
     def log_links(self, tick: int, delivered: Iterable[tuple[int, int]]) -> None:
@@ -515,37 +535,53 @@ class Recorder:
     def log_link_counters(
         self,
         tick: int,
-        sent: Mapping | np.ndarray,
-        delivered: Mapping | np.ndarray,
-        dropped: Mapping | np.ndarray,
+        sent: Mapping | Sequence[float] | np.ndarray,
+        delivered: Mapping | Sequence[float] | np.ndarray,
+        dropped: Mapping | Sequence[float] | np.ndarray,
+        links: Sequence[Any] | None = None,
+        extra: Mapping[str, float] | None = None,
     ) -> float | None:
-        """Per-link radio counters (cumulative, as the relay reports them): each a
-        ``{(sender, receiver): count}`` mapping (``"s-r"`` string keys accepted) or an [N, N] array
-        [sender, receiver]. Logs totals, per-link series (up to ``max_link_series`` links) and
+        """Radio counters, cumulative as the relay reports them. Each of sent/delivered/dropped is
+        a ``{link: count}`` mapping, a sequence [L] named by ``links`` (the relay's per-agent
+        receiver links: link i *is* agent i), or an [N, N] array [sender, receiver].
+
+        Logs the totals ``metrics/radio/{sent,delivered,dropped}``, per-link series
+        ``metrics/links/{link}`` = [sent, delivered, dropped] (while there are at most
+        ``max_link_series`` links), ``extra`` totals as ``metrics/radio/{name}``, and
         ``metrics/radio/delivered_fraction = delivered / (delivered + dropped)`` (messages still in
         flight are in neither). Returns that fraction (None before any message was decided)."""
         with self._lock:
-            sent_d = _link_counts("sent", sent)
-            dlv_d = _link_counts("delivered", delivered)
-            drp_d = _link_counts("dropped", dropped)
+            sent_d = _link_counts("sent", sent, links)
+            dlv_d = _link_counts("delivered", delivered, links)
+            drp_d = _link_counts("dropped", dropped, links)
             self._set_time(tick)
-            totals = {"sent": sum(sent_d.values()), "delivered": sum(dlv_d.values()), "dropped": sum(drp_d.values())}
+            totals = {"sent": sum(sent_d.values()), "delivered": sum(dlv_d.values()),
+                      "dropped": sum(drp_d.values())}
+            totals.update({str(k): float(v) for k, v in (extra or {}).items()})
             for key, value in totals.items():
-                self._style_series(f"metrics/radio/{key}", key)
+                self._style_series(f"metrics/radio/{key}", key.replace("_", " "))
                 self.rec.log(f"metrics/radio/{key}", rr.Scalars([value]))
             decided = totals["delivered"] + totals["dropped"]
             fraction = totals["delivered"] / decided if decided > 0 else None
             if fraction is not None:
                 self._style_series("metrics/radio/delivered_fraction", "relay delivered fraction")
                 self.rec.log("metrics/radio/delivered_fraction", rr.Scalars([fraction]))
-            links = sorted(set(sent_d) | set(dlv_d) | set(drp_d))
-            if len(links) <= self.max_link_series:
-                for s, r in links:
-                    path = f"metrics/links/{s}-{r}"
+            labels = sorted(set(sent_d) | set(dlv_d) | set(drp_d))
+            if len(labels) <= self.max_link_series:
+                for label in labels:
+                    path = f"metrics/links/{label}"
                     self._style_series(path, ["sent", "delivered", "dropped"])
-                    self.rec.log(path, rr.Scalars([sent_d.get((s, r), 0.0), dlv_d.get((s, r), 0.0),
-                                                   drp_d.get((s, r), 0.0)]))
+                    self.rec.log(path, rr.Scalars([sent_d.get(label, 0.0), dlv_d.get(label, 0.0),
+                                                   drp_d.get(label, 0.0)]))
             return fraction
+
+    def log_outcome(self, tick: int, outcome: Mapping[str, Any], text: str | None = None) -> None:
+        """The run's outcome (any JSON-able mapping): an ``events`` line and a trajectory-log record."""
+        with self._lock:
+            self._set_time(tick)
+            self.rec.log("events", rr.TextLog(f"[outcome] {text or json.dumps(outcome, default=str)}",
+                                              level=rr.TextLogLevel.INFO))
+            self.traj.write({"type": "outcome", "tick": int(tick), **json.loads(json.dumps(outcome, default=str))})
 
     def log_event(self, tick: int, kind: str, agent: int | None, text: str) -> None:
         """A discrete event (``arrival``, ``collision``, ``timeout`` or anything else) to ``events``."""
@@ -619,3 +655,271 @@ def install_signal_handlers(stop: threading.Event) -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+class RecorderNode:
+    """Turns the runtime's wire messages into :class:`Recorder` calls (no Zenoh in here).
+
+    ``handle_sample(key, payload)`` takes one sample of the keys in :class:`commgen_swarm.wire.Keys`
+    and returns True if it was recorded. Invalid messages (every ``WireError``, an agent id that
+    differs from the key's, a tick far from the world's) are counted in :attr:`rejected` and
+    dropped. Until the world's Meta has arrived (it gives N, dt, goals), other samples are held
+    (up to ``max_pending``) and replayed after it.
+
+    Timing assumption: the State of tick t is the state the agents observe at tick t, so agent i's
+    tick-t plan is drawn from State(t)'s position and heading of agent i (the latest State if
+    State(t) has not arrived yet). Telemetry ``heard`` lists the peers whose tick-t message
+    reached agent i; ``world/links`` at tick t shows all of them.
+    """
+
+    #: telemetry or events this many ticks past the newest State are rejected as ``future``
+    MAX_AHEAD = 16
+    #: per-tick caches (states, links) keep this many recent ticks
+    KEEP_TICKS = 64
+
+    def __init__(self, recorder: Recorder, keys, max_pending: int = 20000) -> None:
+        from commgen_swarm import wire
+
+        self.wire = wire
+        self.recorder = recorder
+        self.keys = keys
+        self.rejected = wire.RejectCounter()
+        self.meta = None
+        self.ended: tuple[int, str] | None = None
+        self.outcome = None
+        self.max_pending = max_pending
+        self._pending: list[tuple[str, bytes]] = []
+        self._states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._latest_tick = -1
+        self._links: dict[int, set[tuple[int, int]]] = {}
+        self.counts: dict[str, int] = {}
+        k = keys
+        self._exact = {k.meta: "meta", k.state: "state", k.events: "event", k.outcome: "outcome",
+                       k.end: "end", k.radio_stats: "link_stats"}
+        self._telemetry_prefix = f"{k.prefix}/telemetry/"
+
+    def kind_of(self, key: str) -> str | None:
+        key = str(key)
+        if key in self._exact:
+            return self._exact[key]
+        if key.startswith(self._telemetry_prefix):
+            return "telemetry"
+        return None
+
+    def handle_sample(self, key: str, payload: bytes) -> bool:
+        kind = self.kind_of(key)
+        if kind is None:
+            self.rejected.add("unknown", self.wire.WireError("field", f"key {str(key)[:80]}"))
+            return False
+        try:
+            if kind == "meta":
+                return self._on_meta(payload)
+            if self.meta is None:
+                if len(self._pending) < self.max_pending:
+                    self._pending.append((str(key), bytes(payload)))
+                return False
+            return getattr(self, f"_on_{kind}")(key, payload)
+        except self.wire.WireError as err:
+            self.rejected.add(kind, err)
+            return False
+
+    # ---- handlers ----
+    def _count(self, kind: str) -> bool:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        return True
+
+    def _check_tick(self, tick: int) -> None:
+        if self._latest_tick >= 0 and tick > self._latest_tick + self.MAX_AHEAD:
+            raise self.wire.WireError("future", f"tick {tick} > newest state {self._latest_tick} + {self.MAX_AHEAD}")
+
+    def _on_meta(self, payload) -> bool:
+        meta = self.wire.decode_meta(payload)
+        if self.meta is not None:  # the queryable and the publication may both answer
+            return False
+        if meta.run_id != self.keys.run_id:
+            raise self.wire.WireError("field", f"meta of run {meta.run_id!r}, expected {self.keys.run_id!r}")
+        self.meta = meta
+        self.recorder.log_static_scene(meta.goal, meta.radius, names=[str(i) for i in range(meta.n)],
+                                       policies=meta.policies, dt=meta.dt)
+        self._count("meta")
+        pending, self._pending = self._pending, []
+        for key, data in pending:
+            self.handle_sample(key, data)
+        return True
+
+    def _on_state(self, key, payload) -> bool:
+        st = self.wire.decode_state(payload, self.meta.n)
+        if st.tick < self._latest_tick - self.KEEP_TICKS:
+            raise self.wire.WireError("stale", f"state tick {st.tick} < newest {self._latest_tick}")
+        self._states[st.tick] = (st.position, st.heading)
+        self._latest_tick = max(self._latest_tick, st.tick)
+        self._trim(self._states)
+        self.recorder.log_tick(st.tick, st.time, st.position, st.heading, st.velocity, st.radius, st.status)
+        self.recorder.log_scalars(
+            st.tick,
+            delivered_fraction=st.delivered_fraction if st.delivered_fraction >= 0 else None,
+            agents_done=int(np.count_nonzero(st.status != ACTIVE)),
+            late_actions=st.late_actions,
+        )
+        return self._count("state")
+
+    def _on_telemetry(self, key, payload) -> bool:
+        agent = self.wire.Keys.last_index(key)
+        tm = self.wire.decode_telemetry(payload, self.meta.n, key_agent=agent)
+        self._check_tick(tm.tick)
+        state = self._states.get(tm.tick) or self._states.get(self._latest_tick)
+        if tm.plan.shape[0] > 0 and state is not None:
+            position, heading = state
+            self.recorder.log_plan(tm.tick, tm.agent, tm.plan, position[tm.agent], heading[tm.agent], self.meta.dt)
+        links = self._links.setdefault(tm.tick, set())
+        links.update((int(h), tm.agent) for h in tm.heard if int(h) != tm.agent)
+        self._trim(self._links)
+        self.recorder.log_links(tm.tick, sorted(links))
+        return self._count("telemetry")
+
+    def _on_event(self, key, payload) -> bool:
+        ev = self.wire.decode_event(payload, self.meta.n)
+        self._check_tick(ev.tick)
+        other = f" with agent {ev.other}" if ev.other >= 0 else ""
+        self.recorder.log_event(ev.tick, ev.kind, ev.agent,
+                                f"agent {ev.agent} {ev.kind.replace('_', ' ')}{other} at t={ev.time:.2f}s")
+        return self._count("event")
+
+    def _on_link_stats(self, key, payload) -> bool:
+        ls = self.wire.decode_link_stats(payload, self.meta.n)
+        tick = ls.tick if ls.tick >= 0 else max(self._latest_tick, 0)
+        self._check_tick(tick)
+        # link i is agent i's receiver link: the per-receiver loss p applies there
+        self.recorder.log_link_counters(
+            tick, sent=ls.down_sent, delivered=ls.down_delivered, dropped=ls.down_dropped, links=ls.agents,
+            extra={"uplink_sent": sum(ls.up_sent), "uplink_dropped": sum(ls.up_dropped)},
+        )
+        return self._count("link_stats")
+
+    def _on_outcome(self, key, payload) -> bool:
+        oc = self.wire.decode_outcome(payload, self.meta.n)
+        self.outcome = oc
+        summary = {"steps": oc.steps, "time": oc.time, "status": oc.status, "success": oc.success,
+                   "collision": oc.collision, "late_actions": oc.late_actions,
+                   "actions_expected": oc.actions_expected, "reason": oc.reason}
+        text = (f"{sum(oc.success)}/{len(oc.success)} arrived, {sum(oc.collision)} collided, "
+                f"{oc.steps} steps, {oc.late_actions} late actions ({oc.reason})")
+        self.recorder.log_outcome(oc.steps, summary, text)
+        return self._count("outcome")
+
+    def _on_end(self, key, payload) -> bool:
+        self.ended = self.wire.decode_end(payload)
+        return self._count("end")
+
+    def _trim(self, cache: dict) -> None:
+        if len(cache) > self.KEEP_TICKS:
+            for old in sorted(cache)[: len(cache) - self.KEEP_TICKS]:
+                del cache[old]
+
+
+# -- process entry point -----------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    from commgen_swarm.zenoh_config import add_zenoh_args
+
+    p = argparse.ArgumentParser(
+        prog="python -m world.recorder",
+        description="Record one swarm run to Rerun (.rrd) and a trajectory log. Zenoh flags as in "
+        "zenoh-python's examples; Rerun's own flags are prefixed --rr-.",
+    )
+    p.add_argument("--run-id", required=True, help="the run's key namespace (commgen/<run-id>/...)")
+    p.add_argument("--out", default=None, help="the .rrd file (default runs/<run-id>/recording.rrd)")
+    p.add_argument("--trajectory", default=None,
+                   help="trajectory log (default <rrd stem>.trajectory.jsonl beside the .rrd)")
+    p.add_argument("--recording-id", default=None,
+                   help="Rerun recording id (default derived from the run id: every process of a run shares it)")
+    p.add_argument("--application-id", default=APPLICATION_ID)
+    p.add_argument("--rr-view", action="store_true", help="also spawn a local Rerun viewer")
+    p.add_argument("--rr-serve", action="store_true", help="also serve the recording over gRPC for a remote viewer")
+    p.add_argument("--rr-port", type=int, default=9876, help="gRPC port for --rr-serve / --rr-view (default 9876)")
+    p.add_argument("--rr-connect", default=None, metavar="URL",
+                   help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--linger", type=float, default=0.5,
+                   help="seconds to keep recording after the world's End message (late telemetry)")
+    p.add_argument("--meta-timeout", type=float, default=0.0,
+                   help="exit with an error if no Meta arrives within this many seconds (0: wait forever)")
+    add_zenoh_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Record until the world's End message, SIGTERM or Ctrl-C; then flush and exit 0."""
+    import time
+
+    import zenoh
+
+    from commgen_swarm import wire
+    from commgen_swarm.zenoh_config import session_config, zenoh_args_from
+
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s recorder: %(message)s")
+    try:
+        keys = wire.Keys(args.run_id)
+    except ValueError as err:
+        print(f"recorder: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out or Path("runs") / args.run_id / "recording.rrd")
+    stop = threading.Event()
+    install_signal_handlers(stop)
+    samples: queue.Queue = queue.Queue()
+
+    def enqueue(sample) -> None:  # zenoh thread: copy out and hand over, nothing else
+        samples.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def on_reply(reply) -> None:
+        ok = reply.ok
+        if ok is not None:
+            enqueue(ok)
+
+    recorder = Recorder(
+        out, application_id=args.application_id,
+        recording_id=args.recording_id or recording_id_for_run(args.run_id),
+        spawn_viewer=args.rr_view, serve_grpc=args.rr_serve, grpc_port=args.rr_port,
+        connect_url=args.rr_connect, trajectory_path=args.trajectory,
+    )
+    node = RecorderNode(recorder, keys)
+    conf = session_config(**zenoh_args_from(args))
+    t_start = time.monotonic()
+    end_seen_at = None
+    try:
+        with zenoh.open(conf) as session:
+            subs = [session.declare_subscriber(k, enqueue) for k in
+                    (keys.meta, keys.state, keys.events, keys.outcome, keys.end, keys.telemetry_all,
+                     keys.radio_stats)]
+            session.get(keys.meta, on_reply)
+            token = session.liveliness().declare_token(keys.alive("recorder", 0))
+            log.info("recording run %s to %s (recording id %s)", args.run_id, out, recorder.recording_id)
+            while not stop.is_set():
+                try:
+                    key, payload = samples.get(timeout=0.1)
+                except queue.Empty:
+                    key = None
+                if key is not None:
+                    node.handle_sample(key, payload)
+                now = time.monotonic()
+                if node.ended is not None and end_seen_at is None:
+                    end_seen_at = now
+                if end_seen_at is not None and now - end_seen_at >= args.linger and samples.empty():
+                    break
+                if args.meta_timeout > 0 and node.meta is None and now - t_start > args.meta_timeout:
+                    log.error("no Meta from the world within %.1f s", args.meta_timeout)
+                    return 1
+            token.undeclare()
+            for s in subs:
+                s.undeclare()
+        while not samples.empty():  # what arrived before the session closed
+            node.handle_sample(*samples.get_nowait())
+    finally:
+        recorder.close()
+        if node.rejected.total:
+            log.info("rejected messages: %s", node.rejected.as_dict())
+        log.info("recorded %s", node.counts)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
