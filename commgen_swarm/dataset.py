@@ -247,35 +247,71 @@ def _worker_expert(factory):
     return _EXPERT
 
 
+def _chunk_path(parts: Path, episodes: np.ndarray) -> Path:
+    return parts / f"episodes_{int(episodes[0]):06d}_{int(episodes[-1]):06d}.npz"
+
+
+def _load_part(path: Path) -> SceneDataset:
+    with np.load(path) as z:
+        return SceneDataset(**{k: z[k] for k in FIELDS})
+
+
+def _save_part(data: SceneDataset, path: Path) -> None:
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **data.arrays())
+    os.replace(tmp, path)
+
+
 def collect(spec: CollectSpec, out: str | os.PathLike, workers: int = 2, progress: bool = True) -> SceneDataset:
     """Roll the expert on ``spec.episodes`` random cases in parallel and write the dataset.
 
-    Chunks are finished and kept in memory; the result does not depend on ``workers``."""
+    Every finished chunk of episodes is saved at once under ``OUT/parts/``; a killed collection
+    restarted with the same spec resumes from the chunks already there. The result does not
+    depend on ``workers`` (episode e always uses seed [seed, e])."""
     import multiprocessing as mp
 
     from tqdm.auto import tqdm
 
+    out = Path(out)
+    parts_dir = out / "parts"
+    parts_dir.mkdir(parents=True, exist_ok=True)
+    spec_file = parts_dir / "spec.json"
+    # chunks only depend on everything but the episode count: a shorter or longer collection with
+    # the same spec reuses them
+    spec_json = json.dumps({k: getattr(spec, k) for k in spec.__dataclass_fields__ if k != "episodes"},
+                           sort_keys=True)
+    if spec_file.exists() and spec_file.read_text() != spec_json:
+        raise ValueError(f"{parts_dir} holds chunks of a different collection; delete it or use another --out")
+    spec_file.write_text(spec_json)
+
     chunks = [np.arange(lo, min(lo + spec.chunk, spec.episodes)) for lo in range(0, spec.episodes, spec.chunk)]
+    todo = [c for c in chunks if not _chunk_path(parts_dir, c).exists()]
     t0 = time.time()
-    parts: list[SceneDataset] = []
-    bar = tqdm(total=spec.episodes, desc="collect", unit="ep", disable=not progress, dynamic_ncols=True)
-    if workers <= 1:
-        for c in chunks:
-            parts.append(_collect_chunk((spec, c)))
-            bar.update(len(c))
+    bar = tqdm(total=spec.episodes, initial=spec.episodes - sum(len(c) for c in todo), desc="collect",
+               unit="ep", disable=not progress, dynamic_ncols=True)
+    tasks = [(spec, c) for c in todo]
+    if workers <= 1 or len(todo) <= 1:
+        results = map(_collect_chunk, tasks)
+        pool = None
     else:
-        ctx = mp.get_context("fork")
-        with ctx.Pool(workers) as pool:
-            for part in pool.imap(_collect_chunk, [(spec, c) for c in chunks]):
-                parts.append(part)
-                bar.update(int(np.unique(part.episode).size))
-    bar.close()
+        pool = mp.get_context("fork").Pool(workers)
+        results = pool.imap(_collect_chunk, tasks)
+    try:
+        for c, part in zip(todo, results):
+            _save_part(part, _chunk_path(parts_dir, c))
+            bar.update(len(c))
+    finally:
+        if pool is not None:
+            pool.terminate()
+        bar.close()
+    parts = [_load_part(_chunk_path(parts_dir, c)) for c in chunks]
     merged = SceneDataset(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in FIELDS})
     merged.meta = {
         "generator": "random",
         "expert": "SA-CADRL (gym-collision-avoidance 0.0.3, no_constr/none iter 1000)",
         **{k: getattr(spec, k) for k in spec.__dataclass_fields__},
-        "collection_seconds": round(time.time() - t0, 1),
+        "collection_seconds_this_run": round(time.time() - t0, 1),
+        "resumed_chunks": len(chunks) - len(todo),
         "workers": workers,
     }
     save_dataset(merged, out)

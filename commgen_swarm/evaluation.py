@@ -162,3 +162,46 @@ def _progress_bar(total: int, description: str):
     from tqdm.auto import tqdm
 
     return tqdm(total=total, desc=description, unit="ep", leave=False, dynamic_ncols=True)
+
+
+def _run_chunk(args):
+    make_policies, cases, assignment, sim_config = args
+    return run_episodes(cases, make_policies(), assignment, sim_config).metrics
+
+
+def run_episodes_parallel(
+    cases: Cases,
+    make_policies: Callable[[], Mapping[str, Policy]],
+    assignment,
+    sim_config: SimConfig | None = None,
+    workers: int = 2,
+    chunk_size: int = 8,
+    progress: bool = False,
+    description: str = "episodes",
+) -> EpisodeResult:
+    """Like :func:`run_episodes`, with chunks of episodes spread over ``workers`` processes.
+    ``make_policies`` (picklable, e.g. a functools.partial) builds the policies in each worker.
+    Results are in case order and independent of ``workers``."""
+    import multiprocessing as mp
+
+    b, n = cases.batch_size, cases.num_agents
+    assign = assignment_array(assignment, b, n)
+    bounds = [(lo, min(lo + chunk_size, b)) for lo in range(0, b, chunk_size)]
+    tasks = [(make_policies, cases.select(slice(lo, hi)), assign[lo:hi], sim_config) for lo, hi in bounds]
+    bar = _progress_bar(b, description) if progress else None
+    parts = []
+    if workers <= 1:
+        for t, (lo, hi) in zip(tasks, bounds):
+            parts.append(_run_chunk(t))
+            if bar is not None:
+                bar.update(hi - lo)
+    else:
+        with mp.get_context("fork").Pool(workers) as pool:
+            for part, (lo, hi) in zip(pool.imap(_run_chunk, tasks), bounds):
+                parts.append(part)
+                if bar is not None:
+                    bar.update(hi - lo)
+    if bar is not None:
+        bar.close()
+    metrics = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return EpisodeResult(metrics=metrics, assignment=assign, steps=-1)

@@ -196,9 +196,11 @@ def pair_swap(distance: float = 6.0, radius: float = 0.5, pref_speed: float = 1.
     return Cases(starts, goals, np.full(2, radius), np.full(2, pref_speed))
 
 
-def diagonal_swap(half_side: float = 1.0, radius: float = 0.1, pref_speed: float = 0.2) -> Cases:
-    """Four robots on the corners of a square swapping diagonally (paper Sec. IV-D; defaults are
-    Thymio-sized: 0.1 m radius, 0.2 m/s, a 2 m square)."""
+def diagonal_swap(half_side: float = 2.0, radius: float = 0.3, pref_speed: float = 1.0) -> Cases:
+    """Four robots on the corners of a square swapping diagonally (paper Sec. IV-D). Defaults are
+    in the units of the training distribution (radius 0.2-0.8 m, speed 0.5-2 m/s); a Thymio test
+    (0.1 m, 0.2 m/s) is this scene scaled down, which neither SA-CADRL nor the learned policy has
+    seen at its own scale (SA-CADRL collides there)."""
     corners = half_side * np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
     return Cases(corners, -corners, np.full(4, radius), np.full(4, pref_speed))
 

@@ -1,0 +1,44 @@
+"""Policies for the batched harness, by name.
+
+``make_policy(name, **options)`` builds one: ``cadrl`` (privileged SA-CADRL expert), ``orca``
+(classical baseline), ``noncooperative`` (straight to the goal) and ``commgen`` (the learned
+communication-conditioned flow-matching policy; needs ``checkpoint``).
+"""
+
+from __future__ import annotations
+
+import functools
+
+POLICY_NAMES = ("commgen", "cadrl", "orca", "noncooperative")
+
+
+def make_policy(name: str, **options):
+    """Build a policy by name. Options only apply to the policies that take them
+    (commgen: checkpoint, guidance_weight, dropout, link_loss, seed)."""
+    if name == "cadrl":
+        from commgen_swarm.policies.cadrl import CADRLPolicy
+
+        return CADRLPolicy()
+    if name == "noncooperative":
+        from commgen_swarm.policies.noncooperative import NonCooperativePolicy
+
+        return NonCooperativePolicy()
+    if name == "orca":
+        from commgen_swarm.policies.orca import ORCAPolicy
+
+        return ORCAPolicy()
+    if name == "commgen":
+        from commgen_swarm.policies.commgen import CommgenPolicy
+
+        return CommgenPolicy.from_options(**options)
+    raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")
+
+
+def make_policies(names, **options) -> dict:
+    """{name: policy} for every distinct name in ``names`` (commgen options passed through)."""
+    return {n: make_policy(n, **(options if n == "commgen" else {})) for n in sorted(set(names))}
+
+
+def policies_factory(names, **options):
+    """A picklable zero-argument factory for :func:`make_policies` (for worker processes)."""
+    return functools.partial(make_policies, tuple(sorted(set(names))), **options)

@@ -1,0 +1,273 @@
+"""``commgen-swarm``: one command line for the whole project.
+
+Subcommands share one flag vocabulary: ``--agents``, ``--episodes``, ``--seed``, ``--policy``,
+``--noncooperative``, ``--checkpoint``, ``--workers``, ``--out``, ``--json`` (every command that
+prints figures also writes them as JSON with ``--json PATH``).
+
+    commgen-swarm collect --episodes 2000 --out data/cadrl_4agents
+    commgen-swarm eval scenarios/random_4.yaml
+    commgen-swarm eval --policy cadrl --agents 4,6,8 --noncooperative 0,2 --episodes 100
+    commgen-swarm train training/configs/default.yaml
+    commgen-swarm launch scenarios/random_4.yaml --view
+    commgen-swarm sweep scenarios/random_4.yaml --loss 0,0.5,0.95 --runs 5
+    commgen-swarm schema
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def _float_list(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _write_json(path: str | None, payload) -> None:
+    if not path:
+        return
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(payload, indent=2, default=_json_default))
+    print(f"wrote {p}")
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def _resolve_checkpoint(path: str) -> str:
+    p = Path(path)
+    if not p.is_absolute() and not p.exists() and (REPO_ROOT / p).exists():
+        p = REPO_ROOT / p
+    return str(p)
+
+
+# ---------------------------------------------------------------------------------- collect
+def cmd_collect(args) -> int:
+    from commgen_swarm.dataset import CollectSpec, collect
+
+    spec = CollectSpec(
+        episodes=args.episodes, num_agents=args.agents, seed=args.seed, horizon=args.horizon,
+        noncooperative_fraction=args.noncooperative_fraction,
+        max_heading_change=args.max_heading_change,
+    )
+    data = collect(spec, args.out, workers=args.workers, progress=not args.quiet)
+    summary = {
+        "out": str(args.out), "episodes": args.episodes, "scenes": len(data),
+        "agent_steps": int(data.active.sum()), "seconds": data.meta["collection_seconds_this_run"],
+    }
+    print(f"{summary['scenes']} scenes ({summary['agent_steps']} expert agent-steps) from "
+          f"{args.episodes} episodes in {summary['seconds']:.0f} s -> {args.out}")
+    _write_json(args.json, summary)
+    return 0
+
+
+# ---------------------------------------------------------------------------------- eval
+def _eval_settings(args):
+    """[(label, cases, assignment names [N], sim_config, seed)] for the requested grid."""
+    from commgen_swarm.agent_model import AgentLimits
+    from commgen_swarm.generators import generate
+    from commgen_swarm.scenario import load_scenario
+    from commgen_swarm.simulator import SimConfig
+
+    seeds = args.seeds or [args.seed]
+    settings = []
+    if args.scenario:
+        sc = load_scenario(args.scenario)
+        names = sc.policy_names()
+        if args.policy:  # --policy replaces the scenario's default policy, keeps overrides
+            names = [args.policy if (n == sc.policy and i not in sc.policy_overrides) else n
+                     for i, n in enumerate(names)]
+        episodes = args.episodes or sc.episodes
+        for seed in seeds:
+            settings.append((sc.name, sc.build_cases(seed=seed, episodes=episodes), names,
+                             sc.sim_config(), seed, sc))
+        return settings
+    policy = args.policy or "cadrl"
+    limits = AgentLimits(max_heading_change=args.max_heading_change)
+    cfg = SimConfig(args.dt, 0.2, args.timeout_ratio, limits)
+    for n in args.agents:
+        for k in args.noncooperative:
+            if k >= n:
+                raise SystemExit(f"--noncooperative {k} must be smaller than --agents {n}")
+            names = [policy] * (n - k) + ["noncooperative"] * k
+            label = f"{args.generator} N={n}" + (f" ({k} non-coop)" if k else "")
+            for seed in seeds:
+                settings.append((label, generate(args.generator, n, args.episodes or 100, seed),
+                                 names, cfg, seed, None))
+    return settings
+
+
+def cmd_eval(args) -> int:
+    from commgen_swarm.evaluation import format_table, run_episodes_parallel, summarize
+    from commgen_swarm.policies import policies_factory
+
+    settings = _eval_settings(args)
+    rows, records = [], []
+    by_label: dict[str, list[dict]] = {}
+    for label, cases, names, cfg, seed, sc in settings:
+        options = {}
+        if "commgen" in names:
+            ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
+            options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
+                       "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else 1.0),
+                       "dropout": args.dropout, "link_loss": args.link_loss}
+        factory = policies_factory(names, **options)
+        result = run_episodes_parallel(
+            cases, factory, names, cfg, workers=args.workers, chunk_size=args.chunk,
+            progress=not args.quiet, description=f"{label} seed {seed}",
+        )
+        learners = [n for n in names if n != "noncooperative"] or names
+        stats = summarize(result, agents=np.isin(result.assignment, learners))
+        stats.update(label=label, seed=seed, policy=learners[0], agents_per_episode=len(names))
+        records.append(stats)
+        by_label.setdefault(label, []).append(stats)
+    for label, group in by_label.items():
+        if len(group) == 1:
+            rows.append(group[0])
+            continue
+        merged = {"label": f"{label} ({len(group)} seeds)", "episodes": sum(g["episodes"] for g in group)}
+        for key in ("success", "collision", "timeout", "time_to_goal"):
+            vals = np.array([g[key] for g in group], dtype=float)
+            merged[key], merged[key + "_std"] = float(np.nanmean(vals)), float(np.nanstd(vals))
+        rows.append(merged)
+    pol = records[0]["policy"] if records else "?"
+    print(f"\npolicy: {pol}  (rates over the agents running it; ± is std over "
+          f"{'seeds' if len(args.seeds or []) > 1 else 'episodes'})")
+    print(format_table(rows))
+    _write_json(args.json, {"rows": rows, "runs": records})
+    return 0
+
+
+# ---------------------------------------------------------------------------------- schema
+def cmd_schema(args) -> int:
+    from commgen_swarm.scenario import Scenario
+
+    print(json.dumps(Scenario.model_json_schema(), indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------------------- delegated
+DELEGATED = {
+    "train": ("training.train", "train a commgen policy from a config YAML"),
+    "launch": ("world.launcher", "run a scenario as a Zenoh-networked multi-process swarm"),
+    "sweep": ("world.sweep", "network-fault sweep over the real lossy radio"),
+    "bench": ("commgen_swarm.bench", "speed benchmarks (decision time, throughput)"),
+    "reproduce": ("training.reproduce", "reproduce the paper's experiments into RESULTS.md"),
+}
+
+
+def _delegate(name: str, argv: list[str]) -> int:
+    module_name = DELEGATED[name][0]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and module_name.startswith(exc.name):
+            print(f"commgen-swarm {name}: not available in this version ({module_name} is missing)",
+                  file=sys.stderr)
+            return 2
+        raise
+    return int(module.main(argv) or 0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="commgen-swarm", description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("collect", help="roll the SA-CADRL expert and write a demonstration dataset")
+    p.add_argument("--episodes", type=int, default=2000, help="episodes to roll (default 2000)")
+    p.add_argument("--agents", type=int, default=4, help="agents per episode (default 4)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--horizon", type=int, default=8, help="K, expert actions per sample (default 8)")
+    p.add_argument("--noncooperative-fraction", type=float, default=0.25,
+                   help="fraction of episodes with 1-2 non-cooperative agents (default 0.25)")
+    p.add_argument("--max-heading-change", type=float, default=math.pi, help="agent model turn limit (rad/step)")
+    p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--out", default="data/cadrl_4agents", help="dataset folder")
+    p.add_argument("--json", help="also write the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("eval", help="closed-loop evaluation in the batched simulator")
+    p.add_argument("scenario", nargs="?", help="scenario YAML (else use the generator flags)")
+    p.add_argument("--policy", choices=["commgen", "cadrl", "orca", "noncooperative"],
+                   help="policy of the cooperative agents (default: the scenario's, or cadrl)")
+    p.add_argument("--agents", type=_int_list, default=[4], help="agent counts, e.g. 4,6,8")
+    p.add_argument("--noncooperative", type=_int_list, default=[0],
+                   help="non-cooperative agents per episode, e.g. 0,2")
+    p.add_argument("--generator", default="random", choices=["random", "circle"], help="case generator")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per setting (default 100, or the scenario's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=_int_list, default=None, help="several seeds: mean ± std over seeds")
+    p.add_argument("--checkpoint", help="commgen checkpoint folder (default checkpoints/commgen-default)")
+    p.add_argument("--guidance", type=float, default=None, help="commgen guidance weight w")
+    p.add_argument("--dropout", type=float, default=0.0, help="fraction of timesteps without messages")
+    p.add_argument("--link-loss", type=float, default=0.0, help="per-link message loss probability")
+    p.add_argument("--dt", type=float, default=0.1)
+    p.add_argument("--timeout-ratio", type=float, default=8.0)
+    p.add_argument("--max-heading-change", type=float, default=math.pi, help="agent model turn limit (rad/step)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--chunk", type=int, default=8, help="episodes stepped together per worker task")
+    p.add_argument("--json", help="write the figures as JSON")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("schema", help="print the scenario file JSON schema")
+    p.set_defaults(func=cmd_schema)
+
+    for name, (_, help_text) in DELEGATED.items():
+        q = sub.add_parser(name, help=help_text, add_help=False)
+        q.add_argument("rest", nargs=argparse.REMAINDER)
+        q.set_defaults(func=None, delegate=name)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from commgen_swarm.scenario import ScenarioError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if argv and argv[0] in DELEGATED:
+        return _delegate(argv[0], argv[1:])
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,8 @@
+# Four agents on random cases of the reference distribution (the training scale).
+name: random-4
+description: 4 agents, random case distribution of gym-collision-avoidance (train scale)
+seed: 0
+episodes: 100
+generator: {name: random, num_agents: 4}
+policy: commgen
+checkpoint: checkpoints/commgen-default
