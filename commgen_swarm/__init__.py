@@ -1,0 +1,18 @@
+"""commgen-swarm: decentralised collision avoidance with a communication-conditioned flow policy.
+
+    from commgen_swarm import local_observations   # the paper's 8-number observation
+    from commgen_swarm import SwarmPolicy          # the learned policy (imports torch lazily)
+"""
+
+from commgen_swarm.observation import local_observations
+
+__all__ = ["local_observations", "SwarmPolicy"]
+
+
+def __getattr__(name: str):
+    # lazy, so `import commgen_swarm` does not pull in torch
+    if name == "SwarmPolicy":
+        from commgen_swarm.model.policy import SwarmPolicy
+
+        return SwarmPolicy
+    raise AttributeError(f"module 'commgen_swarm' has no attribute {name!r}")

@@ -37,7 +37,7 @@ def tau_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding of tau in [0, 1]: [...] -> [..., dim]."""
     half = dim // 2
     freqs = torch.exp(torch.arange(half, dtype=tau.dtype, device=tau.device) * (-math.log(1000.0) / max(half - 1, 1)))
-    angles = 1000.0 * tau[..., None] * freqs
+    angles = 100.0 * tau[..., None] * freqs  # periods from ~0.06 to ~60 in tau
     return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
 
 

@@ -1,0 +1,290 @@
+"""SwarmPolicy: the trained policy as an API other programs can drive (paper Section III-E).
+
+>>> policy = SwarmPolicy.from_pretrained("checkpoints/commgen-default")
+>>> policy.reset(num_agents=4, seed=0)
+>>> actions = policy.act(observations, comm_mask)      # [N, 8], [N, N] bool -> [N, 2]
+
+Actions are ``[speed m/s, heading change rad]``, clipped to the agent model's limits
+(speed in [0, v_pref], heading change in [-max_heading_change, max_heading_change]).
+``comm_mask[i, j]`` is True when agent i received agent j's message (diagonal ignored; None means
+every agent hears every other).
+
+Receding horizon, per agent:
+
+* first decision: ``A ~ N(0, I)`` and S Euler steps of the (guided) field from tau = 0 to 1;
+* later decisions: warm start ``[a2..aK, aK]`` from the previous plan, corrupt to tau = alpha =
+  1 - 1/S, one field evaluation back to tau = 1;
+* no message received: the field is conditioned on the null embedding (independent behaviour) or,
+  with ``refine_without_messages=False``, the shifted plan is executed unchanged;
+* only the first action of the plan is executed.
+
+Randomness is per agent: agent i of episode b draws from its own ``torch.Generator`` seeded from
+``(seed, b, i)``, so the swarm form, the batched form and the per-agent form
+(:meth:`SwarmPolicy.agent_controller`) give the same numbers on the same inputs.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from commgen_swarm.agent_model import AgentLimits
+from commgen_swarm.model.config import InferenceConfig, ModelConfig
+from commgen_swarm.model.flow import (
+    corrupt,
+    euler_integrate,
+    guided_velocity,
+    refine_step,
+    warm_start,
+    warm_start_alpha,
+)
+from commgen_swarm.model.network import CommGenModel
+
+CHECKPOINT_FORMAT = "commgen-swarm/commgen-policy/v1"
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+
+
+def agent_generator(seed: int, agent_index: int, episode: int = 0) -> torch.Generator:
+    """The per-agent noise source: seeded from (seed, episode, agent_index)."""
+    state = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(episode), int(agent_index)]).generate_state(2)
+    g = torch.Generator()
+    g.manual_seed(int(state[0]) << 32 | int(state[1]))
+    return g
+
+
+class SwarmPolicy:
+    """Decentralised communication-conditioned flow policy for N agents (or B x N in batch)."""
+
+    def __init__(self, model: CommGenModel, inference: InferenceConfig | None = None,
+                 limits: AgentLimits | None = None) -> None:
+        self.model = model.eval()
+        self.inference = inference or InferenceConfig()
+        self.limits = limits or AgentLimits()
+        self._plans: torch.Tensor | None = None      # [B, N, K, 2] standardised
+        self._has_plan: np.ndarray | None = None     # [B, N] bool
+        self._generators: list[list[torch.Generator]] = []
+        self._seed = 0
+
+    # ----------------------------------------------------------------- settings
+    @property
+    def guidance_weight(self) -> float:
+        return self.inference.guidance_weight
+
+    @guidance_weight.setter
+    def guidance_weight(self, w: float) -> None:
+        self.inference = self.inference.model_copy(update={"guidance_weight": float(w)})
+
+    @property
+    def euler_steps(self) -> int:
+        return self.inference.euler_steps
+
+    @euler_steps.setter
+    def euler_steps(self, s: int) -> None:
+        self.inference = InferenceConfig(**{**self.inference.model_dump(), "euler_steps": int(s)})
+
+    @property
+    def horizon(self) -> int:
+        return self.model.config.horizon
+
+    @property
+    def message_dim(self) -> int:
+        return self.model.config.message_dim
+
+    # ----------------------------------------------------------------- checkpoints
+    @classmethod
+    def from_pretrained(cls, path: str | Path, inference: InferenceConfig | None = None,
+                        limits: AgentLimits | None = None, **inference_overrides) -> "SwarmPolicy":
+        """Load a checkpoint folder (``config.json`` + ``model.safetensors``); no network, no pickle.
+        ``inference_overrides`` (e.g. ``guidance_weight=0.5``) update the stored inference config."""
+        path = Path(path)
+        meta = json.loads((path / CONFIG_FILE).read_text())
+        model = CommGenModel(ModelConfig(**meta["model"]))
+        model.load_state_dict(load_file(str(path / WEIGHTS_FILE)))
+        inf = inference or InferenceConfig(**meta.get("inference", {}))
+        if inference_overrides:
+            inf = InferenceConfig(**{**inf.model_dump(), **inference_overrides})
+        return cls(model, inf, limits)
+
+    def save_pretrained(self, path: str | Path, extra: dict | None = None) -> None:
+        save_checkpoint(self.model, path, self.inference, extra)
+
+    # ----------------------------------------------------------------- episodes
+    def reset(self, num_agents: int, seed: int = 0, batch_size: int | None = None) -> None:
+        """Forget all plans; re-seed the per-agent noise. batch_size None = the swarm form (B=1)."""
+        b = 1 if batch_size is None else int(batch_size)
+        n = int(num_agents)
+        self._seed = int(seed)
+        self._plans = torch.zeros(b, n, self.horizon, 2)
+        self._has_plan = np.zeros((b, n), dtype=bool)
+        self._generators = [[agent_generator(seed, i, e) for i in range(n)] for e in range(b)]
+
+    def act(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
+            active: np.ndarray | None = None) -> np.ndarray:
+        """Swarm form. observations [N, 8]; comm_mask [N, N] bool or None; active [N] bool or None
+        (inactive agents keep their plan and get zeros) -> actions [N, 2] float64."""
+        obs = np.asarray(observations)[None]
+        mask = None if comm_mask is None else np.asarray(comm_mask, dtype=bool)[None]
+        act = None if active is None else np.asarray(active, dtype=bool)[None]
+        return self.act_batch(obs, mask, act)[0]
+
+    @torch.no_grad()
+    def act_batch(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
+                  active: np.ndarray | None = None) -> np.ndarray:
+        """Batched form. observations [B, N, 8]; comm_mask [B, N, N] bool or None (all links);
+        active [B, N] bool or None (all) -> actions [B, N, 2] float64 (zeros where inactive).
+        Every agent, active or not, sends its message (done agents are still obstacles)."""
+        obs = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
+        b, n, _ = obs.shape
+        if self._plans is None or self._plans.shape[:2] != (b, n):
+            self.reset(n, self._seed, b)
+        act = np.ones((b, n), dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        mask = None if comm_mask is None else torch.as_tensor(np.asarray(comm_mask, dtype=bool))
+        features, m_bar, has_message = self.model.encode(obs, mask)
+        rows = np.argwhere(act)
+        out = np.zeros((b, n, 2))
+        if len(rows) == 0:
+            return out
+        bi, ni = torch.as_tensor(rows[:, 0]), torch.as_tensor(rows[:, 1])
+        gens = [self._generators[e][i] for e, i in rows]
+        plans = plan_step(
+            self.model, self.inference, features[bi, ni], m_bar[bi, ni], has_message[bi, ni],
+            self._plans[bi, ni], torch.as_tensor(self._has_plan[rows[:, 0], rows[:, 1]]), gens,
+        )
+        self._plans[bi, ni] = plans
+        self._has_plan[rows[:, 0], rows[:, 1]] = True
+        first = self.model.normalizer.denormalize_actions(plans[:, :1], obs[bi, ni, 2])[:, 0]
+        out[rows[:, 0], rows[:, 1]] = self.limits.clip(first.double().numpy(), obs[bi, ni, 2].double().numpy())
+        return out
+
+    def current_plans(self, pref_speed: np.ndarray) -> np.ndarray:
+        """Current plans [B, N, K, 2] in physical units for agents with preferred speeds [B, N]."""
+        assert self._plans is not None, "call reset/act first"
+        plans = self.model.normalizer.denormalize_actions(
+            self._plans, torch.as_tensor(pref_speed, dtype=torch.float32)).double().numpy()
+        return np.where(self._has_plan[..., None, None], plans, 0.0)
+
+    def agent_controller(self, agent_index: int, seed: int = 0, episode: int = 0) -> "AgentController":
+        """Per-agent form for the process runtime (same numbers as the swarm form reset with the
+        same seed)."""
+        return AgentController(self, agent_index, seed, episode)
+
+
+class AgentController:
+    """One agent's policy: ``message(obs)`` to broadcast, then ``act(obs, received)``."""
+
+    def __init__(self, policy: SwarmPolicy, agent_index: int, seed: int = 0, episode: int = 0) -> None:
+        self.policy = policy
+        self.agent_index, self.seed, self.episode = int(agent_index), int(seed), int(episode)
+        self.reset()
+
+    def reset(self) -> None:
+        k = self.policy.horizon
+        self._plan = torch.zeros(1, k, 2)
+        self._has_plan = False
+        self._generator = agent_generator(self.seed, self.agent_index, self.episode)
+        self._pref_speed = 1.0
+
+    @torch.no_grad()
+    def message(self, observation: np.ndarray) -> np.ndarray:
+        """obs [8] -> message m_i [d_m] float32."""
+        model = self.policy.model
+        feats = model.normalizer.observations(torch.as_tensor(np.asarray(observation), dtype=torch.float32))
+        return model.communication.messages(feats).numpy().astype(np.float32)
+
+    @torch.no_grad()
+    def act(self, observation: np.ndarray, received: np.ndarray | None = None) -> np.ndarray:
+        """obs [8], received [k, d_m] messages of the peers heard this step (k may be 0 or None)
+        -> action [2] float64 within the agent model's limits."""
+        model = self.policy.model
+        obs = torch.as_tensor(np.asarray(observation), dtype=torch.float32)
+        feats = model.normalizer.observations(obs)
+        own = model.communication.messages(feats)
+        if received is None:
+            received = np.zeros((0, self.policy.message_dim), dtype=np.float32)
+        rec = torch.as_tensor(np.asarray(received, dtype=np.float32).reshape(-1, self.policy.message_dim))
+        m_bar, has_message = model.communication.aggregate_received(own, rec)
+        self._plan = plan_step(
+            model, self.policy.inference, feats[None], m_bar[None], has_message[None], self._plan,
+            torch.tensor([self._has_plan]), [self._generator],
+        )
+        self._has_plan = True
+        self._pref_speed = float(obs[2])
+        first = model.normalizer.denormalize_actions(self._plan[:, :1], obs[2:3])[0, 0]
+        return self.policy.limits.clip(first.double().numpy(), np.float64(obs[2]))
+
+    @property
+    def plan(self) -> np.ndarray:
+        """Current plan [K, 2] in physical units (before clipping; zeros before the first act)."""
+        if not self._has_plan:
+            return np.zeros((self.policy.horizon, 2))
+        return self.policy.model.normalizer.denormalize_actions(
+            self._plan, torch.tensor([self._pref_speed]))[0].double().numpy()
+
+
+def plan_step(model: CommGenModel, inference: InferenceConfig, features: torch.Tensor,
+              m_bar: torch.Tensor, has_message: torch.Tensor, previous: torch.Tensor,
+              has_plan: torch.Tensor, generators: list[torch.Generator]) -> torch.Tensor:
+    """One receding-horizon decision for M agents (any mix of first and later steps).
+
+    features [M, F]; m_bar [M, d_c]; has_message [M] bool; previous [M, K, 2] standardised plans;
+    has_plan [M] bool; generators: M per-agent noise sources. Returns new plans [M, K, 2].
+    Noise is drawn per agent, in the same order in every form: one [K, 2] draw per decision, none
+    when a plan is kept unrefined.
+    """
+    k = model.config.horizon
+    w, steps = inference.guidance_weight, inference.euler_steps
+    keep = has_plan & ~has_message & (not inference.refine_without_messages)
+    noise = torch.zeros(len(generators), k, 2)
+    for r, g in enumerate(generators):
+        if not bool(keep[r]):
+            noise[r] = torch.randn(k, 2, generator=g)
+    out = previous.clone()
+    field = model.velocity_field
+
+    def guided(rows: torch.Tensor):
+        f, c, hm = features[rows], m_bar[rows], has_message[rows]
+        need_cond = bool(hm.any()) and w != 0.0
+        need_uncond = bool((~hm).any()) or w != 1.0
+
+        def u(a: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+            u_c = field(a, f, tau, c) if need_cond else None
+            u_u = field(a, f, tau, None) if need_uncond else None
+            if u_c is None:
+                return u_u
+            mixed = u_c if u_u is None else (u_c if w == 1.0 else guided_velocity(u_u, u_c, w))
+            return mixed if u_u is None else torch.where(hm[:, None, None], mixed, u_u)
+        return u
+
+    cold = torch.nonzero(~has_plan)[:, 0]
+    if len(cold):
+        out[cold] = euler_integrate(guided(cold), noise[cold], steps)
+    warm = torch.nonzero(has_plan & ~keep)[:, 0]
+    if len(warm):
+        alpha = warm_start_alpha(steps)
+        start = corrupt(warm_start(previous[warm]), noise[warm], alpha)
+        out[warm] = refine_step(guided(warm), start, alpha)
+    kept = torch.nonzero(keep)[:, 0]
+    if len(kept):
+        out[kept] = warm_start(previous[kept])
+    return out
+
+
+def save_checkpoint(model: CommGenModel, path: str | Path, inference: InferenceConfig | None = None,
+                    extra: dict | None = None) -> None:
+    """Write ``config.json`` + ``model.safetensors`` into the folder ``path``."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "model": model.config.model_dump(mode="json"),
+        "inference": (inference or InferenceConfig()).model_dump(mode="json"),
+        **(extra or {}),
+    }
+    state = {k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}
+    save_file(state, str(path / WEIGHTS_FILE))
+    (path / CONFIG_FILE).write_text(json.dumps(meta, indent=2) + "\n")

@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+import torch
+
+from _commgen_fixtures import random_observations, tiny_model
+from commgen_swarm.model.communication import aggregate_messages
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 7])
+def test_shapes_for_any_number_of_agents(n):
+    model = tiny_model()
+    obs = torch.as_tensor(random_observations(np.random.default_rng(n), 3, n), dtype=torch.float32)
+    features, m_bar, has = model.encode(obs)
+    assert features.shape == (3, n, 11)
+    assert m_bar.shape == (3, n, model.config.comm_dim)
+    assert has.shape == (3, n)
+    assert bool(has.all()) == (n > 1)
+    if n == 1:  # nobody to hear: zero aggregate, flagged
+        assert torch.all(m_bar == 0)
+
+
+def test_permutation_equivariance():
+    model = tiny_model()
+    obs = torch.as_tensor(random_observations(np.random.default_rng(0), 2, 5), dtype=torch.float32)
+    mask = torch.rand(2, 5, 5, generator=torch.Generator().manual_seed(0)) > 0.3
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    with torch.no_grad():
+        _, m_bar, has = model.encode(obs, mask)
+        _, m_bar_p, has_p = model.encode(obs[:, perm], mask[:, perm][:, :, perm])
+    torch.testing.assert_close(m_bar_p, m_bar[:, perm], atol=1e-6, rtol=1e-5)
+    assert torch.equal(has_p, has[:, perm])
+
+
+def test_dropped_peer_has_no_influence():
+    model = tiny_model()
+    obs = torch.as_tensor(random_observations(np.random.default_rng(1), 1, 4), dtype=torch.float32)
+    mask = torch.ones(1, 4, 4, dtype=torch.bool)
+    mask[0, 0, 2] = False  # agent 0 does not hear agent 2
+    other = obs.clone()
+    other[0, 2] += 3.0
+    with torch.no_grad():
+        _, a, _ = model.encode(obs, mask)
+        _, b, _ = model.encode(other, mask)
+    torch.testing.assert_close(a[0, 0], b[0, 0])
+    assert not torch.allclose(a[0, 1], b[0, 1])  # agent 1 does hear agent 2
+
+
+def test_self_is_masked_and_nothing_received_gives_zero():
+    z = torch.randn(2, 3, 4)
+    alpha = torch.randn(2, 3)
+    received = torch.tensor([[False, False, False], [True, False, True]])
+    m_bar, has = aggregate_messages(z, alpha, received)
+    assert has.tolist() == [False, True]
+    assert torch.all(m_bar[0] == 0)
+    w = torch.softmax(alpha[1, [0, 2]], dim=0)
+    torch.testing.assert_close(m_bar[1], w[0] * z[1, 0] + w[1] * z[1, 2])
+    # the diagonal of a comm mask is ignored
+    model = tiny_model()
+    obs = torch.as_tensor(random_observations(np.random.default_rng(2), 1, 3), dtype=torch.float32)
+    with torch.no_grad():
+        _, a, _ = model.encode(obs, torch.ones(1, 3, 3, dtype=torch.bool))
+        _, b, _ = model.encode(obs, ~torch.eye(3, dtype=torch.bool)[None])
+    torch.testing.assert_close(a, b)
+
+
+def test_per_agent_aggregation_matches_swarm():
+    model = tiny_model()
+    obs = torch.as_tensor(random_observations(np.random.default_rng(3), 1, 4), dtype=torch.float32)
+    mask = torch.tensor([[[1, 1, 0, 1], [1, 1, 1, 1], [0, 0, 1, 0], [1, 0, 1, 1]]], dtype=torch.bool)
+    with torch.no_grad():
+        features, m_bar, has = model.encode(obs, mask)
+        messages = model.communication.messages(features)[0]
+        for i in range(4):
+            peers = [j for j in range(4) if j != i and mask[0, i, j]]
+            mb, h = model.communication.aggregate_received(messages[i], messages[peers])
+            torch.testing.assert_close(mb, m_bar[0, i], atol=1e-6, rtol=1e-5)
+            assert bool(h) == bool(has[0, i])

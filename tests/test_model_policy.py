@@ -1,0 +1,158 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from _commgen_fixtures import random_observations, tiny_model
+from commgen_swarm.agent_model import AgentLimits
+from commgen_swarm.model.config import InferenceConfig
+from commgen_swarm.model.policy import SwarmPolicy
+
+
+def make_policy(**inference):
+    return SwarmPolicy(tiny_model(), InferenceConfig(**inference))
+
+
+def test_top_level_export():
+    from commgen_swarm import SwarmPolicy as exported
+
+    assert exported is SwarmPolicy
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_actions_within_limits_for_any_n(n):
+    limits = AgentLimits(max_heading_change=math.pi / 6)
+    policy = SwarmPolicy(tiny_model(), limits=limits)
+    policy.reset(n, seed=0)
+    obs = random_observations(np.random.default_rng(n), 1, n)[0]
+    for _ in range(3):
+        a = policy.act(obs)
+        assert a.shape == (n, 2)
+        assert np.all(a[:, 0] >= 0) and np.all(a[:, 0] <= obs[:, 2] + 1e-9)
+        assert np.all(np.abs(a[:, 1]) <= math.pi / 6 + 1e-9)
+
+
+def test_seeded_and_save_load_round_trip(tmp_path):
+    policy = make_policy(guidance_weight=1.5, euler_steps=4)
+    policy.save_pretrained(tmp_path / "ckpt")
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["config.json", "model.safetensors"]
+    loaded = SwarmPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.guidance_weight == 1.5 and loaded.euler_steps == 4
+    rng = np.random.default_rng(0)
+    obs = random_observations(rng, 1, 4)[0]
+    policy.reset(4, seed=3)
+    loaded.reset(4, seed=3)
+    for t in range(4):
+        mask = rng.uniform(size=(4, 4)) > 0.3
+        np.testing.assert_array_equal(policy.act(obs, mask), loaded.act(obs, mask))
+    other = SwarmPolicy.from_pretrained(tmp_path / "ckpt", guidance_weight=0.0)
+    assert other.guidance_weight == 0.0
+
+
+@pytest.mark.parametrize("w", [1.0, 0.5])
+def test_per_agent_form_equals_swarm_form(w):
+    policy = make_policy(guidance_weight=w, euler_steps=5)
+    n, seed = 4, 11
+    rng = np.random.default_rng(1)
+    policy.reset(n, seed=seed)
+    controllers = [policy.agent_controller(i, seed) for i in range(n)]
+    for t in range(5):
+        obs = random_observations(rng, 1, n)[0]
+        mask = rng.uniform(size=(n, n)) > 0.4
+        if t == 2:
+            mask[:] = False  # a dropout step: nobody hears anybody
+        swarm = policy.act(obs, mask)
+        messages = np.stack([c.message(o) for c, o in zip(controllers, obs)])
+        assert messages.dtype == np.float32 and messages.shape == (n, policy.message_dim)
+        per_agent = np.stack([
+            c.act(obs[i], messages[[j for j in range(n) if j != i and mask[i, j]]])
+            for i, c in enumerate(controllers)
+        ])
+        np.testing.assert_allclose(per_agent, swarm, atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(controllers[0].plan, policy.current_plans(obs[None, :, 2])[0, 0], atol=1e-5)
+    controllers[0].reset()
+    assert np.all(controllers[0].plan == 0)
+
+
+def test_batched_form_equals_swarm_form_per_episode():
+    policy = make_policy()
+    rng = np.random.default_rng(2)
+    obs = random_observations(rng, 3, 4)
+    policy.reset(4, seed=5, batch_size=3)
+    batched = policy.act_batch(obs)
+    single = SwarmPolicy(policy.model, policy.inference)
+    for e in range(3):
+        single._seed = 0
+        ctrl = [policy.agent_controller(i, 5, episode=e) for i in range(4)]
+        msgs = np.stack([c.message(o) for c, o in zip(ctrl, obs[e])])
+        out = np.stack([c.act(obs[e, i], np.delete(msgs, i, axis=0)) for i, c in enumerate(ctrl)])
+        np.testing.assert_allclose(out, batched[e], atol=1e-5)
+
+
+def test_inactive_agents_get_zeros_and_keep_their_plan():
+    policy = make_policy()
+    obs = random_observations(np.random.default_rng(3), 1, 3)[0]
+    policy.reset(3, seed=0)
+    policy.act(obs)
+    before = policy.current_plans(obs[None, :, 2])[0, 1].copy()
+    a = policy.act(obs, active=np.array([True, False, True]))
+    assert np.all(a[1] == 0)
+    np.testing.assert_array_equal(policy.current_plans(obs[None, :, 2])[0, 1], before)
+
+
+def test_no_messages_without_refinement_executes_the_shifted_plan():
+    policy = make_policy(refine_without_messages=False)
+    obs = random_observations(np.random.default_rng(4), 1, 3)[0]
+    policy.reset(3, seed=0)
+    policy.act(obs)
+    plan = policy.current_plans(obs[None, :, 2])[0]
+    silent = np.zeros((3, 3), dtype=bool)
+    a = policy.act(obs, silent)
+    expected = AgentLimits().clip(plan[:, 1], obs[:, 2])
+    np.testing.assert_allclose(a, expected, atol=1e-6)
+    # with refinement (default) the silent step still changes the plan
+    refined = make_policy()
+    refined.reset(3, seed=0)
+    refined.act(obs)
+    assert not np.allclose(refined.act(obs, silent), expected, atol=1e-4)
+
+
+def test_harness_policy_runs_with_dropout_and_link_loss():
+    from commgen_swarm.evaluation import assignment_array, rollout
+    from commgen_swarm.generators import generate
+    from commgen_swarm.policies.commgen import CommgenPolicy
+    from commgen_swarm.simulator import Simulator
+
+    cases = generate("random", 3, 2, seed=0)
+    names = assignment_array(["commgen", "commgen", "noncooperative"], 2, 3)
+    for dropout, loss in ((0.0, 0.0), (0.5, 0.2), (1.0, 0.0)):
+        policy = CommgenPolicy(make_policy(), dropout=dropout, link_loss=loss, seed=1)
+        sim = Simulator(cases)
+        assert rollout(sim, {"commgen": policy, "noncooperative": _noncoop()}, names, max_steps=15) == 15
+        assert np.all(np.isfinite(sim.state.position))
+        silent_fraction = policy._silent.sum(axis=1) / policy._episode_steps
+        assert np.all(np.abs(silent_fraction - dropout) < 0.02)
+
+
+def _noncoop():
+    from commgen_swarm.policies.noncooperative import NonCooperativePolicy
+
+    return NonCooperativePolicy()
+
+
+def test_comm_mask_of_harness_policy():
+    from commgen_swarm.generators import generate
+    from commgen_swarm.policies.commgen import CommgenPolicy
+    from commgen_swarm.simulator import Simulator
+
+    sim = Simulator(generate("random", 4, 2, seed=0))
+    controlled = np.array([[True, True, False, True]] * 2)
+    policy = CommgenPolicy(make_policy(), dropout=0.0, seed=0)
+    policy.reset(sim.state, controlled, sim.config)
+    mask = policy.comm_mask(sim.state, controlled)
+    assert mask.shape == (2, 4, 4)
+    assert not mask[:, :, 2].any() and mask[:, :, [0, 1, 3]].all()  # non-controlled agents send nothing
+    silent = CommgenPolicy(make_policy(), dropout=1.0, seed=0)
+    silent.reset(sim.state, controlled, sim.config)
+    assert not silent.comm_mask(sim.state, controlled).any()

@@ -1,0 +1,301 @@
+"""Train the communication-conditioned flow-matching policy on expert scenes (paper Sec. III-D).
+
+    commgen-swarm train training/configs/default.yaml [--set steps=2000 --set device=cuda]
+
+Reads top to bottom like the method:
+
+1. a batch is B whole scenes (all N agents of one episode at one step), since messages need peers;
+2. messages ``m_i = M(o_i)`` of the agents that run the policy, aggregated per receiver (Eqs. 5-8);
+3. ``L_CFM`` (Eq. 11) with ``m_bar``, ``L_UFM`` (Eq. 12) with the null embedding, on the expert's
+   next K actions of every active expert agent;
+4. the privileged teacher ``h = T({(o_i, g_i)})`` and ``L_intent`` (Eq. 13); ``L_aux`` (Eq. 14)
+   pulls ``m_bar`` through the frozen decoder towards ``o^(t+1)``;
+5. ``L_total`` (Eq. 15), AdamW, cosine schedule;
+6. every ``eval_every`` steps, closed-loop success/collision on random 4/6/8-agent cases.
+
+Outputs in ``output_dir``: ``metrics.jsonl`` (one JSON object per line, ``"kind": "train"`` or
+``"eval"``), ``train_config.json``, ``checkpoints/step_XXXXXXX/`` and ``latest/`` (each
+``config.json`` + ``model.safetensors`` + ``trainer_state.safetensors`` / ``trainer_state.json``
+for resuming), and ``final/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from safetensors.torch import load_file, save_file
+
+from commgen_swarm.model.losses import (
+    conditional_flow_matching_loss,
+    distillation_loss,
+    intent_loss,
+    total_loss,
+    unconditional_flow_matching_loss,
+)
+from commgen_swarm.model.network import CommGenModel
+from commgen_swarm.model.policy import SwarmPolicy, save_checkpoint
+from training.config import TrainConfig
+
+SCENE_FIELDS = ("obs", "next_obs", "actions", "action_mask", "global_ref", "active", "expert")
+
+
+# --------------------------------------------------------------------------- data
+class SceneTensors:
+    """The dataset's arrays as torch tensors on the training device; [S, N, ...] each."""
+
+    def __init__(self, data, device: str = "cpu") -> None:
+        self.tensors = {}
+        for key in SCENE_FIELDS:
+            arr = getattr(data, key, None)
+            if arr is None and key == "expert":  # datasets without non-cooperative agents
+                arr = np.ones(data.active.shape, dtype=bool)
+            dtype = torch.bool if np.asarray(arr).dtype == bool else torch.float32
+            self.tensors[key] = torch.as_tensor(np.asarray(arr), dtype=dtype, device=device)
+        self.size = self.tensors["obs"].shape[0]
+
+    def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {k: v[index] for k, v in self.tensors.items()}
+
+    def learner_rows(self) -> torch.Tensor:
+        """[S, N] bool: agents whose actions are imitated (active expert agents)."""
+        return self.tensors["active"] & self.tensors["expert"]
+
+
+def fit_normalizer(model: CommGenModel, scenes: SceneTensors) -> None:
+    t = scenes.tensors
+    rows = scenes.learner_rows()
+    valid = t["action_mask"][rows]                       # [M, K]
+    actions = t["actions"][rows][valid]                  # [M', 2]
+    pref = t["obs"][rows][..., 2][:, None].expand_as(valid)[valid]
+    model.normalizer.fit(t["obs"][rows], t["global_ref"][rows], actions, pref)
+
+
+# --------------------------------------------------------------------------- losses
+def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: TrainConfig,
+                   generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """All terms of Eq. (15) on one batch of scenes. Returns a dict of scalar tensors."""
+    obs, expert, active = batch["obs"], batch["expert"], batch["active"]
+    b, n, _ = obs.shape
+    device = obs.device
+    learn = active & expert                                         # [B, N] imitated agents
+
+    # who hears whom: agents that run the policy send; optional train-time link loss
+    comm_mask = expert[:, None, :].expand(b, n, n)
+    if config.link_dropout > 0:
+        keep = torch.rand(b, n, n, generator=generator, device=device) >= config.link_dropout
+        comm_mask = comm_mask & keep
+    features, m_bar, has_message = model.encode(obs, comm_mask)    # [B,N,F], [B,N,d_c], [B,N]
+
+    actions = model.normalizer.normalize_actions(batch["actions"], obs[..., 2])   # [B,N,K,2]
+    plan_valid = learn[..., None] & (batch["action_mask"] | config.train_on_padding)
+    plan_valid = plan_valid[..., None]                                             # [B,N,K,1]
+    cond_valid = plan_valid & has_message[..., None, None]
+
+    def draw():
+        noise = torch.randn(actions.shape, generator=generator, device=device)
+        tau = torch.rand((b, n), generator=generator, device=device)
+        return noise, tau
+
+    l_cfm = conditional_flow_matching_loss(model.velocity_field, actions, features, m_bar, cond_valid, *draw())
+    l_ufm = unconditional_flow_matching_loss(model.velocity_field, actions, features, plan_valid, *draw())
+
+    next_features = model.normalizer.observations(batch["next_obs"])
+    global_ref = model.normalizer.global_reference(batch["global_ref"])
+    h = model.teacher(features, global_ref)
+    l_intent = intent_loss(model.decoder, h, next_features, active[..., None])
+    l_aux = distillation_loss(model.decoder, m_bar, next_features, (learn & has_message)[..., None])
+    l_total = total_loss(l_cfm, l_ufm, l_aux, l_intent, config.lambda_1, config.lambda_2)
+    return {"total": l_total, "cfm": l_cfm, "ufm": l_ufm, "aux": l_aux, "intent": l_intent}
+
+
+# --------------------------------------------------------------------------- evaluation
+def closed_loop_eval(model: CommGenModel, config: TrainConfig, step: int) -> dict:
+    """Success / collision of the current model on random cases with 4, 6, 8 agents."""
+    from commgen_swarm.evaluation import run_episodes, summarize
+    from commgen_swarm.generators import generate
+    from commgen_swarm.policies.commgen import CommgenPolicy
+
+    was_training = model.training
+    eval_model = model.to("cpu")  # rollouts are small; the harness is numpy
+    record = {"kind": "eval", "step": step}
+    t0 = time.time()
+    for n in config.eval_agent_counts:
+        cases = generate("random", n, config.eval_episodes, config.eval_seed + n)
+        policy = CommgenPolicy(SwarmPolicy(eval_model, config.inference), seed=config.eval_seed)
+        summary = summarize(run_episodes(cases, {"commgen": policy}, "commgen"))
+        record[f"success_{n}"] = summary["success"]
+        record[f"collision_{n}"] = summary["collision"]
+        record[f"timeout_{n}"] = summary["timeout"]
+    record["eval_seconds"] = round(time.time() - t0, 1)
+    model.to(config.device)
+    model.train(was_training)
+    return record
+
+
+# --------------------------------------------------------------------------- checkpoints
+def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict, dict]:
+    state = optimizer.state_dict()
+    tensors, scalars = {}, {"param_groups": state["param_groups"], "state": {}}
+    for idx, st in state["state"].items():
+        for key, value in st.items():
+            if torch.is_tensor(value):
+                tensors[f"optimizer.{idx}.{key}"] = value.detach().cpu().contiguous()
+            else:
+                scalars["state"].setdefault(str(idx), {})[key] = value
+    return tensors, scalars
+
+
+def save_training_state(folder: Path, model: CommGenModel, optimizer, step: int,
+                        generator: torch.Generator, config: TrainConfig) -> None:
+    save_checkpoint(model, folder, config.inference, extra={"training": {"step": step, "data": config.data}})
+    tensors, scalars = _optimizer_tensors(optimizer)
+    tensors["generator_state"] = generator.get_state()
+    save_file(tensors, str(folder / "trainer_state.safetensors"))
+    (folder / "trainer_state.json").write_text(json.dumps({"step": step, "optimizer": scalars}))
+
+
+def load_training_state(folder: Path, model: CommGenModel, optimizer, generator: torch.Generator,
+                        device: str) -> int:
+    model.load_state_dict(load_file(str(folder / "model.safetensors"), device=device))
+    tensors = load_file(str(folder / "trainer_state.safetensors"))
+    meta = json.loads((folder / "trainer_state.json").read_text())
+    state = {"param_groups": meta["optimizer"]["param_groups"], "state": {}}
+    for key, value in tensors.items():
+        if key.startswith("optimizer."):
+            _, idx, name = key.split(".", 2)
+            state["state"].setdefault(int(idx), {})[name] = value.to(device) if name != "step" else value
+    for idx, extra in meta["optimizer"]["state"].items():
+        state["state"].setdefault(int(idx), {}).update(extra)
+    optimizer.load_state_dict(state)
+    generator.set_state(tensors["generator_state"])
+    return int(meta["step"])
+
+
+# --------------------------------------------------------------------------- loop
+def learning_rate(config: TrainConfig, step: int) -> float:
+    if step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(config.steps - config.warmup_steps, 1)
+    floor = config.min_lr_ratio
+    return config.lr * (floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
+
+
+def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
+    """Run (or resume) training. ``data``: an in-memory SceneDataset (default: load config.data).
+    Returns the last logged losses and evaluation."""
+    from tqdm.auto import tqdm
+
+    torch.set_num_threads(config.num_threads)
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed)
+    device = config.device
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device=cuda but torch sees no GPU")
+    out = Path(config.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "train_config.json").write_text(json.dumps(config.model_dump(mode="json"), indent=2))
+
+    if data is None:
+        from commgen_swarm.dataset import load_dataset
+
+        data = load_dataset(config.data)
+    scenes = SceneTensors(data, device)
+    model = CommGenModel(config.model).to(device)
+    if scenes.tensors["actions"].shape[2] != config.model.horizon:
+        raise ValueError(f"dataset horizon {scenes.tensors['actions'].shape[2]} != model.horizon {config.model.horizon}")
+    fit_normalizer(model, scenes)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    generator = torch.Generator(device=device)
+    generator.manual_seed(config.seed)
+
+    start = 0
+    latest = out / "latest"
+    if config.resume and (latest / "trainer_state.json").exists():
+        start = load_training_state(latest, model, optimizer, generator, device)
+    metrics_file = (out / "metrics.jsonl").open("a")
+
+    def log(record: dict) -> None:
+        metrics_file.write(json.dumps(record) + "\n")
+        metrics_file.flush()
+
+    model.train()
+    last: dict = {}
+    running: dict[str, float] = {}
+    t0 = time.time()
+    bar = tqdm(range(start, config.steps), initial=start, total=config.steps, desc="train",
+               disable=not progress, dynamic_ncols=True)
+    for step in bar:
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate(config, step)
+        index = torch.randint(0, scenes.size, (config.batch_scenes,), generator=generator, device=device)
+        losses = compute_losses(model, scenes.batch(index), config, generator)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        optimizer.step()
+        for k, v in losses.items():
+            running[k] = running.get(k, 0.0) + float(v.detach())
+        done = step + 1
+        if done % config.log_every == 0 or done == config.steps:
+            count = (done - start) % config.log_every or config.log_every
+            last = {"kind": "train", "step": done, "lr": optimizer.param_groups[0]["lr"],
+                    "elapsed_s": round(time.time() - t0, 1),
+                    **{f"loss_{k}": v / count for k, v in running.items()}}
+            running = {}
+            log(last)
+            bar.set_postfix(loss=f"{last['loss_total']:.4f}", cfm=f"{last['loss_cfm']:.4f}")
+        if config.eval_every and (done % config.eval_every == 0 or done == config.steps):
+            record = closed_loop_eval(model, config, done)
+            log(record)
+            last = {**last, **record, "kind": "train+eval"}
+            bar.write(" ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
+        if done % config.checkpoint_every == 0 or done == config.steps:
+            folder = out / "checkpoints" / f"step_{done:07d}"
+            save_training_state(folder, model, optimizer, done, generator, config)
+            tmp = out / "latest.tmp"
+            shutil.rmtree(tmp, ignore_errors=True)
+            shutil.copytree(folder, tmp)
+            shutil.rmtree(latest, ignore_errors=True)
+            tmp.rename(latest)
+    bar.close()
+    save_checkpoint(model.to("cpu"), out / "final", config.inference,
+                    extra={"training": {"step": config.steps, "data": config.data}})
+    metrics_file.close()
+    return last
+
+
+def _parse_value(text: str):
+    return yaml.safe_load(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``commgen-swarm train CONFIG.yaml [--set key=value ...]``."""
+    parser = argparse.ArgumentParser(prog="commgen-swarm train", description=__doc__.split("\n\n")[0])
+    parser.add_argument("config", help="training config YAML (see training/configs/default.yaml)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config field (dotted keys, YAML values), e.g. --set steps=500 "
+                             "--set model.field_hidden=128")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    overrides = {}
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key] = _parse_value(value)
+    config = TrainConfig.from_yaml(args.config, overrides)
+    result = train(config, progress=not args.no_progress)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
