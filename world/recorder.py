@@ -36,7 +36,8 @@ In this runtime the recorder is the only process that talks to Rerun; the others
 Nothing lost on Ctrl-C / SIGTERM: the trajectory log is flushed after every record; :meth:`Recorder.close`
 (also registered with ``atexit``) flushes Rerun and closes the file sink, which writes the ``.rrd``
 footer. :func:`install_signal_handlers` turns SIGTERM/SIGINT into a normal shutdown so that happens.
-Even after SIGKILL the ``.rrd`` keeps every chunk the batcher had written (readable with
+Even after SIGKILL the ``.rrd`` keeps every chunk the batcher had written, i.e. all but the last
+~0.2 s (Rerun's default ``flush_tick``; readable with
 ``rr.chunk.RrdReader(p).stream()``; only ``.store()`` needs the footer) and the JSON-lines log keeps
 every complete line (:func:`load_trajectory` skips a torn last line).
 """
@@ -238,12 +239,13 @@ def load_trajectory(path: str | Path) -> dict[str, Any]:
                 out["links"].append(rec)
     n = len(ticks[0]["headings"]) if ticks else 0
     ticks = [t for t in ticks if len(t["headings"]) == n]
+    t_len = len(ticks)
     out["tick"] = np.array([t["tick"] for t in ticks], dtype=np.int64)
     out["sim_time"] = np.array([t["sim_time"] for t in ticks], dtype=np.float64)
-    out["positions"] = np.array([t["positions"] for t in ticks], dtype=np.float64).reshape(-1, n, 2)
-    out["headings"] = np.array([t["headings"] for t in ticks], dtype=np.float64).reshape(-1, n)
-    out["velocities"] = np.array([t["velocities"] for t in ticks], dtype=np.float64).reshape(-1, n, 2)
-    out["statuses"] = np.array([t["statuses"] for t in ticks], dtype=np.int8).reshape(-1, n)
+    out["positions"] = np.array([t["positions"] for t in ticks], dtype=np.float64).reshape(t_len, n, 2)
+    out["headings"] = np.array([t["headings"] for t in ticks], dtype=np.float64).reshape(t_len, n)
+    out["velocities"] = np.array([t["velocities"] for t in ticks], dtype=np.float64).reshape(t_len, n, 2)
+    out["statuses"] = np.array([t["statuses"] for t in ticks], dtype=np.int8).reshape(t_len, n)
     return out
 
 
@@ -631,6 +633,8 @@ class Recorder:
             self._closed = True
             try:
                 self.traj.close()
+            except Exception:  # the .jsonl is complete anyway; never let the .npz block the .rrd
+                log.exception("recorder: could not write the trajectory .npz")
             finally:
                 self.rec.flush(timeout_sec=10.0)
                 self.rec.disconnect()
