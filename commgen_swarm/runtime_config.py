@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class NetworkSection(BaseModel):
@@ -104,3 +104,82 @@ class RuntimeSection(BaseModel):
         0.3, ge=0.0, le=30.0,
         description="pause after every agent is up, so subscriptions reach the router",
     )
+
+
+POLICY_NAMES = ("cadrl", "noncooperative", "orca", "commgen", "echo")
+"""Agent policies the runtime can run (``echo`` is a test policy: non-cooperative motion plus a
+radio message that names its sender and tick)."""
+
+
+class RunSpec(BaseModel):
+    """Everything one run's processes need, resolved from a scenario (JSON-serialisable, so a
+    process started on another host can read it from a file: ``--spec run.json``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    run_id: str = Field(description="key namespace of the run: commgen/<run_id>/...")
+    start: list[list[float]] = Field(description="[N, 2] start positions (m)")
+    goal: list[list[float]] = Field(description="[N, 2] goal positions (m)")
+    radius: list[float] = Field(description="[N] radii (m)")
+    pref_speed: list[float] = Field(description="[N] preferred speeds (m/s)")
+    heading: list[float] = Field(description="[N] initial headings (rad)")
+    dt: float = Field(0.1, gt=0, description="simulator time step (s)")
+    goal_tolerance: float = Field(0.2, ge=0, description="arrival distance (m)")
+    timeout_ratio: float = Field(8.0, gt=0, description="time-out as a multiple of the straight-line time")
+    limits: dict = Field(default_factory=dict, description="AgentLimits fields")
+    policies: list[str] = Field(description="[N] policy name of each agent")
+    checkpoint: str | None = Field(None, description="commgen checkpoint folder")
+    policy_options: dict = Field(default_factory=dict, description="SwarmPolicy.from_pretrained overrides, e.g. guidance_weight")
+    seed: int = Field(0, description="run seed (message noise, loss draws)")
+    network: NetworkSection = Field(default_factory=NetworkSection, description="radio degradation")
+    runtime: RuntimeSection = Field(default_factory=RuntimeSection, description="tick protocol")
+    sensing_connect: list[str] = Field(default_factory=list, description="router endpoints of the sensing plane")
+    radio_connect: list[list[str]] = Field(default_factory=list, description="[N] radio endpoints (relay ports) per agent")
+    out_dir: str = Field(".", description="folder for outcome.json, trajectory.npz and logs")
+    expect_recorder: bool = Field(False, description="the world waits for a recorder before tick 0")
+
+    @property
+    def n(self) -> int:
+        return len(self.policies)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "RunSpec":
+        n = len(self.policies)
+        for name in ("start", "goal", "radius", "pref_speed", "heading"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} has {len(getattr(self, name))} entries, policies {n}")
+        bad = sorted(set(self.policies) - set(POLICY_NAMES))
+        if bad:
+            raise ValueError(f"unknown policies {bad}; choose from {POLICY_NAMES}")
+        if "commgen" in self.policies and not self.checkpoint:
+            raise ValueError("commgen agents need a checkpoint")
+        if self.radio_connect and len(self.radio_connect) != n:
+            raise ValueError(f"radio_connect must list {n} agents, got {len(self.radio_connect)}")
+        return self
+
+    def cases(self):
+        """B=1 :class:`~commgen_swarm.simulator.Cases`."""
+        from commgen_swarm.simulator import Cases
+
+        return Cases(self.start, self.goal, self.radius, self.pref_speed, self.heading)
+
+    def sim_config(self):
+        from commgen_swarm.agent_model import AgentLimits
+        from commgen_swarm.simulator import SimConfig
+
+        return SimConfig(self.dt, self.goal_tolerance, self.timeout_ratio, AgentLimits(**self.limits))
+
+    @classmethod
+    def from_parts(cls, cases, sim_config, policies, **kw) -> "RunSpec":
+        """From a B=1 Cases and a SimConfig (e.g. a scenario's ``build_cases()`` and
+        ``sim_config()``)."""
+        c = cases.select(0) if cases.batch_size == 1 else None
+        if c is None:
+            raise ValueError(f"a run needs one episode, got a batch of {cases.batch_size}")
+        return cls(
+            start=cases.start[0].tolist(), goal=cases.goal[0].tolist(),
+            radius=cases.radius[0].tolist(), pref_speed=cases.pref_speed[0].tolist(),
+            heading=cases.heading[0].tolist(), dt=sim_config.dt,
+            goal_tolerance=sim_config.goal_tolerance, timeout_ratio=sim_config.timeout_ratio,
+            limits=sim_config.limits.model_dump(), policies=list(policies), **kw,
+        )

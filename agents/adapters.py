@@ -1,0 +1,189 @@
+"""Per-agent policy adapters: what an agent process runs each tick.
+
+An adapter is the small interface between the tick protocol and a policy::
+
+    adapter.communicates             # True: it publishes a radio message every tick
+    adapter.privileged               # True: it needs the world's privileged state (experts)
+    adapter.message(obs [8]) -> np.ndarray [d] float32 | None
+    adapter.act(obs [8], received [k, d] float32, state: WorldState | None) -> np.ndarray [2]
+    adapter.plan -> np.ndarray [K, 2] | None   # the action plan behind the last act (telemetry)
+
+``received`` holds the k peers' messages of *this* tick that arrived within the comm window,
+ordered by sender id (k = 0 when nothing arrived: a blackout, or every peer's message lost).
+``state`` is a B=1 :class:`~commgen_swarm.simulator.WorldState` for privileged adapters, else None.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from commgen_swarm.agent_model import wrap_angle
+
+
+class NonCooperativeAdapter:
+    """Turn to the goal, drive at preferred speed, from the local observation alone:
+    speed = v_pref = obs[2], heading change = -phi = -obs[1]."""
+
+    communicates = False
+    privileged = False
+
+    def __init__(self) -> None:
+        self.plan = None
+
+    def message(self, obs):
+        return None
+
+    def act(self, obs, received, state):
+        action = np.array([obs[2], float(wrap_angle(-obs[1]))])
+        self.plan = action[None]
+        return action
+
+
+class BatchedPolicyAdapter:
+    """A batched :class:`~commgen_swarm.policies.base.Policy` (CADRL, ORCA) run for one agent on
+    the B=1 world state the world sends to experts (controlled mask = just this agent). Called
+    every tick while the agent is active, it sees the same state sequence as in the batched
+    simulator, so its internal filters (CADRL's turning direction) evolve identically."""
+
+    communicates = False
+    privileged = True
+
+    def __init__(self, policy, index: int, sim_config) -> None:
+        self.policy = policy
+        self.index = index
+        self.sim_config = sim_config
+        self._reset = False
+        self.plan = None
+
+    def message(self, obs):
+        return None
+
+    def act(self, obs, received, state):
+        if state is None:
+            raise ValueError(f"{self.policy.name} needs the privileged state")
+        controlled = np.zeros(state.status.shape, dtype=bool)
+        controlled[0, self.index] = True
+        if not self._reset:
+            self.policy.reset(state, controlled, self.sim_config)
+            self._reset = True
+        action = np.asarray(self.policy.act(state, controlled), dtype=np.float64)[0, self.index]
+        self.plan = action[None]
+        return action
+
+
+class EchoAdapter(NonCooperativeAdapter):
+    """Test policy: non-cooperative motion plus a ``dim``-number radio message
+    ``[sender, counter, obs[0], ...]``; remembers what it heard (``self.heard_log``)."""
+
+    communicates = True
+
+    def __init__(self, index: int, dim: int = 16) -> None:
+        super().__init__()
+        self.index = index
+        self.dim = dim
+        self.counter = 0
+        self.heard_log: list[int] = []
+
+    def message(self, obs):
+        m = np.zeros(self.dim, dtype=np.float32)
+        m[0] = self.index
+        m[1] = self.counter
+        m[2:2 + min(8, self.dim - 2)] = obs[: min(8, self.dim - 2)]
+        self.counter += 1
+        return m
+
+    def act(self, obs, received, state):
+        self.heard_log.append(len(received))
+        return super().act(obs, received, state)
+
+
+class CommgenAdapter:
+    """The learned communication-conditioned policy's per-agent controller
+    (``SwarmPolicy.agent_controller(index, seed)``): message(obs) -> m_i [d_m]; act(obs,
+    received [k, d_m]) -> first action of the refined plan; plan [K, 2]."""
+
+    communicates = True
+    privileged = False
+
+    def __init__(self, controller) -> None:
+        self.ctrl = controller
+
+    @property
+    def plan(self):
+        try:
+            return np.asarray(self.ctrl.plan, dtype=np.float32)
+        except Exception:  # a controller before its first act
+            return None
+
+    def message(self, obs):
+        return np.asarray(self.ctrl.message(np.asarray(obs, dtype=np.float32)), dtype=np.float32)
+
+    def act(self, obs, received, state):
+        return np.asarray(self.ctrl.act(np.asarray(obs, dtype=np.float32),
+                                        np.asarray(received, dtype=np.float32)), dtype=np.float64)
+
+
+_SWARM_CACHE: dict[str, object] = {}
+
+
+def load_swarm_policy(checkpoint: str, **options):
+    """The learned policy, loaded once per process (the launcher preloads it before forking)."""
+    key = f"{checkpoint}|{sorted(options.items())}"
+    if key not in _SWARM_CACHE:
+        try:
+            from commgen_swarm import SwarmPolicy
+        except ImportError as exc:
+            raise ImportError("commgen agents need commgen_swarm.SwarmPolicy (the learned policy), "
+                              "which is not available in this checkout") from exc
+        _SWARM_CACHE[key] = SwarmPolicy.from_pretrained(checkpoint, **options)
+    return _SWARM_CACHE[key]
+
+
+def make_adapter(name: str, index: int, spec):
+    """The adapter of agent ``index`` running policy ``name`` (a RunSpec gives checkpoint, seed
+    and the simulator config)."""
+    if name == "noncooperative":
+        return NonCooperativeAdapter()
+    if name == "echo":
+        return EchoAdapter(index)
+    if name == "cadrl":
+        from commgen_swarm.policies.cadrl import CADRLPolicy
+
+        return BatchedPolicyAdapter(CADRLPolicy(), index, spec.sim_config())
+    if name == "orca":
+        try:
+            from commgen_swarm.policies.orca import ORCAPolicy
+        except ImportError as exc:
+            raise ImportError("orca agents need commgen_swarm.policies.orca.ORCAPolicy") from exc
+        return BatchedPolicyAdapter(ORCAPolicy(), index, spec.sim_config())
+    if name == "commgen":
+        try:
+            import torch
+
+            torch.set_num_threads(1)
+        except ImportError:
+            pass
+        policy = load_swarm_policy(spec.checkpoint, **spec.policy_options)
+        # the seed CommgenPolicy(seed=spec.seed) uses for its first episode batch, so the runtime
+        # and the batched mask model draw the same noise
+        return CommgenAdapter(policy.agent_controller(index, seed=spec.seed * 1_000_003, episode=0))
+    raise ValueError(f"unknown policy {name!r}")
+
+
+def preload(spec) -> None:
+    """Heavy imports and weights a launcher loads once before forking agents."""
+    names = set(spec.policies)
+    if "cadrl" in names:
+        from commgen_swarm.policies.cadrl import load_value_network
+
+        load_value_network()
+    if "orca" in names:
+        try:
+            import commgen_swarm.policies.orca  # noqa: F401
+        except ImportError:
+            pass
+    if "commgen" in names:
+        import torch
+
+        torch.set_num_threads(1)
+        load_swarm_policy(spec.checkpoint, **spec.policy_options)

@@ -1,0 +1,336 @@
+"""The radio plane's user-space lossy UDP relay.
+
+The kernel here has no ``tc netem``, and Zenoh has no random loss, so agent-to-agent messages are
+degraded by this relay, which sits between each agent's radio session (Zenoh over UDP, batching
+off) and the router's UDP endpoint::
+
+    agent i radio session --udp--> relay port P_i --(upstream socket per client)--> router UDP
+    agent i radio session <--udp-- relay port P_i <-- loss / latency / blackout --- router UDP
+
+Each agent gets its own relay port, so link ``i`` *is* agent ``i``: the per-link counters name the
+agent. One upstream socket is kept per (port, client address), so a reconnecting client gets a
+fresh Zenoh link. Exactly what "loss p" means is documented in
+:mod:`commgen_swarm.runtime_config`: the loss model applies to the router -> receiver leg, one
+datagram per (message, receiver), so p is the per-receiver loss.
+
+Facts this design follows (``../shared/DESIGN.md``): Zenoh's open handshake (4 small datagrams,
+sent once) fails under loss, so nothing is dropped before the relay is *armed* (the world's first
+tick, or ``arm_after_s`` for standalone use) and datagrams shorter than ``exempt_below_bytes``
+(handshake and keep-alive frames) are never dropped. Settings can change while running (a
+:data:`~commgen_swarm.wire.Keys.radio_control` message, or :meth:`Relay.update`); per-link
+counters are published on :data:`~commgen_swarm.wire.Keys.radio_stats`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import random
+import selectors
+import signal
+import socket
+import sys
+import threading
+import time
+
+import numpy as np
+
+from commgen_swarm import wire
+from commgen_swarm.runtime_config import NetworkSection
+
+_RECV = 65535
+
+
+class LinkModel:
+    """Loss state of one receiver link: Bernoulli or Gilbert-Elliott, stepped per data datagram."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = random.Random(seed)
+        self.bad = False
+        self.last_due = 0.0
+
+    def drop(self, net: NetworkSection) -> bool:
+        p = net.loss
+        if net.model == "bernoulli":
+            return p > 0.0 and self.rng.random() < p
+        if p >= 1.0:
+            return True
+        if p <= 0.0:
+            self.bad = False
+            return False
+        # two-state chain with all-loss bad state: mean burst L -> r = 1/L (bad -> good);
+        # stationary loss p = q / (q + r) -> q = p r / (1 - p) (good -> bad)
+        r = 1.0 / net.burst_length
+        q = min(1.0, p * r / (1.0 - p))
+        if self.bad:
+            if self.rng.random() < r:
+                self.bad = False
+        elif self.rng.random() < q:
+            self.bad = True
+        return self.bad
+
+
+def blacked_out(tick: int, net: NetworkSection) -> bool:
+    """Whether tick ``tick`` is a blackout tick: each tick independently with probability
+    ``net.blackout``, drawn from (blackout_seed, tick) so every process agrees."""
+    if net.blackout <= 0.0 or tick < 0:
+        return False
+    if net.blackout >= 1.0:
+        return True
+    return np.random.default_rng([int(net.blackout_seed) & 0xFFFFFFFF, int(tick)]).random() < net.blackout
+
+
+class _Counters:
+    __slots__ = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt")
+
+    def __init__(self) -> None:
+        for k in self.__slots__:
+            setattr(self, k, 0)
+
+
+class Relay:
+    """Lossy UDP relay with one listening port per agent link.
+
+    upstream: (host, port) of the router's UDP endpoint; ports: the relay port of each agent
+    (index = agent id; 0 = pick a free one, see :attr:`ports`).
+    """
+
+    def __init__(self, upstream: tuple[str, int], ports: list[int], settings: NetworkSection | None = None,
+                 seed: int = 0, host: str = "127.0.0.1", arm_after_s: float | None = None) -> None:
+        self.upstream = upstream
+        self.settings = settings or NetworkSection()
+        self.seed = int(self.settings.seed if self.settings.seed is not None else seed)
+        self.sel = selectors.DefaultSelector()
+        self.listen: list[socket.socket] = []
+        for p in ports:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+            s.bind((host, int(p)))
+            s.setblocking(False)
+            self.sel.register(s, selectors.EVENT_READ, ("listen", len(self.listen)))
+            self.listen.append(s)
+        self.ports = [s.getsockname()[1] for s in self.listen]
+        self.links = [LinkModel(self.seed * 1_000_003 + i) for i in range(len(ports))]
+        self.uplinks = [LinkModel(self.seed * 1_000_003 + 500_000 + i) for i in range(len(ports))]
+        self.counters = [_Counters() for _ in ports]
+        self.clients: dict[tuple[int, tuple], socket.socket] = {}
+        self.queue: list = []
+        self._seq = 0
+        self.tick = -1
+        self.armed = False
+        self._t0 = time.monotonic()
+        self.arm_after_s = arm_after_s
+        self.rejected = wire.RejectCounter()
+        self._stop = threading.Event()
+
+    # ---------------------------------------------------------------- control
+    def update(self, changes: dict) -> NetworkSection:
+        """Change settings while running (validated; raises pydantic.ValidationError)."""
+        merged = {**self.settings.model_dump(), **changes}
+        self.settings = NetworkSection.model_validate(merged)
+        return self.settings
+
+    def set_tick(self, tick: int) -> None:
+        self.tick = tick
+        self.armed = True
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def stats(self) -> wire.LinkStats:
+        c = self.counters
+        return wire.LinkStats(
+            time=time.monotonic() - self._t0, tick=self.tick, agents=list(range(len(c))),
+            up_sent=[x.up_sent for x in c], up_dropped=[x.up_dropped for x in c],
+            down_sent=[x.down_sent for x in c], down_dropped=[x.down_dropped for x in c],
+            down_delivered=[x.down_delivered for x in c], exempt=[x.exempt for x in c],
+            settings=self.settings.model_dump(mode="json"),
+        )
+
+    # ---------------------------------------------------------------- datapath
+    def _is_armed(self, now: float) -> bool:
+        if not self.armed and self.arm_after_s is not None and now - self._t0 >= self.arm_after_s:
+            self.armed = True
+        return self.armed
+
+    def _client_socket(self, link: int, addr) -> socket.socket:
+        key = (link, addr)
+        up = self.clients.get(key)
+        if up is None:
+            up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            up.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+            up.connect(self.upstream)
+            up.setblocking(False)
+            self.sel.register(up, selectors.EVENT_READ, ("up", key))
+            self.clients[key] = up
+        return up
+
+    def _uplink(self, link: int, data: bytes, addr, now: float) -> None:
+        up = self._client_socket(link, addr)
+        net, c = self.settings, self.counters[link]
+        if len(data) < net.exempt_below_bytes or not self._is_armed(now):
+            c.exempt += 1
+        else:
+            c.up_sent += 1
+            if net.uplink_loss > 0 and self.uplinks[link].rng.random() < net.uplink_loss:
+                c.up_dropped += 1
+                return
+        try:
+            up.send(data)
+        except OSError:
+            pass
+
+    def _downlink(self, key, data: bytes, now: float) -> None:
+        link, addr = key
+        net, c = self.settings, self.counters[link]
+        delay = 0.0
+        if len(data) < net.exempt_below_bytes or not self._is_armed(now):
+            c.exempt += 1
+        else:
+            c.down_sent += 1
+            if blacked_out(self.tick, net) or self.links[link].drop(net):
+                c.down_dropped += 1
+                return
+            c.down_delivered += 1
+            delay = net.latency_ms * 1e-3
+            if net.jitter_ms > 0:
+                delay += max(0.0, self.links[link].rng.gauss(0.0, net.jitter_ms * 1e-3))
+        if delay <= 0.0 and not self.queue:
+            self._send(link, data, addr)
+            return
+        due = max(now + delay, self.links[link].last_due)  # order preserved per link
+        self.links[link].last_due = due
+        self._seq += 1
+        heapq.heappush(self.queue, (due, self._seq, link, data, addr))
+
+    def _send(self, link: int, data: bytes, addr) -> None:
+        try:
+            self.listen[link].sendto(data, addr)
+        except OSError:
+            pass
+
+    def run(self, on_tick=None, tick_period: float = 0.2) -> None:
+        """Serve until :meth:`stop`. ``on_tick(relay)`` is called every ``tick_period`` seconds
+        (publishing the counters)."""
+        next_report = time.monotonic() + tick_period
+        while not self._stop.is_set():
+            now = time.monotonic()
+            timeout = min(next_report, self.queue[0][0] if self.queue else next_report) - now
+            for key, _ in self.sel.select(max(0.0, min(timeout, 0.05))):
+                kind, ident = key.data
+                sock = key.fileobj
+                for _ in range(64):  # drain a burst without re-polling
+                    try:
+                        if kind == "listen":
+                            data, addr = sock.recvfrom(_RECV)
+                        else:
+                            data = sock.recv(_RECV)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        break
+                    now = time.monotonic()
+                    if kind == "listen":
+                        self._uplink(ident, data, addr, now)
+                    else:
+                        self._downlink(ident, data, now)
+            now = time.monotonic()
+            while self.queue and self.queue[0][0] <= now:
+                _, _, link, data, addr = heapq.heappop(self.queue)
+                self._send(link, data, addr)
+            if now >= next_report:
+                next_report = now + tick_period
+                if on_tick is not None:
+                    on_tick(self)
+
+    def close(self) -> None:
+        for s in list(self.listen) + list(self.clients.values()):
+            try:
+                self.sel.unregister(s)
+            except (KeyError, ValueError):
+                pass
+            s.close()
+        self.sel.close()
+
+
+# -------------------------------------------------------------------- process entry point
+def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | None) -> None:
+    """Run the relay with its Zenoh control session (ticks in, control in, counters out)."""
+    session = None
+    if run_id is not None:
+        import zenoh
+
+        from commgen_swarm.zenoh_config import session_config
+
+        keys = wire.Keys(run_id)
+        session = zenoh.open(session_config(**(zenoh_kwargs or {})))
+
+        def on_state(sample):
+            try:
+                st = wire.decode_state(sample.payload.to_bytes(), n_agents)
+            except wire.WireError as e:
+                relay.rejected.add("state", e)
+                return
+            relay.set_tick(st.tick)
+
+        def on_control(sample):
+            try:
+                relay.update(wire.decode_radio_control(sample.payload.to_bytes()))
+            except wire.WireError as e:
+                relay.rejected.add("radio_control", e)
+            except ValueError as e:  # pydantic.ValidationError
+                relay.rejected.add("radio_control", wire.WireError("field", str(e)[:200]))
+
+        subs = [session.declare_subscriber(keys.state, on_state),
+                session.declare_subscriber(keys.radio_control, on_control)]
+        pub = session.declare_publisher(keys.radio_stats)
+        token = session.liveliness().declare_token(keys.alive("relay", 0))
+
+        def report(r: Relay) -> None:
+            pub.put(wire.encode_link_stats(r.stats()))
+    else:
+        report = None
+    try:
+        relay.run(on_tick=report)
+    finally:
+        if session is not None:
+            try:
+                pub.put(wire.encode_link_stats(relay.stats()))
+                token.undeclare()
+                for s in subs:
+                    s.undeclare()
+            finally:
+                session.close()
+        relay.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m commgen_swarm.radio --upstream 127.0.0.1:7448 --ports 9000,9001 ...``"""
+    from commgen_swarm.zenoh_config import add_zenoh_args, zenoh_args_from
+
+    ap = argparse.ArgumentParser(prog="commgen-swarm-relay", description=__doc__.split("\n")[0])
+    ap.add_argument("--upstream", required=True, help="router UDP endpoint host:port")
+    ap.add_argument("--ports", required=True, help="comma-separated relay ports, one per agent (0 = any)")
+    ap.add_argument("--network", default="{}", help="NetworkSection as JSON")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--run-id", default=None, help="subscribe to this run's ticks and control key")
+    ap.add_argument("--arm-after", type=float, default=None, help="arm loss after this many seconds")
+    add_zenoh_args(ap)
+    ns = ap.parse_args(argv)
+    host, _, port = ns.upstream.rpartition(":")
+    try:
+        net = NetworkSection.model_validate(json.loads(ns.network))
+        ports = [int(p) for p in ns.ports.split(",")]
+    except (ValueError, json.JSONDecodeError) as e:
+        ap.error(f"bad --network or --ports: {e}")
+    relay = Relay((host or "127.0.0.1", int(port)), ports, net, seed=ns.seed, arm_after_s=ns.arm_after)
+    signal.signal(signal.SIGTERM, lambda *_: relay.stop())
+    signal.signal(signal.SIGINT, lambda *_: relay.stop())
+    print(json.dumps({"ports": relay.ports}), flush=True)
+    serve(relay, ns.run_id, len(ports), zenoh_args_from(ns))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

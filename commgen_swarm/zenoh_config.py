@@ -1,0 +1,147 @@
+"""Zenoh session configs for the swarm runtime, and the usual Zenoh command-line flags.
+
+Every runtime process takes zenoh-python's example flags (``--mode``, ``--connect/-e``,
+``--listen/-l``, ``--config/-c``, ``--no-multicast-scouting``) so a run can span hosts through
+routers. Defaults keep everything on loopback with scouting off, so no peer connects around the
+lossy relay.
+
+Two planes (see ``../shared/DESIGN.md``):
+
+* **sensing** (observations, actions, state, telemetry): TCP to a router, reliable;
+* **radio** (agent-to-agent messages): UDP through the lossy relay, with batching off (one message
+  per datagram, so one drop is one message), a long lease and frequent keep-alives
+  (``lease=10000`` ms, ``keep_alive=100`` per lease) so the session survives 95% loss.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+
+import zenoh
+
+RADIO_LEASE_MS = 10_000
+RADIO_KEEP_ALIVE = 100
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser, prefix: str = "") -> argparse.ArgumentParser:
+    """Add zenoh-python's usual session flags. ``prefix`` (e.g. ``"radio-"``) adds a second set
+    for a second session: ``--radio-connect`` etc. (short forms only without a prefix)."""
+    dest = prefix.replace("-", "_")
+    short = (lambda s: [s]) if not prefix else (lambda s: [])
+    parser.add_argument(*short("-m"), f"--{prefix}mode", dest=f"{dest}mode",
+                        choices=["peer", "client", "router"], default=None,
+                        help="Zenoh session mode (default: client)")
+    parser.add_argument(*short("-e"), f"--{prefix}connect", dest=f"{dest}connect", action="append",
+                        default=None, metavar="ENDPOINT", help="endpoint to connect to, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument(*short("-l"), f"--{prefix}listen", dest=f"{dest}listen", action="append",
+                        default=None, metavar="ENDPOINT", help="endpoint to listen on")
+    parser.add_argument(*short("-c"), f"--{prefix}config", dest=f"{dest}config", default=None,
+                        metavar="FILE", help="a Zenoh JSON5 config file (flags override it)")
+    parser.add_argument(f"--{prefix}no-multicast-scouting", dest=f"{dest}no_multicast_scouting",
+                        action="store_true", default=True,
+                        help="disable multicast scouting (always on here: runs stay on their routers)")
+    return parser
+
+
+def zenoh_args_from(ns: argparse.Namespace, prefix: str = "") -> dict:
+    """The keyword arguments of :func:`session_config` from parsed flags."""
+    dest = prefix.replace("-", "_")
+    return {
+        "mode": getattr(ns, f"{dest}mode", None) or "client",
+        "connect": getattr(ns, f"{dest}connect", None) or [],
+        "listen": getattr(ns, f"{dest}listen", None) or [],
+        "config_file": getattr(ns, f"{dest}config", None),
+    }
+
+
+def zenoh_argv(mode: str = "client", connect=(), listen=(), config_file=None, prefix: str = "") -> list[str]:
+    """The inverse of :func:`zenoh_args_from`: flags for a child process."""
+    out = [f"--{prefix}mode", mode]
+    for e in connect:
+        out += [f"--{prefix}connect", e]
+    for e in listen:
+        out += [f"--{prefix}listen", e]
+    if config_file:
+        out += [f"--{prefix}config", config_file]
+    return out
+
+
+def session_config(
+    mode: str = "client",
+    connect=(),
+    listen=(),
+    config_file: str | None = None,
+    radio: bool = False,
+) -> zenoh.Config:
+    """A Zenoh config: loopback-friendly, no scouting, no shared memory, no timestamps.
+
+    radio=True adds the radio-plane transport settings (batching off, lease 10 s, 100 keep-alives
+    per lease). ``connect``/``listen`` are endpoint strings (``tcp/127.0.0.1:7447``,
+    ``udp/127.0.0.1:7448``).
+    """
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    if mode not in ("peer", "client", "router"):
+        raise ValueError(f"Zenoh mode must be peer, client or router, got {mode!r}")
+    _set(conf, "mode", mode)
+    _set(conf, "scouting/multicast/enabled", False)
+    _set(conf, "scouting/gossip/enabled", False)
+    _set(conf, "timestamping/enabled", {"router": False, "peer": False, "client": False})
+    _set(conf, "transport/shared_memory/enabled", False)
+    _set(conf, "adminspace/enabled", False)
+    if connect:
+        _set(conf, "connect/endpoints", list(connect))
+    if listen:
+        _set(conf, "listen/endpoints", list(listen))
+    elif mode != "router":
+        _set(conf, "listen/endpoints", [])
+    if mode == "client":
+        # a client that loses its router keeps retrying instead of giving up
+        _set(conf, "connect/timeout_ms", -1)
+        _set(conf, "connect/exit_on_failure", False)
+    if radio:
+        radio_transport(conf)
+    return conf
+
+
+def radio_transport(conf: zenoh.Config) -> zenoh.Config:
+    """Transport settings for the lossy radio plane (also needed on the router that serves it)."""
+    _set(conf, "transport/link/tx/lease", RADIO_LEASE_MS)
+    _set(conf, "transport/link/tx/keep_alive", RADIO_KEEP_ALIVE)
+    _set(conf, "transport/link/tx/queue/batching/enabled", False)
+    return conf
+
+
+def router_config(listen, radio: bool = True, config_file: str | None = None) -> zenoh.Config:
+    """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane)."""
+    conf = session_config("router", listen=listen, config_file=config_file, radio=radio)
+    return conf
+
+
+def _set(conf: zenoh.Config, key: str, value) -> None:
+    conf.insert_json5(key, json.dumps(value))
+
+
+def free_ports(count: int, kind: int = socket.SOCK_STREAM) -> list[int]:
+    """``count`` distinct free loopback ports (TCP and UDP both free), held open together while
+    chosen so they differ. A port can in principle be taken again before use; callers bind soon."""
+    socks, ports = [], []
+    try:
+        while len(ports) < count:
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+            u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                u.bind(("127.0.0.1", port))
+            except OSError:
+                s.close()
+                u.close()
+                continue
+            socks += [s, u]
+            ports.append(port)
+    finally:
+        for s in socks:
+            s.close()
+    return ports

@@ -1,0 +1,457 @@
+"""The launcher: one command starts a whole run and leaves nothing behind.
+
+``commgen-swarm launch SCENARIO.yaml [--view] [--loss P] [--mode lockstep|realtime] ...``
+
+Processes, each a forked child of the launcher (a forkserver: heavy imports -- numpy, zenoh, the
+simulator, the expert's network, torch and the learned policy's weights -- are loaded *once*
+here, then every child is forked; Zenoh sessions are opened only after the fork)::
+
+    router   Zenoh router: tcp/127.0.0.1:<P> (sensing plane), udp/127.0.0.1:<U> (radio plane)
+    relay    lossy UDP relay: one port per agent -> router UDP
+    recorder world/recorder.py (Rerun .rrd + trajectory log)            [unless --no-record]
+    world    world/world_process.py
+    agent i  agents/agent_process.py, one per agent
+
+Supervision: the launcher waits for the world to finish, then for the agents and the recorder to
+exit on their own (they see ``world/end``), then stops the relay and the router. A crashed relay
+or router ends the run. SIGINT/SIGTERM (Ctrl-C) stops the world first (so it writes its outcome),
+then the rest; anything still running after a grace period is killed. Every child also has
+``PR_SET_PDEATHSIG`` = SIGKILL, so even a killed launcher leaves no orphan.
+
+Exit code: 0 every agent reached its goal; 1 the run completed but some agent did not; 2 the run
+itself failed (start-up, a crashed process); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import signal
+import socket
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from commgen_swarm.runtime_config import NetworkSection, RunSpec, RuntimeSection
+from commgen_swarm.zenoh_config import free_ports
+
+_PR_SET_PDEATHSIG = 1
+
+
+@dataclass
+class Child:
+    name: str
+    pid: int
+    role: str
+    rc: int | None = None
+
+
+@dataclass
+class LaunchResult:
+    exit_code: int
+    outcome: dict | None
+    out_dir: str
+    timings: dict = field(default_factory=dict)
+    children: dict = field(default_factory=dict)
+
+
+def _child_setup(log_path: str | None) -> None:
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:
+        pass
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if log_path:
+        fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+        sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
+        sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
+
+
+def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
+    """Fork and run ``target()`` (its return value is the exit code) in the child."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:  # child
+        code = 1
+        try:
+            _child_setup(log_path)
+            code = int(target() or 0)
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else 1
+        except BaseException:
+            import traceback
+
+            traceback.print_exc()
+            code = 1
+        finally:
+            try:
+                sys.stdout.flush()
+                sys.stderr.flush()
+            finally:
+                os._exit(code)
+    return Child(name, pid, role)
+
+
+# ------------------------------------------------------------------------ child bodies
+def run_router(listen: list[str]) -> int:
+    import threading
+
+    import zenoh
+
+    from commgen_swarm.zenoh_config import router_config
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    with zenoh.open(router_config(listen)):
+        print(f"router listening on {listen}", flush=True)
+        stop.wait()
+    return 0
+
+
+def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str]) -> int:
+    from commgen_swarm.radio import Relay, serve
+
+    relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed)
+    signal.signal(signal.SIGTERM, lambda *_: relay.stop())
+    signal.signal(signal.SIGINT, lambda *_: relay.stop())
+    serve(relay, spec.run_id, spec.n, {"connect": sensing})
+    return 0
+
+
+def run_world(spec: RunSpec) -> int:
+    from world.world_process import WorldProcess
+
+    world = WorldProcess(spec)
+    signal.signal(signal.SIGTERM, lambda *_: world.shutdown("terminated"))
+    signal.signal(signal.SIGINT, lambda *_: world.shutdown("interrupted"))
+    outcome = world.run()
+    return 0 if outcome.reason == "done" else 1
+
+
+def run_agent(spec: RunSpec, index: int) -> int:
+    from agents.agent_process import AgentProcess
+
+    proc = AgentProcess(spec, index)
+    signal.signal(signal.SIGTERM, lambda *_: proc.shutdown())
+    signal.signal(signal.SIGINT, lambda *_: proc.shutdown())
+    return proc.run()
+
+
+def run_recorder(argv: list[str]) -> int:
+    from world import recorder
+
+    return recorder.main(argv)
+
+
+# ------------------------------------------------------------------------ the launcher
+def _wait_port(port: int, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.02)
+    return False
+
+
+def new_run_id(name: str = "run") -> str:
+    safe = "".join(c if c.isalnum() or c in "-_" else "-" for c in name)[:40] or "run"
+    return f"{safe}-{uuid.uuid4().hex[:8]}"
+
+
+class Launcher:
+    """Start, supervise and tear down one run. ``launch()`` is the whole life cycle."""
+
+    def __init__(self, spec: RunSpec, *, record: bool = True, view: bool = False,
+                 rrd_path: str | None = None, quiet: bool = False, grace_s: float = 5.0,
+                 wall_timeout_s: float | None = None) -> None:
+        self.spec = spec
+        self.record = record
+        self.view = view
+        self.rrd_path = rrd_path
+        self.quiet = quiet
+        self.grace_s = grace_s
+        self.wall_timeout_s = wall_timeout_s
+        self.children: list[Child] = []
+        self.interrupted = 0
+        self.timings: dict[str, float] = {}
+
+    def _log(self, msg: str) -> None:
+        if not self.quiet:
+            print(msg, flush=True)
+
+    def _on_signal(self, signum, frame) -> None:
+        self.interrupted = signum
+
+    def _reap(self, block_for: float = 0.0) -> None:
+        deadline = time.monotonic() + block_for
+        while True:
+            for c in self.children:
+                if c.rc is None:
+                    try:
+                        pid, status = os.waitpid(c.pid, os.WNOHANG)
+                    except ChildProcessError:
+                        c.rc = -1
+                        continue
+                    if pid:
+                        c.rc = os.waitstatus_to_exitcode(status)
+            if time.monotonic() >= deadline or all(c.rc is not None for c in self.children):
+                return
+            time.sleep(0.02)
+
+    def _running(self, role: str | None = None) -> list[Child]:
+        return [c for c in self.children if c.rc is None and (role is None or c.role == role)]
+
+    def _signal(self, children, sig) -> None:
+        for c in children:
+            if c.rc is None:
+                try:
+                    os.kill(c.pid, sig)
+                except ProcessLookupError:
+                    pass
+
+    def _stop(self, roles, timeout: float) -> None:
+        """SIGTERM the children of ``roles`` (in that order, each given part of ``timeout``),
+        SIGKILL what is left."""
+        for role in roles:
+            group = self._running(role)
+            self._signal(group, signal.SIGTERM)
+            deadline = time.monotonic() + timeout
+            while any(c.rc is None for c in group) and time.monotonic() < deadline:
+                self._reap(0.05)
+        left = self._running()
+        self._signal(left, signal.SIGKILL)
+        self._reap(2.0)
+
+    def launch(self) -> LaunchResult:
+        spec = self.spec
+        out = Path(spec.out_dir)
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        t0 = time.monotonic()
+        failure = None
+        try:
+            from agents.adapters import preload
+
+            preload(spec)  # heavy imports and weights once, before any fork
+            import zenoh  # noqa: F401  (imported, never opened, in the parent)
+
+            import world.world_process  # noqa: F401
+            import agents.agent_process  # noqa: F401
+            if self.record:
+                import world.recorder  # noqa: F401
+            self.timings["preload_s"] = time.monotonic() - t0
+            tcp, udp, *relay_ports = free_ports(2 + spec.n)
+            sensing = [f"tcp/127.0.0.1:{tcp}"]
+            spec = spec.model_copy(update={
+                "sensing_connect": sensing,
+                "radio_connect": [[f"udp/127.0.0.1:{p}"] for p in relay_ports],
+                "expect_recorder": self.record,
+            })
+            self.spec = spec
+            (out / "run.json").write_text(spec.model_dump_json(indent=1))
+            logs = out / "logs"
+            self.children.append(fork_child("router", "router",
+                                            lambda: run_router(sensing + [f"udp/127.0.0.1:{udp}"]),
+                                            str(logs / "router.log")))
+            if not _wait_port(tcp, 15.0):
+                failure = "the router did not come up"
+                return self._finish(2, failure)
+            self.timings["router_up_s"] = time.monotonic() - t0
+            self.children.append(fork_child("relay", "relay",
+                                            lambda: run_relay(spec, udp, relay_ports, sensing),
+                                            str(logs / "relay.log")))
+            if self.record:
+                argv = ["--run-id", spec.run_id, "--out", self.rrd_path or str(out / "recording.rrd"),
+                        "--connect", sensing[0]]
+                if self.view:
+                    argv.append("--rr-view")
+                self.children.append(fork_child("recorder", "recorder", lambda: run_recorder(argv),
+                                                str(logs / "recorder.log")))
+            t_agents = time.monotonic()
+            for i in range(spec.n):
+                self.children.append(fork_child(f"agent{i}", "agent", lambda i=i: run_agent(spec, i),
+                                                str(logs / f"agent{i}.log")))
+            self.timings["fork_agents_s"] = time.monotonic() - t_agents
+            self.children.append(fork_child("world", "world", lambda: run_world(spec),
+                                            str(logs / "world.log")))
+            self._log(f"run {spec.run_id}: {spec.n} agents ({', '.join(sorted(set(spec.policies)))}), "
+                      f"{spec.runtime.mode}, loss {spec.network.loss}; logs in {logs}")
+            return self._supervise(t0)
+        finally:
+            if self._running():
+                self._stop(["world", "agent", "recorder", "relay", "router"], 2.0)
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    def _supervise(self, t0: float) -> LaunchResult:
+        world = next(c for c in self.children if c.role == "world")
+        deadline = None if self.wall_timeout_s is None else t0 + self.wall_timeout_s
+        outcome_path = Path(self.spec.out_dir) / "outcome.json"
+        while world.rc is None:
+            self._reap(0.05)
+            if self.interrupted:
+                self._log("interrupted: stopping the run")
+                self._stop(["world"], self.grace_s)
+                self._stop(["agent"], 1.0)
+                self._stop(["recorder"], self.grace_s)
+                self._stop(["relay", "router"], 1.0)
+                return self._finish(130, "interrupted")
+            dead = [c for c in self.children if c.role in ("router", "relay") and c.rc is not None]
+            if dead:
+                self._stop(["world", "agent", "recorder", "relay", "router"], self.grace_s)
+                return self._finish(2, f"{dead[0].name} exited with {dead[0].rc}")
+            if deadline is not None and time.monotonic() > deadline:
+                self._stop(["world", "agent", "recorder", "relay", "router"], self.grace_s)
+                return self._finish(2, f"wall-clock timeout {self.wall_timeout_s} s")
+        self.timings["world_done_s"] = time.monotonic() - t0
+        # agents and recorder exit by themselves on world/end; give them a moment
+        end = time.monotonic() + self.grace_s
+        while self._running("agent") or self._running("recorder"):
+            if time.monotonic() > end or self.interrupted:
+                break
+            self._reap(0.05)
+        self._stop(["agent", "recorder", "relay", "router"], 1.0)
+        if not outcome_path.exists():
+            return self._finish(2, f"the world exited with {world.rc} and wrote no outcome")
+        outcome = json.loads(outcome_path.read_text())
+        if outcome["reason"] not in ("done", "max_steps"):
+            return self._finish(2, f"run ended: {outcome['reason']}", outcome)
+        return self._finish(0 if all(outcome["success"]) else 1, None, outcome)
+
+    def _finish(self, code: int, failure: str | None, outcome: dict | None = None) -> LaunchResult:
+        if outcome is None:
+            p = Path(self.spec.out_dir) / "outcome.json"
+            if p.exists():
+                try:
+                    outcome = json.loads(p.read_text())
+                except (OSError, json.JSONDecodeError):
+                    outcome = None
+        if failure:
+            self._log(f"run failed: {failure}")
+        if outcome is not None and not self.quiet:
+            print(format_outcome(outcome, self.timings), flush=True)
+        return LaunchResult(code, outcome, self.spec.out_dir, dict(self.timings),
+                            {c.name: c.rc for c in self.children})
+
+
+def format_outcome(outcome: dict, timings: dict | None = None) -> str:
+    """The per-agent outcome table and the run's totals."""
+    m = outcome.get("metrics", {})
+    rows = [f"{'agent':>5} {'policy':<15} {'status':<10} {'time_s':>7} {'path_m':>7} {'min_sep_m':>9}"]
+    for i, st in enumerate(outcome["status"]):
+        ttg = m.get("time_to_goal", [None] * len(outcome["status"]))[i]
+        rows.append(f"{i:>5} {outcome['policies'][i]:<15} {st:<10} "
+                    f"{(f'{ttg:.1f}' if ttg is not None and ttg == ttg else '-'):>7} "
+                    f"{m.get('path_length', [0] * (i + 1))[i]:>7.2f} {m.get('min_separation', [0] * (i + 1))[i]:>9.2f}")
+    n = len(outcome["status"])
+    late = outcome["late_actions"]
+    exp = max(outcome["actions_expected"], 1)
+    df = outcome.get("delivered_fraction")
+    rows.append(
+        f"success {sum(outcome['success'])}/{n}, collisions {sum(outcome['collision'])}, "
+        f"{outcome['steps']} steps ({outcome['time']:.1f} s sim), late actions {late}/{exp} "
+        f"({100 * late / exp:.2f}%), delivered fraction "
+        f"{'-' if df is None else f'{df:.3f}'}, end: {outcome['reason']}")
+    if timings:
+        rows.append("timings: " + ", ".join(f"{k} {v:.2f}" for k, v in timings.items()))
+    return "\n".join(rows)
+
+
+# ------------------------------------------------------------------------ CLI
+def spec_from_scenario(path: str, *, run_id: str | None = None, out_dir: str | None = None,
+                       seed: int | None = None, network: dict | None = None,
+                       runtime: dict | None = None) -> RunSpec:
+    """Resolve a scenario file (and flag overrides) into a RunSpec."""
+    from commgen_swarm.scenario import load_scenario
+
+    sc = load_scenario(path)
+    seed = sc.seed if seed is None else seed
+    cases = sc.build_cases(seed=seed)
+    net = NetworkSection.model_validate({**sc.network.model_dump(), **(network or {})})
+    rt = RuntimeSection.model_validate({**sc.runtime.model_dump(), **(runtime or {})})
+    run_id = run_id or new_run_id(sc.name)
+    names = sc.policy_names()
+    ckpt = None
+    if "commgen" in names:
+        from commgen_swarm.cli import _resolve_checkpoint
+
+        ckpt = _resolve_checkpoint(sc.checkpoint)
+    return RunSpec.from_parts(
+        cases, sc.sim_config(), names, run_id=run_id, checkpoint=ckpt, seed=seed, network=net,
+        runtime=rt, out_dir=out_dir or str(Path("runs") / run_id),
+        policy_options={"guidance_weight": sc.guidance_weight} if "commgen" in names else {},
+    )
+
+
+def add_run_args(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Flags shared by ``launch`` and ``sweep`` (each overrides the scenario file)."""
+    ap.add_argument("--seed", type=int, default=None, help="override the scenario seed")
+    ap.add_argument("--mode", choices=["lockstep", "realtime"], default=None, help="tick protocol")
+    ap.add_argument("--speed", type=float, default=None, help="realtime: sim seconds per wall second")
+    ap.add_argument("--deadline", type=float, default=None, help="lockstep: action deadline (s)")
+    ap.add_argument("--max-steps", type=int, default=None, help="stop after this many ticks")
+    ap.add_argument("--model", choices=["bernoulli", "gilbert_elliott"], default=None, help="loss model")
+    ap.add_argument("--burst-length", type=float, default=None, help="gilbert_elliott mean burst (datagrams)")
+    ap.add_argument("--latency-ms", type=float, default=None, help="added one-way radio latency")
+    ap.add_argument("--jitter-ms", type=float, default=None, help="radio latency jitter (std)")
+    ap.add_argument("--comm-window-ms", type=float, default=None, help="how long agents wait for peers")
+    ap.add_argument("--out", default=None, help="output folder (default runs/<run id>)")
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def overrides_from(ns) -> tuple[dict, dict]:
+    net = {k: v for k, v in (("model", ns.model), ("burst_length", ns.burst_length),
+                             ("latency_ms", ns.latency_ms), ("jitter_ms", ns.jitter_ms),
+                             ("comm_window_ms", ns.comm_window_ms),
+                             ("loss", getattr(ns, "loss", None) if not isinstance(getattr(ns, "loss", None), list) else None),
+                             ("blackout", getattr(ns, "blackout", None) if not isinstance(getattr(ns, "blackout", None), list) else None))
+           if v is not None}
+    rt = {k: v for k, v in (("mode", ns.mode), ("speed", ns.speed), ("action_deadline_s", ns.deadline),
+                            ("max_steps", ns.max_steps)) if v is not None}
+    return net, rt
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``commgen-swarm launch SCENARIO.yaml [--view] [--loss P] [--blackout D] ...``"""
+    ap = argparse.ArgumentParser(prog="commgen-swarm launch",
+                                 description="run a scenario through the Zenoh swarm runtime")
+    ap.add_argument("scenario", help="scenario YAML file")
+    ap.add_argument("--view", action="store_true", help="spawn a live Rerun viewer")
+    ap.add_argument("--no-record", action="store_true", help="no recorder (no .rrd)")
+    ap.add_argument("--rrd", default=None, help="recording path (default <out>/recording.rrd)")
+    ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss probability")
+    ap.add_argument("--blackout", type=float, default=None, help="fraction of ticks with no messages")
+    ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit of the run (s)")
+    add_run_args(ap)
+    ns = ap.parse_args(argv)
+    try:
+        net, rt = overrides_from(ns)
+        spec = spec_from_scenario(ns.scenario, out_dir=ns.out, seed=ns.seed, network=net, runtime=rt)
+    except FileNotFoundError as e:
+        print(f"launch: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # ScenarioError and pydantic ValidationError both are ValueErrors
+        print(f"launch: {e}", file=sys.stderr)
+        return 2
+    result = Launcher(spec, record=not ns.no_record, view=ns.view, rrd_path=ns.rrd, quiet=ns.quiet,
+                      wall_timeout_s=ns.timeout).launch()
+    if not ns.quiet and result.outcome is not None and not ns.no_record:
+        print(f"recording: {ns.rrd or Path(result.out_dir) / 'recording.rrd'}")
+    return result.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

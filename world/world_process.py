@@ -1,0 +1,319 @@
+"""The world process: steps the one simulator core (B=1) and runs the tick protocol.
+
+Each tick ``t``:
+
+1. publish the global state (``world/state``: what the recorder draws, and the relay's clock for
+   blackouts), then each agent's observation (``obs/<i>``; experts also get the privileged state);
+2. collect actions (``act/<i>``):
+   * **lockstep**: wait until every live, active agent's tick-``t`` action is in, or
+     ``runtime.action_deadline_s`` passed;
+   * **realtime**: wait until the tick period ``dt / runtime.speed`` (from the tick's start) ends;
+3. a missing action holds the agent's last command and is counted (``late_actions``, an event);
+   an action for a past tick is rejected as stale;
+4. ``Simulator.step`` -- collision, arrival and time-out rules are the simulator's -- and publish
+   arrival / collision / time-out events.
+
+The run ends when every agent is done, after ``runtime.max_steps`` (default: the simulator's
+time-out horizon), or on SIGINT/SIGTERM; the world then publishes ``world/end`` and the outcome
+and writes ``outcome.json`` and the compact trajectory log ``trajectory.npz`` into ``out_dir``.
+
+``python -m world.world_process --spec run.json [zenoh flags]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from commgen_swarm import wire
+from commgen_swarm.runtime_config import RunSpec
+from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT, Simulator
+from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
+
+PRIVILEGED_POLICIES = ("cadrl", "orca")
+COMMUNICATING_POLICIES = ("commgen", "echo")
+
+
+class WorldProcess:
+    def __init__(self, spec: RunSpec, zenoh_kwargs: dict | None = None) -> None:
+        self.spec = spec
+        self.n = spec.n
+        self.keys = wire.Keys(spec.run_id)
+        self.zenoh_kwargs = zenoh_kwargs or {"connect": spec.sensing_connect}
+        self.sim = Simulator(spec.cases(), spec.sim_config())
+        self.expert = np.array([p in PRIVILEGED_POLICIES for p in spec.policies])
+        self.talker = np.array([p in COMMUNICATING_POLICIES for p in spec.policies])
+        self.rejected = wire.RejectCounter()
+        self.cond = threading.Condition()
+        self.tick = 0
+        self.actions: dict[int, np.ndarray] = {}
+        self.alive = np.zeros(self.n, dtype=bool)
+        self.ever_alive = np.zeros(self.n, dtype=bool)
+        self.recorder_up = False
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self.late_actions = 0
+        self.actions_expected = 0
+        self.stale_actions = 0
+        self.heard_by_tick: dict[int, int] = {}
+        self.heard_total = 0
+        self.heard_expected = 0
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_act(self, sample) -> None:
+        try:
+            m = wire.decode_act(sample.payload.to_bytes(), self.n,
+                                key_agent=wire.Keys.last_index(sample.key_expr))
+            with self.cond:
+                try:
+                    wire.check_tick(m.tick, self.tick, ahead=0)
+                except wire.WireError as e:
+                    if e.reason == "stale":
+                        self.stale_actions += 1
+                    raise
+                self.actions[m.agent] = m.action
+                self.cond.notify_all()
+        except wire.WireError as e:
+            self.rejected.add("act", e)
+
+    def _on_telemetry(self, sample) -> None:
+        try:
+            m = wire.decode_telemetry(sample.payload.to_bytes(), self.n,
+                                      key_agent=wire.Keys.last_index(sample.key_expr))
+            if m.tick > self.tick:
+                raise wire.WireError("future", f"telemetry tick {m.tick} > {self.tick}")
+            if not self.talker[m.agent] and m.heard:
+                raise wire.WireError("agent", "a silent agent reports messages")
+            with self.cond:
+                self.heard_by_tick[m.tick] = self.heard_by_tick.get(m.tick, 0) + len(m.heard)
+                self.heard_total += len(m.heard)
+        except wire.WireError as e:
+            self.rejected.add("telemetry", e)
+
+    def _on_alive(self, sample) -> None:
+        try:
+            role, i = wire.Keys.alive_role(sample.key_expr)
+        except wire.WireError as e:
+            self.rejected.add("alive", e)
+            return
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self.cond:
+            if role == "agent" and 0 <= i < self.n:
+                self.alive[i] = up
+                self.ever_alive[i] |= up
+            elif role == "recorder":
+                self.recorder_up = up
+            self.cond.notify_all()
+
+    def shutdown(self, reason: str = "interrupted") -> None:
+        if not self.stop.is_set():
+            self.stop_reason = reason
+        self.stop.set()
+        with self.cond:
+            self.cond.notify_all()
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> wire.Outcome:
+        with zenoh.open(session_config(**self.zenoh_kwargs)) as ses:
+            return self._run(ses)
+
+    def _publisher(self, ses, key):
+        return ses.declare_publisher(key, reliability=zenoh.Reliability.RELIABLE,
+                                     congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+
+    def _run(self, ses) -> wire.Outcome:
+        k, spec, sim = self.keys, self.spec, self.sim
+        subs = [ses.declare_subscriber(k.act_all, self._on_act),
+                ses.declare_subscriber(k.telemetry_all, self._on_telemetry),
+                ses.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True)]
+        obs_pubs = [self._publisher(ses, k.obs(i)) for i in range(self.n)]
+        state_pub, event_pub = self._publisher(ses, k.state), self._publisher(ses, k.events)
+        max_steps = spec.runtime.max_steps or sim.max_steps()
+        meta = wire.encode_meta(wire.Meta(
+            run_id=spec.run_id, n=self.n, dt=sim.config.dt, seed=spec.seed, mode=spec.runtime.mode,
+            policies=spec.policies, start=sim.cases.start[0], goal=sim.cases.goal[0],
+            radius=sim.cases.radius[0], pref_speed=sim.cases.pref_speed[0], max_steps=max_steps))
+        queryable = ses.declare_queryable(k.meta, lambda q: q.reply(k.meta, meta))
+        token = ses.liveliness().declare_token(k.alive("world", 0))
+        traj = {"position": [sim.state.position[0].copy()], "heading": [sim.state.heading[0].copy()],
+                "velocity": [sim.state.velocity[0].copy()], "status": [sim.state.status[0].copy()],
+                "action": []}
+        reason = "done"
+        try:
+            if not self._wait_for_agents():
+                reason = "startup" if not self.stop.is_set() else self.stop_reason
+            else:
+                time.sleep(spec.runtime.settle_s)
+                ses.put(k.meta, meta)
+                reason = self._loop(obs_pubs, state_pub, event_pub, max_steps, traj)
+            self._publish_state(state_pub)
+        finally:
+            outcome = self._outcome(reason)
+            try:
+                ses.put(k.outcome, wire.encode_outcome(outcome))
+                ses.put(k.end, wire.encode_end(self.sim.state.step, reason))
+            finally:
+                self._save(outcome, traj)
+                token.undeclare()
+                queryable.undeclare()
+                for s in subs:
+                    s.undeclare()
+        return outcome
+
+    def _wait_for_agents(self) -> bool:
+        deadline = time.monotonic() + self.spec.runtime.startup_timeout_s
+        with self.cond:
+            while not self.stop.is_set():
+                ready = self.alive.all() and (self.recorder_up or not self.spec.expect_recorder)
+                if ready:
+                    return True
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.cond.wait(min(left, 0.2))
+        return False
+
+    def _publish_state(self, state_pub) -> None:
+        s = self.sim.state
+        t = s.step
+        talkers = int(self.talker.sum())
+        heard = self.heard_by_tick.get(t - 1)
+        frac = heard / (talkers * (talkers - 1)) if (heard is not None and talkers > 1) else -1.0
+        state_pub.put(wire.encode_state(wire.State(
+            tick=t, time=s.time, position=s.position[0], heading=s.heading[0],
+            velocity=s.velocity[0], goal=s.goal[0], radius=s.radius[0], pref_speed=s.pref_speed[0],
+            status=s.status[0], action=s.last_action[0], alive=self.alive.tolist(),
+            late_actions=self.late_actions, delivered_fraction=min(frac, 1.0))))
+
+    def _loop(self, obs_pubs, state_pub, event_pub, max_steps: int, traj) -> str:
+        spec, sim = self.spec, self.sim
+        lockstep = spec.runtime.mode == "lockstep"
+        period = sim.config.dt / spec.runtime.speed
+        held = np.zeros((self.n, 2))
+        next_start = time.monotonic()
+        lost_reported = np.zeros(self.n, dtype=bool)
+        while not sim.done and sim.state.step < max_steps:
+            if self.stop.is_set():
+                return self.stop_reason
+            t = sim.state.step
+            tick_start = time.monotonic()
+            with self.cond:
+                self.tick = t
+                self.actions = {}
+            self._publish_state(state_pub)
+            obs = sim.observations()[0]
+            active = sim.state.active[0]
+            priv = wire.Privileged.from_world_state(sim.state) if self.expert.any() else None
+            talkers_alive = int((self.talker & self.alive).sum())
+            self.heard_expected += talkers_alive * max(talkers_alive - 1, 0)
+            for i in range(self.n):
+                if self.alive[i]:
+                    obs_pubs[i].put(wire.encode_obs(wire.Obs(
+                        t, i, obs[i], bool(active[i]), priv if (self.expert[i] and active[i]) else None)))
+            deadline = tick_start + (spec.runtime.action_deadline_s if lockstep else period)
+            with self.cond:
+                while not self.stop.is_set():
+                    if lockstep:
+                        waiting = active & self.alive
+                        if all(self.actions.get(i) is not None for i in np.flatnonzero(waiting)):
+                            break
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    self.cond.wait(left)
+                got = dict(self.actions)
+                self.tick = t + 1  # anything for tick t arriving from now on is stale
+            for i in np.flatnonzero(active):
+                self.actions_expected += 1
+                if i in got:
+                    held[i] = got[i]
+                elif self.alive[i]:
+                    self.late_actions += 1
+                    event_pub.put(wire.encode_event(wire.Event(t, sim.state.time, "late_action", int(i))))
+                elif not lost_reported[i]:
+                    lost_reported[i] = True
+                    self.late_actions += 1
+                    event_pub.put(wire.encode_event(wire.Event(t, sim.state.time, "agent_lost", int(i))))
+                else:
+                    self.late_actions += 1
+            before = sim.state.status[0].copy()
+            sim.step(held[None])
+            traj["action"].append(sim.state.last_action[0].copy())
+            for key in ("position", "heading", "velocity", "status"):
+                traj[key].append(getattr(sim.state, key)[0].copy())
+            self._events(before, event_pub)
+            if not lockstep:
+                next_start += period
+                delay = next_start - time.monotonic()
+                if delay > 0:
+                    self.stop.wait(delay)
+                else:
+                    next_start = time.monotonic()
+        return "done" if sim.done else "max_steps"
+
+    def _events(self, before, event_pub) -> None:
+        s = self.sim.state
+        after = s.status[0]
+        kinds = {ARRIVED: "arrival", COLLIDED: "collision", TIMED_OUT: "timeout"}
+        for i in np.flatnonzero((before == ACTIVE) & (after != ACTIVE)):
+            other = -1
+            if after[i] == COLLIDED:
+                d = np.linalg.norm(s.position[0] - s.position[0, i], axis=-1) - s.radius[0] - s.radius[0, i]
+                d[i] = np.inf
+                other = int(np.argmin(d))
+            event_pub.put(wire.encode_event(wire.Event(s.step, s.time, kinds[int(after[i])], int(i), other)))
+
+    def _outcome(self, reason: str) -> wire.Outcome:
+        m = self.sim.agent_metrics()
+        return wire.Outcome(
+            steps=self.sim.state.step, time=self.sim.state.time,
+            status=[STATUS_NAMES[int(x)] for x in self.sim.state.status[0]],
+            success=m["success"][0].tolist(), collision=m["collision"][0].tolist(),
+            late_actions=self.late_actions, actions_expected=self.actions_expected, reason=reason)
+
+    def _save(self, outcome: wire.Outcome, traj) -> None:
+        os.makedirs(self.spec.out_dir, exist_ok=True)
+        talkers = int(self.talker.sum())
+        summary = {
+            "run_id": self.spec.run_id, "reason": outcome.reason, "steps": outcome.steps,
+            "time": outcome.time, "status": outcome.status, "success": outcome.success,
+            "collision": outcome.collision, "late_actions": outcome.late_actions,
+            "actions_expected": outcome.actions_expected, "stale_actions": self.stale_actions,
+            "policies": self.spec.policies,
+            "heard": self.heard_total, "heard_expected": self.heard_expected,
+            "delivered_fraction": (self.heard_total / self.heard_expected) if self.heard_expected else None,
+            "communicating_agents": talkers, "rejected": self.rejected.as_dict(),
+            "metrics": {k: np.asarray(v[0]).tolist() for k, v in self.sim.agent_metrics().items()},
+        }
+        tmp = os.path.join(self.spec.out_dir, "outcome.json.tmp")
+        with open(tmp, "w") as f:
+            json.dump(summary, f, indent=1, default=float)
+        os.replace(tmp, os.path.join(self.spec.out_dir, "outcome.json"))
+        arrays = {k: np.asarray(v) for k, v in traj.items() if v}
+        np.savez_compressed(os.path.join(self.spec.out_dir, "trajectory.npz"), **arrays)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="commgen-swarm-world", description="the swarm's world process")
+    ap.add_argument("--spec", required=True, help="run spec JSON (written by the launcher)")
+    add_zenoh_args(ap)
+    ns = ap.parse_args(argv)
+    with open(ns.spec) as f:
+        spec = RunSpec.model_validate_json(f.read())
+    world = WorldProcess(spec, zenoh_args_from(ns) if (ns.connect or ns.config or ns.listen) else None)
+    signal.signal(signal.SIGTERM, lambda *_: world.shutdown("terminated"))
+    signal.signal(signal.SIGINT, lambda *_: world.shutdown("interrupted"))
+    outcome = world.run()
+    return 0 if outcome.reason == "done" and all(outcome.success) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
