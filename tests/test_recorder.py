@@ -297,3 +297,57 @@ def test_sigkill_still_leaves_readable_files(tmp_path):
         chunks = rr.chunk.RrdReader(rrd).stream().to_chunks()  # no footer: stream, not store
     assert any(str(c.entity_path) == "/world/agents/0" for c in chunks)
     assert len(load_trajectory(rrd.with_name("kill.trajectory.jsonl"))["tick"]) >= 20
+
+
+# ------------------------------------------------------------------------------- through Zenoh
+@pytest.mark.parametrize("ending", ["end", "sigterm"])
+def test_recorder_process_over_zenoh(tmp_path, ending):
+    """``python -m world.recorder`` records a run published over a real Zenoh session, and exits 0
+    with a complete .rrd on the world's End message or on SIGTERM mid-run."""
+    import threading
+
+    import zenoh
+
+    from commgen_swarm.zenoh_config import free_ports, session_config
+
+    (port,) = free_ports(1)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    rrd = tmp_path / "z.rrd"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "world.recorder", "--run-id", "wt", "--out", str(rrd), "--mode", "peer",
+         "--listen", endpoint, "--linger", "0.3"],
+        env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    )
+    keys = wire.Keys("wt")
+    try:
+        with zenoh.open(session_config("peer", connect=[endpoint])) as session:
+            ready = threading.Event()
+            sub = session.liveliness().declare_subscriber(
+                keys.alive("recorder", 0), lambda s: ready.set(), history=True)
+            assert ready.wait(15), "recorder never came up"
+            pubs = {}
+            msgs = _wire_run()
+            if ending == "sigterm":  # Meta and the first ticks, then the launcher stops the run
+                msgs = [m for m in msgs if m[0] in (keys.meta, keys.state)][:4]
+            for key, data in msgs:
+                pub = pubs.get(key) or pubs.setdefault(key, session.declare_publisher(key))
+                pub.put(data)
+                time.sleep(0.002)
+            if ending == "sigterm":
+                time.sleep(0.5)
+                proc.send_signal(signal.SIGTERM)
+            rc = proc.wait(timeout=20)
+            sub.undeclare()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    output = proc.stdout.read().decode()
+    assert rc == 0, output[-3000:]
+    entities = {c[0] for c in summary_lines(rrd)}
+    assert {"/world/agents/0", "/world/goals/2", "/metrics/agents_done"} <= entities
+    if ending == "end":
+        assert {"/world/plans/2", "/world/links", "/metrics/radio/delivered_fraction"} <= entities
+    ticks = 6 if ending == "end" else 3
+    assert rows_of(rrd, "/world/agents/0", "Points2D:positions") == ticks
+    assert load_trajectory(rrd.with_name("z.trajectory.jsonl"))["tick"].tolist() == list(range(ticks))
