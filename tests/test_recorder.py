@@ -351,3 +351,20 @@ def test_recorder_process_over_zenoh(tmp_path, ending):
     ticks = 6 if ending == "end" else 3
     assert rows_of(rrd, "/world/agents/0", "Points2D:positions") == ticks
     assert load_trajectory(rrd.with_name("z.trajectory.jsonl"))["tick"].tolist() == list(range(ticks))
+
+
+def test_two_processes_files_merge_into_one_recording(tmp_path):
+    """Same application id + recording id (from the run id): separate .rrd files are one recording."""
+    rid = recording_id_for_run("merge")
+    for name, done in (("a", 1), ("b", 2)):
+        with Recorder(tmp_path / f"{name}.rrd", recording_id=rid) as rec:
+            rec.log_scalars(0, agents_done=done)
+    cli = Path(sys.executable).with_name("rerun")
+    if not cli.exists():
+        pytest.skip("rerun CLI not installed beside the interpreter")
+    merged = tmp_path / "run.rrd"
+    res = subprocess.run([str(cli), "rrd", "merge", str(tmp_path / "a.rrd"), str(tmp_path / "b.rrd"),
+                          "-o", str(merged)], capture_output=True, timeout=30)
+    assert res.returncode == 0, res.stderr.decode()[-2000:]
+    (entry,) = rr.chunk.RrdReader(merged).recordings()
+    assert entry.recording_id == rid
