@@ -135,7 +135,7 @@ def run_world(spec: RunSpec) -> int:
     signal.signal(signal.SIGTERM, lambda *_: world.shutdown("terminated"))
     signal.signal(signal.SIGINT, lambda *_: world.shutdown("interrupted"))
     outcome = world.run()
-    return 0 if outcome.reason == "done" else 1
+    return 0 if outcome.reason in ("done", "max_steps") else 1
 
 
 def run_agent(spec: RunSpec, index: int) -> int:
@@ -175,8 +175,9 @@ class Launcher:
 
     def __init__(self, spec: RunSpec, *, record: bool = True, view: bool = False,
                  rrd_path: str | None = None, quiet: bool = False, grace_s: float = 5.0,
-                 wall_timeout_s: float | None = None) -> None:
+                 wall_timeout_s: float | None = None, extra_children=()) -> None:
         self.spec = spec
+        self.extra_children = list(extra_children)  # (name, fn(spec) -> int), forked last
         self.record = record
         self.view = view
         self.rrd_path = rrd_path
@@ -286,12 +287,15 @@ class Launcher:
             self.timings["fork_agents_s"] = time.monotonic() - t_agents
             self.children.append(fork_child("world", "world", lambda: run_world(spec),
                                             str(logs / "world.log")))
+            for name, fn in self.extra_children:
+                self.children.append(fork_child(name, "extra", lambda fn=fn: fn(spec),
+                                                str(logs / f"{name}.log")))
             self._log(f"run {spec.run_id}: {spec.n} agents ({', '.join(sorted(set(spec.policies)))}), "
                       f"{spec.runtime.mode}, loss {spec.network.loss}; logs in {logs}")
             return self._supervise(t0)
         finally:
             if self._running():
-                self._stop(["world", "agent", "recorder", "relay", "router"], 2.0)
+                self._stop(["world", "agent", "recorder", "extra", "relay", "router"], 2.0)
             for s, h in old.items():
                 signal.signal(s, h)
 
@@ -306,14 +310,14 @@ class Launcher:
                 self._stop(["world"], self.grace_s)
                 self._stop(["agent"], 1.0)
                 self._stop(["recorder"], self.grace_s)
-                self._stop(["relay", "router"], 1.0)
+                self._stop(["extra", "relay", "router"], 1.0)
                 return self._finish(130, "interrupted")
             dead = [c for c in self.children if c.role in ("router", "relay") and c.rc is not None]
             if dead:
-                self._stop(["world", "agent", "recorder", "relay", "router"], self.grace_s)
+                self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
                 return self._finish(2, f"{dead[0].name} exited with {dead[0].rc}")
             if deadline is not None and time.monotonic() > deadline:
-                self._stop(["world", "agent", "recorder", "relay", "router"], self.grace_s)
+                self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
                 return self._finish(2, f"wall-clock timeout {self.wall_timeout_s} s")
         self.timings["world_done_s"] = time.monotonic() - t0
         # agents and recorder exit by themselves on world/end; give them a moment
@@ -322,7 +326,7 @@ class Launcher:
             if time.monotonic() > end or self.interrupted:
                 break
             self._reap(0.05)
-        self._stop(["agent", "recorder", "relay", "router"], 1.0)
+        self._stop(["agent", "recorder", "extra", "relay", "router"], 1.0)
         if not outcome_path.exists():
             return self._finish(2, f"the world exited with {world.rc} and wrote no outcome")
         outcome = json.loads(outcome_path.read_text())

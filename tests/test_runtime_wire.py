@@ -1,0 +1,103 @@
+"""Every decoder rejects hostile input with a WireError (never another exception)."""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+
+from commgen_swarm import wire
+
+N = 4
+
+
+def _valid() -> dict:
+    z2, z = np.zeros((N, 2)), np.zeros(N)
+    priv = wire.Privileged(z2, z, z2, z2, z2 + 1, z + 1, z + 1, np.zeros(N, np.int8), z2, 3, 0.3)
+    return {
+        "obs": (wire.encode_obs(wire.Obs(3, 1, np.arange(8.0), True, priv)), lambda p: wire.decode_obs(p, N, 1)),
+        "act": (wire.encode_act(wire.Act(3, 1, np.array([1.0, 0.1]))), lambda p: wire.decode_act(p, N, 1)),
+        "radio": (wire.encode_radio(wire.Radio(3, 1, np.ones(8))), lambda p: wire.decode_radio(p, N, 1)),
+        "telemetry": (wire.encode_telemetry(wire.Telemetry(3, 1, np.zeros((4, 2)), [0, 2])),
+                      lambda p: wire.decode_telemetry(p, N, 1)),
+        "state": (wire.encode_state(wire.State(3, 0.3, z2, z, z2, z2, z + 1, z + 1, np.zeros(N, np.int8), z2,
+                                               [True] * N)), lambda p: wire.decode_state(p, N)),
+        "event": (wire.encode_event(wire.Event(3, 0.3, "arrival", 1)), lambda p: wire.decode_event(p, N)),
+        "meta": (wire.encode_meta(wire.Meta("r", N, 0.1, 0, "lockstep", ["echo"] * N, z2, z2 + 1, z + 1, z + 1, 10)),
+                 wire.decode_meta),
+        "end": (wire.encode_end(3, "done"), wire.decode_end),
+        "outcome": (wire.encode_outcome(wire.Outcome(3, 0.3, ["arrived"] * N, [True] * N, [False] * N, 0, 12, "done")),
+                    lambda p: wire.decode_outcome(p, N)),
+        "link_stats": (wire.encode_link_stats(wire.LinkStats(1.0, 3, [0, 1], [1, 2], [0, 0], [3, 4], [1, 1], [2, 3],
+                                                              [0, 0], {"loss": 0.5})), lambda p: wire.decode_link_stats(p, N)),
+        "radio_control": (wire.encode_radio_control({"loss": 0.5}), wire.decode_radio_control),
+    }
+
+
+def _mutations(payload: bytes):
+    obj = msgpack.unpackb(payload, raw=False)
+    yield b""
+    yield b"\xc1\xff\x00"
+    yield payload[: len(payload) // 2]
+    yield msgpack.packb([1, 2, 3])
+    yield b"\x00" * 10_000_000
+    yield msgpack.packb({**obj, "v": 99})
+    yield msgpack.packb({**obj, "t": "nope"})
+    yield msgpack.packb({**obj, "extra": 1})
+    for key, val in obj.items():
+        if key in ("v", "t"):
+            continue
+        yield msgpack.packb({k: v for k, v in obj.items() if k != key})  # missing field
+        for bad in ("x", None, 1.5e300, -1, 2**63 + 5, [1] * 3, b"\x00\x00\xf8\x7f" * 3, {"a": 1}, True):
+            yield msgpack.packb({**obj, key: bad}, use_bin_type=True)
+        if isinstance(val, (bytes, bytearray)) and len(val) >= 8:
+            nan = bytearray(val)
+            nan[:8] = np.array([np.nan]).tobytes() if len(val) % 8 == 0 else np.array([np.nan, np.nan], np.float32).tobytes()
+            yield msgpack.packb({**obj, key: bytes(nan)}, use_bin_type=True)
+            yield msgpack.packb({**obj, key: val[:-4]}, use_bin_type=True)
+
+
+@pytest.mark.parametrize("kind", list(_valid()))
+def test_decoders_accept_valid_and_reject_hostile(kind):
+    payload, decode = _valid()[kind]
+    decode(payload)  # the valid message goes through
+    rejected = 0
+    for bad in _mutations(payload):
+        try:
+            decode(bad)
+        except wire.WireError:
+            rejected += 1
+        # anything else propagates and fails the test
+    assert rejected > 10
+
+
+def test_agent_id_and_key_must_match():
+    act = wire.encode_act(wire.Act(0, 2, np.zeros(2)))
+    with pytest.raises(wire.WireError, match="agent"):
+        wire.decode_act(act, N, key_agent=1)
+    with pytest.raises(wire.WireError, match="agent"):
+        wire.decode_act(wire.encode_act(wire.Act(0, 7, np.zeros(2))), N)
+    with pytest.raises(wire.WireError):
+        wire.Keys.last_index("commgen/r/act/x")
+
+
+def test_ticks_and_counter():
+    with pytest.raises(wire.WireError, match="stale"):
+        wire.check_tick(3, 4)
+    with pytest.raises(wire.WireError, match="future"):
+        wire.check_tick(9, 4, ahead=1)
+    c = wire.RejectCounter()
+    c.add("act", wire.WireError("stale"))
+    c.add("act", wire.WireError("stale"))
+    assert c.total == 2 and c.as_dict() == {"act:stale": 2}
+
+
+def test_radio_payload_is_padded_above_the_relay_exemption():
+    assert len(wire.encode_radio(wire.Radio(0, 0, np.ones(1)))) >= wire.RADIO_MIN_PAYLOAD
+
+
+def test_run_ids_namespace_keys():
+    a, b = wire.Keys("run-a"), wire.Keys("run-b")
+    assert a.act(1) != b.act(1) and a.act(1).startswith("commgen/run-a/")
+    with pytest.raises(ValueError):
+        wire.Keys("bad/id")
