@@ -20,6 +20,8 @@ this module without it raises an ImportError that says how to install it.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import threading
 
@@ -45,7 +47,9 @@ def load_value_network(mode: str = "no_constr", passing_side: str = "none", iter
     with _NET_LOCK:
         if key not in _NET_CACHE:
             try:
-                import gym_collision_avoidance.envs.policies.CADRL.scripts.multi.nn_navigation_value_multi as nn_nav
+                # gym prints an "unmaintained" notice on import; we never use gym's envs
+                with contextlib.redirect_stderr(io.StringIO()):
+                    import gym_collision_avoidance.envs.policies.CADRL.scripts.multi.nn_navigation_value_multi as nn_nav
             except ImportError as exc:  # pragma: no cover - exercised on machines without the expert
                 raise ImportError(INSTALL_HINT) from exc
             folder = os.path.dirname(nn_nav.__file__)

@@ -1,0 +1,61 @@
+"""The SA-CADRL adapter: same decisions as the package's own policy, and it solves a swap."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gym_collision_avoidance", reason="the SA-CADRL expert is not installed")
+
+from commgen_swarm.evaluation import run_episodes, summarize  # noqa: E402
+from commgen_swarm.generators import generate, pair_swap  # noqa: E402
+from commgen_swarm.policies.cadrl import CADRLPolicy, legacy_states, update_turning_dir  # noqa: E402
+from commgen_swarm.policies.noncooperative import NonCooperativePolicy  # noqa: E402
+from commgen_swarm.simulator import Simulator  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def expert():
+    return CADRLPolicy()
+
+
+def test_two_agent_swap_reaches_goals_without_collision(expert):
+    result = run_episodes(pair_swap(6.0, radius=0.5, pref_speed=1.0), {"cadrl": expert}, "cadrl")
+    stats = summarize(result)
+    assert stats["success"] == 1.0 and stats["collision"] == 0.0
+    assert result.metrics["min_separation"].min() > 0.0
+
+
+def _package_agents(state, b=0):
+    from gym_collision_avoidance.envs.agent import Agent
+    from gym_collision_avoidance.envs.dynamics.UnicycleDynamics import UnicycleDynamics
+    from gym_collision_avoidance.envs.policies.CADRLPolicy import CADRLPolicy as PackagePolicy
+
+    agents = []
+    for i in range(state.num_agents):
+        a = Agent(*state.position[b, i], *state.goal[b, i], state.radius[b, i], state.pref_speed[b, i],
+                  state.heading[b, i], PackagePolicy, UnicycleDynamics, [], i)
+        a.vel_global_frame = state.velocity[b, i].copy()
+        a.past_global_velocities = np.stack([state.velocity[b, i], state.prev_velocity[b, i]])
+        agents.append(a)
+    return agents
+
+
+@pytest.mark.parametrize("num_agents, seed", [(3, 0), (5, 3)])
+def test_adapter_matches_the_package_policy(expert, num_agents, seed):
+    """Our world state -> legacy state conversion gives the package's own decisions."""
+    sim = Simulator(generate("random", num_agents, 1, seed=seed))
+    mover = NonCooperativePolicy()
+    controlled = np.ones((1, num_agents), dtype=bool)
+    for _ in range(6):  # move somewhere with non-zero, changing velocities
+        sim.step(mover.act(sim.state, controlled) * np.array([0.6, 0.4]))
+    expert.reset(sim.state, controlled, sim.config)
+    legacy = legacy_states(sim.state, expert.turning_dir)
+    agents = _package_agents(sim.state)
+    for i in range(num_agents):
+        theirs = agents[i].policy.find_next_action({}, agents, i)
+        ours = expert.decide(sim.state, legacy, 0, i)
+        np.testing.assert_allclose(ours, theirs, atol=1e-9)
+
+
+def test_turning_dir_hysteresis():
+    td = update_turning_dir(np.array([0.0, 0.5, 0.5]), np.array([1.0, -0.2, 0.3]))
+    np.testing.assert_allclose(td, [0.11, -0.7, 0.4])

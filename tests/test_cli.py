@@ -1,0 +1,59 @@
+"""The command line: eval prints a table and writes JSON; bad input gets a clear message."""
+
+import json
+import subprocess
+import sys
+
+from commgen_swarm.cli import main
+
+
+def test_eval_generator_flags_write_json(tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    rc = main(["eval", "--policy", "noncooperative", "--agents", "2,3", "--episodes", "4", "--seed", "1",
+               "--workers", "1", "--quiet", "--json", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "random N=2" in printed and "success" in printed
+    payload = json.loads(out.read_text())
+    assert [r["label"] for r in payload["rows"]] == ["random N=2", "random N=3"]
+    for row in payload["rows"]:
+        assert 0.0 <= row["success"] <= 1.0 and row["episodes"] == 4
+        assert abs(row["success"] + row["collision"] + row["timeout"] - 1.0) < 1e-9
+
+
+def test_eval_with_seeds_reports_mean_over_seeds(tmp_path):
+    out = tmp_path / "e.json"
+    assert main(["eval", "--policy", "noncooperative", "--agents", "3", "--episodes", "3", "--seeds", "0,1",
+                 "--workers", "1", "--quiet", "--json", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    assert len(payload["runs"]) == 2 and "2 seeds" in payload["rows"][0]["label"]
+
+
+def test_eval_scenario_file_with_policy_override(tmp_path, capsys):
+    scen = tmp_path / "s.yaml"
+    scen.write_text("name: tiny\nepisodes: 2\ngenerator: {name: random, num_agents: 3}\npolicy: commgen\n"
+                    "policy_overrides: {2: noncooperative}\n")
+    assert main(["eval", str(scen), "--policy", "noncooperative", "--workers", "1", "--quiet"]) == 0
+    assert "tiny" in capsys.readouterr().out
+
+
+def test_bad_scenario_is_a_message_not_a_traceback(tmp_path):
+    scen = tmp_path / "bad.yaml"
+    scen.write_text("generator: {name: random, num_agents: 0}\nspeed: 2\n")
+    proc = subprocess.run([sys.executable, "-m", "commgen_swarm.cli", "eval", str(scen)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "generator.num_agents" in proc.stderr and "speed" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_bad_flag_values_exit_with_usage():
+    proc = subprocess.run([sys.executable, "-m", "commgen_swarm.cli", "eval", "--agents", "four"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "comma-separated integers" in proc.stderr
+
+
+def test_schema_is_json(capsys):
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    assert "generator" in schema["properties"] and schema["additionalProperties"] is False
