@@ -187,6 +187,8 @@ def _wire_run(n: int = 3, ticks: int = 6) -> list[tuple[str, bytes]]:
                         delivered_fraction=0.75)
         out.append((keys.state, wire.encode_state(st)))
         for i in range(n):
+            if status[i] != 0:  # a done agent sends no telemetry
+                continue
             tm = wire.Telemetry(tick=t, agent=i, plan=np.tile([1.0, 0.0], (5, 1)),
                                 heard=[j for j in range(n) if j != i])
             out.append((keys.telemetry(i), wire.encode_telemetry(tm)))
@@ -223,18 +225,21 @@ def test_node_records_wire_messages_and_rejects_hostile_ones(tmp_path):
         node.handle_sample(key, data)
     assert node.rejected.total == len(hostile)
     assert node.ended == (6, "done") and node.outcome is not None
-    assert node.counts["state"] == 6 and node.counts["telemetry"] == 18 and node.counts["link_stats"] == 6
+    assert node.counts["state"] == 6 and node.counts["telemetry"] == 16 and node.counts["link_stats"] == 6
+    node.close()  # draws the last tick's links (agent 0 is done and never reports them complete)
     rec.close()
 
     entities = {c[0] for c in summary_lines(rrd)}
     assert {"/world/goals/2", "/world/agents/2", "/world/plans/1", "/world/links", "/events",
             "/metrics/radio/delivered_fraction", "/metrics/links/2", "/metrics/late_actions"} <= entities
     assert rows_of(rrd, "/world/agents/0", "Points2D:positions") == 6
+    assert rows_of(rrd, "/world/links", "LineStrips2D:strips") == 6  # once per tick
     # one derived arrival (the world's own arrival event is the same one) + the outcome line
     assert rows_of(rrd, "/events", "TextLog:text") == 2
     traj = load_trajectory(rrd.with_name("w.trajectory.jsonl"))
     assert traj["tick"].tolist() == list(range(6))
-    assert traj["links"][-1]["delivered"] == [[0, 1], [0, 2], [1, 0], [1, 2], [2, 0], [2, 1]]
+    assert traj["links"][0]["delivered"] == [[0, 1], [0, 2], [1, 0], [1, 2], [2, 0], [2, 1]]
+    assert traj["links"][-1] == {"type": "links", "tick": 5, "delivered": [[0, 1], [0, 2], [1, 2], [2, 1]]}
 
 
 # ------------------------------------------------------------------------------- signals
@@ -267,24 +272,6 @@ def _start_writer(rrd: Path, settle: float = 0.2) -> subprocess.Popen:
     assert proc.stdout.readline().strip() == b"ready"
     time.sleep(settle)
     return proc
-
-
-def test_sigterm_mid_run_leaves_complete_rrd_and_log(tmp_path):
-    rrd = tmp_path / "sig.rrd"
-    proc = _start_writer(rrd)
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=20) == 0
-    # footer written: the indexed reader works, and every tick of the log is in the recording
-    traj = load_trajectory(rrd.with_name("sig.trajectory.jsonl"))
-    ticks = len(traj["tick"])
-    assert ticks >= 20
-    assert rows_of(rrd, "/world/agents/0", "Points2D:positions") == ticks
-    assert rrd.with_name("sig.trajectory.npz").exists()
-    cli = Path(sys.executable).with_name("rerun")
-    if cli.exists():
-        res = subprocess.run([str(cli), "rrd", "verify", str(rrd)], capture_output=True, timeout=30,
-                             env={**os.environ})
-        assert res.returncode == 0, res.stderr.decode()[-2000:]
 
 
 def test_sigkill_still_leaves_readable_files(tmp_path):
@@ -348,9 +335,15 @@ def test_recorder_process_over_zenoh(tmp_path, ending):
     assert {"/world/agents/0", "/world/goals/2", "/metrics/agents_done"} <= entities
     if ending == "end":
         assert {"/world/plans/2", "/world/links", "/metrics/radio/delivered_fraction"} <= entities
+    # the footer is written (the indexed reader needs it) and every tick is in both files
     ticks = 6 if ending == "end" else 3
     assert rows_of(rrd, "/world/agents/0", "Points2D:positions") == ticks
     assert load_trajectory(rrd.with_name("z.trajectory.jsonl"))["tick"].tolist() == list(range(ticks))
+    assert load_trajectory(rrd.with_name("z.trajectory.npz"))["tick"].tolist() == list(range(ticks))
+    cli = Path(sys.executable).with_name("rerun")
+    if cli.exists():
+        res = subprocess.run([str(cli), "rrd", "verify", str(rrd)], capture_output=True, timeout=30)
+        assert res.returncode == 0, res.stderr.decode()[-2000:]
 
 
 def test_two_processes_files_merge_into_one_recording(tmp_path):

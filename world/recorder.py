@@ -526,20 +526,26 @@ class Recorder:
             self.rec.log(path, rr.LineStrips2D.from_fields(strips=[points]))
             return points
 
-    def log_links(self, tick: int, delivered: Iterable[tuple[int, int]]) -> None:
-        """Radio messages delivered this tick: (sender, receiver) pairs, drawn between the agents'
-        latest logged positions (pairs naming unknown agents are skipped)."""
+    def log_links(
+        self, tick: int, delivered: Iterable[tuple[int, int]], positions: np.ndarray | None = None
+    ) -> None:
+        """Radio messages delivered at tick ``tick``: (sender, receiver) pairs, drawn between
+        ``positions`` [N, 2] (default: the latest :meth:`log_tick`'s); unknown agents are skipped."""
         with self._lock:
             pairs = [(int(s), int(r)) for s, r in delivered]
             self._set_time(tick)
-            strips, colors = [], []
-            if self._positions is not None:
-                n = len(self._positions)
-                for s, r in pairs:
-                    if 0 <= s < n and 0 <= r < n and s != r:
-                        strips.append(self._positions[[s, r]])
-                        colors.append(agent_color(s, 110))
-            self.rec.log("world/links", rr.LineStrips2D(strips, colors=colors or None, radii=[0.015]))
+            strips = np.zeros((0, 2, 2))
+            colors = None
+            where = self._positions if positions is None else _as_array("positions", positions, (None, 2))
+            if where is not None and pairs:
+                n = len(where)
+                idx = np.array([(s, r) for s, r in pairs if 0 <= s < n and 0 <= r < n and s != r],
+                               dtype=np.int64).reshape(-1, 2)
+                # one [L, 2, 2] array: ~30x faster than a list of strips at 64 agents (4032 links)
+                strips = where[idx]
+                colors = _PALETTE[idx[:, 0] % len(_PALETTE)]
+                colors = np.concatenate([colors, np.full((len(idx), 1), 110, np.uint8)], axis=1)
+            self.rec.log("world/links", rr.LineStrips2D(strips, colors=colors, radii=[0.015]))
             self._style_series("metrics/radio/links_this_tick", "messages delivered this tick")
             self.rec.log("metrics/radio/links_this_tick", rr.Scalars([float(len(pairs))]))
             self.traj.write({"type": "links", "tick": int(tick), "delivered": [list(p) for p in pairs]})
@@ -705,7 +711,8 @@ class RecorderNode:
         self._pending: list[tuple[str, bytes]] = []
         self._states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._latest_tick = -1
-        self._links: dict[int, set[tuple[int, int]]] = {}
+        self._links: dict[int, tuple[set[tuple[int, int]], set[int]]] = {}  # tick -> (links, reporters)
+        self._links_logged: set[int] = set()
         self.counts: dict[str, int] = {}
         k = keys
         self._exact = {k.meta: "meta", k.state: "state", k.events: "event", k.outcome: "outcome",
@@ -735,6 +742,9 @@ class RecorderNode:
             return getattr(self, f"_on_{kind}")(key, payload)
         except self.wire.WireError as err:
             self.rejected.add(kind, err)
+            return False
+        except ValueError as err:  # a decoded message the Recorder still refuses
+            self.rejected.add(kind, self.wire.WireError("field", str(err)[:200]))
             return False
 
     # ---- handlers ----
@@ -767,6 +777,7 @@ class RecorderNode:
             raise self.wire.WireError("stale", f"state tick {st.tick} < newest {self._latest_tick}")
         self._states[st.tick] = (st.position, st.heading)
         self._latest_tick = max(self._latest_tick, st.tick)
+        self.flush_links(before=st.tick)
         self._trim(self._states)
         self.recorder.log_tick(st.tick, st.time, st.position, st.heading, st.velocity, st.radius, st.status)
         self.recorder.log_scalars(
@@ -781,15 +792,34 @@ class RecorderNode:
         agent = self.wire.Keys.last_index(key)
         tm = self.wire.decode_telemetry(payload, self.meta.n, key_agent=agent)
         self._check_tick(tm.tick)
+        if tm.tick < self._latest_tick - self.KEEP_TICKS // 2:
+            raise self.wire.WireError("stale", f"telemetry tick {tm.tick} < newest state {self._latest_tick}")
         state = self._states.get(tm.tick) or self._states.get(self._latest_tick)
         if tm.plan.shape[0] > 0 and state is not None:
             position, heading = state
             self.recorder.log_plan(tm.tick, tm.agent, tm.plan, position[tm.agent], heading[tm.agent], self.meta.dt)
-        links = self._links.setdefault(tm.tick, set())
+        links, reporters = self._links.setdefault(tm.tick, (set(), set()))
         links.update((int(h), tm.agent) for h in tm.heard if int(h) != tm.agent)
-        self._trim(self._links)
-        self.recorder.log_links(tm.tick, sorted(links))
+        reporters.add(tm.agent)
+        if tm.tick in self._links_logged or len(reporters) >= self.meta.n:
+            self._log_links(tm.tick)  # complete (or a late report for a tick already drawn)
         return self._count("telemetry")
+
+    def _log_links(self, tick: int) -> None:
+        links, _ = self._links.get(tick, (set(), set()))
+        state = self._states.get(tick)
+        self.recorder.log_links(tick, sorted(links), positions=None if state is None else state[0])
+        self._links_logged.add(tick)
+
+    def flush_links(self, before: int | None = None) -> None:
+        """Draw the links of every tick (before ``before``) not drawn yet: agents that are done send
+        no telemetry, so a tick's links are drawn once the next State shows the tick is over."""
+        for tick in sorted(self._links):
+            if (before is None or tick < before) and tick not in self._links_logged:
+                self._log_links(tick)
+        self._trim(self._links)
+        if len(self._links_logged) > 4 * self.KEEP_TICKS:
+            self._links_logged = {t for t in self._links_logged if t in self._links}
 
     def _on_event(self, key, payload) -> bool:
         ev = self.wire.decode_event(payload, self.meta.n)
@@ -824,6 +854,10 @@ class RecorderNode:
     def _on_end(self, key, payload) -> bool:
         self.ended = self.wire.decode_end(payload)
         return self._count("end")
+
+    def close(self) -> None:
+        """Draw what is still buffered (links of the last ticks); the Recorder is closed by its owner."""
+        self.flush_links()
 
     def _trim(self, cache: dict) -> None:
         if len(cache) > self.KEEP_TICKS:
@@ -913,7 +947,10 @@ def main(argv: list[str] | None = None) -> int:
                 except queue.Empty:
                     key = None
                 if key is not None:
-                    node.handle_sample(key, payload)
+                    try:
+                        node.handle_sample(key, payload)
+                    except Exception:  # a bug here must not lose the recording
+                        log.exception("recorder: could not record a sample on %s", key)
                 now = time.monotonic()
                 if node.ended is not None and end_seen_at is None:
                     end_seen_at = now
@@ -928,7 +965,10 @@ def main(argv: list[str] | None = None) -> int:
         while not samples.empty():  # what arrived before the session closed
             node.handle_sample(*samples.get_nowait())
     finally:
-        recorder.close()
+        try:
+            node.close()
+        finally:
+            recorder.close()
         if node.rejected.total:
             log.info("rejected messages: %s", node.rejected.as_dict())
         log.info("recorded %s", node.counts)
