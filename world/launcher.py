@@ -222,18 +222,19 @@ class Launcher:
                 except ProcessLookupError:
                     pass
 
-    def _stop(self, roles, timeout: float) -> None:
-        """SIGTERM the children of ``roles`` (in that order, each given part of ``timeout``),
+    def _stop(self, roles, timeout: float, sig=signal.SIGTERM) -> None:
+        """Signal (SIGTERM) the children of ``roles`` in that order, each given ``timeout``;
         SIGKILL what is left."""
         for role in roles:
             group = self._running(role)
-            self._signal(group, signal.SIGTERM)
+            self._signal(group, sig)
             deadline = time.monotonic() + timeout
             while any(c.rc is None for c in group) and time.monotonic() < deadline:
                 self._reap(0.05)
-        left = self._running()
-        self._signal(left, signal.SIGKILL)
-        self._reap(2.0)
+        left = [c for c in self._running() if c.role in roles]
+        if left:
+            self._signal(left, signal.SIGKILL)
+            self._reap(2.0)
 
     def launch(self) -> LaunchResult:
         spec = self.spec
@@ -307,7 +308,7 @@ class Launcher:
             self._reap(0.05)
             if self.interrupted:
                 self._log("interrupted: stopping the run")
-                self._stop(["world"], self.grace_s)
+                self._stop(["world"], self.grace_s, sig=self.interrupted)
                 self._stop(["agent"], 1.0)
                 self._stop(["recorder"], self.grace_s)
                 self._stop(["extra", "relay", "router"], 1.0)

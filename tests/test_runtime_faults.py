@@ -1,0 +1,137 @@
+"""Faults: Ctrl-C leaves no process behind; hostile messages on every topic are rejected and the
+run completes; the relay's loss models and live control."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from _runtime_helpers import child_pids, descendants, lanes, make_spec
+from commgen_swarm import wire
+from commgen_swarm.radio import LinkModel, blacked_out
+from commgen_swarm.runtime_config import NetworkSection
+from world.launcher import Launcher
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(autouse=True)
+def _xdg(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_sigint_leaves_no_orphans(tmp_path):
+    scenario = tmp_path / "lanes.yaml"
+    agents = "\n".join(f"  - {{start: [0.0, {3.0 * i}], goal: [30.0, {3.0 * i}], radius: 0.3}}" for i in range(4))
+    scenario.write_text(f"name: lanes\npolicy: noncooperative\nruntime: {{mode: realtime}}\nagents:\n{agents}\n")
+    proc = subprocess.Popen([sys.executable, "-m", "world.launcher", str(scenario), "--out", str(tmp_path / "run")],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while not (tmp_path / "run" / "recording.trajectory.jsonl").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
+        tree = descendants(proc.pid)
+        assert len(tree) >= 8, tree  # router, relay, recorder, world, 4 agents
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, out
+    time.sleep(0.2)
+    assert [p for p in tree if _alive(p)] == []
+    outcome = json.loads((tmp_path / "run" / "outcome.json").read_text())
+    assert outcome["reason"] == "interrupted"
+    assert (tmp_path / "run" / "recording.rrd").stat().st_size > 0
+
+
+def _inject(spec) -> int:
+    """A hostile process: garbage on every key of the run, for a few seconds."""
+    import zenoh
+
+    from commgen_swarm.zenoh_config import session_config
+
+    k, n = wire.Keys(spec.run_id), spec.n
+    keys = [k.meta, k.state, k.events, k.outcome, k.end, k.radio_stats, k.radio_control]
+    keys += [f(i) for i in (0, n - 1) for f in (k.obs, k.act, k.radio, k.telemetry)]
+    keys += [k.act(999), f"{k.prefix}/act/x"]
+    stale = wire.encode_act(wire.Act(0, 0, np.array([0.0, 3.0])))
+    payloads = [b"", b"\xc1", b"\x00" * 200_000, msgpack.packb([1, 2]), msgpack.packb({"v": 1, "t": "act"}),
+                wire.encode_act(wire.Act(5, 9, np.zeros(2))), stale,
+                msgpack.packb({"v": 1, "t": "act", "tick": 1, "agent": 0, "action": np.array([np.nan, 0]).tobytes()}),
+                wire.encode_radio(wire.Radio(10_000, 0, np.ones(16))),
+                wire.encode_radio_control({"loss": 2.0}), wire.encode_radio_control({"bogus": 1}),
+                msgpack.packb({"v": 1, "t": "end", "tick": "x", "reason": 1})]
+    with zenoh.open(session_config(connect=spec.sensing_connect)) as ses:
+        time.sleep(1.0)  # tick 0 is over: the stale action can no longer be taken for real
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:
+            for key in keys:
+                for p in payloads:
+                    ses.put(key, p)
+            time.sleep(0.05)
+    return 0
+
+
+def test_hostile_messages_are_rejected_and_the_run_completes(tmp_path):
+    spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run", network={"loss": 0.2},
+                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": 40})
+    result = Launcher(spec, record=True, quiet=True, wall_timeout_s=60,
+                      extra_children=[("injector", _inject)]).launch()
+    assert all(rc == 0 for rc in result.children.values()), result.children
+    out = result.outcome
+    assert out["reason"] == "max_steps" and out["steps"] == 40
+    assert out["rejected"].get("act:malformed", 0) > 0 and out["rejected"].get("act:agent", 0) > 0
+    assert out["rejected"].get("act:stale", 0) > 0 and out["rejected"].get("telemetry:malformed", 0) > 0
+    # the physics was not touched: every agent drove straight along its lane
+    traj = np.load(tmp_path / "run" / "trajectory.npz")
+    np.testing.assert_allclose(traj["position"][:, :, 1], np.broadcast_to(traj["position"][0, :, 1], (41, 4)), atol=1e-9)
+    assert child_pids() == []
+
+
+def test_loss_models():
+    net = NetworkSection(loss=0.3)
+    link = LinkModel(1)
+    drops = np.array([link.drop(net) for _ in range(20000)])
+    assert abs(drops.mean() - 0.3) < 0.02
+    ge = NetworkSection(loss=0.3, model="gilbert_elliott", burst_length=5.0)
+    link = LinkModel(2)
+    drops = np.array([link.drop(ge) for _ in range(40000)])
+    assert abs(drops.mean() - 0.3) < 0.03
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, drops.astype(int), 0])))[::2]
+    assert abs(runs.mean() - 5.0) < 0.5  # mean burst length
+    bo = NetworkSection(blackout=0.25, blackout_seed=4)
+    frac = np.mean([blacked_out(t, bo) for t in range(4000)])
+    assert abs(frac - 0.25) < 0.03
+    assert blacked_out(17, bo) == blacked_out(17, bo)
+
+
+def test_relay_settings_change_while_running():
+    from commgen_swarm.radio import Relay
+
+    relay = Relay(("127.0.0.1", 9), [0, 0], NetworkSection(loss=0.1))
+    try:
+        assert relay.update({"loss": 0.9}).loss == 0.9
+        with pytest.raises(ValueError):
+            relay.update({"loss": 1.5})
+        assert relay.settings.loss == 0.9 and len(relay.ports) == 2
+    finally:
+        relay.close()
