@@ -136,12 +136,16 @@ def test_recording_reads_back_with_expected_entities(tmp_path):
                 "/metrics/late_actions", "/metrics/radio/delivered_fraction", "/metrics/radio/sent",
                 "/metrics/links/0"}
     for i in range(4):
-        expected |= {f"/world/agents/{i}", f"/world/agents/{i}/heading", f"/world/goals/{i}",
+        expected |= {f"/world/agents/{i}", f"/world/goals/{i}",
                      f"/world/trails/{i}", f"/world/plans/{i}"}
     assert expected <= entities, expected - entities
     for entity, static, timelines, cols in chunks:
         if entity.startswith("/world/goals/"):
             assert static and "Points2D:positions" in cols
+        if entity.startswith("/world/agents/") and not static:  # disc and heading arrow
+            assert {"Points2D:positions", "Arrows2D:origins", "Arrows2D:vectors"} <= set(cols), cols
+        if entity.startswith("/world/agents/") and static and "Points2D:radii" in cols:
+            assert "Points2D:labels" in cols
         if not static and not entity.startswith("/__"):
             assert {"step", "sim_time"} <= set(timelines), (entity, timelines)
     assert rows_of(rrd, "/world/agents/0", "Points2D:positions") == 20

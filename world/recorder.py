@@ -12,9 +12,8 @@ Two layers, so the drawing code does not depend on the transport:
 Scene graph (entity paths)::
 
     world/goals/{i}            Points2D, static, labelled with the agent's name
-    world/agents/{i}           Points2D with the agent's radius (a filled disc), coloured by status;
-                               static AnyValues name/policy for the selection panel
-    world/agents/{i}/heading   Arrows2D, heading direction
+    world/agents/{i}           Points2D with the agent's radius (a filled disc), coloured by status,
+                               and an Arrows2D for its heading; static AnyValues name/policy/radius
     world/trails/{i}           LineStrips2D, the path so far (grows every tick)
     world/plans/{i}            LineStrips2D, the agent's action plan propagated through the dynamics
     world/links                LineStrips2D, one segment sender -> receiver per message delivered this tick
@@ -27,7 +26,7 @@ Scene graph (entity paths)::
                                (capped, see :class:`Recorder`)
 
 Constant styling (radii, labels, colours of trails and plans) is logged once, static; per tick each
-agent costs four small log calls (disc, heading, trail, plan). Measured on the shared 2-core
+agent costs three small log calls (disc + heading, trail, plan). Measured on the shared 2-core
 machine at load ~7: 64 agents with plans and links ~32 ms per tick (p50), most of it in Rerun's
 per-call cost, so the recorder keeps up with 10 Hz; the Zenoh callbacks only enqueue.
 
@@ -471,25 +470,21 @@ class Recorder:
                     # small call per entity, see the module docstring)
                     self._styled_agents.add(i)
                     self.rec.log(agent, rr.Points2D.from_fields(radii=[radii[i]], labels=[self._name(i)]),
-                                 static=True)
-                    self.rec.log(f"{agent}/heading",
                                  rr.Arrows2D.from_fields(colors=[(20, 20, 20, 255)], radii=[0.02]), static=True)
                     self.rec.log(f"world/trails/{i}",
                                  rr.LineStrips2D.from_fields(colors=[agent_color(i, 160)], radii=[0.02]),
                                  static=True)
                 new_status = previous is None or len(previous) != n or int(previous[i]) != status
-                if new_status:  # colour by status, only when it changes
-                    self.rec.log(agent, rr.Points2D.from_fields(
-                        positions=positions[i : i + 1], colors=[STATUS_COLORS.get(status, agent_color(i))]))
-                else:
-                    self.rec.log(agent, rr.Points2D.from_fields(positions=positions[i : i + 1]))
-                self.rec.log(f"{agent}/heading", rr.Arrows2D.from_fields(
-                    origins=positions[i : i + 1], vectors=direction[i : i + 1] * 1.5 * radii[i]))
+                color = [STATUS_COLORS.get(status, agent_color(i))] if new_status else None  # on change only
+                # disc and heading arrow in one call: Rerun's per-call cost dominates at 64 agents
+                self.rec.log(agent, rr.Points2D.from_fields(positions=positions[i : i + 1], colors=color),
+                             rr.Arrows2D.from_fields(origins=positions[i : i + 1],
+                                                     vectors=direction[i : i + 1] * 1.5 * radii[i]))
                 trail = self._trails[i]
                 p = (float(positions[i, 0]), float(positions[i, 1]))
                 if not trail or trail[-1] != p:
                     trail.append(p)
-                    self.rec.log(f"world/trails/{i}", rr.LineStrips2D.from_fields(strips=[self._decimate(trail)]))
+                    self.rec.log(f"world/trails/{i}", rr.LineStrips2D.from_fields(strips=self._decimate(trail)[None]))
                 if self.derive_events and previous is not None and len(previous) == n:
                     if int(previous[i]) == ACTIVE and status in _STATUS_EVENT:
                         self._event(tick, _STATUS_EVENT[status], i,
@@ -523,7 +518,7 @@ class Recorder:
                 self._series_styled.add(path)
                 self.rec.log(path, rr.LineStrips2D.from_fields(colors=[agent_color(int(agent), 220)],
                                                                radii=[0.03]), static=True)
-            self.rec.log(path, rr.LineStrips2D.from_fields(strips=[points]))
+            self.rec.log(path, rr.LineStrips2D.from_fields(strips=points[None]))  # [1, K+1, 2]: fast path
             return points
 
     def log_links(
