@@ -19,9 +19,11 @@ def lanes(n: int, length: float = 30.0, gap: float = 3.0) -> Cases:
     return Cases(start, goal, np.full(n, 0.3), np.full(n, 1.0))
 
 
-def make_spec(cases: Cases, policies, out_dir, network=None, runtime=None, seed: int = 0) -> RunSpec:
+def make_spec(cases: Cases, policies, out_dir, network=None, runtime=None, seed: int = 0,
+              checkpoint=None) -> RunSpec:
     return RunSpec.from_parts(
         cases, SimConfig(), policies, run_id=new_run_id("test"), out_dir=str(out_dir), seed=seed,
+        checkpoint=None if checkpoint is None else str(checkpoint),
         network=NetworkSection(**(network or {})), runtime=RuntimeSection(**(runtime or {})),
     )
 

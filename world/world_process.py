@@ -64,6 +64,7 @@ class WorldProcess:
         self.actions_expected = 0
         self.stale_actions = 0
         self.heard_by_tick: dict[int, int] = {}
+        self.reports_by_tick: dict[int, int] = {}
         self.heard_total = 0
         self.heard_expected = 0
 
@@ -94,7 +95,9 @@ class WorldProcess:
                 raise wire.WireError("agent", "a silent agent reports messages")
             with self.cond:
                 self.heard_by_tick[m.tick] = self.heard_by_tick.get(m.tick, 0) + len(m.heard)
+                self.reports_by_tick[m.tick] = self.reports_by_tick.get(m.tick, 0) + 1
                 self.heard_total += len(m.heard)
+                self.cond.notify_all()
         except wire.WireError as e:
             self.rejected.add("telemetry", e)
 
@@ -154,6 +157,7 @@ class WorldProcess:
                 time.sleep(spec.runtime.settle_s)
                 ses.put(k.meta, meta)
                 reason = self._loop(obs_pubs, state_pub, event_pub, max_steps, traj)
+                self._await_last_telemetry()
             self._publish_state(state_pub)
         finally:
             outcome = self._outcome(reason)
@@ -180,6 +184,20 @@ class WorldProcess:
                     return False
                 self.cond.wait(min(left, 0.2))
         return False
+
+    def _await_last_telemetry(self, timeout: float = 0.5) -> None:
+        """The last tick's telemetry is sent after its action: wait for it, so the delivered
+        fraction counts every tick."""
+        if not self.talker.any():
+            return
+        last = self.sim.state.step - 1
+        deadline = time.monotonic() + timeout
+        with self.cond:
+            while self.reports_by_tick.get(last, 0) < int(self.alive.sum()) and not self.stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.cond.wait(left)
 
     def _publish_state(self, state_pub) -> None:
         s = self.sim.state

@@ -1,0 +1,47 @@
+"""The learned policy through the runtime: with no loss, commgen agents in lockstep match the
+batched simulator's CommgenPolicy (mask model with nothing masked)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from _commgen_fixtures import tiny_model  # noqa: E402
+from _runtime_helpers import child_pids, make_spec  # noqa: E402
+from world.launcher import Launcher  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _xdg(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
+
+
+def test_commgen_lockstep_matches_batched_mask_model(tmp_path):
+    from commgen_swarm.evaluation import rollout
+    from commgen_swarm.generators import generate
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.policies.commgen import CommgenPolicy
+    from commgen_swarm.simulator import SimConfig, Simulator
+
+    ckpt = tmp_path / "ckpt"
+    SwarmPolicy(tiny_model(0)).save_pretrained(ckpt)
+    cases = generate("random", 4, 1, 2)
+    spec = make_spec(cases, ["commgen"] * 4, tmp_path / "run", seed=5,
+                     network={"comm_window_ms": 500.0}, runtime={"max_steps": 25}, checkpoint=ckpt)
+    result = Launcher(spec, record=False, quiet=True, wall_timeout_s=90).launch()
+    assert all(rc == 0 for rc in result.children.values()), result.children
+    assert child_pids() == []
+    out = result.outcome
+    assert out["delivered_fraction"] == 1.0 and out["late_actions"] == 0
+
+    sim = Simulator(cases, SimConfig())
+    positions = [sim.state.position[0].copy()]
+    policy = CommgenPolicy(SwarmPolicy.from_pretrained(ckpt), seed=5)
+    rollout(sim, {"commgen": policy}, np.array([["commgen"] * 4], dtype=object), max_steps=25,
+            after_step=lambda s: positions.append(s.position[0].copy()))
+    got = np.load(tmp_path / "run" / "trajectory.npz")["position"]
+    want = np.asarray(positions)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, atol=1e-5)
