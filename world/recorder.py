@@ -630,14 +630,21 @@ class Recorder:
                 self._style_series(f"metrics/{key}", key.replace("_", " "))
                 self.rec.log(f"metrics/{key}", rr.Scalars([float(value)]))
 
-    def flush(self) -> None:
+    def flush(self, timeout_sec: float = 3.0) -> None:
+        """Flush Rerun's sinks (the file sink in ~ms; a viewer that went away may take the timeout)."""
         with self._lock:
             if not self._closed:
-                self.rec.flush(timeout_sec=10.0)
+                self._flush_rerun(timeout_sec)
+
+    def _flush_rerun(self, timeout_sec: float) -> None:
+        try:
+            self.rec.flush(timeout_sec=timeout_sec)
+        except RuntimeError as err:  # e.g. an unreachable viewer (gRPC sink); the file is fine
+            log.warning("recorder: Rerun flush: %s", err)
 
     def close(self) -> None:
         """Flush everything, close the file sink (writes the .rrd footer) and the trajectory log.
-        Idempotent; also runs at interpreter exit."""
+        Idempotent; also runs at interpreter exit. Bounded in time even if a viewer is gone."""
         with self._lock:
             if self._closed:
                 return
@@ -647,7 +654,7 @@ class Recorder:
             except Exception:  # the .jsonl is complete anyway; never let the .npz block the .rrd
                 log.exception("recorder: could not write the trajectory .npz")
             finally:
-                self.rec.flush(timeout_sec=10.0)
+                self._flush_rerun(3.0)
                 self.rec.disconnect()
                 atexit.unregister(self.close)
 
