@@ -175,7 +175,8 @@ class Launcher:
 
     def __init__(self, spec: RunSpec, *, record: bool = True, view: bool = False,
                  rrd_path: str | None = None, quiet: bool = False, grace_s: float = 5.0,
-                 wall_timeout_s: float | None = None, extra_children=()) -> None:
+                 wall_timeout_s: float | None = None, extra_children=(), on_poll=None) -> None:
+        self.on_poll = on_poll  # called with the children list while the world runs
         self.spec = spec
         self.extra_children = list(extra_children)  # (name, fn(spec) -> int), forked last
         self.record = record
@@ -282,6 +283,7 @@ class Launcher:
                 self.children.append(fork_child("recorder", "recorder", lambda: run_recorder(argv),
                                                 str(logs / "recorder.log")))
             t_agents = time.monotonic()
+            self.t_fork_agents = time.time()
             for i in range(spec.n):
                 self.children.append(fork_child(f"agent{i}", "agent", lambda i=i: run_agent(spec, i),
                                                 str(logs / f"agent{i}.log")))
@@ -306,6 +308,8 @@ class Launcher:
         outcome_path = Path(self.spec.out_dir) / "outcome.json"
         while world.rc is None:
             self._reap(0.05)
+            if self.on_poll is not None:
+                self.on_poll(self.children)
             if self.interrupted:
                 self._log("interrupted: stopping the run")
                 self._stop(["world"], self.grace_s, sig=self.interrupted)
@@ -321,6 +325,12 @@ class Launcher:
                 self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
                 return self._finish(2, f"wall-clock timeout {self.wall_timeout_s} s")
         self.timings["world_done_s"] = time.monotonic() - t0
+        try:
+            up = json.loads(outcome_path.read_text()).get("agents_up_at")
+            if up:
+                self.timings["agents_up_s"] = up - self.t_fork_agents
+        except (OSError, ValueError):
+            pass
         # agents and recorder exit by themselves on world/end; give them a moment
         end = time.monotonic() + self.grace_s
         while self._running("agent") or self._running("recorder"):

@@ -65,6 +65,8 @@ class WorldProcess:
         self.stale_actions = 0
         self.heard_by_tick: dict[int, int] = {}
         self.reports_by_tick: dict[int, int] = {}
+        self.t_started = self.t_agents_up = None
+        self.loop_wall_s = None
         self.heard_total = 0
         self.heard_expected = 0
 
@@ -151,12 +153,16 @@ class WorldProcess:
                 "action": []}
         reason = "done"
         try:
+            self.t_started = time.time()
             if not self._wait_for_agents():
                 reason = "startup" if not self.stop.is_set() else self.stop_reason
             else:
+                self.t_agents_up = time.time()
                 time.sleep(spec.runtime.settle_s)
                 ses.put(k.meta, meta)
+                t_loop = time.monotonic()
                 reason = self._loop(obs_pubs, state_pub, event_pub, max_steps, traj)
+                self.loop_wall_s = time.monotonic() - t_loop
                 self._await_last_telemetry()
             self._publish_state(state_pub)
         finally:
@@ -309,6 +315,8 @@ class WorldProcess:
             "heard": self.heard_total, "heard_expected": self.heard_expected,
             "delivered_fraction": (self.heard_total / self.heard_expected) if self.heard_expected else None,
             "communicating_agents": talkers, "rejected": self.rejected.as_dict(),
+            "agents_up_at": self.t_agents_up, "loop_wall_s": self.loop_wall_s,
+            "tick_rate_hz": (outcome.steps / self.loop_wall_s) if self.loop_wall_s else None,
             "metrics": {k: np.asarray(v[0]).tolist() for k, v in self.sim.agent_metrics().items()},
         }
         tmp = os.path.join(self.spec.out_dir, "outcome.json.tmp")

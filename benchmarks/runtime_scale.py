@@ -1,0 +1,97 @@
+"""Runtime scale: tick rate, late actions, start-up time and memory for N agent processes.
+
+    .venv/bin/python benchmarks/runtime_scale.py --agents 8,16,32,64 --steps 50 [--policy echo]
+
+Realtime mode at 10 Hz (dt 0.1 s, speed 1): the world ticks on the wall clock and an action that
+misses its tick's period is late (the last command is held). ``echo`` agents exchange a 16-number
+message all-to-all every tick through the lossy relay (loss 0); ``noncooperative`` agents send
+none. Memory: RSS and PSS (proportional set size: shared pages split between the processes that
+map them -- the fork-shared imports count once) of the agent processes, sampled mid-run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from _runtime_helpers import lanes, make_spec  # noqa: E402
+from world.launcher import Launcher  # noqa: E402
+
+
+def _mem_kb(pid: int) -> tuple[int, int]:
+    rss = pss = 0
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Rss:"):
+                    rss = int(line.split()[1])
+                elif line.startswith("Pss:"):
+                    pss = int(line.split()[1])
+    except OSError:
+        pass
+    return rss, pss
+
+
+def run(n: int, steps: int, policy: str, out: Path) -> dict:
+    spec = make_spec(lanes(n, length=200.0, gap=2.0), [policy] * n, out,
+                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": steps, "startup_timeout_s": 120})
+    samples: list[tuple[int, int]] = []
+    last = [0.0]
+
+    def poll(children):
+        now = time.monotonic()
+        if now - last[0] > 1.0 and not samples:
+            last[0] = now
+            agents = [c for c in children if c.role == "agent" and c.rc is None]
+            if len(agents) == n and (out / "logs").exists():
+                samples.extend(_mem_kb(c.pid) for c in agents)
+
+    t0 = time.monotonic()
+    res = Launcher(spec, record=False, quiet=True, wall_timeout_s=300, on_poll=poll).launch()
+    o = res.outcome or {}
+    mem = [s for s in samples if s[0]]
+    return {
+        "agents": n, "policy": policy, "steps": o.get("steps"), "tick_rate_hz": o.get("tick_rate_hz"),
+        "late_fraction": o.get("late_actions", 0) / max(o.get("actions_expected", 1), 1),
+        "late_actions": o.get("late_actions"), "actions": o.get("actions_expected"),
+        "agents_up_s": res.timings.get("agents_up_s"), "delivered_fraction": o.get("delivered_fraction"),
+        "rss_mb_per_agent": (sum(m[0] for m in mem) / len(mem) / 1024) if mem else None,
+        "pss_mb_per_agent": (sum(m[1] for m in mem) / len(mem) / 1024) if mem else None,
+        "wall_s": time.monotonic() - t0, "reason": o.get("reason"),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--agents", default="8,16,32,64")
+    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--policy", default="echo", choices=["echo", "noncooperative"])
+    ap.add_argument("--json", default=None)
+    ns = ap.parse_args(argv)
+    os.environ.setdefault("XDG_CONFIG_HOME", tempfile.mkdtemp())
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in [int(x) for x in ns.agents.split(",")]:
+            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}")
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'up s':>6} {'delivered':>9} {'RSS MB':>7} {'PSS MB':>7}")
+    for r in rows:
+        f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
+        print(f"{r['agents']:>4} {f(r['tick_rate_hz'], '.2f'):>8} {100 * r['late_fraction']:>7.3f} "
+              f"{f(r['agents_up_s'], '.2f'):>6} {f(r['delivered_fraction'], '.3f'):>9} "
+              f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7}")
+    if ns.json:
+        Path(ns.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
