@@ -906,7 +906,12 @@ def main(argv: list[str] | None = None) -> int:
     from commgen_swarm.zenoh_config import session_config, zenoh_args_from
 
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s recorder: %(message)s")
+    if not log.handlers:  # a forked child may inherit a configured root logger: log to stderr anyway
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+        log.propagate = False
     try:
         keys = wire.Keys(args.run_id)
     except ValueError as err:
@@ -942,7 +947,7 @@ def main(argv: list[str] | None = None) -> int:
                      keys.radio_stats)]
             session.get(keys.meta, on_reply)
             token = session.liveliness().declare_token(keys.alive("recorder", 0))
-            log.info("recording run %s to %s (recording id %s)", args.run_id, out, recorder.recording_id)
+            log.info("recorder: run %s to %s (recording id %s)", args.run_id, out, recorder.recording_id)
             while not stop.is_set():
                 try:
                     key, payload = samples.get(timeout=0.1)
@@ -972,8 +977,8 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             recorder.close()
         if node.rejected.total:
-            log.info("rejected messages: %s", node.rejected.as_dict())
-        log.info("recorded %s", node.counts)
+            log.info("recorder: rejected messages %s", node.rejected.as_dict())
+        log.info("recorder: recorded %s", node.counts)
     return 0
 
 
