@@ -4,7 +4,14 @@
     from commgen_swarm import SwarmPolicy          # the learned policy (imports torch lazily)
 """
 
-from commgen_swarm.observation import local_observations
+import os
+
+# Our arrays are tiny ([N, 8], a few hundred-wide MLPs): multi-threaded BLAS only thrashes when a
+# swarm of processes shares a few cores (measured: 2x slower SA-CADRL decisions). Users can still
+# override it by setting the variable themselves before the import.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from commgen_swarm.observation import local_observations  # noqa: E402
 
 __all__ = ["local_observations", "SwarmPolicy"]
 
