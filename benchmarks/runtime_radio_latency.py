@@ -1,0 +1,119 @@
+"""Radio-plane latency: one-way p50/p99 of a 64-number message, with and without the relay.
+
+    .venv/bin/python benchmarks/runtime_radio_latency.py --count 1000
+
+Two radio sessions (Zenoh client, UDP, batching off, the runtime's radio settings) reach one
+router either directly or through the lossy relay (loss 0, its own process). A pings B, B
+answers; one-way latency = round trip / 2. Also the sensing plane (TCP to the router) for
+reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+
+
+def _relay_child(upstream: int, ports: list[int]) -> None:
+    from commgen_swarm.radio import Relay
+
+    relay = Relay(("127.0.0.1", upstream), ports)
+    signal.signal(signal.SIGTERM, lambda *_: relay.stop())
+    relay.run()
+    relay.close()
+    os._exit(0)
+
+
+def measure(endpoints_a, endpoints_b, radio: bool, count: int) -> np.ndarray:
+    import zenoh
+
+    from commgen_swarm.zenoh_config import session_config
+
+    a = zenoh.open(session_config(connect=endpoints_a, radio=radio))
+    b = zenoh.open(session_config(connect=endpoints_b, radio=radio))
+    got = threading.Event()
+    box = {}
+
+    def pong(sample):
+        pub_b.put(sample.payload.to_bytes())
+
+    def back(sample):
+        box["t"] = time.perf_counter()
+        got.set()
+
+    kw = dict(reliability=zenoh.Reliability.BEST_EFFORT, congestion_control=zenoh.CongestionControl.DROP,
+              express=True)
+    pub_a = a.declare_publisher("bench/ping", **kw)
+    pub_b = b.declare_publisher("bench/pong", **kw)
+    subs = [b.declare_subscriber("bench/ping", pong), a.declare_subscriber("bench/pong", back)]
+    time.sleep(0.5)
+    payload = np.zeros(64, np.float32).tobytes()
+    out = []
+    for _ in range(count):
+        got.clear()
+        t0 = time.perf_counter()
+        pub_a.put(payload)
+        if got.wait(0.5):
+            out.append((box["t"] - t0) / 2)
+        time.sleep(0.002)
+    for s in subs:
+        s.undeclare()
+    a.close()
+    b.close()
+    return np.array(out) * 1e6
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--count", type=int, default=1000)
+    ap.add_argument("--json", default=None)
+    ns = ap.parse_args(argv)
+    from commgen_swarm.zenoh_config import free_ports
+
+    tcp, udp, ra, rb = free_ports(4)
+    pid = os.fork()
+    if pid == 0:
+        import zenoh
+
+        from commgen_swarm.zenoh_config import router_config
+
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        with zenoh.open(router_config([f"tcp/127.0.0.1:{tcp}", f"udp/127.0.0.1:{udp}"])):
+            stop.wait()
+        os._exit(0)
+    rpid = os.fork()
+    if rpid == 0:
+        _relay_child(udp, [ra, rb])
+    try:
+        time.sleep(1.0)
+        rows = {}
+        for name, ea, eb, radio in (
+            ("sensing: TCP via router", [f"tcp/127.0.0.1:{tcp}"], [f"tcp/127.0.0.1:{tcp}"], False),
+            ("radio: UDP via router", [f"udp/127.0.0.1:{udp}"], [f"udp/127.0.0.1:{udp}"], True),
+            ("radio: UDP via relay + router", [f"udp/127.0.0.1:{ra}"], [f"udp/127.0.0.1:{rb}"], True),
+        ):
+            lat = measure(ea, eb, radio, ns.count)
+            rows[name] = {"n": int(lat.size), "p50_us": float(np.percentile(lat, 50)),
+                          "p99_us": float(np.percentile(lat, 99))}
+            print(f"{name:<32} n={lat.size:>5} p50 {rows[name]['p50_us']:7.0f} us  p99 {rows[name]['p99_us']:7.0f} us",
+                  flush=True)
+        if ns.json:
+            with open(ns.json, "w") as f:
+                json.dump(rows, f, indent=1)
+    finally:
+        for p in (rpid, pid):
+            os.kill(p, signal.SIGTERM)
+            os.waitpid(p, 0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
