@@ -365,3 +365,14 @@ def test_two_processes_files_merge_into_one_recording(tmp_path):
     assert res.returncode == 0, res.stderr.decode()[-2000:]
     (entry,) = rr.chunk.RrdReader(merged).recordings()
     assert entry.recording_id == rid
+
+
+def test_long_trails_are_drawn_decimated_but_logged_in_full(tmp_path):
+    with Recorder(tmp_path / "t.rrd", trail_max_points=10) as rec:
+        for t in range(50):
+            rec.log_tick(t, 0.1 * t, [[0.1 * t, 0.0]], [0.0], [[1.0, 0.0]], [0.3], [0])
+        drawn = rec._decimate(rec._trails[0])
+    assert len(drawn) <= 10
+    np.testing.assert_allclose(drawn[0], [0.0, 0.0])
+    np.testing.assert_allclose(drawn[-1], [4.9, 0.0])
+    assert load_trajectory(tmp_path / "t.trajectory.jsonl")["positions"].shape == (50, 1, 2)

@@ -32,6 +32,11 @@ per-call cost, so the recorder keeps up with 10 Hz; the Zenoh callbacks only enq
 
 Timelines: ``step`` (sequence = tick) and ``sim_time`` (duration, seconds of simulated time).
 
+Coordinates are the simulator's (x right, y up, headings counter-clockwise), logged unchanged.
+Rerun 0.41's 2D view always draws y *down* (ViewCoordinates are ignored in 2D views,
+rerun-io/rerun#1387), so the viewer shows the scene mirrored top to bottom: a counter-clockwise
+turn looks clockwise there. The data, the trajectory log and every number are unaffected.
+
 One recording, many processes: Rerun merges everything logged under the same application id *and*
 recording id into one recording, whichever process or file it came from. Every process of a run
 derives the same id with :func:`recording_id_for_run` (a UUID5 of the run id; the recorder's
