@@ -1,0 +1,83 @@
+"""A PettingZoo-style ``ParallelEnv`` over the simulator, for people who train their own policies.
+
+    env = SwarmParallelEnv(generator="random", num_agents=4)
+    obs, infos = env.reset(seed=0)              # {"agent_0": o [8], ...}
+    while env.agents:
+        actions = {a: my_policy(o) for a, o in obs.items()}
+        obs, rewards, terminations, truncations, infos = env.step(actions)
+
+Observations are the paper's 8-number local observations; actions are ``[speed, heading
+change]`` (clipped by the agent model). Rewards follow the reference environment: +1 on arrival,
+-0.25 on collision, 0 otherwise. ``infos[agent]["global_reference"]`` carries the privileged g_i.
+No dependency on pettingzoo itself: the class follows its Parallel API by duck typing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from commgen_swarm.generators import generate
+from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, TIMED_OUT, SimConfig, Simulator
+
+REWARD_AT_GOAL = 1.0
+REWARD_COLLISION = -0.25
+
+
+class SwarmParallelEnv:
+    metadata = {"name": "commgen_swarm_v0"}
+
+    def __init__(self, generator: str = "random", num_agents: int = 4, config: SimConfig | None = None,
+                 **generator_params) -> None:
+        self.generator, self.n, self.config = generator, int(num_agents), config or SimConfig()
+        self.generator_params = generator_params
+        self.possible_agents = [f"agent_{i}" for i in range(self.n)]
+        self.agents: list[str] = []
+        self.sim: Simulator | None = None
+
+    def observation_space(self, agent: str):
+        return {"shape": (8,), "dtype": np.float32}
+
+    def action_space(self, agent: str):
+        return {"shape": (2,), "low": [0.0, -self.config.limits.max_heading_change],
+                "high": ["v_pref", self.config.limits.max_heading_change]}
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        seed = 0 if seed is None else int(seed)
+        self.sim = Simulator(generate(self.generator, self.n, 1, seed, **self.generator_params), self.config)
+        self.agents = [a for i, a in enumerate(self.possible_agents) if self.sim.state.status[0, i] == ACTIVE]
+        return self._obs(), self._infos()
+
+    def step(self, actions: dict):
+        if self.sim is None:
+            raise RuntimeError("call reset() before step()")
+        unknown = set(actions) - set(self.possible_agents)
+        if unknown:
+            raise KeyError(f"unknown agents {sorted(unknown)}")
+        before = self.sim.state.status[0].copy()
+        cmd = np.zeros((1, self.n, 2))
+        for i, name in enumerate(self.possible_agents):
+            if name in actions:
+                cmd[0, i] = np.asarray(actions[name], dtype=np.float64).reshape(2)
+        self.sim.step(cmd)
+        after = self.sim.state.status[0]
+        obs = self._obs()
+        rewards, terms, truncs = {}, {}, {}
+        for i, name in enumerate(self.possible_agents):
+            if name not in self.agents:
+                continue
+            changed = before[i] == ACTIVE and after[i] != ACTIVE
+            rewards[name] = (REWARD_AT_GOAL if after[i] == ARRIVED else REWARD_COLLISION if after[i] == COLLIDED
+                             else 0.0) if changed else 0.0
+            terms[name] = bool(changed and after[i] in (ARRIVED, COLLIDED))
+            truncs[name] = bool(changed and after[i] == TIMED_OUT)
+        infos = self._infos()
+        self.agents = [a for a in self.agents if not (terms[a] or truncs[a])]
+        return obs, rewards, terms, truncs, infos
+
+    def _obs(self):
+        o = self.sim.observations()[0].astype(np.float32)
+        return {a: o[i] for i, a in enumerate(self.possible_agents) if a in self.agents or not self.agents}
+
+    def _infos(self):
+        g = self.sim.global_reference()[0]
+        return {a: {"global_reference": g[i]} for i, a in enumerate(self.possible_agents)}

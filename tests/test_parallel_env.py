@@ -1,0 +1,34 @@
+"""The PettingZoo-style adapter follows the Parallel API and the simulator's rules."""
+
+import numpy as np
+
+from commgen_swarm.parallel_env import SwarmParallelEnv
+
+
+def go_to_goal(obs):
+    return np.array([obs[2], -obs[1]])  # v_pref, turn to the goal
+
+
+def test_api_and_rewards():
+    env = SwarmParallelEnv("pair_swap", 2, distance=6.0)
+    obs, infos = env.reset(seed=0)
+    assert set(obs) == {"agent_0", "agent_1"} and obs["agent_0"].shape == (8,)
+    assert infos["agent_0"]["global_reference"].shape == (4,)
+    total = {a: 0.0 for a in env.possible_agents}
+    steps = 0
+    while env.agents:
+        obs, rewards, terms, truncs, infos = env.step({a: go_to_goal(obs[a]) for a in env.agents})
+        for a, r in rewards.items():
+            total[a] += r
+        steps += 1
+        assert steps < 500
+    # two agents driving head-on into each other both collide
+    assert total == {"agent_0": -0.25, "agent_1": -0.25}
+
+
+def test_seeded_reset():
+    env = SwarmParallelEnv("random", 4)
+    a, _ = env.reset(seed=3)
+    b, _ = env.reset(seed=3)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
