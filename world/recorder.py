@@ -19,6 +19,7 @@ Scene graph (entity paths)::
     world/links                LineStrips2D, one segment sender -> receiver per message delivered this tick
     events                     TextLog (arrival INFO, collision ERROR, time-out WARN, anything else)
     metrics/delivered_fraction, metrics/agents_done, metrics/late_actions      Scalars
+    metrics/compute_ms/{max,mean}   agents' decision time per tick (from their telemetry)
     metrics/radio/{sent,delivered,dropped,delivered_fraction,uplink_sent,uplink_dropped,
                   links_this_tick}                                            Scalars (relay totals)
     metrics/links/{link}       Scalars [sent, delivered, dropped] per radio link: the relay's
@@ -170,8 +171,9 @@ def default_blueprint() -> rrb.Blueprint:
                     contents=["+ $origin/**", "- /metrics/radio/delivered_fraction"],
                     name="radio counters",
                 ),
+                rrb.TimeSeriesView(origin="/metrics/compute_ms", name="agent decision time (ms)"),
                 rrb.TextLogView(origin="/events", name="events"),
-                row_shares=[1, 1, 1, 1.5],
+                row_shares=[1, 1, 1, 1, 1.5],
             ),
             column_shares=[2, 1],
         ),
@@ -635,6 +637,16 @@ class Recorder:
                 self._style_series(f"metrics/{key}", key.replace("_", " "))
                 self.rec.log(f"metrics/{key}", rr.Scalars([float(value)]))
 
+    def log_metric(self, tick: int, name: str, value: float) -> None:
+        """Any other scalar, at ``metrics/{name}`` (e.g. ``compute_ms/max``); non-finite is skipped."""
+        with self._lock:
+            if value is None or not math.isfinite(float(value)):
+                return
+            self._set_time(tick)
+            path = f"metrics/{name.strip('/')}"
+            self._style_series(path, name.replace("_", " "))
+            self.rec.log(path, rr.Scalars([float(value)]))
+
     def flush(self, timeout_sec: float = 3.0) -> None:
         """Flush Rerun's sinks (the file sink in ~ms; a viewer that went away may take the timeout)."""
         with self._lock:
@@ -718,7 +730,8 @@ class RecorderNode:
         self._pending: list[tuple[str, bytes]] = []
         self._states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._latest_tick = -1
-        self._links: dict[int, tuple[set[tuple[int, int]], set[int]]] = {}  # tick -> (links, reporters)
+        # tick -> (links heard, agents that reported, their compute_ms)
+        self._links: dict[int, tuple[set[tuple[int, int]], set[int], list[float]]] = {}
         self._links_logged: set[int] = set()
         self.counts: dict[str, int] = {}
         k = keys
@@ -805,17 +818,21 @@ class RecorderNode:
         if tm.plan.shape[0] > 0 and state is not None:
             position, heading = state
             self.recorder.log_plan(tm.tick, tm.agent, tm.plan, position[tm.agent], heading[tm.agent], self.meta.dt)
-        links, reporters = self._links.setdefault(tm.tick, (set(), set()))
+        links, reporters, compute = self._links.setdefault(tm.tick, (set(), set(), []))
         links.update((int(h), tm.agent) for h in tm.heard if int(h) != tm.agent)
         reporters.add(tm.agent)
+        compute.append(tm.compute_ms)
         if tm.tick in self._links_logged or len(reporters) >= self.meta.n:
             self._log_links(tm.tick)  # complete (or a late report for a tick already drawn)
         return self._count("telemetry")
 
     def _log_links(self, tick: int) -> None:
-        links, _ = self._links.get(tick, (set(), set()))
+        links, _, compute = self._links.get(tick, (set(), set(), []))
         state = self._states.get(tick)
         self.recorder.log_links(tick, sorted(links), positions=None if state is None else state[0])
+        if compute:
+            self.recorder.log_metric(tick, "compute_ms/max", max(compute))
+            self.recorder.log_metric(tick, "compute_ms/mean", sum(compute) / len(compute))
         self._links_logged.add(tick)
 
     def flush_links(self, before: int | None = None) -> None:
