@@ -13,25 +13,34 @@ Our own numpy implementation of the paper's algorithm, for unicycle agents:
 
        ORCA_ij = { v' : (v' - (v_i + share_ij * u)) . n >= 0 }.
 
-   ``share_ij = 1/2`` against an active agent driven by this policy (the reciprocal share) and
-   ``1`` against a done agent (arrived, collided, timed out: a static obstacle) or an active agent
-   driven by someone else (it is not known to reciprocate). Pairs already overlapping use the cut-off
-   disc ``D(p / dt, r / dt)`` instead, i.e. they resolve the overlap within one step.
+   ``share_ij = 1/2`` against an active agent (the reciprocal share: every agent is assumed to
+   run ORCA) and ``1`` against a done agent (arrived, collided, timed out: a static obstacle).
+   With ``reciprocal_agents="controlled"`` only the agents driven in the same call get 1/2.
+   Pairs already overlapping use the cut-off disc ``D(p / dt, r / dt)`` instead, i.e. they
+   resolve the overlap within one step.
 3. **2-D linear program** (paper Sec. 5.3): the velocity closest to ``v_pref_i`` inside every
-   half-plane and the speed disc ``|v| <= v_pref``, by the incremental randomised-LP scheme
-   (constraints in a fixed order: done agents first, then by index, so runs are deterministic).
-4. **3-D fallback** when the half-planes have no common point: the velocity that minimises the
-   largest violation of any half-plane (half-planes of done agents stay hard while they alone are
-   feasible), solved as a sequence of 2-D programs on the bisectors of pairs of half-planes.
+   half-plane and the speed disc ``|v| <= v_pref``, by the incremental LP scheme (constraints in
+   agent order, so runs are deterministic).
+4. **3-D fallback** when the half-planes have no common point: the velocity in the speed disc
+   that minimises the largest violation of any half-plane, as a sequence of 2-D programs on the
+   bisectors of pairs of half-planes. Done agents' half-planes are softened like the others: kept
+   hard, they pushed squeezed agents into active ones (1 collision in 100 random 8-agent cases,
+   measured before the convention of item 5 was added).
+5. **Pass on the right** (our addition, :func:`sidestep_velocity`): when the half-planes slow an
+   agent's progress, its preferred velocity leans clockwise and the program is solved again.
+   Textbook ORCA only ever decelerates agents that meet exactly head-on, so symmetric scenes
+   (circle swaps) end in a standstill; ``sidestep_angle=0`` restores it.
 
 **Unicycle conversion.** The simulator turns first and then moves at the new heading, so the
 heading change ``wrap(angle(v) - theta)`` followed by the speed ``|v|`` executes ``v`` exactly
-whenever the turn is within ``max_heading_change`` (always, with the default limit of pi). When
-the turn must be clipped, the agent moves along the heading it does reach at
-``speed = max(v . e(theta'), 0) = |v| max(cos(turn - clipped turn), 0)``: the least-squares
-closest speed on that heading, which stops rather than drive a large angle away from the chosen
-velocity. We prefer it to the common ``|v| max(cos(turn), 0)``, which also slows down for turns
-the agent completes within the step; ``benchmarks/orca_random_cases.py`` compares the two.
+whenever the turn is within ``max_heading_change`` (always, with the default limit of pi); no
+slow-down for turning is needed. When the turn must be clipped, the agent drives along the
+heading ``e`` it does reach, at the speed closest to ``max(v . e, 0) = |v| max(cos(unreached
+turn), 0)`` (the least-squares match of ``v``) that keeps ``s e`` inside every half-plane
+(:func:`speed_on_heading`), so ORCA's guarantee survives the turn limit whenever that ray meets
+the feasible set. ``full_turn_slowdown=True`` targets the common ``|v| max(cos(turn), 0)``
+instead; at ``max_heading_change = pi/6`` the two are within one episode of each other on the
+random cases (see ``benchmarks/orca_random_cases.py``).
 """
 
 from __future__ import annotations
@@ -184,15 +193,14 @@ def solve_lp2(
 
 
 def solve_lp3(
-    lines: list[HalfPlane], num_hard: int, start: int, speed: float,
-    result: tuple[float, float],
+    lines: list[HalfPlane], start: int, speed: float, result: tuple[float, float],
 ) -> tuple[float, float]:
-    """3-D fallback: minimise the largest violation ``max_k -(v - point_k) . normal_k`` over
-    ``lines[num_hard:]`` subject to ``lines[:num_hard]`` and ``|v| <= speed`` (paper Sec. 5.3).
+    """3-D fallback: the velocity in ``|v| <= speed`` minimising the largest violation
+    ``max_k (point_k - v) . normal_k`` (paper Sec. 5.3).
 
     Incremental in the violation depth: whenever half-plane k is violated more than the best depth
-    so far, maximise its signed distance subject to every earlier soft half-plane j being violated
-    no more than k (``v . (n_j - n_k) >= q_j . n_j - p_k . n_k``), a 2-D program.
+    so far, maximise its signed distance subject to every earlier half-plane j being violated no
+    more than k (``v . (n_j - n_k) >= q_j . n_j - p_k . n_k``), which is a 2-D program.
     ``start``: the index at which :func:`solve_lp2` failed, ``result`` its partial optimum.
     """
     depth = 0.0
@@ -200,13 +208,12 @@ def solve_lp3(
         px, py, nx, ny = lines[k]
         if (px - result[0]) * nx + (py - result[1]) * ny <= depth:
             continue
-        projected = list(lines[:num_hard])
         offset_k = px * nx + py * ny
-        for j in range(num_hard, k):
-            qx, qy, mx, my = lines[j]
+        projected = []
+        for qx, qy, mx, my in lines[:k]:
             ax, ay = mx - nx, my - ny
             a2 = ax * ax + ay * ay
-            if a2 <= _EPS:  # same orientation: depths differ by a constant, j is not binding
+            if a2 <= _EPS:  # same orientation: the depths differ by a constant, j never binds
                 continue
             c = qx * mx + qy * my - offset_k
             a_len = math.sqrt(a2)
@@ -219,19 +226,73 @@ def solve_lp3(
 
 
 def orca_velocity(
-    lines: list[HalfPlane], num_hard: int, speed: float, preferred: tuple[float, float],
+    lines: list[HalfPlane], speed: float, preferred: tuple[float, float],
 ) -> tuple[float, float]:
-    """The ORCA velocity: the 2-D program, or the 3-D fallback when it is infeasible.
-    ``lines[:num_hard]`` (obstacles) stay hard in the fallback while they alone are feasible."""
+    """The ORCA velocity: the 2-D program, or the 3-D fallback when it is infeasible."""
     fail, result = solve_lp2(lines, speed, preferred)
     if fail < len(lines):
-        if fail < num_hard:  # trapped by obstacles alone: everything becomes soft
-            num_hard = 0
-        result = solve_lp3(lines, num_hard, fail, speed, result)
+        result = solve_lp3(lines, fail, speed, result)
     return result
 
 
+def speed_on_heading(
+    lines: list[HalfPlane], heading: tuple[float, float], target: float, max_speed: float,
+) -> float:
+    """Speed ``s`` in ``[0, max_speed]`` for a velocity ``s e`` along the unit vector ``heading``
+    (the heading a turn-limited agent can reach): the one closest to ``target`` that keeps
+    ``s e`` in every half-plane, else the one that violates them least.
+
+    On the ray each half-plane is ``s (e . n) >= q . n``, so the feasible speeds form an interval.
+    """
+    ex, ey = heading
+    lo, hi = 0.0, max_speed
+    slopes, offsets = [], []
+    for qx, qy, nx, ny in lines:
+        a, c = ex * nx + ey * ny, qx * nx + qy * ny
+        slopes.append(a)
+        offsets.append(c)
+        if a > _EPS:
+            lo = max(lo, c / a)
+        elif a < -_EPS:
+            hi = min(hi, c / a)
+        elif c > _EPS:
+            lo, hi = max_speed, 0.0  # parallel and outside: no speed satisfies it
+    if lo <= hi:
+        return min(max(target, lo), hi)
+    # least violation max_k (c_k - s a_k): convex piecewise linear, optimal at an end or a crossing
+    candidates = [0.0, max_speed]
+    for k in range(len(lines)):
+        for m in range(k):
+            if abs(slopes[k] - slopes[m]) > _EPS:
+                s = (offsets[k] - offsets[m]) / (slopes[k] - slopes[m])
+                if 0.0 < s < max_speed:
+                    candidates.append(s)
+    return min(candidates, key=lambda s: max(c - s * a for a, c in zip(slopes, offsets)))
+
+
 # ---------------------------------------------------------------------------- policy
+def sidestep_velocity(
+    lines: list[HalfPlane], speed: float, preferred: tuple[float, float], sidestep_angle: float,
+) -> tuple[float, float]:
+    """ORCA velocity with the pass-on-the-right convention.
+
+    Solve ORCA for ``preferred``; if the half-planes cost the agent a fraction
+    ``deficit = 1 - max(v . v_pref, 0) / |v_pref|^2`` of its progress, solve again for
+    ``v_pref`` rotated clockwise by ``deficit * sidestep_angle``. The half-planes are unchanged,
+    so the reciprocal collision-avoidance guarantee is too; only the objective leans right.
+    """
+    result = orca_velocity(lines, speed, preferred)
+    px, py = preferred
+    pref2 = px * px + py * py
+    if sidestep_angle == 0.0 or pref2 <= _EPS:
+        return result
+    deficit = 1.0 - max(result[0] * px + result[1] * py, 0.0) / pref2
+    if deficit <= 1e-4:
+        return result
+    c, s = math.cos(-deficit * sidestep_angle), math.sin(-deficit * sidestep_angle)
+    return orca_velocity(lines, speed, (c * px - s * py, s * px + c * py))
+
+
 class ORCAPolicy:
     """ORCA for every controlled, active agent; privileged (it reads every agent's state).
 
@@ -240,21 +301,40 @@ class ORCAPolicy:
     >>> actions = policy.act(sim.state, controlled)       # [B, N, 2] (speed, heading change)
 
     time_horizon: tau in s, how far ahead collisions are avoided (paper Sec. 5.2).
-    safety_margin: m added to every radius, a cushion against the discrete-time collision check.
+    safety_margin: m added to every pair's combined radius. ORCA's optimum lies on a half-plane's
+        boundary, i.e. on a trajectory that grazes the other disc, and the simulator counts
+        touching (``<=``) as a collision: without a margin 16% of 8-agent random cases collide.
+    sidestep_angle: rad, the pass-on-the-right convention of :func:`sidestep_velocity`; 0 gives
+        textbook ORCA, which stops for good in symmetric scenes (every ``circle_swap`` of 3 to 10
+        agents times out) because head-on half-planes only ever slow agents down.
+    full_turn_slowdown: use ``speed = |v| max(cos(turn), 0)`` for the whole required turn instead
+        of only for its part beyond ``max_heading_change`` (see the module doc).
+    reciprocal_agents: which other active agents are trusted to take half of the avoidance:
+        ``"active"`` (all of them, textbook ORCA; the runtime's agent processes each call with only
+        their own agent controlled, and distrusting the others there made 31% of 8-agent random
+        cases collide: both sides of a pair avoided fully and overshot) or ``"controlled"`` (only
+        the agents driven in the same call, for batches mixed with agents that do not avoid).
     """
 
     name = "orca"
     privileged = True
 
     def __init__(self, time_horizon: float = 2.5, safety_margin: float = 0.05,
-                 full_turn_slowdown: bool = False) -> None:
-        if time_horizon <= 0 or safety_margin < 0:
+                 sidestep_angle: float = math.pi / 2, full_turn_slowdown: bool = False,
+                 reciprocal_agents: str = "active") -> None:
+        if time_horizon <= 0 or safety_margin < 0 or not 0 <= sidestep_angle <= math.pi:
             raise ValueError(
-                f"time_horizon must be > 0 and safety_margin >= 0. Got {time_horizon=}, {safety_margin=}"
+                "need time_horizon > 0, safety_margin >= 0, 0 <= sidestep_angle <= pi. Got "
+                f"{time_horizon=}, {safety_margin=}, {sidestep_angle=}"
             )
+        if reciprocal_agents not in ("controlled", "active"):
+            raise ValueError(
+                f"reciprocal_agents must be 'controlled' or 'active'. Got {reciprocal_agents=}"
+            )
+        self.reciprocal_agents = reciprocal_agents
         self.time_horizon = float(time_horizon)
         self.safety_margin = float(safety_margin)
-        # slow down as |v| max(cos(turn), 0) for the whole turn rather than only its clipped part
+        self.sidestep_angle = float(sidestep_angle)
         self.full_turn_slowdown = bool(full_turn_slowdown)
         self.config = SimConfig()
 
@@ -262,48 +342,58 @@ class ORCAPolicy:
         self.config = config
 
     def preferred_velocity(self, state: WorldState) -> np.ndarray:
-        """[B, N, 2]: towards the goal at v_pref, no further than the goal in one step."""
+        """[B, N, 2]: towards the goal at v_pref, but no further than the goal in one step."""
         to_goal = state.goal - state.position
         dist = np.linalg.norm(to_goal, axis=-1)
         speed = np.minimum(state.pref_speed, dist / self.config.dt)
         return to_goal * (speed / np.where(dist > _EPS, dist, 1.0))[..., None]
 
-    def holonomic_velocity(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
-        """[B, N, 2]: the ORCA velocity of every controlled active agent (zero elsewhere)."""
-        controlled = np.asarray(controlled, dtype=bool)
+    def _half_planes(self, state: WorldState, controlled: np.ndarray) -> list:
+        """Nested lists [B][N][N] of :data:`HalfPlane` (the diagonal is meaningless)."""
         active = state.status == ACTIVE
-        deciding = controlled & active
-        out = np.zeros_like(state.position)
-        if not deciding.any():
-            return out
         n = state.num_agents
-        reciprocal = active & controlled  # others that run ORCA too take half the avoidance
-        share = np.where(reciprocal[:, None, :], 0.5, 1.0) * np.ones((1, n, 1))
+        # agents trusted to run ORCA take half of the avoidance; done or foreign agents take none
+        reciprocal = active & controlled if self.reciprocal_agents == "controlled" else active
+        share = np.where(reciprocal[:, None, :], 0.5, 1.0)
+        share = np.broadcast_to(share, (state.batch_size, n, n))
         point, normal = orca_half_planes(
             state.position, state.velocity, state.radius + 0.5 * self.safety_margin, share,
             self.time_horizon, self.config.dt,
         )
-        planes = np.concatenate([point, normal], axis=-1).tolist()  # [B, N, N, 4] as floats
-        preferred = self.preferred_velocity(state).tolist()
-        speed = state.pref_speed.tolist()
-        active_l = active.tolist()
-        for b, i in zip(*np.nonzero(deciding)):
-            row = planes[b][i]
-            hard = [row[j] for j in range(n) if j != i and not active_l[b][j]]
-            soft = [row[j] for j in range(n) if j != i and active_l[b][j]]
-            out[b, i] = orca_velocity(hard + soft, len(hard), speed[b][i], tuple(preferred[b][i]))
-        return out
+        return np.concatenate([point, normal], axis=-1).tolist()
 
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
-        velocity = self.holonomic_velocity(state, controlled)
-        speed = np.linalg.norm(velocity, axis=-1)
-        # a stopped agent turns towards its goal so it is ready to leave
-        preferred = self.preferred_velocity(state)
-        aim = np.where((speed > 1e-6)[..., None], velocity, preferred)
-        turn = wrap_angle(np.arctan2(aim[..., 1], aim[..., 0]) - state.heading)
-        turn = np.where(np.linalg.norm(aim, axis=-1) > 1e-6, turn, 0.0)
+        """Commands [B, N, 2] = (speed, heading change) for every controlled, active agent (zero
+        elsewhere): the ORCA velocity, turned into a unicycle command as in the module doc."""
+        controlled = np.asarray(controlled, dtype=bool)
+        deciding = controlled & (state.status == ACTIVE)
+        commands = np.zeros_like(state.position)
+        if not deciding.any():
+            return commands
+        planes = self._half_planes(state, controlled)
+        preferred = self.preferred_velocity(state).tolist()
+        max_speed = state.pref_speed.tolist()
+        heading = state.heading.tolist()
         limit = self.config.limits.max_heading_change
-        clipped = np.clip(turn, -limit, limit)
-        unreached = turn if self.full_turn_slowdown else turn - clipped
-        command_speed = speed * np.maximum(np.cos(unreached), 0.0)
-        return np.stack([command_speed, clipped], axis=-1)
+        for b, i in zip(*np.nonzero(deciding)):
+            b, i = int(b), int(i)
+            lines = [plane for j, plane in enumerate(planes[b][i]) if j != i]
+            pref = tuple(preferred[b][i])
+            vx, vy = sidestep_velocity(lines, max_speed[b][i], pref, self.sidestep_angle)
+            speed = math.hypot(vx, vy)
+            # a stopped agent still turns towards its goal, so it is ready to leave
+            ax, ay = (vx, vy) if speed > 1e-6 else pref
+            if math.hypot(ax, ay) <= 1e-6:
+                continue
+            turn = float(wrap_angle(math.atan2(ay, ax) - heading[b][i]))
+            clipped = min(max(turn, -limit), limit)
+            if clipped != turn:
+                new_heading = heading[b][i] + clipped
+                ex, ey = math.cos(new_heading), math.sin(new_heading)
+                if self.full_turn_slowdown:
+                    target = speed * max(math.cos(turn), 0.0)
+                else:
+                    target = max(vx * ex + vy * ey, 0.0)
+                speed = speed_on_heading(lines, (ex, ey), target, max_speed[b][i])
+            commands[b, i] = speed, clipped
+        return commands
