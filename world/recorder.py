@@ -368,7 +368,6 @@ class Recorder:
         self._tick_time: dict[int, float] = {}
         self._dt: float | None = None
         self._announced: set[tuple[int, str]] = set()
-        self._link_series: set[tuple[int, int]] = set()
         self._series_styled: set[str] = set()
         self._styled_agents: set[int] = set()
         atexit.register(self.close)
@@ -473,8 +472,7 @@ class Recorder:
                 status = int(statuses[i])
                 agent = f"world/agents/{i}"
                 if i not in self._styled_agents:
-                    # constant per agent: logged once, static (cuts the per-tick cost to one
-                    # small call per entity, see the module docstring)
+                    # constant per agent: logged once, static, so each tick logs only what moves
                     self._styled_agents.add(i)
                     self.rec.log(agent, rr.Points2D.from_fields(radii=[radii[i]], labels=[self._name(i)]),
                                  rr.Arrows2D.from_fields(colors=[(20, 20, 20, 255)], radii=[0.02]), static=True)
