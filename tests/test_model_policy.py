@@ -70,7 +70,7 @@ def test_per_agent_form_equals_swarm_form(w):
             for i, c in enumerate(controllers)
         ])
         np.testing.assert_allclose(per_agent, swarm, atol=1e-5, rtol=1e-5)
-        np.testing.assert_allclose(controllers[0].plan, policy.current_plans(obs[None, :, 2])[0, 0], atol=1e-5)
+        np.testing.assert_allclose(controllers[0].plan, policy.current_plans()[0, 0], atol=1e-5)
     controllers[0].reset()
     assert np.all(controllers[0].plan == 0)
 
@@ -95,10 +95,10 @@ def test_inactive_agents_get_zeros_and_keep_their_plan():
     obs = random_observations(np.random.default_rng(3), 1, 3)[0]
     policy.reset(3, seed=0)
     policy.act(obs)
-    before = policy.current_plans(obs[None, :, 2])[0, 1].copy()
+    before = policy.current_plans()[0, 1].copy()
     a = policy.act(obs, active=np.array([True, False, True]))
     assert np.all(a[1] == 0)
-    np.testing.assert_array_equal(policy.current_plans(obs[None, :, 2])[0, 1], before)
+    np.testing.assert_array_equal(policy.current_plans()[0, 1], before)
 
 
 def test_no_messages_without_refinement_executes_the_shifted_plan():
@@ -106,10 +106,13 @@ def test_no_messages_without_refinement_executes_the_shifted_plan():
     obs = random_observations(np.random.default_rng(4), 1, 3)[0]
     policy.reset(3, seed=0)
     policy.act(obs)
-    plan = policy.current_plans(obs[None, :, 2])[0]
+    plan = policy.current_plans()[0]
     silent = np.zeros((3, 3), dtype=bool)
     a = policy.act(obs, silent)
-    expected = AgentLimits().clip(plan[:, 1], obs[:, 2])
+    # plans are headings from the goal direction: with the same observation the second command
+    # turns by the plan's first two heading changes together
+    shifted = np.stack([plan[:, 1, 0], plan[:, 0, 1] + plan[:, 1, 1]], axis=-1)
+    expected = AgentLimits().clip(shifted, obs[:, 2])
     np.testing.assert_allclose(a, expected, atol=1e-6)
     # with refinement (default) the silent step still changes the plan
     refined = make_policy()

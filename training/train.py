@@ -72,10 +72,7 @@ class SceneTensors:
 def fit_normalizer(model: CommGenModel, scenes: SceneTensors) -> None:
     t = scenes.tensors
     rows = scenes.learner_rows()
-    valid = t["action_mask"][rows]                       # [M, K]
-    actions = t["actions"][rows][valid]                  # [M', 2]
-    pref = t["obs"][rows][..., 2][:, None].expand_as(valid)[valid]
-    model.normalizer.fit(t["obs"][rows], t["global_ref"][rows], actions, pref)
+    model.normalizer.fit(t["obs"][rows], t["global_ref"][rows], t["actions"][rows], t["action_mask"][rows])
 
 
 # --------------------------------------------------------------------------- losses
@@ -94,7 +91,7 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
         comm_mask = comm_mask & keep
     features, m_bar, has_message = model.encode(obs, comm_mask)    # [B,N,F], [B,N,d_c], [B,N]
 
-    actions = model.normalizer.normalize_actions(batch["actions"], obs[..., 2])   # [B,N,K,2]
+    actions = model.normalizer.normalize_actions(batch["actions"], obs[..., 2], obs[..., 1])   # [B,N,K,2]
     plan_valid = learn[..., None] & (batch["action_mask"] | config.train_on_padding)
     plan_valid = plan_valid[..., None]                                             # [B,N,K,1]
     cond_valid = plan_valid & has_message[..., None, None]

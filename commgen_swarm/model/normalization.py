@@ -4,13 +4,20 @@ Observations: the raw 8 numbers ``[d_goal, phi, v_pref, r, p_par, p_perp, v_par,
 ``FEATURE_DIM`` features (phi as cos/sin so the wrap at +-pi is continuous, plus the neighbour's
 centre distance), then are standardised with statistics of the training data.
 
-Actions: ``[speed, heading change]`` -> ``[speed / v_pref, heading change]`` (the agent's own
-speed limit makes speed scale-free), then standardised per dimension. The flow lives in that
-standardised space (tau=0 noise N(0, I), tau=1 data); :meth:`Normalizer.denormalize_actions`
-maps back, and the policy clips to the agent model's limits afterwards.
+Actions: a plan of K commands ``[speed, heading change]`` is learned in *plan space*
+``[speed / v_pref, psi_k]``, where ``psi_k = phi + dtheta_1 + ... + dtheta_k`` is the heading the
+agent will have after k steps, measured from its current goal direction (the ego frame's x-axis).
+Speed over v_pref makes speed scale-free; psi makes "head for the goal" the zero of the heading
+channel, so an imprecise plan does not integrate into a heading drift, and it is the quantity the
+expert actually chooses (SA-CADRL outputs an absolute heading). Both channels are standardised.
+The flow lives in that standardised space (tau=0 noise N(0, I), tau=1 data);
+:meth:`Normalizer.denormalize_actions` maps back to ``[speed, heading change]`` and the policy
+clips to the agent model's limits afterwards.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -45,17 +52,19 @@ class Normalizer(nn.Module):
 
     @torch.no_grad()
     def fit(self, obs: torch.Tensor, global_ref: torch.Tensor, actions: torch.Tensor,
-            pref_speed: torch.Tensor) -> None:
-        """obs: [M, 8], global_ref: [M, 4], actions: [M', 2] executed actions with their agents'
-        pref_speed [M'] (valid entries only)."""
+            action_mask: torch.Tensor) -> None:
+        """obs: [M, 8], global_ref: [M, 4], actions: [M, K, 2] executed action chunks with
+        action_mask [M, K] (statistics over the valid entries)."""
         feats = featurize_observation(obs)
         self.feature_mean.copy_(feats.mean(0))
-        self.feature_std.copy_(feats.std(0).clamp(min=1e-3))
+        self.feature_std.copy_(feats.std(0).clamp(min=1e-2))
         self.global_ref_mean.copy_(global_ref.mean(0))
         self.global_ref_std.copy_(global_ref.std(0).clamp(min=1e-3))
-        scaled = self._scale_actions(actions, pref_speed)
+        scaled = self._scale_actions(actions, obs[:, 2], obs[:, 1])[action_mask]
         self.action_mean.copy_(scaled.mean(0))
-        self.action_std.copy_(scaled.std(0).clamp(min=1e-3))
+        # floors (0.2 of v_pref, 0.1 rad): a near-constant dimension (straight driving) must not
+        # turn rare large values (the first turn, the stop after arrival) into 50-sigma outliers
+        self.action_std.copy_(torch.maximum(scaled.std(0), torch.tensor([0.2, 0.1], device=scaled.device)))
 
     def observations(self, obs: torch.Tensor) -> torch.Tensor:
         """[..., 8] raw -> [..., 11] standardised features."""
@@ -66,15 +75,21 @@ class Normalizer(nn.Module):
         return (global_ref - self.global_ref_mean) / self.global_ref_std
 
     @staticmethod
-    def _scale_actions(actions: torch.Tensor, pref_speed: torch.Tensor) -> torch.Tensor:
-        return torch.stack([actions[..., 0] / pref_speed, actions[..., 1]], dim=-1)
+    def _scale_actions(actions: torch.Tensor, pref_speed: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        """[..., K, 2] [speed, dtheta] -> [..., K, 2] [speed / v_pref, psi]; pref_speed, phi: [...]."""
+        psi = phi[..., None] + torch.cumsum(actions[..., 1], dim=-1)
+        return torch.stack([actions[..., 0] / pref_speed[..., None], psi], dim=-1)
 
-    def normalize_actions(self, actions: torch.Tensor, pref_speed: torch.Tensor) -> torch.Tensor:
-        """actions: [..., K, 2] physical, pref_speed: [...] -> [..., K, 2] standardised."""
-        scaled = self._scale_actions(actions, pref_speed[..., None])
-        return (scaled - self.action_mean) / self.action_std
+    def normalize_actions(self, actions: torch.Tensor, pref_speed: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        """actions: [..., K, 2] physical [speed, heading change]; pref_speed, phi (the observation's
+        heading from the goal direction): [...] -> [..., K, 2] standardised plan space."""
+        return (self._scale_actions(actions, pref_speed, phi) - self.action_mean) / self.action_std
 
-    def denormalize_actions(self, actions: torch.Tensor, pref_speed: torch.Tensor) -> torch.Tensor:
-        """Inverse of :meth:`normalize_actions` (no clipping): [..., K, 2], pref_speed [...]."""
-        scaled = actions * self.action_std + self.action_mean
-        return torch.stack([scaled[..., 0] * pref_speed[..., None], scaled[..., 1]], dim=-1)
+    def denormalize_actions(self, plan: torch.Tensor, pref_speed: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`normalize_actions` (no clipping): plan [..., K, 2]; pref_speed, phi [...]
+        -> [..., K, 2] [speed, heading change], heading changes wrapped to [-pi, pi)."""
+        scaled = plan * self.action_std + self.action_mean
+        psi = scaled[..., 1]
+        previous = torch.cat([phi[..., None], psi[..., :-1]], dim=-1)
+        dtheta = torch.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
+        return torch.stack([scaled[..., 0] * pref_speed[..., None], dtheta], dim=-1)

@@ -121,6 +121,7 @@ class SwarmPolicy:
         self._seed = int(seed)
         self._plans = torch.zeros(b, n, self.horizon, 2)
         self._has_plan = np.zeros((b, n), dtype=bool)
+        self._plan_reference = torch.ones(b, n, 2)  # (v_pref, phi) of the observation behind each plan
         self._generators = [[agent_generator(seed, i, e) for i in range(n)] for e in range(b)]
 
     def act(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
@@ -157,15 +158,19 @@ class SwarmPolicy:
         )
         self._plans[bi, ni] = plans
         self._has_plan[rows[:, 0], rows[:, 1]] = True
-        first = self.model.normalizer.denormalize_actions(plans[:, :1], obs[bi, ni, 2])[:, 0]
+        self._plan_reference[bi, ni] = obs[bi, ni][:, [2, 1]]
+        first = self.model.normalizer.denormalize_actions(plans[:, :1], obs[bi, ni, 2], obs[bi, ni, 1])[:, 0]
         out[rows[:, 0], rows[:, 1]] = self.limits.clip(first.double().numpy(), obs[bi, ni, 2].double().numpy())
         return out
 
-    def current_plans(self, pref_speed: np.ndarray) -> np.ndarray:
-        """Current plans [B, N, K, 2] in physical units for agents with preferred speeds [B, N]."""
+    def current_plans(self, pref_speed: np.ndarray | None = None) -> np.ndarray:
+        """Current plans [B, N, K, 2] ``[speed, heading change]`` in physical units (not clipped),
+        the first row being the action just executed; zeros before an agent's first act. Plans are
+        read against the observation they were made from (its v_pref and phi), so ``pref_speed``
+        is accepted for compatibility and not needed."""
         assert self._plans is not None, "call reset/act first"
-        plans = self.model.normalizer.denormalize_actions(
-            self._plans, torch.as_tensor(pref_speed, dtype=torch.float32)).double().numpy()
+        ref = self._plan_reference
+        plans = self.model.normalizer.denormalize_actions(self._plans, ref[..., 0], ref[..., 1]).double().numpy()
         return np.where(self._has_plan[..., None, None], plans, 0.0)
 
     def agent_controller(self, agent_index: int, seed: int = 0, episode: int = 0) -> "AgentController":
@@ -187,7 +192,7 @@ class AgentController:
         self._plan = torch.zeros(1, k, 2)
         self._has_plan = False
         self._generator = agent_generator(self.seed, self.agent_index, self.episode)
-        self._pref_speed = 1.0
+        self._obs = torch.zeros(8)
 
     @torch.no_grad()
     def message(self, observation: np.ndarray) -> np.ndarray:
@@ -213,8 +218,8 @@ class AgentController:
             torch.tensor([self._has_plan]), [self._generator],
         )
         self._has_plan = True
-        self._pref_speed = float(obs[2])
-        first = model.normalizer.denormalize_actions(self._plan[:, :1], obs[2:3])[0, 0]
+        self._obs = obs
+        first = model.normalizer.denormalize_actions(self._plan[:, :1], obs[2:3], obs[1:2])[0, 0]
         return self.policy.limits.clip(first.double().numpy(), np.float64(obs[2]))
 
     @property
@@ -223,7 +228,7 @@ class AgentController:
         if not self._has_plan:
             return np.zeros((self.policy.horizon, 2))
         return self.policy.model.normalizer.denormalize_actions(
-            self._plan, torch.tensor([self._pref_speed]))[0].double().numpy()
+            self._plan, self._obs[2:3], self._obs[1:2])[0].double().numpy()
 
 
 def plan_step(model: CommGenModel, inference: InferenceConfig, features: torch.Tensor,

@@ -1,0 +1,80 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from safetensors.torch import load_file
+
+from _commgen_fixtures import TINY, demo_dataset
+from commgen_swarm.dataset import save_dataset
+from commgen_swarm.model.policy import SwarmPolicy
+from training.config import TrainConfig
+from training.train import main, train
+
+
+@pytest.fixture(scope="module")
+def data():
+    return demo_dataset(episodes=3, num_agents=3, horizon=TINY.horizon)
+
+
+def tiny_config(tmp_path, **kw) -> TrainConfig:
+    base = dict(output_dir=str(tmp_path / "run"), model=TINY.model_dump(), batch_scenes=32, steps=60,
+                lr=3e-3, warmup_steps=5, log_every=10, eval_every=0, checkpoint_every=30,
+                num_threads=1, seed=0)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def read_metrics(run):
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError):
+        TrainConfig(lambda_1=1.0)  # the paper's lambdas are < 1
+    with pytest.raises(ValueError):
+        TrainConfig(unknown_field=3)
+
+
+def test_tiny_training_run_lowers_the_loss(tmp_path, data):
+    config = tiny_config(tmp_path)
+    train(config, data=data, progress=False)
+    run = tmp_path / "run"
+    logs = [r for r in read_metrics(run) if r["kind"] == "train"]
+    assert [r["step"] for r in logs] == [10, 20, 30, 40, 50, 60]
+    assert logs[-1]["loss_total"] < 0.8 * logs[0]["loss_total"]
+    assert logs[-1]["loss_cfm"] < logs[0]["loss_cfm"]
+    for folder in (run / "final", run / "latest", run / "checkpoints" / "step_0000030"):
+        assert (folder / "config.json").exists() and (folder / "model.safetensors").exists()
+    policy = SwarmPolicy.from_pretrained(run / "final")
+    policy.reset(3, seed=0)
+    assert policy.act(data.obs[0]).shape == (3, 2)
+
+
+def test_resume_reproduces_an_uninterrupted_run(tmp_path, data):
+    full = tiny_config(tmp_path / "a", steps=40, checkpoint_every=20)
+    train(full, data=data, progress=False)
+    # a second run that "crashed" after step 20: give it the checkpoint and resume
+    resumed = tiny_config(tmp_path / "b", steps=40, checkpoint_every=20)
+    (tmp_path / "b" / "run").mkdir(parents=True)
+    import shutil
+
+    shutil.copytree(tmp_path / "a" / "run" / "checkpoints" / "step_0000020", tmp_path / "b" / "run" / "latest")
+    train(resumed, data=data, progress=False)
+    steps = [r["step"] for r in read_metrics(tmp_path / "b" / "run")]
+    assert steps[0] == 30  # started after the checkpoint
+    a = load_file(str(tmp_path / "a" / "run" / "final" / "model.safetensors"))
+    b = load_file(str(tmp_path / "b" / "run" / "final" / "model.safetensors"))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=1e-6, rtol=1e-5)
+
+
+def test_main_with_yaml_and_closed_loop_eval(tmp_path, data):
+    save_dataset(data, tmp_path / "data")
+    cfg = tiny_config(tmp_path, data=str(tmp_path / "data"), steps=10, eval_every=10,
+                      eval_agent_counts=[2], eval_episodes=1).model_dump(mode="json")
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    assert main([str(tmp_path / "cfg.yaml"), "--set", "steps=10", "--no-progress"]) == 0
+    evals = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "eval"]
+    assert len(evals) == 1 and 0.0 <= evals[0]["success_2"] <= 1.0
