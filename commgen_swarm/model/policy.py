@@ -180,55 +180,86 @@ class SwarmPolicy:
 
 
 class AgentController:
-    """One agent's policy: ``message(obs)`` to broadcast, then ``act(obs, received)``."""
+    """One agent's policy: ``message(obs)`` to broadcast, then ``act(obs, received)``.
+
+    Runs on the NumPy copy of the network (:mod:`commgen_swarm.model.fast`): the same arithmetic
+    as :func:`plan_step`, without torch's per-op overhead, so one decision takes well under a
+    millisecond on one core."""
 
     def __init__(self, policy: SwarmPolicy, agent_index: int, seed: int = 0, episode: int = 0) -> None:
+        from commgen_swarm.model.fast import FastNetwork
+
         self.policy = policy
         self.agent_index, self.seed, self.episode = int(agent_index), int(seed), int(episode)
+        self._net = FastNetwork(policy.model)
         self.reset()
 
     def reset(self) -> None:
-        k = self.policy.horizon
-        self._plan = torch.zeros(1, k, 2)
+        self._plan = np.zeros((self.policy.horizon, 2), dtype=np.float32)
         self._has_plan = False
         self._generator = agent_generator(self.seed, self.agent_index, self.episode)
-        self._obs = torch.zeros(8)
+        self._obs = np.zeros(8)
+        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (obs, features, message)
 
-    @torch.no_grad()
+    def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        obs = np.asarray(observation, dtype=np.float64).reshape(8)
+        if self._cache is not None and np.array_equal(self._cache[0], obs):
+            return self._cache
+        features = self._net.features(obs)
+        self._cache = (obs.copy(), features, self._net.message_of(features))
+        return self._cache
+
     def message(self, observation: np.ndarray) -> np.ndarray:
         """obs [8] -> message m_i [d_m] float32."""
-        model = self.policy.model
-        feats = model.normalizer.observations(torch.as_tensor(np.asarray(observation), dtype=torch.float32))
-        return model.communication.messages(feats).numpy().astype(np.float32)
+        return self._encode(observation)[2].copy()
 
-    @torch.no_grad()
     def act(self, observation: np.ndarray, received: np.ndarray | None = None) -> np.ndarray:
-        """obs [8], received [k, d_m] messages of the peers heard this step (k may be 0 or None)
+        """obs [8], received [k, d_m] messages of the peers heard this step (k may be 0, or None)
         -> action [2] float64 within the agent model's limits."""
-        model = self.policy.model
-        obs = torch.as_tensor(np.asarray(observation), dtype=torch.float32)
-        feats = model.normalizer.observations(obs)
-        own = model.communication.messages(feats)
-        if received is None:
-            received = np.zeros((0, self.policy.message_dim), dtype=np.float32)
-        rec = torch.as_tensor(np.asarray(received, dtype=np.float32).reshape(-1, self.policy.message_dim))
-        m_bar, has_message = model.communication.aggregate_received(own, rec)
-        self._plan = plan_step(
-            model, self.policy.inference, feats[None], m_bar[None], has_message[None], self._plan,
-            torch.tensor([self._has_plan]), [self._generator],
-        )
+        net, inference = self._net, self.policy.inference
+        obs, features, own = self._encode(observation)
+        rec = np.zeros((0, own.shape[0]), np.float32) if received is None else \
+            np.asarray(received, dtype=np.float32).reshape(-1, own.shape[0])
+        m_bar = net.aggregate(own, rec)
+        has_message = m_bar is not None
+        w, steps = inference.guidance_weight, inference.euler_steps
+        keep = self._has_plan and not has_message and not inference.refine_without_messages
+        noise = None if keep else torch.randn(self.policy.horizon, 2, generator=self._generator).numpy()
+
+        def u(a: np.ndarray, tau: float) -> np.ndarray:
+            if not has_message:
+                return net.velocity(a, features, tau, net.null)
+            u_c = net.velocity(a, features, tau, m_bar) if w != 0.0 else None
+            if w == 1.0:
+                return u_c
+            u_u = net.velocity(a, features, tau, net.null)
+            return u_u if u_c is None else (1.0 - w) * u_u + w * u_c
+
+        if not self._has_plan:
+            plan, dt = noise, 1.0 / steps
+            for s in range(steps):
+                plan = plan + dt * u(plan, np.float32(0.0 + s * dt))
+        else:
+            shifted = np.concatenate([self._plan[1:], self._plan[-1:]], axis=0)
+            if keep:
+                plan = shifted
+            else:
+                alpha = warm_start_alpha(steps)
+                start = alpha * shifted + (1.0 - alpha) * noise
+                plan = start + (1.0 - alpha) * u(start, np.float32(alpha))
+        self._plan = plan.astype(np.float32)
         self._has_plan = True
         self._obs = obs
-        first = model.normalizer.denormalize_actions(self._plan[:, :1], obs[2:3], obs[1:2])[0, 0]
-        return self.policy.limits.clip(first.double().numpy(), np.float64(obs[2]))
+        return self.policy.limits.clip(net.first_action(self._plan, obs), np.float64(obs[2]))
 
     @property
     def plan(self) -> np.ndarray:
         """Current plan [K, 2] in physical units (before clipping; zeros before the first act)."""
         if not self._has_plan:
             return np.zeros((self.policy.horizon, 2))
+        obs = torch.as_tensor(self._obs, dtype=torch.float32)
         return self.policy.model.normalizer.denormalize_actions(
-            self._plan, self._obs[2:3], self._obs[1:2])[0].double().numpy()
+            torch.as_tensor(self._plan)[None], obs[2:3], obs[1:2])[0].double().numpy()
 
 
 def plan_step(model: CommGenModel, inference: InferenceConfig, features: torch.Tensor,

@@ -1,0 +1,102 @@
+"""A NumPy copy of the execution-time network for one agent's decision (no torch dispatch).
+
+One decision of the per-agent form (message, aggregation over k received messages, one guided
+flow step) is a few dozen small matrix products; torch's per-op overhead dominates at that size,
+so :class:`AgentController` runs them here. The arithmetic is the same as the torch modules
+(float32), so the per-agent form matches the swarm form to float rounding; the tests check it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from commgen_swarm.model.network import CommGenModel
+
+
+def _silu(x: np.ndarray) -> np.ndarray:
+    return x / (1.0 + np.exp(-x))
+
+
+def _mlp_weights(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy())
+            for m in seq if isinstance(m, torch.nn.Linear)]
+
+
+def _run_mlp(layers, x: np.ndarray) -> np.ndarray:
+    for i, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if i < len(layers) - 1:
+            x = _silu(x)
+    return x
+
+
+def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) -> np.ndarray:
+    mean = x.mean(-1, keepdims=True)
+    var = ((x - mean) ** 2).mean(-1, keepdims=True)
+    return (x - mean) / np.sqrt(var + eps) * w + b
+
+
+class FastNetwork:
+    """Execution parameters of a :class:`CommGenModel` as float32 NumPy arrays."""
+
+    def __init__(self, model: CommGenModel) -> None:
+        n = model.normalizer
+        f32 = lambda t: t.detach().numpy().astype(np.float32).copy()
+        self.feature_mean, self.feature_std = f32(n.feature_mean), f32(n.feature_std)
+        self.action_mean, self.action_std = f32(n.action_mean), f32(n.action_std)
+        comm = model.communication
+        self.message = _mlp_weights(comm.message_encoder.net)
+        self.interaction = _mlp_weights(comm.interaction_encoder.interaction)
+        self.compatibility = _mlp_weights(comm.interaction_encoder.compatibility)
+        vf = model.velocity_field
+        self.horizon, self.tau_dim = vf.horizon, vf.tau_dim
+        self.null = f32(vf.null_embedding)
+        self.inp = (f32(vf.input.weight).T.copy(), f32(vf.input.bias))
+        self.blocks = [(f32(b.norm.weight), f32(b.norm.bias), f32(b.fc1.weight).T.copy(), f32(b.fc1.bias),
+                        f32(b.fc2.weight).T.copy(), f32(b.fc2.bias)) for b in vf.blocks]
+        ln, _, lin = vf.output
+        self.out = (f32(ln.weight), f32(ln.bias), f32(lin.weight).T.copy(), f32(lin.bias))
+        half = self.tau_dim // 2
+        self.freqs = np.exp(np.arange(half, dtype=np.float32) * np.float32(-math.log(1000.0) / max(half - 1, 1)))
+
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        """[8] -> standardised [F] (as normalization.featurize_observation)."""
+        o = obs.astype(np.float32)
+        d, phi = o[0], o[1]
+        dist = np.sqrt(o[4] * o[4] + o[5] * o[5])
+        raw = np.array([d, min(d, 2.0), np.cos(phi), np.sin(phi), o[2], o[3], o[4], o[5], dist, o[6], o[7]],
+                       dtype=np.float32)
+        return (raw - self.feature_mean) / self.feature_std
+
+    def message_of(self, features: np.ndarray) -> np.ndarray:
+        return _run_mlp(self.message, features)
+
+    def aggregate(self, own: np.ndarray, received: np.ndarray) -> np.ndarray | None:
+        """own [d_m], received [k, d_m] -> m_bar [d_c], or None when k = 0."""
+        if received.shape[0] == 0:
+            return None
+        pair = np.concatenate([np.broadcast_to(own, received.shape), received], axis=-1)
+        z = _run_mlp(self.interaction, pair)
+        alpha = _run_mlp(self.compatibility, pair)[:, 0]
+        w = np.exp(alpha - alpha.max())
+        w = w / w.sum()
+        return (w[:, None] * z).sum(0)
+
+    def velocity(self, plan: np.ndarray, features: np.ndarray, tau: float, condition: np.ndarray) -> np.ndarray:
+        """plan [K, 2], features [F], condition [d_c] -> u [K, 2]."""
+        angles = np.float32(100.0) * np.float32(tau) * self.freqs
+        x = np.concatenate([plan.reshape(-1), features, np.sin(angles), np.cos(angles), condition]).astype(np.float32)
+        h = x @ self.inp[0] + self.inp[1]
+        for nw, nb, w1, b1, w2, b2 in self.blocks:
+            h = h + (_silu(_silu(_layer_norm(h, nw, nb)) @ w1 + b1) @ w2 + b2)
+        nw, nb, w, b = self.out
+        return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(self.horizon, 2)
+
+    def first_action(self, plan: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Standardised plan [K, 2] -> its first command [speed, heading change] (unclipped)."""
+        speed_frac, psi = plan[0] * self.action_std + self.action_mean
+        dtheta = (psi - obs[1] + math.pi) % (2 * math.pi) - math.pi
+        return np.array([speed_frac * obs[2], dtheta])
