@@ -64,7 +64,7 @@ class ExecutorConfig(BaseModel):
 
     mode: Literal["raw", "waypoint"] = "waypoint"
     lookahead: int = Field(4, ge=1, description="L: plan steps propagated to the waypoint (capped at K)")
-    k_heading: float = Field(0.7, gt=0.0, le=1.0, description="heading gain: fraction of the bearing error per step")
+    k_heading: float = Field(1.0, gt=0.0, le=1.0, description="heading gain: fraction of the bearing error corrected per step")
     k_speed: float = Field(1.0, gt=0.0, description="speed gain; 1 reproduces the plan's speed on a straight plan")
     min_waypoint_distance: float = Field(0.01, ge=0.0, description="m; closer waypoints mean stop")
     noise: NoiseConfig = Field(default_factory=NoiseConfig)

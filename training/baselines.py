@@ -14,8 +14,8 @@ Reads like the method, top to bottom:
 
 Outputs in ``output_dir`` (same layout as ``training.train``): ``metrics.jsonl`` (``"kind": "train"``
 with ``loss_bc``; ``"kind": "eval"`` with ``success_N`` / ``collision_N`` / ``timeout_N`` when
-``eval_every > 0``), ``train_config.json``, ``latest/`` (``config.json`` + ``model.safetensors`` +
-``trainer_state.*`` for resuming) and ``final/``.
+``eval_every > 0``), ``train_config.json``, ``checkpoints/step_XXXXXXX/`` and ``latest/`` (``config.json`` +
+``model.safetensors`` + ``trainer_state.*`` for resuming) and ``final/``.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def compute_loss(model: BCModel, batch: dict[str, torch.Tensor], config: Baselin
     learn = active & expert                                            # [B, N] imitated agents
     comm_mask = expert[:, None, :].expand(b, n, n)                     # only policy agents send
     predicted = model(obs, comm_mask)
-    actions = model.normalizer.normalize_actions(batch["actions"], obs[..., 2])
+    actions = model.normalizer.normalize_actions(batch["actions"], obs[..., 2], obs[..., 1])
     valid = learn[..., None] & (batch["action_mask"] | config.train_on_padding)
     return behaviour_cloning_loss(predicted, actions, valid[..., None])
 
@@ -201,9 +201,11 @@ def train_baseline(config: BaselineTrainConfig, data=None, progress: bool = True
             metrics.flush()
             last = {**last, **record, "kind": "train+eval"}
         if done % config.checkpoint_every == 0 or done == config.steps:
+            folder = out / "checkpoints" / f"step_{done:07d}"
+            _save_state(folder, model, optimizer, done, generator, config)
             tmp = out / "latest.tmp"
             shutil.rmtree(tmp, ignore_errors=True)
-            _save_state(tmp, model, optimizer, done, generator, config)
+            shutil.copytree(folder, tmp)
             shutil.rmtree(latest, ignore_errors=True)
             tmp.rename(latest)
     bar.close()

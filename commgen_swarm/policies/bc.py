@@ -2,9 +2,10 @@
 
 All three regress the expert's next K actions ``A: [K, 2]`` (speed, heading change) from the
 same 4-agent demonstrations as the proposed method, with the same normalisation
-(:class:`commgen_swarm.model.normalization.Normalizer`: observation features standardised, actions
-as ``[v / v_pref, dtheta]`` standardised), and execute receding-horizon: the first action of the
-chunk is executed and the chunk is predicted again at the next step.
+(:class:`commgen_swarm.model.normalization.Normalizer`: observation features standardised, chunks
+in its standardised plan space ``[v / v_pref, heading from the goal direction]``), and execute
+receding-horizon: the first action of the chunk is executed and the chunk is predicted again at
+the next step.
 
 * ``decentralized`` -- local observation only: ``A_i = f(o_i)``. Features [B, N, F] -> [B, N, K, 2].
 * ``attention`` -- decentralized with graph-attention communication (Velickovic et al., 2017):
@@ -190,7 +191,8 @@ class BCPolicy:
         obs = torch.as_tensor(obs_np, dtype=torch.float32)
         b, n, _ = obs.shape
         mask = torch.as_tensor(np.broadcast_to(controlled[:, None, :], (b, n, n)).copy())
-        plans = self.model.normalizer.denormalize_actions(self.model(obs, mask), obs[..., 2]).double().numpy()
+        plans = self.model.normalizer.denormalize_actions(
+            self.model(obs, mask), obs[..., 2], obs[..., 1]).double().numpy()
         run = controlled & state.active
         self._plans = np.where(run[..., None, None], plans, 0.0)
         return np.where(run[..., None], self.limits.clip(plans[:, :, 0], state.pref_speed), 0.0)

@@ -1,0 +1,94 @@
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from _commgen_fixtures import demo_dataset
+from commgen_swarm.dataset import save_dataset
+from training.reproduce import METHOD, QUICK, Units, aggregate, method_unavailable, plot_rate_curve
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_units_skip_finished_work_and_redo_changed_work(tmp_path):
+    units = Units(tmp_path, progress=False)
+    calls = []
+    assert units.run("a/b", {"x": 1}, lambda: calls.append(1) or {"v": 1}) == {"v": 1}
+    assert units.run("a/b", {"x": 1}, lambda: calls.append(2) or {"v": 2}) == {"v": 1}
+    assert calls == [1]
+    assert units.run("a/b", {"x": 2}, lambda: calls.append(3) or {"v": 3}) == {"v": 3}  # params changed
+    # killed after writing the result but before the marker: redone
+    (tmp_path / "units" / "a" / "b.done").unlink()
+    assert units.run("a/b", {"x": 2}, lambda: calls.append(4) or {"v": 4}) == {"v": 4}
+    assert calls == [1, 3, 4]
+    assert set(units.seconds()) == {"a/b"}
+
+
+def test_aggregate_over_training_and_evaluation_seeds():
+    recs = [{"method": "m", "seed": s, "eval_seed": e, "success": v, "collision": 1 - v, "timeout": 0.0,
+             "time_to_goal": np.nan if v == 0 else 5.0, "episodes": 2}
+            for s, e, v in [(0, 0, 1.0), (0, 1, 0.5), (1, 0, 0.0), (1, 1, 0.5)]]
+    (row,) = aggregate(recs, ("method",))
+    assert row["runs"] == 4 and row["episodes"] == 8
+    assert row["success"] == pytest.approx(0.5) and row["success_std"] == pytest.approx(np.std([1, 0.5, 0, 0.5]))
+    assert row["success_seed_std"] == pytest.approx(0.25)  # per-seed means 0.75 and 0.25
+    assert row["time_to_goal"] == pytest.approx(5.0)
+
+
+def test_no_communication_ablation_is_reported_as_unavailable_without_a_switch():
+    from training.config import TrainConfig
+
+    note = method_unavailable(METHOD["no_comm"])
+    if "communication" in TrainConfig.model_fields:
+        assert note is None
+    else:
+        assert note.startswith("not available") and "communication" in note
+
+
+def test_dropout_plot_with_a_real_network_sweep(tmp_path):
+    rows = [{"dropout": d, "success": 1 - d, "collision": d / 2, "success_std": 0.1, "collision_std": 0.1}
+            for d in (0.0, 0.5, 0.95)]
+    network = {"path": "x", "rows": [{"loss": 0.0, "blackout": b, "success": 1 - b, "success_std": 0.0}
+                                     for b in (0.0, 0.5, 0.95)]}
+    plot_rate_curve(rows, "dropout", tmp_path / "d.png", "d", "t", network)
+    assert (tmp_path / "d.png").stat().st_size > 1000
+
+
+def test_quick_pipeline_end_to_end_and_resume(tmp_path):
+    """The whole --quick pipeline in a subprocess (tiny budgets; ~30-60 s on 2 busy cores)."""
+    save_dataset(demo_dataset(episodes=3, num_agents=4, horizon=4), tmp_path / "data")
+    cmd = [sys.executable, "-m", "commgen_swarm.cli", "reproduce", "--quick", "--out", str(tmp_path / "results"),
+           "--runs", str(tmp_path / "runs"), "--data", str(tmp_path / "data"), "--workers", "2", "--no-progress"]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = tmp_path / "results"
+    md = (out / "RESULTS.quick.md").read_text()
+    for section in ("Table I", "More agent counts", "Time to goal", "Training curves", "Communication dropout",
+                    "Guidance sweep", "Real-robot-style execution", "How long it took", "Discussion"):
+        assert section in md, section
+    assert "quick mode" in md
+    for name in ("training_curves.png", "dropout.png", "dropout_trajectories.png", "guidance_trajectories.png",
+                 "guidance_success.png", "executor_trajectories.png"):
+        assert (out / name).stat().st_size > 1000, name
+    table = json.loads((out / "table.json").read_text())
+    rows = {(r["method"], r["n"], r["noncooperative"]): r for r in table["rows"]}
+    for n in (4, 6, 8, 16):
+        for k in (0, 2):
+            assert ("proposed", n, k) in rows and ("bc_attention", n, k) in rows
+    assert ("bc_centralized", 4, 0) in rows and ("bc_centralized", 8, 0) not in rows
+    assert rows[("proposed", 4, 0)]["runs"] == len(QUICK.seeds) * len(QUICK.eval_seeds)
+    with (out / "table.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == len(table["rows"])
+    if method_unavailable(METHOD["no_comm"]):
+        assert "Proposed w/o communication: not available" in md
+    curves = json.loads((out / "training_curves.json").read_text())
+    assert {r["seed"] for r in curves} == set(QUICK.seeds)
+    # a killed run resumes: drop one finished evaluation, rerun, only that one is redone
+    (out / "units" / "table" / "bc" / "seed0" / "N4_nc0.done").unlink()
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "(1 units run," in proc.stdout
