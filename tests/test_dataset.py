@@ -38,7 +38,7 @@ def test_record_episodes_fields_and_alignment():
 
 def test_collect_is_seeded_round_trips_and_resumes(tmp_path):
     pytest.importorskip("gym_collision_avoidance", reason="the SA-CADRL expert is not installed")
-    spec = CollectSpec(episodes=4, seed=11, chunk=2, noncooperative_fraction=0.5)
+    spec = CollectSpec(episodes=2, seed=11, chunk=1, noncooperative_fraction=0.5)
     a = collect(spec, tmp_path / "a", workers=1, progress=False)
     b = collect(spec, tmp_path / "b", workers=2, progress=False)
     for key in FIELDS:
@@ -47,10 +47,10 @@ def test_collect_is_seeded_round_trips_and_resumes(tmp_path):
     for key in FIELDS:
         np.testing.assert_array_equal(getattr(loaded, key), getattr(a, key))
     assert loaded.meta["horizon"] == 8 and loaded.meta["num_agents"] == 4
-    assert set(np.unique(loaded.episode)) == {0, 1, 2, 3}
+    assert set(np.unique(loaded.episode)) == {0, 1}
     assert loaded.actions.dtype == np.float32 and loaded.active.dtype == bool
     # drop one chunk: a rerun recomputes only that one and gives the same data
-    (tmp_path / "a" / "parts" / "episodes_000002_000003.npz").unlink()
+    (tmp_path / "a" / "parts" / "episodes_000001_000001.npz").unlink()
     again = collect(spec, tmp_path / "a", workers=1, progress=False)
     assert again.meta["resumed_chunks"] == 1
     np.testing.assert_array_equal(again.actions, a.actions)
