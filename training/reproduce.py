@@ -191,7 +191,9 @@ def method_unavailable(method: Method) -> str | None:
     if method.key == "cadrl" and importlib.util.find_spec("gym_collision_avoidance") is None:
         return "not available: gym-collision-avoidance is not installed (scripts/install.sh)"
     if method.key == "ga3c":
-        return "not available: GA3C-CADRL needs TensorFlow, which is not installed"
+        if importlib.util.find_spec("tensorflow") is None:
+            return "not available: GA3C-CADRL needs TensorFlow, which is not installed"
+        return "not available: no GA3C-CADRL adapter in commgen_swarm.policies yet"
     return None
 
 
@@ -358,6 +360,7 @@ class Context:
     data: object = None
     horizon: int = 8
     checkpoints: dict = field(default_factory=dict)   # (method key, seed) -> final folder
+    device: str = "cpu"                                # training device
 
 
 # =========================================================================== steps
@@ -393,7 +396,7 @@ def proposed_config(ctx: Context, method: Method, seed: int):
 
     overrides = {**ctx.budget.proposed, **method.train, "seed": seed, "data": str(ctx.data_path),
                  "output_dir": str(ctx.runs / method.key / f"seed{seed}"), "model.horizon": ctx.horizon,
-                 "eval_seed": 1_000_000}
+                 "eval_seed": 1_000_000, "device": ctx.device}
     if method.key != "proposed":
         overrides["eval_every"] = 0  # training curves are drawn for the proposed method only
     return TrainConfig.from_yaml(DEFAULT_TRAIN_YAML, overrides)
@@ -406,7 +409,7 @@ def bc_config(ctx: Context, method: Method, seed: int):
     model = {**fields.pop("model", {}), "kind": method.train["kind"], "horizon": ctx.horizon,
              "num_agents": ctx.data.num_agents}
     return BaselineTrainConfig(data=str(ctx.data_path), output_dir=str(ctx.runs / method.key / f"seed{seed}"),
-                               model=model, seed=seed, **fields)
+                               model=model, seed=seed, device=ctx.device, **fields)
 
 
 def step_train(ctx: Context) -> None:
@@ -1075,7 +1078,7 @@ def _discussion(ctx: Context, by: dict, dropout: dict, guidance: dict, executor:
         lines.append(f"Dropout: success {drows[0]['success']:.2f} at d = {drows[0]['dropout']:.2f}, "
                      + ", ".join(f"{r['success']:.2f} at {r['dropout']:.2f}" for r in drows[1:]) + ".")
         mono = all(drows[i + 1]["success"] <= drows[i]["success"] + 0.02 for i in range(len(drows) - 1))
-        lines.append("The degradation is " + ("monotone (within 0.02)" if mono else "not monotone") +
+        lines.append("Success " + ("never rises with d (within 0.02)" if mono else "is not monotone in d") +
                      "; the paper reports a smooth decrease.")
         lines.append("")
     grows = sorted(aggregate(guidance["records"], ("guidance_weight",)), key=lambda r: r["guidance_weight"])
@@ -1104,11 +1107,16 @@ def _discussion(ctx: Context, by: dict, dropout: dict, guidance: dict, executor:
                  "pretrained 4-agent network run in our simulator, so the demonstrations (and the expert row) "
                  "need not match the paper's.")
     lines.append(f"* Data and budget: {len(np.unique(ctx.data.episode))} demonstration episodes; "
-                 f"{proposed_config(ctx, METHOD['proposed'], b.seeds[0]).steps} training steps on a CPU. The paper "
-                 "does not state its dataset size or training length.")
-    lines.append("* 'w/o communication' is not trained here (no training switch yet); the row "
-                 "'messages ignored at test (w = 0)' evaluates the proposed checkpoints with the "
-                 "unconditioned field only. It is not the paper's ablation: that model was trained for it.")
+                 f"{proposed_config(ctx, METHOD['proposed'], b.seeds[0]).steps} training steps per run on "
+                 f"{ctx.device}. The paper does not state its dataset size or training length.")
+    if method_unavailable(METHOD["no_comm"]):
+        lines.append("* 'w/o communication' is not trained here (no training switch yet). The row "
+                     "'messages ignored at test (w = 0)' evaluates the proposed checkpoints with the "
+                     "unconditioned field only; it is not the paper's ablation, whose model was trained "
+                     "without messages.")
+    else:
+        lines.append("* 'w/o communication' is trained with the TrainConfig switch "
+                     f"`{NO_COMM_SWITCH}: false` and evaluated with w = 0.")
     lines.append("* The BC baselines are our implementation from the paper's one-line descriptions (MLP "
                  "chunk regressors with the main model's normaliser; GAT-style attention; a concatenating "
                  "centralized MLP); their sizes and training are in the Setup section.")
@@ -1181,6 +1189,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--results-md", default=None, help="report path (default RESULTS.md / RESULTS.quick.md "
                         "for the default --out, else OUT/RESULTS.md)")
     parser.add_argument("--seeds", type=int, default=None, help="number of training seeds (default: the budget's)")
+    parser.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="training device (default cpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     budget = QUICK if args.quick else FULL
@@ -1201,7 +1210,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
     ctx = Context(budget=budget, out=out, runs=runs, data_path=data, workers=args.workers,
-                  progress=not args.no_progress, units=Units(out, not args.no_progress))
+                  progress=not args.no_progress, units=Units(out, not args.no_progress), device=args.device)
     res = run_pipeline(ctx)
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text(build_report(ctx, res["table"], res["curves"], res["dropout"], res["guidance"], res["executor"],
