@@ -4,11 +4,19 @@ Each tick ``t`` (driven by the world's observation on ``obs/<i>``):
 
 1. a communicating agent encodes its message m_i(t) from its observation and publishes it on the
    radio plane (``radio/<i>``, best effort, through the lossy relay);
-2. it gathers its peers' tick-``t`` messages until all have arrived or its comm window
-   (``network.comm_window_ms``) closes; a message of an earlier tick is discarded (counted as
-   late), one more than a tick ahead is rejected, and messages are never carried over;
+2. it gathers its peers' tick-``t`` messages until all have arrived (all peers, or with a radio
+   range the peers the world says are in range) or its comm window closes: after
+   ``network.comm_window_ms``, and never later than the world's action deadline for the tick
+   (the observation's ``budget``) less the time the agent needs to act; a message of an earlier
+   tick is discarded (counted as late), one more than a tick ahead is rejected, and messages are
+   never carried over;
 3. it acts on its observation and what it heard (``act/<i>``, reliable) and publishes telemetry
    (``telemetry/<i>``: plan, peers heard).
+
+The radio callback (a Zenoh thread) only queues the sample and wakes the main thread once enough
+have arrived to complete the tick; decoding and validation happen on the main thread, lazily (a
+stale message is counted from its trailer, its numbers never decoded). This keeps the per-message
+cost low: at 64 agents all-to-all each agent hears ~630 messages a second.
 
 Done agents keep messaging (they are still obstacles with an observation) but send no action.
 The process exits when the world says the run is over (``world/end``), when the world's
@@ -20,6 +28,8 @@ liveliness token disappears, or on SIGINT/SIGTERM.
 from __future__ import annotations
 
 import argparse
+import collections
+import os
 import signal
 import sys
 import threading
@@ -30,8 +40,10 @@ import zenoh
 
 from agents.adapters import make_adapter
 from commgen_swarm import wire
-from commgen_swarm.runtime_config import RunSpec
+from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
+
+_DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the agent's log
 
 
 class AgentProcess:
@@ -55,10 +67,21 @@ class AgentProcess:
         self.latest: wire.Obs | None = None
         self.current_tick = -1
         self.closed_tick = -1
-        self.inbox: dict[int, dict[int, np.ndarray]] = {}
+        self.inbox: dict[int, dict[int, np.ndarray]] = {}  # tick -> sender -> message (decoded)
         self.late_radio = 0
         self.stop = threading.Event()
         self.ticks = 0
+        self.t_obs = 0.0  # when the latest observation arrived (monotonic)
+        self._t_recv = 0.0  # ... and when the one being handled did
+        self._rx: collections.deque = collections.deque()  # radio samples not yet decoded
+        self._want = 1 << 30  # wake the main thread once this many samples are queued
+        self._rx_ready = threading.Event()
+        self._n_rx = 0
+        self._act_s = 0.0  # running estimate of the time from window close to action sent
+        self._radio_keys = [self.keys.radio(j) for j in range(self.n)]
+        self._radio = None  # the radio session
+        self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
+        self._away: dict[int, int] = {}  # peer -> ticks it has been out of the listen range
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
     def _on_obs(self, sample) -> None:
@@ -68,27 +91,62 @@ class AgentProcess:
                 wire.check_tick(m.tick, self.current_tick + 1, ahead=1 << 30)
                 if self.latest is None or m.tick > self.latest.tick:
                     self.latest = m
+                    self.t_obs = time.monotonic()
                 self.cond.notify_all()
         except wire.WireError as e:
             self.rejected.add("obs", e)
 
     def _on_radio(self, sample) -> None:
-        try:
-            key_agent = wire.Keys.last_index(sample.key_expr)
-            m = wire.decode_radio(sample.payload.to_bytes(), self.n, key_agent=key_agent)
-            if m.sender == self.index:
-                return
-            if m.sender not in self.peers:
-                raise wire.WireError("agent", f"{m.sender} is not a communicating peer")
-            with self.cond:
-                if m.tick <= self.closed_tick:  # its tick's window already closed
+        """Zenoh thread: queue only (deque.append is atomic); wake the main thread when enough
+        samples are waiting to possibly complete the tick it gathers."""
+        rx = self._rx
+        rx.append(sample)
+        self._n_rx += 1
+        if len(rx) >= self._want:
+            self._rx_ready.set()
+
+    def _drain(self, tick: int) -> None:
+        """Main thread: decode the queued radio samples into ``inbox`` (this tick and the next);
+        count late ones (their tick's window closed), reject the rest."""
+        rx, n = self._rx, self.n
+        while rx:
+            sample = rx.popleft()
+            try:
+                raw = sample.payload.to_bytes()
+                hdr = wire.radio_trailer(raw)
+                if hdr is not None and hdr[0] <= self.closed_tick:  # lazily: no need to decode it
                     self.late_radio += 1
-                    raise wire.WireError("stale", f"tick {m.tick} after its window closed")
-                wire.check_tick(m.tick, self.current_tick, ahead=1)
+                    raise wire.WireError("stale", f"tick {hdr[0]} after its window closed")
+                key = str(sample.key_expr)
+                key_agent = hdr[1] if (hdr is not None and hdr[1] < n and key == self._radio_keys[hdr[1]]) \
+                    else wire.Keys.last_index(key)
+                m = wire.decode_radio(raw, n, key_agent=key_agent)
+                if m.sender == self.index:
+                    continue
+                if m.sender not in self.peers:
+                    raise wire.WireError("agent", f"{m.sender} is not a communicating peer")
+                wire.check_tick(m.tick, tick, ahead=1)
                 self.inbox.setdefault(m.tick, {})[m.sender] = m.msg
-                self.cond.notify_all()
-        except wire.WireError as e:
-            self.rejected.add("radio", e)
+            except wire.WireError as e:
+                self.rejected.add("radio", e)
+
+    def _gather(self, tick: int, expected: set[int], deadline: float) -> dict[int, np.ndarray]:
+        """This tick's messages: until every expected peer is heard or ``deadline``."""
+        while True:
+            self._drain(tick)
+            box = self.inbox.get(tick, {})
+            missing = len(expected) - len(expected & box.keys())
+            left = deadline - time.monotonic()
+            if missing <= 0 or left <= 0 or self.stop.is_set():
+                break
+            self._want = missing
+            self._rx_ready.clear()
+            if len(self._rx) >= missing:
+                continue
+            self._rx_ready.wait(left)
+        self._want = 1 << 30
+        self.closed_tick = tick  # later arrivals for this tick are late
+        return self.inbox.pop(tick, {})
 
     def _on_end(self, sample) -> None:
         try:
@@ -104,6 +162,7 @@ class AgentProcess:
 
     def shutdown(self) -> None:
         self.stop.set()
+        self._rx_ready.set()
         with self.cond:
             self.cond.notify_all()
 
@@ -130,10 +189,19 @@ class AgentProcess:
                                         congestion_control=zenoh.CongestionControl.DROP)
         radio_pub = None
         if radio is not None:
-            subs.append(radio.declare_subscriber(k.radio_all, self._on_radio))
+            self._radio = radio
+            if self.spec.network.radio_range_m is None:
+                subs.append(radio.declare_subscriber(k.radio_all, self._on_radio,
+                                                     allowed_origin=zenoh.Locality.REMOTE))
+            else:  # only the peers near the start positions; each observation updates the set
+                s0 = np.asarray(self.spec.start, dtype=np.float64)
+                near = in_radio_range(s0, radio_listen_range(
+                    self.spec.network.radio_range_m, float(np.max(self.spec.pref_speed)), self.spec.dt))
+                self._sync_radio_subs(np.flatnonzero(near[self.index]).tolist())
             radio_pub = radio.declare_publisher(
                 k.radio(self.index), reliability=zenoh.Reliability.BEST_EFFORT,
-                congestion_control=zenoh.CongestionControl.DROP, express=True)
+                congestion_control=zenoh.CongestionControl.DROP, express=True,
+                allowed_destination=zenoh.Locality.REMOTE)
         token = ses.liveliness().declare_token(k.alive("agent", self.index))
         try:
             while not self.stop.is_set():
@@ -143,9 +211,28 @@ class AgentProcess:
                 self._tick(obs, act_pub, tel_pub, radio_pub)
         finally:
             token.undeclare()
-            for s in subs:
+            for s in subs + list(self._radio_subs.values()):
                 s.undeclare()
+            self._radio_subs.clear()
         return 0
+
+    def _sync_radio_subs(self, near, keep_ticks: int = 20) -> None:
+        """Radio range on: subscribe to every communicating peer in ``near`` (the listen range);
+        drop a subscription once its peer has been out of it for ``keep_ticks`` ticks. Direct
+        callbacks (no Python thread per subscriber): the callback only queues."""
+        want = set(near) & self.peers
+        for j in want - self._radio_subs.keys():
+            self._radio_subs[j] = self._radio.declare_subscriber(
+                self._radio_keys[j], zenoh.handlers.Callback(self._on_radio, indirect=False),
+                allowed_origin=zenoh.Locality.REMOTE)
+        for j in list(self._radio_subs):
+            if j in want:
+                self._away.pop(j, None)
+                continue
+            self._away[j] = self._away.get(j, 0) + 1
+            if self._away[j] > keep_ticks:
+                self._radio_subs.pop(j).undeclare()
+                del self._away[j]
 
     def _next_obs(self) -> wire.Obs | None:
         with self.cond:
@@ -155,37 +242,50 @@ class AgentProcess:
                 return None
             obs, self.latest = self.latest, None
             self.current_tick = obs.tick
-            for t in [t for t in self.inbox if t < obs.tick]:
-                del self.inbox[t]  # a past tick's messages are never mixed into this one
-            return obs
+            self._t_recv = self.t_obs
+        for t in [t for t in self.inbox if t < obs.tick]:
+            del self.inbox[t]  # a past tick's messages are never mixed into this one
+        return obs
+
+    def window_deadline(self, m: wire.Obs, t_recv: float) -> float:
+        """When the comm window of this tick closes (monotonic): ``comm_window_ms`` after the
+        observation arrived, but early enough to act before the world's deadline (the
+        observation's budget, less the time acting took so far and a guard)."""
+        end = t_recv + self.window
+        if m.budget is not None:
+            guard = min(0.005, 0.1 * max(m.budget, 0.0))
+            end = min(end, t_recv + m.budget - guard - 1.5 * self._act_s)
+        return end
 
     def _tick(self, m: wire.Obs, act_pub, tel_pub, radio_pub) -> None:
         t0 = time.perf_counter()
+        t_recv = self._t_recv
         a = self.adapter
         received = np.zeros((0, 1), dtype=np.float32)
         heard: list[int] = []
         if radio_pub is not None:
             msg = a.message(m.obs)
-            radio_pub.put(wire.encode_radio(wire.Radio(m.tick, self.index, msg)))
-            deadline = time.monotonic() + self.window
-            with self.cond:
-                while not self.stop.is_set():
-                    box = self.inbox.get(m.tick, {})
-                    left = deadline - time.monotonic()
-                    if len(box) >= len(self.peers) or left <= 0:
-                        break
-                    self.cond.wait(left)
-                box = dict(self.inbox.pop(m.tick, {}))
-                self.closed_tick = m.tick  # later arrivals for this tick are late
+            radio_pub.put(wire.encode_radio(wire.Radio(m.tick, self.index, msg), self.spec.network.radio_dtype))
+            if m.near is not None and self._radio is not None and self.spec.network.radio_range_m is not None:
+                self._sync_radio_subs(m.near)
+            expected = self.peers if m.peers is None else (self.peers & set(m.peers))
+            box = self._gather(m.tick, expected, self.window_deadline(m, t_recv))
             heard = sorted(box)
             if heard:
                 received = np.stack([box[j] for j in heard]).astype(np.float32)
             else:
                 received = np.zeros((0, np.asarray(msg).shape[-1]), dtype=np.float32)
+        t_act = time.monotonic()
+        if _DEBUG:
+            print(f"tick {m.tick} recv_lag_budget {m.budget:.4f} window {t_act - t_recv:.4f} "
+                  f"deadline_in {self.window_deadline(m, t_recv) - t_recv:.4f} heard {len(heard)} "
+                  f"wall {time.time():.4f} rxq {len(self._rx)} nrx {self._n_rx} late {self.late_radio} rej {self.rejected.as_dict()}", flush=True)
         if m.active:
             state = m.state.to_world_state() if (a.privileged and m.state is not None) else None
             action = np.asarray(a.act(m.obs, received, state), dtype=np.float64).reshape(2)
             act_pub.put(wire.encode_act(wire.Act(m.tick, self.index, action)))
+            took = time.monotonic() - t_act
+            self._act_s = took if self.ticks == 0 else max(took, 0.8 * self._act_s + 0.2 * took)
         plan = a.plan if m.active else None
         tel_pub.put(wire.encode_telemetry(wire.Telemetry(
             tick=m.tick, agent=self.index, plan=plan if plan is not None else np.zeros((0, 2)),

@@ -13,9 +13,15 @@ fresh Zenoh link. Exactly what "loss p" means is documented in
 :mod:`commgen_swarm.runtime_config`: the loss model applies to the router -> receiver leg, one
 datagram per (message, receiver), so p is the per-receiver loss.
 
-Facts this design follows (``../shared/DESIGN.md``): Zenoh's open handshake (4 small datagrams,
-sent once) fails under loss, so nothing is dropped before the relay is *armed* (the world's first
-tick, or ``arm_after_s`` for standalone use) and datagrams shorter than ``exempt_below_bytes``
+A radio datagram is recognised by the trailer of its payload (:func:`commgen_swarm.wire.radio_trailer`:
+the payload ends the datagram), which carries the message's tick and sender: blackouts are decided
+by that tick (:func:`~commgen_swarm.runtime_config.blackout_schedule`, computed once per setting,
+the mask model's definition), and the radio range by the sender's and receiver's positions at that
+tick (from the world's state). Every radio datagram is subject to the loss model.
+
+Other datagrams follow the facts in ``../shared/DESIGN.md``: Zenoh's open handshake (4 small
+datagrams, sent once) fails under loss, so none is dropped before the relay is *armed* (the world's
+first tick, or ``arm_after_s`` for standalone use), and those shorter than ``exempt_below_bytes``
 (handshake and keep-alive frames) are never dropped. Settings can change while running (a
 :data:`~commgen_swarm.wire.Keys.radio_control` message, or :meth:`Relay.update`); per-link
 counters are published on :data:`~commgen_swarm.wire.Keys.radio_stats`.
@@ -37,7 +43,7 @@ import time
 import numpy as np
 
 from commgen_swarm import wire
-from commgen_swarm.runtime_config import NetworkSection
+from commgen_swarm.runtime_config import NetworkSection, blackout_schedule, in_radio_range
 
 _RECV = 65535
 
@@ -71,18 +77,9 @@ class LinkModel:
         return self.bad
 
 
-def blacked_out(tick: int, net: NetworkSection) -> bool:
-    """Whether tick ``tick`` is a blackout tick: each tick independently with probability
-    ``net.blackout``, drawn from (blackout_seed, tick) so every process agrees."""
-    if net.blackout <= 0.0 or tick < 0:
-        return False
-    if net.blackout >= 1.0:
-        return True
-    return np.random.default_rng([int(net.blackout_seed) & 0xFFFFFFFF, int(tick)]).random() < net.blackout
-
-
 class _Counters:
-    __slots__ = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt")
+    __slots__ = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt",
+                 "out_of_range", "stale")
 
     def __init__(self) -> None:
         for k in self.__slots__:
@@ -97,9 +94,14 @@ class Relay:
     """
 
     def __init__(self, upstream: tuple[str, int], ports: list[int], settings: NetworkSection | None = None,
-                 seed: int = 0, host: str = "127.0.0.1", arm_after_s: float | None = None) -> None:
+                 seed: int = 0, host: str = "127.0.0.1", arm_after_s: float | None = None,
+                 horizon: int | None = None) -> None:
         self.upstream = upstream
+        self.horizon = horizon  # T of the blackout schedule (the episode's time limit in ticks)
         self.settings = settings or NetworkSection()
+        self.blackout = self._schedule(self.settings)
+        self.positions: dict[int, np.ndarray] = {}  # tick -> [N, 2], the last few ticks
+        self._in_range: tuple | None = None  # (tick, [N, N] mask, range, exact tick)
         self.seed = int(self.settings.seed if self.settings.seed is not None else seed)
         self.sel = selectors.DefaultSelector()
         self.listen: list[socket.socket] = []
@@ -115,7 +117,9 @@ class Relay:
         self.uplinks = [LinkModel(self.seed * 1_000_003 + 500_000 + i) for i in range(len(ports))]
         self.counters = [_Counters() for _ in ports]
         self.clients: dict[tuple[int, tuple], socket.socket] = {}
-        self.queue: list = []
+        self.queue: list = []  # (due, seq, link, data, addr): datagrams held for latency / jitter
+        self.out: dict[int, list] = {}  # link -> datagrams to deliver in the link's next burst
+        self.out_since: dict[int, float] = {}  # link -> when its oldest waiting datagram came
         self._seq = 0
         self.tick = -1
         self.armed = False
@@ -125,15 +129,50 @@ class Relay:
         self._stop = threading.Event()
 
     # ---------------------------------------------------------------- control
+    def _schedule(self, net: NetworkSection) -> frozenset[int]:
+        if net.blackout > 0 and self.horizon is None:
+            raise ValueError("a blackout needs the episode horizon (Relay(horizon=T), --horizon)")
+        return blackout_schedule(net.blackout_seed, net.blackout, self.horizon or 0)
+
     def update(self, changes: dict) -> NetworkSection:
-        """Change settings while running (validated; raises pydantic.ValidationError)."""
+        """Change settings while running (validated; raises pydantic.ValidationError or
+        ValueError). A new blackout fraction or seed recomputes the schedule."""
         merged = {**self.settings.model_dump(), **changes}
-        self.settings = NetworkSection.model_validate(merged)
+        net = NetworkSection.model_validate(merged)
+        self.blackout = self._schedule(net)
+        self.settings = net
         return self.settings
 
-    def set_tick(self, tick: int) -> None:
-        self.tick = tick
+    def set_tick(self, tick: int, positions=None) -> None:
+        """The world's state of ``tick`` (arms the relay; positions [N, 2] feed the radio range)."""
+        if positions is not None:  # copy-on-write: the datapath thread reads it without a lock
+            kept = {t: p for t, p in self.positions.items() if t >= tick - 8}
+            kept[tick] = np.asarray(positions, dtype=np.float64)
+            self.positions = kept
+        self.tick = max(self.tick, tick)
         self.armed = True
+
+    def in_range(self, tick: int, receiver: int, sender: int) -> bool:
+        """Whether ``receiver`` is in radio range of ``sender`` at ``tick`` (the positions of that
+        tick, else of the latest tick known; in range when no position is known)."""
+        r = self.settings.radio_range_m
+        if r is None:
+            return True
+        cached = self._in_range
+        if (cached is None or cached[0] != tick or cached[2] != r
+                or (not cached[3] and tick in self.positions)):
+            known = self.positions
+            pos = known.get(tick)
+            exact = pos is not None
+            if pos is None:
+                if not known:
+                    return True
+                pos = known[max(known)]
+            cached = self._in_range = (tick, in_radio_range(pos, r), r, exact)
+        m = cached[1]
+        if receiver >= m.shape[0] or sender >= m.shape[0]:
+            return True
+        return bool(m[receiver, sender])
 
     def stop(self) -> None:
         self._stop.set()
@@ -145,7 +184,8 @@ class Relay:
             up_sent=[x.up_sent for x in c], up_dropped=[x.up_dropped for x in c],
             down_sent=[x.down_sent for x in c], down_dropped=[x.down_dropped for x in c],
             down_delivered=[x.down_delivered for x in c], exempt=[x.exempt for x in c],
-            settings=self.settings.model_dump(mode="json"),
+            settings=self.settings.model_dump(mode="json"), out_of_range=[x.out_of_range for x in c],
+            stale=[x.stale for x in c],
         )
 
     # ---------------------------------------------------------------- datapath
@@ -169,7 +209,8 @@ class Relay:
     def _uplink(self, link: int, data: bytes, addr, now: float) -> None:
         up = self._client_socket(link, addr)
         net, c = self.settings, self.counters[link]
-        if len(data) < net.exempt_below_bytes or not self._is_armed(now):
+        radio = wire.radio_trailer(data) is not None
+        if not radio and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
             c.exempt += 1
         else:
             c.up_sent += 1
@@ -185,11 +226,23 @@ class Relay:
         link, addr = key
         net, c = self.settings, self.counters[link]
         delay = 0.0
-        if len(data) < net.exempt_below_bytes or not self._is_armed(now):
+        hdr = wire.radio_trailer(data)
+        if hdr is None and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
             c.exempt += 1
         else:
+            if hdr is not None:
+                tick, sender = hdr
+                if tick < self.tick:  # the world has moved on: no receiver can use it any more
+                    c.stale += 1
+                    return
+                if net.radio_range_m is not None and not self.in_range(tick, link, sender):
+                    c.out_of_range += 1
+                    return
+                blacked = tick in self.blackout
+            else:  # a foreign data datagram: the loss model, no tick to black out
+                blacked = False
             c.down_sent += 1
-            if blacked_out(self.tick, net) or self.links[link].drop(net):
+            if blacked or self.links[link].drop(net):
                 c.down_dropped += 1
                 return
             c.down_delivered += 1
@@ -197,26 +250,52 @@ class Relay:
             if net.jitter_ms > 0:
                 delay += max(0.0, self.links[link].rng.gauss(0.0, net.jitter_ms * 1e-3))
         if delay <= 0.0 and not self.queue:
-            self._send(link, data, addr)
+            self._deliver(link, data, addr, now)
             return
         due = max(now + delay, self.links[link].last_due)  # order preserved per link
         self.links[link].last_due = due
         self._seq += 1
         heapq.heappush(self.queue, (due, self._seq, link, data, addr))
 
-    def _send(self, link: int, data: bytes, addr) -> None:
-        try:
-            self.listen[link].sendto(data, addr)
-        except OSError:
-            pass
+    def _deliver(self, link: int, data: bytes, addr, now: float) -> None:
+        """Queue a datagram for the receiver's next burst (see :meth:`_flush`)."""
+        box = self.out.get(link)
+        if box is None:
+            self.out[link] = [(data, addr)]
+            self.out_since[link] = now
+        else:
+            box.append((data, addr))
+
+    def _flush(self, now: float) -> float | None:
+        """Send each link's waiting datagrams back to back once the oldest has waited
+        ``coalesce_ms`` (0: at the end of every receive round). A receiver then wakes once per
+        burst instead of once per datagram, which is what a datagram costs most at scale.
+        Returns when the next link is due, or None."""
+        hold = self.settings.coalesce_ms * 1e-3
+        next_due = None
+        for link in list(self.out):
+            since = self.out_since[link]
+            if now - since >= hold:
+                sock = self.listen[link]
+                for data, addr in self.out.pop(link):
+                    try:
+                        sock.sendto(data, addr)
+                    except OSError:
+                        pass
+                del self.out_since[link]
+            elif next_due is None or since + hold < next_due:
+                next_due = since + hold
+        return next_due
 
     def run(self, on_tick=None, tick_period: float = 0.2) -> None:
         """Serve until :meth:`stop`. ``on_tick(relay)`` is called every ``tick_period`` seconds
         (publishing the counters)."""
         next_report = time.monotonic() + tick_period
+        flush_due = None
         while not self._stop.is_set():
             now = time.monotonic()
-            timeout = min(next_report, self.queue[0][0] if self.queue else next_report) - now
+            timeout = min(next_report, self.queue[0][0] if self.queue else next_report,
+                          flush_due if flush_due is not None else next_report) - now
             for key, _ in self.sel.select(max(0.0, min(timeout, 0.05))):
                 kind, ident = key.data
                 sock = key.fileobj
@@ -238,7 +317,8 @@ class Relay:
             now = time.monotonic()
             while self.queue and self.queue[0][0] <= now:
                 _, _, link, data, addr = heapq.heappop(self.queue)
-                self._send(link, data, addr)
+                self._deliver(link, data, addr, now)
+            flush_due = self._flush(now) if self.out else None
             if now >= next_report:
                 next_report = now + tick_period
                 if on_tick is not None:
@@ -272,7 +352,7 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
             except wire.WireError as e:
                 relay.rejected.add("state", e)
                 return
-            relay.set_tick(st.tick)
+            relay.set_tick(st.tick, st.position)
 
         def on_control(sample):
             try:
@@ -316,6 +396,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--run-id", default=None, help="subscribe to this run's ticks and control key")
     ap.add_argument("--arm-after", type=float, default=None, help="arm loss after this many seconds")
+    ap.add_argument("--horizon", type=int, default=None,
+                    help="episode horizon T in ticks (needed for a blackout schedule)")
     add_zenoh_args(ap)
     ns = ap.parse_args(argv)
     host, _, port = ns.upstream.rpartition(":")
@@ -324,7 +406,11 @@ def main(argv: list[str] | None = None) -> int:
         ports = [int(p) for p in ns.ports.split(",")]
     except (ValueError, json.JSONDecodeError) as e:
         ap.error(f"bad --network or --ports: {e}")
-    relay = Relay((host or "127.0.0.1", int(port)), ports, net, seed=ns.seed, arm_after_s=ns.arm_after)
+    try:
+        relay = Relay((host or "127.0.0.1", int(port)), ports, net, seed=ns.seed, arm_after_s=ns.arm_after,
+                      horizon=ns.horizon)
+    except ValueError as e:
+        ap.error(str(e))
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
     print(json.dumps({"ports": relay.ports}), flush=True)

@@ -17,16 +17,34 @@ is never mixed into a later tick.
 The Gilbert-Elliott model is a two-state chain per receiver link, stepped once per data datagram:
 in the *bad* state every datagram is lost, in the *good* state none; ``burst_length`` is the mean
 run of bad datagrams, and the switching rates are chosen so that the stationary loss equals
-``loss``. Blackouts (the paper's dropout experiment) remove *every* radio message of a fraction
-``blackout`` of ticks (drawn once per run from ``blackout_seed``), on top of the loss model.
-Datagrams smaller than ``exempt_below_bytes`` (Zenoh's handshake and keep-alive frames) and all
-traffic before the world's first tick are never dropped: see ``../shared/DESIGN.md``.
+``loss``.
+
+Blackouts (the paper's dropout experiment) remove *every* radio message of exactly
+``round(blackout * T)`` ticks, on top of the loss model, where ``T`` is the episode's time-limit
+horizon (:func:`episode_horizon`); which ticks is drawn once per run from ``blackout_seed``
+(:func:`blackout_schedule`) -- the same definition and the same draws as the batched simulator's
+mask model (``CommgenPolicy(dropout=d, seed=blackout_seed)``, first episode). The relay decides by
+the tick carried in each message (its trailer, see :mod:`commgen_swarm.wire`), never by the last
+tick it saw, so a message is blacked out exactly when its own tick is.
+
+Radio range (``radio_range_m``, off by default): a message is delivered only to receivers whose
+centre is within that distance of the sender's at the message's tick (the world's state of that
+tick; the relay and the world use the same :func:`in_radio_range`). Out-of-range messages are not
+losses: they are counted apart (``out_of_range``) and not expected, so the delivered fraction over
+in-range messages still reads ``1 - loss``. For scale, each receiver subscribes only to the peers
+within :func:`radio_listen_range` (the world lists them in each observation), so the radio router
+fans a message out to nearby agents only, not to all N - 1; the relay then applies the exact range.
+
+Radio datagrams are recognised by their trailer; other datagrams smaller than
+``exempt_below_bytes`` (Zenoh's handshake and keep-alive frames) and all traffic before the
+world's first tick are never dropped: see ``../shared/DESIGN.md``.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
@@ -58,11 +76,25 @@ class NetworkSection(BaseModel):
         description="std of a Gaussian delay added on top of latency_ms, truncated at 0; "
         "order is preserved on each link",
     )
+    coalesce_ms: float = Field(
+        2.0, ge=0.0, le=1000.0,
+        description="the relay delivers each receiver's datagrams in bursts, holding the first of a "
+        "burst at most this long (adds up to this much latency; 0: at the end of each receive "
+        "round). Fewer wake-ups per datagram is what lets 64 agents talk all-to-all",
+    )
     blackout: float = Field(
         0.0, ge=0.0, le=1.0,
         description="fraction d of ticks during which no radio message is delivered",
     )
     blackout_seed: int = Field(0, description="seed of the blackout tick schedule")
+    radio_range_m: float | None = Field(
+        None, gt=0.0,
+        description="deliver a message only to receivers within this distance of its sender "
+        "(centre to centre, at the message's tick); None: unlimited range",
+    )
+    radio_dtype: Literal["f4", "f2"] = Field(
+        "f4", description="number format of radio messages on the wire: float32 or float16",
+    )
     exempt_below_bytes: int = Field(
         100, ge=0, le=65535,
         description="datagrams shorter than this (handshake, keep-alive) are never dropped",
@@ -100,10 +132,62 @@ class RuntimeSection(BaseModel):
     startup_timeout_s: float = Field(
         60.0, gt=0.0, description="how long the world waits for every agent to come up",
     )
+    agent_nice: int = Field(
+        5, ge=0, le=19,
+        description="agent processes run at this much lower CPU priority (nice) than the world, "
+        "routers, relay and recorder, which serve them all",
+    )
     settle_s: float = Field(
         0.3, ge=0.0, le=30.0,
         description="pause after every agent is up, so subscriptions reach the router",
     )
+
+
+def episode_horizon(start, goal, pref_speed, goal_tolerance: float, timeout_ratio: float, dt: float) -> int:
+    """T: the number of timesteps of an episode's time limit, exactly as the batched mask model
+    (``CommgenPolicy.reset``) computes it: ``ceil(max_i(ratio * straight_i / v_i) / dt) + 1`` with
+    ``straight_i = max(|goal_i - start_i| - goal_tolerance, 0)``. Arrays are [N, 2] / [N]."""
+    start = np.asarray(start, dtype=np.float64)[None]
+    goal = np.asarray(goal, dtype=np.float64)[None]
+    pref = np.asarray(pref_speed, dtype=np.float64)[None]
+    straight = np.maximum(np.linalg.norm(goal - start, axis=-1) - goal_tolerance, 0.0)
+    return int((np.ceil(np.max(timeout_ratio * straight / pref, axis=1) / dt) + 1)[0])
+
+
+def blackout_steps(rng: np.random.Generator, fraction: float, horizon: int) -> np.ndarray:
+    """The blacked-out timesteps of one episode: exactly ``round(fraction * horizon)`` distinct
+    steps of ``range(horizon)``, drawn from ``rng`` -- the mask model's own draw
+    (``rng.choice(T, size=k, replace=False)``), so both sides can share this function."""
+    k = int(round(float(fraction) * int(horizon)))
+    return rng.choice(int(horizon), size=k, replace=False)
+
+
+def blackout_schedule(seed: int, fraction: float, horizon: int) -> frozenset[int]:
+    """The runtime's blackout ticks: :func:`blackout_steps` with the generator
+    ``CommgenPolicy(dropout=fraction, seed=seed)`` uses for its first episode (B=1), so the
+    runtime and the batched mask model black out the very same ticks."""
+    if fraction <= 0.0 or horizon <= 0:
+        return frozenset()
+    rng = np.random.default_rng([int(seed), 0])
+    return frozenset(int(t) for t in blackout_steps(rng, fraction, horizon))
+
+
+def in_radio_range(positions, range_m: float | None) -> np.ndarray:
+    """[N, N] bool: i hears j (``[i, j]``) when their centres are within ``range_m`` (all True
+    when ``range_m`` is None). The world and the relay both call this on the same state."""
+    p = np.asarray(positions, dtype=np.float64)
+    n = p.shape[0]
+    if range_m is None:
+        return np.ones((n, n), dtype=bool)
+    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=-1)
+    return d2 <= float(range_m) ** 2
+
+
+def radio_listen_range(range_m: float, max_speed: float, dt: float) -> float:
+    """How far a receiver *subscribes*, when a radio range is set: the range plus ten ticks of the
+    fastest closing speed (2 x 5 ticks x v_max x dt), so a peer's subscription is in place
+    before it comes into range (subscriptions are Zenoh declarations and take a moment)."""
+    return float(range_m) + 10.0 * float(max_speed) * float(dt)
 
 
 POLICY_NAMES = ("cadrl", "noncooperative", "orca", "commgen", "echo")
@@ -141,6 +225,16 @@ class RunSpec(BaseModel):
     @property
     def n(self) -> int:
         return len(self.policies)
+
+    def horizon(self) -> int:
+        """T of :func:`episode_horizon` for this run's case (what the blackout schedule spans)."""
+        return episode_horizon(self.start, self.goal, self.pref_speed, self.goal_tolerance,
+                               self.timeout_ratio, self.dt)
+
+    def blackout_ticks(self, network: "NetworkSection | None" = None) -> frozenset[int]:
+        """This run's blackout ticks under ``network`` (default: the run's own settings)."""
+        net = network or self.network
+        return blackout_schedule(net.blackout_seed, net.blackout, self.horizon())
 
     @model_validator(mode="after")
     def _consistent(self) -> "RunSpec":

@@ -16,8 +16,9 @@ below, all under one per-run prefix, so two runs on one host never cross-talk::
     commgen/<run_id>/ctrl/radio          RadioControl anyone -> relay    change the loss model while running
     commgen/<run_id>/alive/<role>/<i>    (liveliness token, no payload)  role in agent|recorder|relay|world
 
-Payloads are msgpack maps with string keys. Every map carries ``"v": PROTOCOL_VERSION`` and
-``"t": <type tag>`` (so a message published on the wrong key is rejected). Numeric arrays are
+Payloads are msgpack maps with string keys, except the radio message (below). Every map carries
+``"v": PROTOCOL_VERSION`` and ``"t": <type tag>`` (so a message published on the wrong key is
+rejected). Numeric arrays are
 msgpack *bin* fields holding the raw little-endian bytes, row-major, with the dtype and shape the
 schema gives (``f8`` = float64, ``f4`` = float32, ``i1`` = int8); lists of small integers are
 msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio message's length.
@@ -32,31 +33,41 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
                late_actions:int actions_expected:int reason:str
     End        tick:int reason:str
     Obs        tick:int agent:int obs:f8[8] active:bool [state: Privileged]
+               [budget:float] (s from publish to the world's action deadline of this tick)
+               [peers:[int]] (with network.radio_range_m: the peers in radio range this tick)
+               [near:[int]] (... and the peers to subscribe to: within the listen range)
     Privileged position:f8[N,2] heading:f8[N] velocity:f8[N,2] prev_velocity:f8[N,2] goal:f8[N,2]
                radius:f8[N] pref_speed:f8[N] status:i1[N] last_action:f8[N,2] step:int time:float
     Act        tick:int agent:int action:f8[2]
     Telemetry  tick:int agent:int plan:f4[K,2] (K = plan_len, 0..MAX_PLAN) plan_len:int
                heard:[int] (peers whose tick message arrived in the window) late:int
                rejected:int (cumulative) compute_ms:float
-    Radio      tick:int sender:int msg:f4[d] (1 <= d <= MAX_MESSAGE_DIM) pad:bin (ignored)
+    Radio      NOT msgpack: a fixed little-endian binary layout (it is N^2 per tick, and the relay
+               reads its tick and sender from the datagram without decoding anything else):
+               msg: d x f4 (or f2) | zero pad (to RADIO_MIN_PAYLOAD bytes in all) |
+               trailer (20 bytes): tick:u64 sender:u32 d:u16 dtype:u8 (0 f4, 1 f2)
+               version:u8 magic:b"CGrd". The trailer ends the payload, and the payload ends the
+               Zenoh datagram, so ``radio_trailer(datagram)`` finds it at the datagram's end.
     LinkStats  time:float tick:int agents:[int] up_sent up_dropped down_sent down_dropped
                down_delivered exempt:[int] (one per agent link, cumulative datagram counts)
-               settings:map (the NetworkSection in force)
+               settings:map (the NetworkSection in force) [out_of_range:[int]] (radio range drops)
+               [stale:[int]] (radio datagrams that reached the relay after the world left their tick)
     RadioControl  any subset of the NetworkSection fields (validated by the relay)
 
 Every ``decode_*`` validates strictly and raises :class:`WireError` (never anything else) on:
-malformed msgpack, payloads over the type's byte limit, a missing, unknown or mistyped field, a
+malformed msgpack (or a malformed radio layout), payloads over the type's byte limit, a missing, unknown or mistyped field, a
 wrong array size, NaN/inf, an agent id out of range or different from the key's, and (with
 :func:`check_tick`) a stale or far-future tick. Receivers count rejections in a
 :class:`RejectCounter` and carry on. The radio payload is padded to at least
 ``RADIO_MIN_PAYLOAD`` bytes so its datagram is never mistaken for a handshake/keep-alive frame by
-the relay's size exemption.
+the relay's size exemption either.
 """
 
 from __future__ import annotations
 
 import math
 import re
+import struct
 import threading
 from collections import Counter
 from dataclasses import dataclass, field
@@ -89,11 +100,11 @@ LIMITS = {
     "event": 256,
     "outcome": 1024 + MAX_AGENTS * 16,
     "end": 256,
-    "obs": 256 + _state_limit(),
+    "obs": 320 + _state_limit() + MAX_AGENTS * 3,
     "act": 128,
     "telemetry": 512 + MAX_PLAN * 8 + MAX_AGENTS * 3,
-    "radio": 128 + MAX_MESSAGE_DIM * 4 + RADIO_MIN_PAYLOAD,
-    "link_stats": 2048 + MAX_AGENTS * 6 * 9,
+    "radio": 64 + MAX_MESSAGE_DIM * 4 + RADIO_MIN_PAYLOAD,
+    "link_stats": 2048 + MAX_AGENTS * 7 * 9,
     "radio_control": 2048,
 }
 
@@ -530,6 +541,9 @@ class Obs:
     obs: np.ndarray
     active: bool
     state: Privileged | None = None
+    budget: float | None = None  # seconds from publish to the world's action deadline
+    peers: list[int] | None = None  # radio range on: the peers in range this tick
+    near: list[int] | None = None  # radio range on: the peers to subscribe to (listen range)
 
 
 def encode_obs(m: Obs) -> bytes:
@@ -537,17 +551,30 @@ def encode_obs(m: Obs) -> bytes:
             "active": bool(m.active)}
     if m.state is not None:
         body["state"] = _encode_priv(m.state)
+    if m.budget is not None:
+        body["budget"] = float(m.budget)
+    for name in ("peers", "near"):
+        if getattr(m, name) is not None:
+            body[name] = [int(j) for j in getattr(m, name)]
     return _pack("obs", body)
 
 
 def decode_obs(payload, n: int, key_agent: int | None = None) -> Obs:
     n = _n(n)
-    o = _unpack(payload, "obs", {"tick", "agent", "obs", "active"}, {"state"})
+    o = _unpack(payload, "obs", {"tick", "agent", "obs", "active"}, {"state", "budget", "peers", "near"})
     agent = _int(o, "agent", 0, n - 1)
     _agent_matches(agent, key_agent)
+    lists = {}
+    for name in ("peers", "near"):
+        if name in o:
+            p = o[name]
+            if not isinstance(p, list) or len(p) > n:
+                raise WireError("shape", f"{name} must be a list of at most n ids")
+            lists[name] = _int_list(o, name, len(p), 0, n - 1)
     return Obs(tick=_int(o, "tick", 0, MAX_TICK), agent=agent, obs=_arr(o, "obs", "f8", (OBS_DIM,)),
                active=_bool(o, "active"),
-               state=_decode_priv(o["state"], n) if "state" in o else None)
+               state=_decode_priv(o["state"], n) if "state" in o else None,
+               budget=_float(o, "budget", -3600.0, 3600.0) if "budget" in o else None, **lists)
 
 
 @dataclass
@@ -613,31 +640,71 @@ class Radio:
     msg: np.ndarray  # [d] float32
 
 
-def encode_radio(m: Radio) -> bytes:
+RADIO_MAGIC = b"CGrd"
+RADIO_VERSION = 1
+RADIO_DTYPES = {"f4": 0, "f2": 1}
+_RADIO_CODES = {0: np.dtype("<f4"), 1: np.dtype("<f2")}
+_TRAILER = struct.Struct("<QIHBB4s")  # tick, sender, d, dtype code, version, magic
+RADIO_TRAILER_BYTES = _TRAILER.size  # 20
+
+
+def encode_radio(m: Radio, dtype: str = "f4") -> bytes:
+    """The radio payload: message numbers, zero pad, then the 20-byte trailer (module docstring).
+    ``dtype`` "f2" halves the message bytes (float16: ~3 significant digits)."""
     msg = np.asarray(m.msg, dtype=np.float32).reshape(-1)
     if not 1 <= msg.shape[0] <= MAX_MESSAGE_DIM:
         raise ValueError(f"radio message length must be 1..{MAX_MESSAGE_DIM}, got {msg.shape[0]}")
-    body = {"tick": int(m.tick), "sender": int(m.sender), "msg": _bin(msg, "f4"), "pad": b""}
-    raw = _pack("radio", body)
-    if len(raw) < RADIO_MIN_PAYLOAD:
-        body["pad"] = b"\0" * (RADIO_MIN_PAYLOAD - len(raw))
-        raw = _pack("radio", body)
-    return raw
+    if dtype not in RADIO_DTYPES:
+        raise ValueError(f"radio dtype must be one of {sorted(RADIO_DTYPES)}, got {dtype!r}")
+    body = msg.astype(_RADIO_CODES[RADIO_DTYPES[dtype]]).tobytes()
+    trailer = _TRAILER.pack(int(m.tick), int(m.sender), msg.shape[0], RADIO_DTYPES[dtype],
+                            RADIO_VERSION, RADIO_MAGIC)
+    pad = RADIO_MIN_PAYLOAD - len(body) - len(trailer)
+    return body + (b"\0" * pad if pad > 0 else b"") + trailer
+
+
+def radio_trailer(data) -> tuple[int, int] | None:
+    """(tick, sender) from the trailer at the end of ``data`` -- a radio payload, or a whole
+    Zenoh datagram carrying one (the payload is its last bytes) -- or None if there is none."""
+    if len(data) < RADIO_TRAILER_BYTES or data[-4:] != RADIO_MAGIC:
+        return None
+    tick, sender, _, code, version, _ = _TRAILER.unpack_from(data, len(data) - RADIO_TRAILER_BYTES)
+    if version != RADIO_VERSION or code not in _RADIO_CODES:
+        return None
+    return tick, sender
 
 
 def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> Radio:
-    o = _unpack(payload, "radio", {"tick", "sender", "msg", "pad"})
-    sender = _int(o, "sender", 0, _n(n) - 1)
-    _agent_matches(sender, key_agent)
-    raw = o["msg"]
-    if not isinstance(raw, (bytes, bytearray)) or len(raw) % 4 or not 1 <= len(raw) // 4 <= MAX_MESSAGE_DIM:
-        raise WireError("shape", "msg must be 1..MAX_MESSAGE_DIM float32")
-    d = len(raw) // 4
+    if isinstance(payload, memoryview):
+        payload = payload.tobytes()
+    elif hasattr(payload, "to_bytes") and not isinstance(payload, (bytes, bytearray)):
+        payload = payload.to_bytes()  # zenoh.ZBytes
+    if not isinstance(payload, (bytes, bytearray)):
+        raise WireError("malformed", f"payload of type {type(payload).__name__}")
+    size = len(payload)
+    if size > LIMITS["radio"]:
+        raise WireError("oversized", f"radio payload of {size} bytes > {LIMITS['radio']}")
+    if size < RADIO_TRAILER_BYTES or payload[-4:] != RADIO_MAGIC:
+        raise WireError("malformed", "radio: no trailer")
+    tick, sender, d, code, version, _ = _TRAILER.unpack_from(payload, size - RADIO_TRAILER_BYTES)
+    if version != RADIO_VERSION:
+        raise WireError("version", f"radio: version {version}")
+    dt = _RADIO_CODES.get(code)
+    if dt is None:
+        raise WireError("field", f"radio: dtype code {code}")
+    if not 1 <= d <= MAX_MESSAGE_DIM or d * dt.itemsize + RADIO_TRAILER_BYTES > size:
+        raise WireError("shape", f"radio: {d} numbers do not fit {size} bytes")
     if dim is not None and d != dim:
         raise WireError("shape", f"msg has {d} numbers, expected {dim}")
-    if not isinstance(o["pad"], (bytes, bytearray)):
-        raise WireError("field", "pad must be bin")
-    return Radio(tick=_int(o, "tick", 0, MAX_TICK), sender=sender, msg=_arr(o, "msg", "f4", (d,)))
+    if tick > MAX_TICK:
+        raise WireError("field", f"tick={tick} outside [0, {MAX_TICK}]")
+    if sender > _n(n) - 1:
+        raise WireError("agent", f"sender={sender} outside [0, {n - 1}]")
+    _agent_matches(sender, key_agent)
+    msg = np.frombuffer(payload, dtype=dt, count=d).astype(np.float32)
+    if not np.isfinite(msg).all():
+        raise WireError("nonfinite", "msg")
+    return Radio(tick=tick, sender=sender, msg=msg)
 
 
 @dataclass
@@ -652,6 +719,8 @@ class LinkStats:
     down_delivered: list[int]
     exempt: list[int]
     settings: dict = field(default_factory=dict)
+    out_of_range: list[int] | None = None  # datagrams not delivered: sender out of radio range
+    stale: list[int] | None = None  # datagrams not delivered: their tick was over when they came
 
 
 _LINK_FIELDS = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt")
@@ -661,12 +730,16 @@ def encode_link_stats(m: LinkStats) -> bytes:
     body = {k: [int(x) for x in getattr(m, k)] for k in _LINK_FIELDS}
     body.update(time=float(m.time), tick=int(m.tick), agents=[int(a) for a in m.agents],
                 settings=dict(m.settings))
+    for opt in ("out_of_range", "stale"):
+        if getattr(m, opt) is not None:
+            body[opt] = [int(x) for x in getattr(m, opt)]
     return _pack("link_stats", body)
 
 
 def decode_link_stats(payload, n: int) -> LinkStats:
     n = _n(n)
-    o = _unpack(payload, "link_stats", set(_LINK_FIELDS) | {"time", "tick", "agents", "settings"})
+    o = _unpack(payload, "link_stats", set(_LINK_FIELDS) | {"time", "tick", "agents", "settings"},
+                {"out_of_range", "stale"})
     agents = o["agents"]
     if not isinstance(agents, list) or len(agents) > n:
         raise WireError("shape", "agents must be a list of at most n ids")
@@ -674,8 +747,9 @@ def decode_link_stats(payload, n: int) -> LinkStats:
     lists = {f: _int_list(o, f, k, 0, 2**62) for f in _LINK_FIELDS}
     if not isinstance(o["settings"], dict):
         raise WireError("field", "settings must be a map")
+    opt = {f: _int_list(o, f, k, 0, 2**62) for f in ("out_of_range", "stale") if f in o}
     return LinkStats(time=_float(o, "time", 0.0), tick=_int(o, "tick", -1, MAX_TICK), agents=agents,
-                     settings=o["settings"], **lists)
+                     settings=o["settings"], **opt, **lists)
 
 
 def encode_radio_control(settings: dict) -> bytes:

@@ -113,9 +113,10 @@ def radio_transport(conf: zenoh.Config) -> zenoh.Config:
     return conf
 
 
-def router_config(listen, radio: bool = True, config_file: str | None = None) -> zenoh.Config:
-    """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane)."""
-    conf = session_config("router", listen=listen, config_file=config_file, radio=radio)
+def router_config(listen, radio: bool = True, config_file: str | None = None, connect=()) -> zenoh.Config:
+    """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane), optionally
+    joined to other routers (``connect``)."""
+    conf = session_config("router", listen=listen, connect=connect, config_file=config_file, radio=radio)
     return conf
 
 

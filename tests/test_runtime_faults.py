@@ -17,8 +17,8 @@ import pytest
 
 from _runtime_helpers import child_pids, descendants, lanes, make_spec
 from commgen_swarm import wire
-from commgen_swarm.radio import LinkModel, blacked_out
-from commgen_swarm.runtime_config import NetworkSection
+from commgen_swarm.radio import LinkModel
+from commgen_swarm.runtime_config import NetworkSection, blackout_schedule
 from world.launcher import Launcher
 
 REPO = Path(__file__).resolve().parent.parent
@@ -49,7 +49,7 @@ def test_sigint_leaves_no_orphans(tmp_path):
             time.sleep(0.1)
         time.sleep(1.0)
         tree = descendants(proc.pid)
-        assert len(tree) >= 8, tree  # router, relay, recorder, world, 4 agents
+        assert len(tree) >= 9, tree  # 2 routers, relay, recorder, world, 4 agents
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
     finally:
@@ -118,10 +118,12 @@ def test_loss_models():
     assert abs(drops.mean() - 0.3) < 0.03
     runs = np.diff(np.flatnonzero(np.diff(np.r_[0, drops.astype(int), 0])))[::2]
     assert abs(runs.mean() - 5.0) < 0.5  # mean burst length
-    bo = NetworkSection(blackout=0.25, blackout_seed=4)
-    frac = np.mean([blacked_out(t, bo) for t in range(4000)])
-    assert abs(frac - 0.25) < 0.03
-    assert blacked_out(17, bo) == blacked_out(17, bo)
+    # blackouts: exactly round(d * T) distinct ticks of range(T), the same for the same seed
+    for d, horizon in ((0.25, 4000), (0.5, 61), (0.1, 7), (1.0, 9), (0.0, 50)):
+        sched = blackout_schedule(4, d, horizon)
+        assert len(sched) == int(round(d * horizon)) and all(0 <= t < horizon for t in sched)
+        assert sched == blackout_schedule(4, d, horizon)
+    assert blackout_schedule(4, 0.5, 60) != blackout_schedule(5, 0.5, 60)
 
 
 def test_relay_settings_change_while_running():

@@ -16,8 +16,9 @@ def _valid() -> dict:
     priv = wire.Privileged(z2, z, z2, z2, z2 + 1, z + 1, z + 1, np.zeros(N, np.int8), z2, 3, 0.3)
     return {
         "obs": (wire.encode_obs(wire.Obs(3, 1, np.arange(8.0), True, priv)), lambda p: wire.decode_obs(p, N, 1)),
+        "obs_ranged": (wire.encode_obs(wire.Obs(3, 1, np.arange(8.0), True, None, budget=0.08, peers=[0, 2])),
+                       lambda p: wire.decode_obs(p, N, 1)),
         "act": (wire.encode_act(wire.Act(3, 1, np.array([1.0, 0.1]))), lambda p: wire.decode_act(p, N, 1)),
-        "radio": (wire.encode_radio(wire.Radio(3, 1, np.ones(8))), lambda p: wire.decode_radio(p, N, 1)),
         "telemetry": (wire.encode_telemetry(wire.Telemetry(3, 1, np.zeros((4, 2)), [0, 2])),
                       lambda p: wire.decode_telemetry(p, N, 1)),
         "state": (wire.encode_state(wire.State(3, 0.3, z2, z, z2, z2, z + 1, z + 1, np.zeros(N, np.int8), z2,
@@ -94,6 +95,56 @@ def test_ticks_and_counter():
 
 def test_radio_payload_is_padded_above_the_relay_exemption():
     assert len(wire.encode_radio(wire.Radio(0, 0, np.ones(1)))) >= wire.RADIO_MIN_PAYLOAD
+    assert len(wire.encode_radio(wire.Radio(0, 0, np.ones(1)), "f2")) >= wire.RADIO_MIN_PAYLOAD
+
+
+@pytest.mark.parametrize("dtype", ["f4", "f2"])
+def test_radio_binary_layout_round_trip_and_trailer(dtype):
+    msg = np.linspace(-3, 3, 16).astype(np.float32)
+    raw = wire.encode_radio(wire.Radio(123456789, 3, msg), dtype)
+    m = wire.decode_radio(raw, N, key_agent=3, dim=16)
+    assert (m.tick, m.sender) == (123456789, 3)
+    np.testing.assert_allclose(m.msg, msg, atol=0 if dtype == "f4" else 2e-3)
+    assert m.msg.dtype == np.float32
+    # the relay reads tick and sender from the end of anything that ends with the payload
+    assert wire.radio_trailer(raw) == (123456789, 3)
+    assert wire.radio_trailer(b"zenoh header bytes" + raw) == (123456789, 3)
+    assert wire.radio_trailer(raw + b"x") is None and wire.radio_trailer(b"short") is None
+    with pytest.raises(wire.WireError, match="agent"):
+        wire.decode_radio(raw, N, key_agent=2)
+
+
+def test_radio_decoder_rejects_hostile_layouts():
+    good = wire.encode_radio(wire.Radio(5, 1, np.ones(8)))
+    decode = lambda p: wire.decode_radio(p, N, 1)  # noqa: E731
+    decode(good)
+    t = wire.RADIO_TRAILER_BYTES
+    trailer = wire._TRAILER
+    bad = [b"", b"\x00" * 10, good[:-1], good[1:], b"\x00" * 10_000_000, msgpack.packb({"v": 1, "t": "radio"}),
+           good[:-t] + trailer.pack(5, 1, 8, 0, 2, wire.RADIO_MAGIC),  # version
+           good[:-t] + trailer.pack(5, 1, 8, 7, 1, wire.RADIO_MAGIC),  # dtype code
+           good[:-t] + trailer.pack(5, 1, 0, 0, 1, wire.RADIO_MAGIC),  # no numbers
+           good[:-t] + trailer.pack(5, 1, 999, 0, 1, wire.RADIO_MAGIC),  # more numbers than bytes
+           good[:-t] + trailer.pack(2**50, 1, 8, 0, 1, wire.RADIO_MAGIC),  # tick
+           good[:-t] + trailer.pack(5, 9, 8, 0, 1, wire.RADIO_MAGIC),  # sender out of range
+           good[:-t] + trailer.pack(5, 2, 8, 0, 1, wire.RADIO_MAGIC),  # sender != key
+           np.array([np.nan] * 8, np.float32).tobytes() + good[32:],  # NaN
+           np.array([np.inf] * 8, np.float32).tobytes() + good[32:]]
+    rng = np.random.default_rng(0)
+    for _ in range(300):  # random bit flips and truncations never raise anything but WireError
+        b = bytearray(good)
+        for k in rng.integers(0, len(b), 3):
+            b[k] ^= 1 << int(rng.integers(8))
+        bad.append(bytes(b)[: int(rng.integers(0, len(b) + 1))])
+    rejected = 0
+    for p in bad:
+        try:
+            decode(p)
+        except wire.WireError:
+            rejected += 1
+    assert rejected >= 15
+    with pytest.raises(wire.WireError, match="shape"):
+        wire.decode_radio(good, N, 1, dim=16)
 
 
 def test_run_ids_namespace_keys():

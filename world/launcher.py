@@ -6,11 +6,18 @@ Processes, each a forked child of the launcher (a forkserver: heavy imports -- n
 simulator, the expert's network, torch and the learned policy's weights -- are loaded *once*
 here, then every child is forked; Zenoh sessions are opened only after the fork)::
 
-    router   Zenoh router: tcp/127.0.0.1:<P> (sensing plane), udp/127.0.0.1:<U> (radio plane)
-    relay    lossy UDP relay: one port per agent -> router UDP
+    router   Zenoh router of the sensing plane: tcp/127.0.0.1:<P>
+    radio    Zenoh router of the radio plane: udp/127.0.0.1:<U> (and tcp/127.0.0.1:<Q>), joined to
+             the sensing router; a separate process, so the radio fan-out (N (N - 1) datagrams a
+             tick) never delays observations and actions
+    relay    lossy UDP relay: one port per agent -> radio router UDP
     recorder world/recorder.py (Rerun .rrd + trajectory log)            [unless --no-record]
     world    world/world_process.py
     agent i  agents/agent_process.py, one per agent
+
+Agents run at a lower CPU priority (``runtime.agent_nice``) than the processes that serve all of
+them (routers, relay, world, recorder): when the CPUs are oversubscribed, single-threaded
+infrastructure would otherwise get one agent thread's share and fall behind everyone.
 
 Supervision: the launcher waits for the world to finish, then for the agents and the recorder to
 exit on their own (they see ``world/end``), then stops the relay and the router. A crashed relay
@@ -102,7 +109,7 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 
 
 # ------------------------------------------------------------------------ child bodies
-def run_router(listen: list[str]) -> int:
+def run_router(listen: list[str], connect: list[str] = ()) -> int:
     import threading
 
     import zenoh
@@ -112,8 +119,8 @@ def run_router(listen: list[str]) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(router_config(listen)):
-        print(f"router listening on {listen}", flush=True)
+    with zenoh.open(router_config(listen, connect=list(connect))):
+        print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else ""), flush=True)
         stop.wait()
     return 0
 
@@ -121,7 +128,7 @@ def run_router(listen: list[str]) -> int:
 def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str]) -> int:
     from commgen_swarm.radio import Relay, serve
 
-    relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed)
+    relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon())
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
     serve(relay, spec.run_id, spec.n, {"connect": sensing})
@@ -141,6 +148,11 @@ def run_world(spec: RunSpec) -> int:
 def run_agent(spec: RunSpec, index: int) -> int:
     from agents.agent_process import AgentProcess
 
+    if spec.runtime.agent_nice:
+        try:
+            os.nice(spec.runtime.agent_nice)
+        except OSError:
+            pass
     proc = AgentProcess(spec, index)
     signal.signal(signal.SIGTERM, lambda *_: proc.shutdown())
     signal.signal(signal.SIGINT, lambda *_: proc.shutdown())
@@ -255,7 +267,7 @@ class Launcher:
             if self.record:
                 import world.recorder  # noqa: F401
             self.timings["preload_s"] = time.monotonic() - t0
-            tcp, udp, *relay_ports = free_ports(2 + spec.n)
+            tcp, radio_tcp, udp, *relay_ports = free_ports(3 + spec.n)
             sensing = [f"tcp/127.0.0.1:{tcp}"]
             spec = spec.model_copy(update={
                 "sensing_connect": sensing,
@@ -265,11 +277,17 @@ class Launcher:
             self.spec = spec
             (out / "run.json").write_text(spec.model_dump_json(indent=1))
             logs = out / "logs"
-            self.children.append(fork_child("router", "router",
-                                            lambda: run_router(sensing + [f"udp/127.0.0.1:{udp}"]),
+            self.children.append(fork_child("router", "router", lambda: run_router(sensing),
                                             str(logs / "router.log")))
             if not _wait_port(tcp, 15.0):
                 failure = "the router did not come up"
+                return self._finish(2, failure)
+            self.children.append(fork_child(
+                "radio_router", "router",
+                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing),
+                str(logs / "radio_router.log")))
+            if not _wait_port(radio_tcp, 15.0):
+                failure = "the radio router did not come up"
                 return self._finish(2, failure)
             self.timings["router_up_s"] = time.monotonic() - t0
             self.children.append(fork_child("relay", "relay",

@@ -4,10 +4,14 @@ Each tick ``t``:
 
 1. publish the global state (``world/state``: what the recorder draws, and the relay's clock for
    blackouts), then each agent's observation (``obs/<i>``; experts also get the privileged state);
-2. collect actions (``act/<i>``):
-   * **lockstep**: wait until every live, active agent's tick-``t`` action is in, or
-     ``runtime.action_deadline_s`` passed;
-   * **realtime**: wait until the tick period ``dt / runtime.speed`` (from the tick's start) ends;
+2. collect actions (``act/<i>``) until every live, active agent's tick-``t`` action is in, or the
+   tick's deadline passed:
+   * **lockstep**: ``runtime.action_deadline_s`` after the tick's start;
+   * **realtime**: ticks start on a fixed wall-clock grid of period ``dt / runtime.speed``; the
+     deadline is the end of the tick's period less the time the world needs to step and publish
+     (a running estimate, at most a fifth of the period), so the next tick starts on time. Each
+     observation carries its ``budget`` (seconds left until the deadline), so agents close their
+     comm window in time;
 3. a missing action holds the agent's last command and is counted (``late_actions``, an event);
    an action for a past tick is rejected as stale;
 4. ``Simulator.step`` -- collision, arrival and time-out rules are the simulator's -- and publish
@@ -34,10 +38,11 @@ import numpy as np
 import zenoh
 
 from commgen_swarm import wire
-from commgen_swarm.runtime_config import RunSpec
+from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT, Simulator
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
+_DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))
 PRIVILEGED_POLICIES = ("cadrl", "orca")
 COMMUNICATING_POLICIES = ("commgen", "echo")
 
@@ -64,6 +69,7 @@ class WorldProcess:
         self.actions_expected = 0
         self.stale_actions = 0
         self.heard_by_tick: dict[int, int] = {}
+        self.expected_by_tick: dict[int, int] = {}
         self.reports_by_tick: dict[int, int] = {}
         self.t_started = self.t_agents_up = None
         self.loop_wall_s = None
@@ -208,9 +214,9 @@ class WorldProcess:
     def _publish_state(self, state_pub) -> None:
         s = self.sim.state
         t = s.step
-        talkers = int(self.talker.sum())
         heard = self.heard_by_tick.get(t - 1)
-        frac = heard / (talkers * (talkers - 1)) if (heard is not None and talkers > 1) else -1.0
+        expected = self.expected_by_tick.get(t - 1, 0)
+        frac = heard / expected if (heard is not None and expected > 0) else -1.0
         state_pub.put(wire.encode_state(wire.State(
             tick=t, time=s.time, position=s.position[0], heading=s.heading[0],
             velocity=s.velocity[0], goal=s.goal[0], radius=s.radius[0], pref_speed=s.pref_speed[0],
@@ -224,6 +230,7 @@ class WorldProcess:
         held = np.zeros((self.n, 2))
         next_start = time.monotonic()
         lost_reported = np.zeros(self.n, dtype=bool)
+        step_s = 0.002  # running estimate of the time to step and start the next tick
         while not sim.done and sim.state.step < max_steps:
             if self.stop.is_set():
                 return self.stop_reason
@@ -236,25 +243,34 @@ class WorldProcess:
             obs = sim.observations()[0]
             active = sim.state.active[0]
             priv = wire.Privileged.from_world_state(sim.state) if self.expert.any() else None
-            talkers_alive = int((self.talker & self.alive).sum())
-            self.heard_expected += talkers_alive * max(talkers_alive - 1, 0)
+            if lockstep:
+                deadline = tick_start + spec.runtime.action_deadline_s
+            else:
+                deadline = max(next_start, tick_start) + period - min(0.2 * period, 1.5 * step_s)
+            hears = self._radio_pairs(sim.state.position[0])  # [i, j]: i is expected to hear j
+            self.expected_by_tick[t] = int(hears.sum())
+            self.heard_expected += self.expected_by_tick[t]
+            near = self._near(sim.state.position[0])
             for i in range(self.n):
                 if self.alive[i]:
+                    ranged = near is not None and self.talker[i]
                     obs_pubs[i].put(wire.encode_obs(wire.Obs(
-                        t, i, obs[i], bool(active[i]), priv if (self.expert[i] and active[i]) else None)))
-            deadline = tick_start + (spec.runtime.action_deadline_s if lockstep else period)
+                        t, i, obs[i], bool(active[i]), priv if (self.expert[i] and active[i]) else None,
+                        budget=deadline - time.monotonic(),
+                        peers=np.flatnonzero(hears[i]).tolist() if ranged else None,
+                        near=np.flatnonzero(near[i]).tolist() if ranged else None)))
+            waiting = np.flatnonzero(active & self.alive)
             with self.cond:
                 while not self.stop.is_set():
-                    if lockstep:
-                        waiting = active & self.alive
-                        if all(self.actions.get(i) is not None for i in np.flatnonzero(waiting)):
-                            break
+                    if all(self.actions.get(i) is not None for i in waiting):
+                        break
                     left = deadline - time.monotonic()
                     if left <= 0:
                         break
                     self.cond.wait(left)
                 got = dict(self.actions)
                 self.tick = t + 1  # anything for tick t arriving from now on is stale
+            t_step = time.monotonic()
             for i in np.flatnonzero(active):
                 self.actions_expected += 1
                 if i in got:
@@ -268,12 +284,17 @@ class WorldProcess:
                     event_pub.put(wire.encode_event(wire.Event(t, sim.state.time, "agent_lost", int(i))))
                 else:
                     self.late_actions += 1
+            if _DEBUG:
+                print(f"tick {t} got {len(got)}/{len(waiting)} at {time.monotonic() - tick_start:.4f} "
+                      f"deadline {deadline - tick_start:.4f} start_lag {tick_start - next_start:.4f}", flush=True)
             before = sim.state.status[0].copy()
             sim.step(held[None])
             traj["action"].append(sim.state.last_action[0].copy())
             for key in ("position", "heading", "velocity", "status"):
                 traj[key].append(getattr(sim.state, key)[0].copy())
             self._events(before, event_pub)
+            took = time.monotonic() - t_step
+            step_s = max(took, 0.9 * step_s + 0.1 * took)
             if not lockstep:
                 next_start += period
                 delay = next_start - time.monotonic()
@@ -282,6 +303,26 @@ class WorldProcess:
                 else:
                     next_start = time.monotonic()
         return "done" if sim.done else "max_steps"
+
+    def _radio_pairs(self, positions) -> np.ndarray:
+        """[N, N] bool: the (receiver, sender) messages expected this tick: both communicate and
+        are alive, i != j, and (with a radio range) within range -- the relay's own test."""
+        talk = self.talker & self.alive
+        pairs = talk[:, None] & talk[None, :]
+        np.fill_diagonal(pairs, False)
+        if self.spec.network.radio_range_m is not None:
+            pairs &= in_radio_range(positions, self.spec.network.radio_range_m)
+        return pairs
+
+    def _near(self, positions) -> np.ndarray | None:
+        """[N, N] bool: whom each agent should subscribe to (radio range on; else None)."""
+        r = self.spec.network.radio_range_m
+        if r is None:
+            return None
+        near = in_radio_range(positions, radio_listen_range(r, float(np.max(self.spec.pref_speed)), self.spec.dt))
+        near &= self.talker[None, :]
+        np.fill_diagonal(near, False)
+        return near
 
     def _events(self, before, event_pub) -> None:
         s = self.sim.state
