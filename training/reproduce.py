@@ -478,8 +478,9 @@ def step_table(ctx: Context) -> list[dict]:
                 spec = learner_spec(ctx, method, seed, eseeds[0])
 
                 def run(method=method, seed=seed, n=n, k=k, name=name):
+                    # all evaluation seeds' cases in one batch (summarised per seed below); the policy's
+                    # noise is seeded per episode from the first evaluation seed
                     cases = Cases.concatenate([generate("random", n, eps, s) for s in eseeds])
-                    # the policy's own noise seed per eval seed is folded into one batch: use the first
                     result = evaluate(cases, learner_spec(ctx, method, seed, eseeds[0]), k, ctx.sim_config,
                                       ctx, name)
                     return {"per_eval_seed": summarize_slices(result, [eps] * len(eseeds)),
@@ -1170,7 +1171,7 @@ def run_pipeline(ctx: Context) -> dict:
                                         "noise_levels": executor["noise_levels"]})
     write_csv(out / "executor.csv", erows)
     plot_trajectories(executor["trajectories"], out / "executor_trajectories.png",
-                      f"Diagonal swap, {ctx.budget.executor_methods[0]} policy")
+                      f"Diagonal swap, {METHOD[ctx.budget.executor_methods[0]].label}")
     timing = {"wall": time.time() - t0, "units": ctx.units.seconds(), "ran": len(ctx.units.ran),
               "skipped": len(ctx.units.skipped), "cpus": os.cpu_count()}
     _write_json(out / "timing.json", timing)
@@ -1189,6 +1190,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--results-md", default=None, help="report path (default RESULTS.md / RESULTS.quick.md "
                         "for the default --out, else OUT/RESULTS.md)")
     parser.add_argument("--seeds", type=int, default=None, help="number of training seeds (default: the budget's)")
+    parser.add_argument("--steps", type=int, default=None, help="training steps of every learned method "
+                        "(default: the budget's; full: training/configs/default.yaml's)")
+    parser.add_argument("--eval-episodes", type=int, default=None,
+                        help="Table I episodes per (method-seed, setting, evaluation seed)")
     parser.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="training device (default cpu)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
@@ -1197,6 +1202,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.seeds < 1:
             parser.error("--seeds must be >= 1")
         budget = budget.model_copy(update={"seeds": list(range(args.seeds))})
+    if args.steps is not None:
+        if args.steps < 1:
+            parser.error("--steps must be >= 1")
+        budget = budget.model_copy(update={"proposed": {**budget.proposed, "steps": args.steps},
+                                           "bc": {**budget.bc, "steps": args.steps}})
+    if args.eval_episodes is not None:
+        if args.eval_episodes < 1:
+            parser.error("--eval-episodes must be >= 1")
+        budget = budget.model_copy(update={"eval_episodes": args.eval_episodes})
     default_out = Path("results/quick" if args.quick else "results")
     out = Path(args.out) if args.out else default_out
     runs = Path(args.runs) if args.runs else Path("runs/reproduce-quick" if args.quick else "runs/reproduce")
