@@ -130,6 +130,10 @@ def cmd_eval(args) -> int:
     by_label: dict[str, list[dict]] = {}
     for label, cases, names, cfg, seed, sc in settings:
         options = {}
+        if "bc" in names:
+            if not args.checkpoint:
+                raise SystemExit("--policy bc needs --checkpoint PATH (a baseline trained by training/baselines.py)")
+            options = {"checkpoint": _resolve_checkpoint(args.checkpoint)}
         if "commgen" in names:
             ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
             options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
@@ -216,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="closed-loop evaluation in the batched simulator")
     p.add_argument("scenario", nargs="?", help="scenario YAML (else use the generator flags)")
-    p.add_argument("--policy", choices=["commgen", "cadrl", "orca", "noncooperative"],
+    p.add_argument("--policy", choices=["commgen", "cadrl", "orca", "noncooperative", "bc"],
                    help="policy of the cooperative agents (default: the scenario's, or cadrl)")
     p.add_argument("--agents", type=_int_list, default=[4], help="agent counts, e.g. 4,6,8")
     p.add_argument("--noncooperative", type=_int_list, default=[0],

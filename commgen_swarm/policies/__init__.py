@@ -2,14 +2,15 @@
 
 ``make_policy(name, **options)`` builds one: ``cadrl`` (privileged SA-CADRL expert), ``orca``
 (classical baseline), ``noncooperative`` (straight to the goal) and ``commgen`` (the learned
-communication-conditioned flow-matching policy; needs ``checkpoint``).
+communication-conditioned flow-matching policy; needs ``checkpoint``) and ``bc`` (any of the
+behavioural-cloning baselines of ``training/baselines.py``; needs ``checkpoint``).
 """
 
 from __future__ import annotations
 
 import functools
 
-POLICY_NAMES = ("commgen", "cadrl", "orca", "noncooperative")
+POLICY_NAMES = ("commgen", "cadrl", "orca", "noncooperative", "bc")
 
 
 def make_policy(name: str, **options):
@@ -31,12 +32,18 @@ def make_policy(name: str, **options):
         from commgen_swarm.policies.commgen import CommgenPolicy
 
         return CommgenPolicy.from_options(**options)
+    if name == "bc":
+        from commgen_swarm.policies.bc import BCPolicy
+
+        if not options.get("checkpoint"):
+            raise ValueError("policy bc needs --checkpoint (a folder written by training/baselines.py)")
+        return BCPolicy.from_pretrained(options["checkpoint"])
     raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")
 
 
 def make_policies(names, **options) -> dict:
     """{name: policy} for every distinct name in ``names`` (commgen options passed through)."""
-    return {n: make_policy(n, **(options if n == "commgen" else {})) for n in sorted(set(names))}
+    return {n: make_policy(n, **(options if n in ("commgen", "bc") else {})) for n in sorted(set(names))}
 
 
 def policies_factory(names, **options):
