@@ -69,9 +69,30 @@ def test_per_agent_aggregation_matches_swarm():
     mask = torch.tensor([[[1, 1, 0, 1], [1, 1, 1, 1], [0, 0, 1, 0], [1, 0, 1, 1]]], dtype=torch.bool)
     with torch.no_grad():
         features, m_bar, has = model.encode(obs, mask)
-        messages = model.communication.messages(features)[0]
+        messages = model.communication.messages(features, obs)[0]
         for i in range(4):
             peers = [j for j in range(4) if j != i and mask[0, i, j]]
             mb, h = model.communication.aggregate_received(messages[i], messages[peers])
             torch.testing.assert_close(mb, m_bar[0, i], atol=1e-6, rtol=1e-5)
             assert bool(h) == bool(has[0, i])
+
+
+def test_pair_geometry_is_exact_for_mutual_nearest_neighbours():
+    from commgen_swarm.model.communication import pair_geometry
+    from commgen_swarm.model.fast import pair_geometry as pair_geometry_np
+    from commgen_swarm.observation import ego_basis, local_observations
+
+    pos = np.array([[0.0, 0.0], [2.0, 1.0]])
+    vel = np.array([[0.5, 0.2], [-0.3, 0.4]])
+    heading = np.array([0.3, -2.0])
+    goal = np.array([[5.0, -1.0], [-3.0, 4.0]])
+    obs = local_observations(pos, vel, heading, goal, np.array([0.3, 0.5]), np.array([1.0, 1.5]))
+    f = pair_geometry(torch.tensor(obs[0]), torch.tensor(obs[1])).numpy()
+    np.testing.assert_allclose(f[:3], 0.0, atol=1e-9)          # consistency residuals vanish
+    e_par, e_perp, _ = ego_basis(pos, heading, goal)
+    rel_goal = goal[1] - pos[0]                                   # j's goal in i's frame
+    np.testing.assert_allclose(f[7:9] * 5, [rel_goal @ e_par[0], rel_goal @ e_perp[0]], atol=1e-9)
+    hd = np.array([np.cos(heading[1]), np.sin(heading[1])])       # j's heading in i's frame
+    np.testing.assert_allclose(f[5:7], [hd @ e_par[0], hd @ e_perp[0]], atol=1e-9)
+    np.testing.assert_allclose(f[9:11], [0.5, 1.5])
+    np.testing.assert_allclose(pair_geometry_np(obs[:1], obs[1:])[0], f, atol=1e-5)

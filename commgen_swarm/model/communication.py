@@ -8,6 +8,14 @@ Shapes: B episodes (scenes), N agents, d_m message size, d_c token size.
 * aggregation          ``w_ij = softmax_j(alpha_ij)`` over the peers i actually received (self
   masked), ``m_bar_i = sum_j w_ij z_ij``                      -> [B, N, d_c]
 
+Pair geometry (``ModelConfig.pair_geometry``, default on): a message also carries the sender's raw
+8-number observation, ``m_i = [M(o_i), o_i]``, and I and alpha see, besides the two learned parts,
+rotation-invariant features of the ordered pair computed from the two observations
+(:func:`pair_geometry`). When i and j are each other's nearest neighbours these are exact: the
+rotation between the two ego frames follows from ``p_i`` (j seen by i) and ``p_j`` (i seen by j),
+which puts j's heading, goal and radius in i's frame, and the consistency residuals are zero,
+which lets alpha find that peer. Nothing global is used; it is only a function of (m_i, m_j).
+
 An agent that received no message gets ``m_bar_i = 0`` and ``has_message_i = False``; the policy
 then uses the unconditional embedding (the paper's null symbol) instead of ``m_bar_i``: receiving
 nothing is treated exactly as acting independently. All modules are shared across agents and
@@ -23,6 +31,37 @@ from commgen_swarm.model.config import ModelConfig
 from commgen_swarm.model.normalization import FEATURE_DIM
 
 
+RAW_DIM = 8
+PAIR_FEATURE_DIM = 13
+
+
+def pair_geometry(o_i: torch.Tensor, o_j: torch.Tensor) -> torch.Tensor:
+    """Features of the ordered pair (receiver i, sender j) from their raw observations [..., 8]
+    (broadcastable) -> [..., 13]:
+
+    ``[|p_i| - |p_j|, |v_i| - |v_j|, |v_i + R v_j|, cos t, sin t, cos(t + phi_j), sin(t + phi_j),
+    g_x / 5, g_y / 5, r_j, v_pref_j, d_j / 5, |p_i| / 5]``
+
+    with p, v the nearest-neighbour blocks, ``t = angle(p_i) - angle(-p_j)`` the rotation from
+    j's ego frame to i's (exact if they are mutual nearest neighbours, then the first three are
+    0), and g = p_i + d_j (cos t, sin t) j's goal in i's frame."""
+    p_i, v_i, p_j, v_j = o_i[..., 4:6], o_i[..., 6:8], o_j[..., 4:6], o_j[..., 6:8]
+    dist_i, dist_j = torch.linalg.vector_norm(p_i, dim=-1), torch.linalg.vector_norm(p_j, dim=-1)
+    t = torch.atan2(p_i[..., 1], p_i[..., 0]) - torch.atan2(-p_j[..., 1], -p_j[..., 0])
+    c, s = torch.cos(t), torch.sin(t)
+    rv_x = c * v_j[..., 0] - s * v_j[..., 1]
+    rv_y = s * v_j[..., 0] + c * v_j[..., 1]
+    v_res = torch.sqrt((v_i[..., 0] + rv_x) ** 2 + (v_i[..., 1] + rv_y) ** 2)
+    heading_j = t + o_j[..., 1]
+    d_j = o_j[..., 0]
+    goal_x, goal_y = p_i[..., 0] + d_j * c, p_i[..., 1] + d_j * s
+    return torch.stack([
+        dist_i - dist_j, torch.linalg.vector_norm(v_i, dim=-1) - torch.linalg.vector_norm(v_j, dim=-1), v_res,
+        c, s, torch.cos(heading_j), torch.sin(heading_j), goal_x / 5.0, goal_y / 5.0,
+        o_j[..., 3], o_j[..., 2], d_j / 5.0, dist_i / 5.0,
+    ], dim=-1)
+
+
 def mlp(sizes: list[int]) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
@@ -33,15 +72,19 @@ def mlp(sizes: list[int]) -> nn.Sequential:
 
 
 class MessageEncoder(nn.Module):
-    """M: standardised local observation features [..., F] -> message m [..., d_m]."""
+    """M: standardised features [..., F] (and raw obs [..., 8]) -> message [..., d_m (+ 8)]."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         h = config.comm_hidden
+        self.pair_geometry = config.pair_geometry
         self.net = mlp([FEATURE_DIM, h, h, config.message_dim])
 
-    def forward(self, obs_features: torch.Tensor) -> torch.Tensor:
-        return self.net(obs_features)
+    def forward(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None) -> torch.Tensor:
+        learned = self.net(obs_features)
+        if not self.pair_geometry:
+            return learned
+        return torch.cat([learned, obs.to(learned.dtype)], dim=-1)
 
 
 class InteractionEncoder(nn.Module):
@@ -50,13 +93,19 @@ class InteractionEncoder(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         h, d = config.comm_hidden, config.message_dim
-        self.interaction = mlp([2 * d, h, h, config.comm_dim])
-        self.compatibility = mlp([2 * d, h, 1])
+        self.message_dim, self.pair_geometry = d, config.pair_geometry
+        width = 2 * d + (PAIR_FEATURE_DIM if config.pair_geometry else 0)
+        self.interaction = mlp([width, h, h, config.comm_dim])
+        self.compatibility = mlp([width, h, 1])
 
     def forward(self, m_i: torch.Tensor, m_j: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """m_i, m_j: [..., d_m] (broadcastable) -> (z [..., d_c], alpha [...])."""
+        """m_i, m_j: [..., d_m (+ 8)] (broadcastable) -> (z [..., d_c], alpha [...])."""
         m_i, m_j = torch.broadcast_tensors(m_i, m_j)
-        pair = torch.cat([m_i, m_j], dim=-1)
+        d = self.message_dim
+        parts = [m_i[..., :d], m_j[..., :d]]
+        if self.pair_geometry:
+            parts.append(pair_geometry(m_i[..., d:], m_j[..., d:]))
+        pair = torch.cat(parts, dim=-1)
         return self.interaction(pair), self.compatibility(pair)[..., 0]
 
 
@@ -86,9 +135,9 @@ class CommunicationModule(nn.Module):
         self.message_encoder = MessageEncoder(config)
         self.interaction_encoder = InteractionEncoder(config)
 
-    def messages(self, obs_features: torch.Tensor) -> torch.Tensor:
-        """[..., N, F] -> [..., N, d_m]."""
-        return self.message_encoder(obs_features)
+    def messages(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None) -> torch.Tensor:
+        """features [..., N, F], raw obs [..., N, 8] -> [..., N, d_m (+ 8)]."""
+        return self.message_encoder(obs_features, obs)
 
     def aggregate(self, messages: torch.Tensor, comm_mask: torch.Tensor | None = None):
         """messages: [B, N, d_m]; comm_mask: [B, N, N] bool (i receives j), None = everyone hears
@@ -108,6 +157,7 @@ class CommunicationModule(nn.Module):
         z, alpha = self.interaction_encoder(own_message.expand(k, -1), received)
         return aggregate_messages(z, alpha, torch.ones(k, dtype=torch.bool))
 
-    def forward(self, obs_features: torch.Tensor, comm_mask: torch.Tensor | None = None):
-        """obs_features [B, N, F] -> (m_bar [B, N, d_c], has_message [B, N])."""
-        return self.aggregate(self.messages(obs_features), comm_mask)
+    def forward(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None,
+                comm_mask: torch.Tensor | None = None):
+        """obs_features [B, N, F], raw obs [B, N, 8] -> (m_bar [B, N, d_c], has_message [B, N])."""
+        return self.aggregate(self.messages(obs_features, obs), comm_mask)

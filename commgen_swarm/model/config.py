@@ -26,6 +26,8 @@ class ModelConfig(BaseModel):
     message_dim: int = Field(32, gt=0, description="d_m, the broadcast message m_i")
     comm_dim: int = Field(64, gt=0, description="interaction token z_ij and aggregate m_bar_i")
     comm_hidden: int = Field(128, gt=0, description="hidden width of M, I and alpha")
+    pair_geometry: bool = Field(True, description="messages carry the raw observation and I, alpha see "
+                                "the pair's frame-invariant geometry (communication.pair_geometry)")
     field_hidden: int = Field(256, gt=0, description="hidden width of the velocity field u")
     field_layers: int = Field(3, ge=1, description="residual blocks of the velocity field")
     tau_embed_dim: int = Field(32, gt=0, description="sinusoidal embedding of tau (even)")

@@ -39,6 +39,24 @@ def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) 
     return (x - mean) / np.sqrt(var + eps) * w + b
 
 
+def pair_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
+    """NumPy twin of :func:`commgen_swarm.model.communication.pair_geometry`: [k, 8] x2 -> [k, 13]."""
+    p_i, v_i, p_j, v_j = o_i[:, 4:6], o_i[:, 6:8], o_j[:, 4:6], o_j[:, 6:8]
+    dist_i, dist_j = np.sqrt((p_i ** 2).sum(-1)), np.sqrt((p_j ** 2).sum(-1))
+    t = np.arctan2(p_i[:, 1], p_i[:, 0]) - np.arctan2(-p_j[:, 1], -p_j[:, 0])
+    c, s = np.cos(t), np.sin(t)
+    rv_x = c * v_j[:, 0] - s * v_j[:, 1]
+    rv_y = s * v_j[:, 0] + c * v_j[:, 1]
+    v_res = np.sqrt((v_i[:, 0] + rv_x) ** 2 + (v_i[:, 1] + rv_y) ** 2)
+    heading_j = t + o_j[:, 1]
+    d_j = o_j[:, 0]
+    return np.stack([
+        dist_i - dist_j, np.sqrt((v_i ** 2).sum(-1)) - np.sqrt((v_j ** 2).sum(-1)), v_res,
+        c, s, np.cos(heading_j), np.sin(heading_j), (p_i[:, 0] + d_j * c) / 5.0, (p_i[:, 1] + d_j * s) / 5.0,
+        o_j[:, 3], o_j[:, 2], d_j / 5.0, dist_i / 5.0,
+    ], axis=-1).astype(np.float32)
+
+
 class FastNetwork:
     """Execution parameters of a :class:`CommGenModel` as float32 NumPy arrays."""
 
@@ -48,6 +66,8 @@ class FastNetwork:
         self.feature_mean, self.feature_std = f32(n.feature_mean), f32(n.feature_std)
         self.action_mean, self.action_std = f32(n.action_mean), f32(n.action_std)
         comm = model.communication
+        self.message_dim = model.config.message_dim
+        self.pair = model.config.pair_geometry
         self.message = _mlp_weights(comm.message_encoder.net)
         self.interaction = _mlp_weights(comm.interaction_encoder.interaction)
         self.compatibility = _mlp_weights(comm.interaction_encoder.compatibility)
@@ -71,14 +91,22 @@ class FastNetwork:
                        dtype=np.float32)
         return (raw - self.feature_mean) / self.feature_std
 
-    def message_of(self, features: np.ndarray) -> np.ndarray:
-        return _run_mlp(self.message, features)
+    def message_of(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        learned = _run_mlp(self.message, features)
+        if not self.pair:
+            return learned.astype(np.float32)
+        return np.concatenate([learned, obs.astype(np.float32)]).astype(np.float32)
 
     def aggregate(self, own: np.ndarray, received: np.ndarray) -> np.ndarray | None:
         """own [d_m], received [k, d_m] -> m_bar [d_c], or None when k = 0."""
         if received.shape[0] == 0:
             return None
-        pair = np.concatenate([np.broadcast_to(own, received.shape), received], axis=-1)
+        d = self.message_dim
+        mine = np.broadcast_to(own, received.shape)
+        parts = [mine[:, :d], received[:, :d]]
+        if self.pair:
+            parts.append(pair_geometry(mine[:, d:], received[:, d:]))
+        pair = np.concatenate(parts, axis=-1).astype(np.float32)
         z = _run_mlp(self.interaction, pair)
         alpha = _run_mlp(self.compatibility, pair)[:, 0]
         w = np.exp(alpha - alpha.max())

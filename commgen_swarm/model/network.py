@@ -29,7 +29,7 @@ class CommGenModel(nn.Module):
         """obs: [B, N, 8] raw; comm_mask [B, N, N] bool or None (all links) ->
         (features [B, N, F], m_bar [B, N, d_c], has_message [B, N])."""
         features = self.normalizer.observations(obs)
-        m_bar, has_message = self.communication(features, comm_mask)
+        m_bar, has_message = self.communication(features, obs, comm_mask)
         return features, m_bar, has_message
 
     def execution_parameters(self) -> list[nn.Parameter]:

@@ -93,7 +93,9 @@ class SwarmPolicy:
 
     @property
     def message_dim(self) -> int:
-        return self.model.config.message_dim
+        """Size of a broadcast message (the learned part, plus the raw observation with pair geometry)."""
+        c = self.model.config
+        return c.message_dim + (8 if c.pair_geometry else 0)
 
     # ----------------------------------------------------------------- checkpoints
     @classmethod
@@ -206,7 +208,7 @@ class AgentController:
         if self._cache is not None and np.array_equal(self._cache[0], obs):
             return self._cache
         features = self._net.features(obs)
-        self._cache = (obs.copy(), features, self._net.message_of(features))
+        self._cache = (obs.copy(), features, self._net.message_of(features, obs))
         return self._cache
 
     def message(self, observation: np.ndarray) -> np.ndarray:
