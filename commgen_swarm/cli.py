@@ -72,7 +72,7 @@ def cmd_collect(args) -> int:
     spec = CollectSpec(
         episodes=args.episodes, num_agents=args.agents, seed=args.seed, horizon=args.horizon,
         noncooperative_fraction=args.noncooperative_fraction,
-        max_heading_change=args.max_heading_change,
+        max_heading_change=args.max_heading_change, expert_radius_margin=args.expert_radius_margin,
     )
     data = collect(spec, args.out, workers=args.workers, progress=not args.quiet)
     summary = {
@@ -212,6 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noncooperative-fraction", type=float, default=0.25,
                    help="fraction of episodes with 1-2 non-cooperative agents (default 0.25)")
     p.add_argument("--max-heading-change", type=float, default=math.pi, help="agent model turn limit (rad/step)")
+    p.add_argument("--expert-radius-margin", type=float, default=0.0,
+                   help="m; the expert plans with radii grown by this (more clearance), default 0")
     p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     p.add_argument("--out", default="data/cadrl_4agents", help="dataset folder")
     p.add_argument("--json", help="also write the summary as JSON")

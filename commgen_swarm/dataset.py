@@ -203,6 +203,7 @@ class CollectSpec:
     goal_tolerance: float = 0.2
     timeout_ratio: float = 8.0
     max_heading_change: float = float(np.pi)
+    expert_radius_margin: float = 0.0
     chunk: int = 16
 
     def sim_config(self) -> SimConfig:
@@ -214,7 +215,10 @@ def episode_setup(spec: CollectSpec, episode: int):
     """Case and policy assignment of one demonstration episode (seeded by [seed, episode]).
 
     A fraction ``noncooperative_fraction`` of episodes has 1 or 2 non-cooperative agents, so the
-    learner also sees peers that do not react (their actions are not imitated)."""
+    learner also sees peers that do not react (their actions are not imitated).
+    ``expert_radius_margin`` > 0 makes the expert keep that much more clearance per agent (it plans
+    with grown radii; the recorded observations keep the true radii), a demonstration that leaves
+    the imitator room for its own errors."""
     rng = np.random.default_rng([spec.seed, episode])
     case = random_case(rng, spec.num_agents)
     names = np.array(["cadrl"] * spec.num_agents, dtype=object)
@@ -232,7 +236,8 @@ def _collect_chunk(args) -> SceneDataset:
     setups = [episode_setup(spec, int(e)) for e in episodes]
     cases = Cases.concatenate([c for c, _ in setups])
     assignment = np.stack([a for _, a in setups])
-    policies = {"cadrl": _worker_expert(CADRLPolicy), "noncooperative": NonCooperativePolicy()}
+    policies = {"cadrl": _worker_expert(CADRLPolicy, spec.expert_radius_margin),
+                "noncooperative": NonCooperativePolicy()}
     return record_episodes(cases, policies, assignment, spec.sim_config(), spec.horizon,
                            np.asarray(episodes))
 
@@ -240,10 +245,10 @@ def _collect_chunk(args) -> SceneDataset:
 _EXPERT = None
 
 
-def _worker_expert(factory):
+def _worker_expert(factory, radius_margin: float):
     global _EXPERT  # one expert per worker process, loaded once (policy state is reset per chunk)
-    if _EXPERT is None:
-        _EXPERT = factory()
+    if _EXPERT is None or _EXPERT.radius_margin != radius_margin:
+        _EXPERT = factory(radius_margin)
     return _EXPERT
 
 

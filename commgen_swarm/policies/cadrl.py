@@ -77,8 +77,8 @@ def update_turning_dir(turning_dir: np.ndarray, new_heading: np.ndarray) -> np.n
     return out
 
 
-def legacy_states(state: WorldState, turning_dir: np.ndarray) -> np.ndarray:
-    """[B, N, 10] legacy CADRL state vectors of every agent."""
+def legacy_states(state: WorldState, turning_dir: np.ndarray, radius_margin: float = 0.0) -> np.ndarray:
+    """[B, N, 10] legacy CADRL state vectors of every agent (radii grown by radius_margin)."""
     s = state
     return np.concatenate(
         [
@@ -87,7 +87,7 @@ def legacy_states(state: WorldState, turning_dir: np.ndarray) -> np.ndarray:
             s.heading[..., None],
             s.pref_speed[..., None],
             s.goal,
-            s.radius[..., None],
+            s.radius[..., None] + radius_margin,
             turning_dir[..., None],
         ],
         axis=-1,
@@ -127,7 +127,12 @@ class CADRLPolicy:
     name = "cadrl"
     privileged = True
 
-    def __init__(self) -> None:
+    def __init__(self, radius_margin: float = 0.0) -> None:
+        """radius_margin (m): the expert plans as if every agent were this much larger, so it keeps
+        2 x margin more clearance than it was trained to (0 = the pretrained expert as is)."""
+        if radius_margin < 0:
+            raise ValueError(f"radius_margin must be >= 0, got {radius_margin}")
+        self.radius_margin = float(radius_margin)
         self.net = load_value_network()
         self.turning_dir: np.ndarray | None = None
         self._last_step = 0
@@ -152,7 +157,7 @@ class CADRLPolicy:
 
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
         self._track_turning(state)
-        legacy = legacy_states(state, self.turning_dir)
+        legacy = legacy_states(state, self.turning_dir, self.radius_margin)
         out = np.zeros(state.position.shape)
         todo = np.argwhere(controlled & state.active)
         for b, i in todo:
