@@ -78,3 +78,21 @@ def test_main_with_yaml_and_closed_loop_eval(tmp_path, data):
     assert main([str(tmp_path / "cfg.yaml"), "--set", "steps=10", "--no-progress"]) == 0
     evals = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "eval"]
     assert len(evals) == 1 and 0.0 <= evals[0]["success_2"] <= 1.0
+
+
+def test_dagger_relabels_first_actions_and_trains(tmp_path):
+    pytest.importorskip("gym_collision_avoidance")
+    from _commgen_fixtures import tiny_model
+    from training.dagger import relabel
+
+    swarm = SwarmPolicy(tiny_model())
+    data = relabel(swarm, episodes=2, seed=5, horizon=TINY.horizon, batch=2, max_steps=4, progress=False)
+    assert data.meta["labels"] == "first_action"
+    assert len(data) == 8 and data.actions.shape[2] == TINY.horizon
+    assert not data.action_mask[:, :, 1:].any()
+    np.testing.assert_array_equal(data.action_mask[:, :, 0], data.active & data.expert)
+    from training.train import SceneTensors
+
+    scenes = SceneTensors([data, demo_dataset(episodes=1, num_agents=4, horizon=TINY.horizon)])
+    assert not scenes.tensors["full_plan"][:8].any() and scenes.tensors["full_plan"][8:].all()
+    train(tiny_config(tmp_path, steps=5, log_every=5, checkpoint_every=5), data=[data], progress=False)

@@ -16,7 +16,10 @@ class TrainConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    data: str = Field("data/cadrl_4agents", description="dataset folder (scenes.npz + meta.json)")
+    data: str | list[str] = Field("data/cadrl_4agents", description="dataset folder(s) (scenes.npz + meta.json); "
+                                  "several are concatenated")
+    init_checkpoint: str | None = Field(None, description="start from these weights (and their normalisation) "
+                                        "instead of a fresh network, e.g. to fine-tune on DAgger data")
     output_dir: str = Field("runs/commgen-default", description="checkpoints, metrics.jsonl, config")
     model: ModelConfig = Field(default_factory=ModelConfig)
     inference: InferenceConfig = Field(default_factory=InferenceConfig,

@@ -49,16 +49,29 @@ SCENE_FIELDS = ("obs", "next_obs", "actions", "action_mask", "global_ref", "acti
 
 # --------------------------------------------------------------------------- data
 class SceneTensors:
-    """The dataset's arrays as torch tensors on the training device; [S, N, ...] each."""
+    """The datasets' arrays as torch tensors on the training device; [S, N, ...] each.
+
+    ``full_plan`` [S] is False for scenes whose chunks hold only the first action (DAgger
+    relabelling, ``meta["labels"] == "first_action"``): their padding is unknown, not a stop."""
 
     def __init__(self, data, device: str = "cpu") -> None:
+        parts = data if isinstance(data, (list, tuple)) else [data]
+        arrays: dict[str, list[np.ndarray]] = {key: [] for key in SCENE_FIELDS}
+        full_plan = []
+        for part in parts:
+            for key in SCENE_FIELDS:
+                arr = getattr(part, key, None)
+                if arr is None and key == "expert":  # datasets without non-cooperative agents
+                    arr = np.ones(part.active.shape, dtype=bool)
+                arrays[key].append(np.asarray(arr))
+            first_only = (getattr(part, "meta", None) or {}).get("labels") == "first_action"
+            full_plan.append(np.full(part.obs.shape[0], not first_only))
         self.tensors = {}
-        for key in SCENE_FIELDS:
-            arr = getattr(data, key, None)
-            if arr is None and key == "expert":  # datasets without non-cooperative agents
-                arr = np.ones(data.active.shape, dtype=bool)
-            dtype = torch.bool if np.asarray(arr).dtype == bool else torch.float32
-            self.tensors[key] = torch.as_tensor(np.asarray(arr), dtype=dtype, device=device)
+        for key, chunks in arrays.items():
+            arr = np.concatenate(chunks)
+            dtype = torch.bool if arr.dtype == bool else torch.float32
+            self.tensors[key] = torch.as_tensor(arr, dtype=dtype, device=device)
+        self.tensors["full_plan"] = torch.as_tensor(np.concatenate(full_plan), device=device)
         self.size = self.tensors["obs"].shape[0]
 
     def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -92,7 +105,8 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
     features, m_bar, has_message = model.encode(obs, comm_mask)    # [B,N,F], [B,N,d_c], [B,N]
 
     actions = model.normalizer.normalize_actions(batch["actions"], obs[..., 2], obs[..., 1])   # [B,N,K,2]
-    plan_valid = learn[..., None] & (batch["action_mask"] | config.train_on_padding)
+    padding_is_stop = batch["full_plan"][:, None, None] & config.train_on_padding
+    plan_valid = learn[..., None] & (batch["action_mask"] | padding_is_stop)
     plan_valid = plan_valid[..., None]                                             # [B,N,K,1]
     cond_valid = plan_valid & has_message[..., None, None]
 
@@ -203,12 +217,16 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
     if data is None:
         from commgen_swarm.dataset import load_dataset
 
-        data = load_dataset(config.data)
+        folders = config.data if isinstance(config.data, list) else [config.data]
+        data = [load_dataset(f) for f in folders]
     scenes = SceneTensors(data, device)
     model = CommGenModel(config.model).to(device)
     if scenes.tensors["actions"].shape[2] != config.model.horizon:
         raise ValueError(f"dataset horizon {scenes.tensors['actions'].shape[2]} != model.horizon {config.model.horizon}")
-    fit_normalizer(model, scenes)
+    if config.init_checkpoint:
+        model.load_state_dict(load_file(str(Path(config.init_checkpoint) / "model.safetensors"), device=device))
+    else:
+        fit_normalizer(model, scenes)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator(device=device)
     generator.manual_seed(config.seed)

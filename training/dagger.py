@@ -1,0 +1,107 @@
+"""DAgger relabelling: roll the learned policy, ask the expert what it would do in the states the
+learner actually visits (Ross et al., 2011).
+
+Behaviour cloning only sees states on the expert's own paths; small errors carry the learner off
+them and it has never seen how to recover. Here the current checkpoint drives the agents (random
+4-agent cases, some episodes with non-cooperative agents, as in the demonstrations) while
+SA-CADRL runs in shadow mode on the same world state and labels every learner agent's step with
+its command. The result is a scene dataset in the usual format whose action chunks hold only the
+first action (``action_mask[..., 0]``; the rest is unknown, not "stand still"), marked
+``meta["labels"] = "first_action"`` so training does not read the padding as a stop.
+
+    python -m training.dagger --checkpoint runs/r2/latest --episodes 300 --seed 7 --out data/dagger_r2
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from commgen_swarm.dataset import FIELDS, CollectSpec, SceneDataset, episode_setup, save_dataset
+from commgen_swarm.model.policy import SwarmPolicy
+from commgen_swarm.policies.cadrl import CADRLPolicy
+from commgen_swarm.policies.commgen import CommgenPolicy
+from commgen_swarm.policies.noncooperative import NonCooperativePolicy
+from commgen_swarm.simulator import Cases, Simulator
+
+
+def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: int = 50,
+            radius_margin: float = 0.0, max_steps: int | None = None, progress: bool = True) -> SceneDataset:
+    spec = CollectSpec(episodes=episodes, seed=seed, horizon=horizon)
+    out = {k: [] for k in FIELDS}
+    expert = CADRLPolicy(radius_margin)
+    t0 = time.time()
+    for lo in range(0, episodes, batch):
+        ids = np.arange(lo, min(lo + batch, episodes))
+        setups = [episode_setup(spec, int(e)) for e in ids]
+        cases = Cases.concatenate([c for c, _ in setups])
+        names = np.stack([a for _, a in setups])
+        learner_mask = names == "cadrl"  # the learner takes the expert's seats
+        sim = Simulator(cases, spec.sim_config())
+        learner = CommgenPolicy(swarm, seed=seed * 7919 + lo)
+        noncoop = NonCooperativePolicy()
+        learner.reset(sim.state, learner_mask, sim.config)
+        expert.reset(sim.state, learner_mask, sim.config)
+        noncoop.reset(sim.state, ~learner_mask, sim.config)
+        steps = np.zeros(len(ids), dtype=np.int32)
+        for _ in range(min(sim.max_steps(), max_steps or 10**9)):
+            if sim.done:
+                break
+            s = sim.state
+            live = ~sim.episode_done
+            obs, gref = sim.observations(), sim.global_reference()
+            state = np.concatenate([s.position, s.heading[..., None], s.velocity, s.radius[..., None],
+                                    s.pref_speed[..., None]], -1)
+            active = s.active.copy()
+            a_learn = learner.act(s, learner_mask)
+            a_exp = sim.config.limits.clip(expert.act(s, learner_mask), s.pref_speed)
+            a_nc = noncoop.act(s, ~learner_mask)
+            sim.step(np.where(learner_mask[..., None], a_learn, a_nc))
+            nxt = sim.observations()
+            labelled = learner_mask & active
+            actions = np.zeros(obs.shape[:2] + (horizon, 2), dtype=np.float32)
+            actions[:, :, 0] = np.where(labelled[..., None], a_exp, 0.0)
+            mask = np.zeros(obs.shape[:2] + (horizon,), dtype=bool)
+            mask[:, :, 0] = labelled
+            rows = np.nonzero(live)[0]
+            for key, val in (("obs", obs), ("next_obs", nxt), ("actions", actions), ("action_mask", mask),
+                             ("global_ref", gref), ("state", state), ("active", active), ("expert", learner_mask)):
+                out[key].append(val[rows])
+            out["episode"].append(ids[rows])
+            out["step"].append(steps[rows])
+            steps += 1
+        if progress:
+            print(f"dagger: {ids[-1] + 1}/{episodes} episodes, {sum(len(x) for x in out['episode'])} scenes, "
+                  f"{time.time() - t0:.0f} s", flush=True)
+    dtypes = {"action_mask": bool, "active": bool, "expert": bool, "episode": np.int32, "step": np.int32}
+    cat = {k: np.concatenate(v).astype(dtypes.get(k, np.float32)) for k, v in out.items()}
+    return SceneDataset(**cat, meta={"labels": "first_action", "generator": "random", "seed": seed,
+                                     "episodes": episodes, "relabel_expert": "SA-CADRL",
+                                     "expert_radius_margin": radius_margin, "seconds": round(time.time() - t0, 1)})
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m training.dagger", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=7, help="case seed (use one the demonstrations did not)")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--euler-steps", type=int, default=None)
+    parser.add_argument("--guidance", type=float, default=None)
+    parser.add_argument("--expert-radius-margin", type=float, default=0.0)
+    parser.add_argument("--max-steps", type=int, default=None, help="record at most this many steps per episode")
+    parser.add_argument("--batch", type=int, default=50, help="episodes stepped together")
+    args = parser.parse_args(argv)
+    overrides = {k: v for k, v in (("euler_steps", args.euler_steps), ("guidance_weight", args.guidance)) if v is not None}
+    swarm = SwarmPolicy.from_pretrained(args.checkpoint, **overrides)
+    data = relabel(swarm, args.episodes, args.seed, swarm.horizon, batch=args.batch,
+                   radius_margin=args.expert_radius_margin, max_steps=args.max_steps)
+    save_dataset(data, args.out)
+    print(f"wrote {args.out}: {len(data)} scenes")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
