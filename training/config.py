@@ -18,6 +18,8 @@ class TrainConfig(BaseModel):
 
     data: str | list[str] = Field("data/cadrl_4agents", description="dataset folder(s) (scenes.npz + meta.json); "
                                   "several are concatenated")
+    data_weights: list[float] | None = Field(None, description="share of each dataset in a batch (one per "
+                                             "folder of data); None: every scene equally likely")
     init_checkpoint: str | None = Field(None, description="start from these weights (and their normalisation) "
                                         "instead of a fresh network, e.g. to fine-tune on DAgger data")
     output_dir: str = Field("runs/commgen-default", description="checkpoints, metrics.jsonl, config")
@@ -50,6 +52,10 @@ class TrainConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> "TrainConfig":
+        if self.data_weights is not None:
+            folders = self.data if isinstance(self.data, list) else [self.data]
+            if len(self.data_weights) != len(folders) or any(w < 0 for w in self.data_weights) or sum(self.data_weights) <= 0:
+                raise ValueError(f"data_weights needs one non-negative weight per dataset, got {self.data_weights=}")
         if any(n < 1 for n in self.eval_agent_counts):
             raise ValueError(f"eval_agent_counts must be positive, got {self.eval_agent_counts=}")
         return self

@@ -57,8 +57,9 @@ class SceneTensors:
     def __init__(self, data, device: str = "cpu") -> None:
         parts = data if isinstance(data, (list, tuple)) else [data]
         arrays: dict[str, list[np.ndarray]] = {key: [] for key in SCENE_FIELDS}
-        full_plan = []
+        full_plan, self.part_sizes = [], []
         for part in parts:
+            self.part_sizes.append(part.obs.shape[0])
             for key in SCENE_FIELDS:
                 arr = getattr(part, key, None)
                 if arr is None and key == "expert":  # datasets without non-cooperative agents
@@ -73,6 +74,13 @@ class SceneTensors:
             self.tensors[key] = torch.as_tensor(arr, dtype=dtype, device=device)
         self.tensors["full_plan"] = torch.as_tensor(np.concatenate(full_plan), device=device)
         self.size = self.tensors["obs"].shape[0]
+
+    def sampling_weights(self, shares: list[float] | None) -> torch.Tensor | None:
+        """Per-scene sampling weights [S] giving dataset k the share shares[k] of a batch."""
+        if shares is None:
+            return None
+        per_scene = [torch.full((n,), w / max(n, 1)) for n, w in zip(self.part_sizes, shares)]
+        return torch.cat(per_scene).to(self.tensors["obs"].device)
 
     def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
         return {k: v[index] for k, v in self.tensors.items()}
@@ -241,6 +249,7 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
         metrics_file.write(json.dumps(record) + "\n")
         metrics_file.flush()
 
+    weights = scenes.sampling_weights(config.data_weights)
     model.train()
     last: dict = {}
     running: dict[str, float] = {}
@@ -250,7 +259,10 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
     for step in bar:
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step)
-        index = torch.randint(0, scenes.size, (config.batch_scenes,), generator=generator, device=device)
+        if weights is None:
+            index = torch.randint(0, scenes.size, (config.batch_scenes,), generator=generator, device=device)
+        else:
+            index = torch.multinomial(weights, config.batch_scenes, replacement=True, generator=generator)
         losses = compute_losses(model, scenes.batch(index), config, generator)
         optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
