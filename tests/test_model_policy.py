@@ -159,3 +159,16 @@ def test_comm_mask_of_harness_policy():
     silent = CommgenPolicy(make_policy(), dropout=1.0, seed=0)
     silent.reset(sim.state, controlled, sim.config)
     assert not silent.comm_mask(sim.state, controlled).any()
+
+
+def test_shipped_checkpoint_loads_and_acts():
+    from commgen_swarm.policies.commgen import DEFAULT_CHECKPOINT
+
+    if not (DEFAULT_CHECKPOINT / "config.json").exists():
+        pytest.skip("no shipped checkpoint")
+    policy = SwarmPolicy.from_pretrained(DEFAULT_CHECKPOINT)
+    obs = random_observations(np.random.default_rng(0), 1, 6)[0]
+    policy.reset(6, seed=0)
+    a = policy.act(obs)
+    assert a.shape == (6, 2) and np.all(np.isfinite(a))
+    assert np.all(a[:, 0] >= 0) and np.all(a[:, 0] <= obs[:, 2] + 1e-9)
