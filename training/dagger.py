@@ -28,8 +28,9 @@ from commgen_swarm.simulator import Cases, Simulator
 
 
 def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: int = 50,
-            radius_margin: float = 0.0, max_steps: int | None = None, progress: bool = True) -> SceneDataset:
-    spec = CollectSpec(episodes=episodes, seed=seed, horizon=horizon)
+            radius_margin: float = 0.0, max_steps: int | None = None, noncooperative_fraction: float = 0.25,
+            progress: bool = True) -> SceneDataset:
+    spec = CollectSpec(episodes=episodes, seed=seed, horizon=horizon, noncooperative_fraction=noncooperative_fraction)
     out = {k: [] for k in FIELDS}
     expert = CADRLPolicy(radius_margin)
     t0 = time.time()
@@ -79,7 +80,8 @@ def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: i
     cat = {k: np.concatenate(v).astype(dtypes.get(k, np.float32)) for k, v in out.items()}
     return SceneDataset(**cat, meta={"labels": "first_action", "generator": "random", "seed": seed,
                                      "episodes": episodes, "relabel_expert": "SA-CADRL",
-                                     "expert_radius_margin": radius_margin, "seconds": round(time.time() - t0, 1)})
+                                     "expert_radius_margin": radius_margin,
+                                     "noncooperative_fraction": noncooperative_fraction, "seconds": round(time.time() - t0, 1)})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,11 +95,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--expert-radius-margin", type=float, default=0.0)
     parser.add_argument("--max-steps", type=int, default=None, help="record at most this many steps per episode")
     parser.add_argument("--batch", type=int, default=50, help="episodes stepped together")
+    parser.add_argument("--noncooperative-fraction", type=float, default=0.25,
+                        help="share of episodes with 1-2 non-cooperative agents (as in the demonstrations)")
     args = parser.parse_args(argv)
     overrides = {k: v for k, v in (("euler_steps", args.euler_steps), ("guidance_weight", args.guidance)) if v is not None}
     swarm = SwarmPolicy.from_pretrained(args.checkpoint, **overrides)
     data = relabel(swarm, args.episodes, args.seed, swarm.horizon, batch=args.batch,
-                   radius_margin=args.expert_radius_margin, max_steps=args.max_steps)
+                   radius_margin=args.expert_radius_margin, max_steps=args.max_steps,
+                   noncooperative_fraction=args.noncooperative_fraction)
     save_dataset(data, args.out)
     print(f"wrote {args.out}: {len(data)} scenes")
     return 0
