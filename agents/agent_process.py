@@ -202,6 +202,7 @@ class AgentProcess:
                 k.radio(self.index), reliability=zenoh.Reliability.BEST_EFFORT,
                 congestion_control=zenoh.CongestionControl.DROP, express=True,
                 allowed_destination=zenoh.Locality.REMOTE)
+        radio_token = radio.liveliness().declare_token(k.alive("radio", self.index)) if radio is not None else None
         token = ses.liveliness().declare_token(k.alive("agent", self.index))
         try:
             while not self.stop.is_set():
@@ -211,6 +212,8 @@ class AgentProcess:
                 self._tick(obs, act_pub, tel_pub, radio_pub)
         finally:
             token.undeclare()
+            if radio_token is not None:
+                radio_token.undeclare()
             for s in subs + list(self._radio_subs.values()):
                 s.undeclare()
             self._radio_subs.clear()
@@ -249,12 +252,17 @@ class AgentProcess:
 
     def window_deadline(self, m: wire.Obs, t_recv: float) -> float:
         """When the comm window of this tick closes (monotonic): ``comm_window_ms`` after the
-        observation arrived, but early enough to act before the world's deadline (the
-        observation's budget, less the time acting took so far and a guard)."""
+        observation arrived, but early enough to act before the world's deadline, less a guard
+        (5 ms + a tenth of the budget) and the time acting took so far. The deadline is the
+        world's wall-clock one (exact on one host: it counts the observation's time in transit),
+        never later than the budget from arrival (a skewed clock only shortens the window)."""
         end = t_recv + self.window
         if m.budget is not None:
-            guard = min(0.005, 0.1 * max(m.budget, 0.0))
-            end = min(end, t_recv + m.budget - guard - 1.5 * self._act_s)
+            left = m.budget
+            if m.deadline is not None:
+                left = min(left, m.deadline - time.time() + (time.monotonic() - t_recv))
+            guard = 0.005 + 0.1 * max(m.budget, 0.0)
+            end = min(end, t_recv + left - guard - 1.5 * self._act_s)
         return end
 
     def _tick(self, m: wire.Obs, act_pub, tel_pub, radio_pub) -> None:
@@ -276,10 +284,10 @@ class AgentProcess:
             else:
                 received = np.zeros((0, np.asarray(msg).shape[-1]), dtype=np.float32)
         t_act = time.monotonic()
-        if _DEBUG:
-            print(f"tick {m.tick} recv_lag_budget {m.budget:.4f} window {t_act - t_recv:.4f} "
+        if _DEBUG:  # monotonic clock: comparable with the world's lines on one host
+            print(f"tick {m.tick} obs_at {t_recv:.4f} budget {m.budget or 0.0:.4f} window {t_act - t_recv:.4f} "
                   f"deadline_in {self.window_deadline(m, t_recv) - t_recv:.4f} heard {len(heard)} "
-                  f"wall {time.time():.4f} rxq {len(self._rx)} nrx {self._n_rx} late {self.late_radio} rej {self.rejected.as_dict()}", flush=True)
+                  f"radio_in {self._n_rx} late {self.late_radio}", flush=True)
         if m.active:
             state = m.state.to_world_state() if (a.privileged and m.state is not None) else None
             action = np.asarray(a.act(m.obs, received, state), dtype=np.float64).reshape(2)

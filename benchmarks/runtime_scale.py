@@ -1,12 +1,17 @@
 """Runtime scale: tick rate, late actions, start-up time and memory for N agent processes.
 
-    .venv/bin/python benchmarks/runtime_scale.py --agents 8,16,32,64 --steps 50 [--policy echo]
+    .venv/bin/python benchmarks/runtime_scale.py --agents 8,16,32,64 --steps 30 [--policy echo]
+        [--radio-range-m 10] [--loss 0.2] [--comm-window-ms 40] [--pause 10]
 
 Realtime mode at 10 Hz (dt 0.1 s, speed 1): the world ticks on the wall clock and an action that
-misses its tick's period is late (the last command is held). ``echo`` agents exchange a 16-number
-message all-to-all every tick through the lossy relay (loss 0); ``noncooperative`` agents send
-none. Memory: RSS and PSS (proportional set size: shared pages split between the processes that
-map them -- the fork-shared imports count once) of the agent processes, sampled mid-run.
+misses its tick's deadline is late (the last command is held). ``echo`` agents exchange a 16-number
+message every tick through the lossy relay (loss 0 unless ``--loss``): all-to-all, or with
+``--radio-range-m`` only within that range (agents stand on lanes 2 m apart, so a 10 m range
+hears up to 10 peers). ``noncooperative`` agents send none. ``delivered`` is the fraction of the
+expected (receiver, sender) messages heard within their tick's comm window. Memory: RSS and PSS
+(proportional set size: shared pages split between the processes that map them -- the
+fork-shared imports count once) of the agent processes, sampled mid-run. ``load`` is the
+machine's 1-minute load average before the run (the CPUs are shared; read figures beside it).
 """
 
 from __future__ import annotations
@@ -39,9 +44,10 @@ def _mem_kb(pid: int) -> tuple[int, int]:
     return rss, pss
 
 
-def run(n: int, steps: int, policy: str, out: Path) -> dict:
-    spec = make_spec(lanes(n, length=200.0, gap=2.0), [policy] * n, out,
+def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None) -> dict:
+    spec = make_spec(lanes(n, length=200.0, gap=2.0), [policy] * n, out, network=network,
                      runtime={"mode": "realtime", "speed": 1.0, "max_steps": steps, "startup_timeout_s": 120})
+    load = os.getloadavg()[0]
     samples: list[tuple[int, int]] = []
     last = [0.0]
 
@@ -64,30 +70,40 @@ def run(n: int, steps: int, policy: str, out: Path) -> dict:
         "agents_up_s": res.timings.get("agents_up_s"), "delivered_fraction": o.get("delivered_fraction"),
         "rss_mb_per_agent": (sum(m[0] for m in mem) / len(mem) / 1024) if mem else None,
         "pss_mb_per_agent": (sum(m[1] for m in mem) / len(mem) / 1024) if mem else None,
-        "wall_s": time.monotonic() - t0, "reason": o.get("reason"),
+        "late_per_tick": o.get("late_per_tick"),
+        "wall_s": time.monotonic() - t0, "reason": o.get("reason"), "load": load,
+        "network": network or {},
     }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--agents", default="8,16,32,64")
-    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--policy", default="echo", choices=["echo", "noncooperative"])
+    ap.add_argument("--radio-range-m", type=float, default=None, help="radio range (default: all-to-all)")
+    ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss")
+    ap.add_argument("--comm-window-ms", type=float, default=None)
+    ap.add_argument("--pause", type=float, default=5.0, help="seconds between runs (shared CPUs)")
     ap.add_argument("--json", default=None)
     ns = ap.parse_args(argv)
+    network = {k: v for k, v in (("radio_range_m", ns.radio_range_m), ("loss", ns.loss),
+                                 ("comm_window_ms", ns.comm_window_ms)) if v is not None}
     os.environ.setdefault("XDG_CONFIG_HOME", tempfile.mkdtemp())
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for n in [int(x) for x in ns.agents.split(",")]:
-            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}")
+        for k, n in enumerate(int(x) for x in ns.agents.split(",")):
+            if k:
+                time.sleep(ns.pause)
+            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}", network)
             rows.append(row)
             print(json.dumps(row), flush=True)
-    print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'up s':>6} {'delivered':>9} {'RSS MB':>7} {'PSS MB':>7}")
+    print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'up s':>6} {'delivered':>9} {'RSS MB':>7} {'PSS MB':>7} {'load':>5}")
     for r in rows:
         f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
         print(f"{r['agents']:>4} {f(r['tick_rate_hz'], '.2f'):>8} {100 * r['late_fraction']:>7.3f} "
               f"{f(r['agents_up_s'], '.2f'):>6} {f(r['delivered_fraction'], '.3f'):>9} "
-              f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7}")
+              f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7} {r['load']:>5.1f}")
     if ns.json:
         Path(ns.json).write_text(json.dumps(rows, indent=1))
     return 0

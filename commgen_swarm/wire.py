@@ -14,7 +14,9 @@ below, all under one per-run prefix, so two runs on one host never cross-talk::
     commgen/<run_id>/radio/<i>           Radio       agent i -> agents   every tick (RADIO PLANE: lossy UDP relay)
     commgen/<run_id>/radio_stats         LinkStats   relay -> recorder   ~5 Hz, cumulative per-link counters
     commgen/<run_id>/ctrl/radio          RadioControl anyone -> relay    change the loss model while running
-    commgen/<run_id>/alive/<role>/<i>    (liveliness token, no payload)  role in agent|recorder|relay|world
+    commgen/<run_id>/alive/<role>/<i>    (liveliness token, no payload)  role in agent|radio|recorder|relay|world
+                                         (radio/<i>: declared on agent i's radio session, through the
+                                         lossy relay: it disappears if loss ever kills that session)
 
 Payloads are msgpack maps with string keys, except the radio message (below). Every map carries
 ``"v": PROTOCOL_VERSION`` and ``"t": <type tag>`` (so a message published on the wrong key is
@@ -34,6 +36,7 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
     End        tick:int reason:str
     Obs        tick:int agent:int obs:f8[8] active:bool [state: Privileged]
                [budget:float] (s from publish to the world's action deadline of this tick)
+               [deadline:float] (that deadline on the world's wall clock, time.time())
                [peers:[int]] (with network.radio_range_m: the peers in radio range this tick)
                [near:[int]] (... and the peers to subscribe to: within the listen range)
     Privileged position:f8[N,2] heading:f8[N] velocity:f8[N,2] prev_velocity:f8[N,2] goal:f8[N,2]
@@ -82,7 +85,7 @@ MAX_PLAN = 128
 OBS_DIM = 8
 RADIO_MIN_PAYLOAD = 72
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
-ROLES = ("agent", "recorder", "relay", "world")
+ROLES = ("agent", "radio", "recorder", "relay", "world")  # radio: agent i's radio session
 EVENT_KINDS = ("arrival", "collision", "timeout", "late_action", "agent_lost")
 STATUS_NAMES = ("active", "arrived", "collided", "timed_out")
 
@@ -542,6 +545,7 @@ class Obs:
     active: bool
     state: Privileged | None = None
     budget: float | None = None  # seconds from publish to the world's action deadline
+    deadline: float | None = None  # that deadline on the world's wall clock (time.time())
     peers: list[int] | None = None  # radio range on: the peers in range this tick
     near: list[int] | None = None  # radio range on: the peers to subscribe to (listen range)
 
@@ -553,6 +557,8 @@ def encode_obs(m: Obs) -> bytes:
         body["state"] = _encode_priv(m.state)
     if m.budget is not None:
         body["budget"] = float(m.budget)
+    if m.deadline is not None:
+        body["deadline"] = float(m.deadline)
     for name in ("peers", "near"):
         if getattr(m, name) is not None:
             body[name] = [int(j) for j in getattr(m, name)]
@@ -561,7 +567,8 @@ def encode_obs(m: Obs) -> bytes:
 
 def decode_obs(payload, n: int, key_agent: int | None = None) -> Obs:
     n = _n(n)
-    o = _unpack(payload, "obs", {"tick", "agent", "obs", "active"}, {"state", "budget", "peers", "near"})
+    o = _unpack(payload, "obs", {"tick", "agent", "obs", "active"},
+                {"state", "budget", "deadline", "peers", "near"})
     agent = _int(o, "agent", 0, n - 1)
     _agent_matches(agent, key_agent)
     lists = {}
@@ -574,7 +581,8 @@ def decode_obs(payload, n: int, key_agent: int | None = None) -> Obs:
     return Obs(tick=_int(o, "tick", 0, MAX_TICK), agent=agent, obs=_arr(o, "obs", "f8", (OBS_DIM,)),
                active=_bool(o, "active"),
                state=_decode_priv(o["state"], n) if "state" in o else None,
-               budget=_float(o, "budget", -3600.0, 3600.0) if "budget" in o else None, **lists)
+               budget=_float(o, "budget", -3600.0, 3600.0) if "budget" in o else None,
+               deadline=_float(o, "deadline", 0.0) if "deadline" in o else None, **lists)
 
 
 @dataclass

@@ -9,8 +9,12 @@ Two planes (see ``../shared/DESIGN.md``):
 
 * **sensing** (observations, actions, state, telemetry): TCP to a router, reliable;
 * **radio** (agent-to-agent messages): UDP through the lossy relay, with batching off (one message
-  per datagram, so one drop is one message), a long lease and frequent keep-alives
-  (``lease=10000`` ms, ``keep_alive=100`` per lease) so the session survives 95% loss.
+  per datagram, so one drop is one message), a long lease and 10 keep-alives per lease
+  (``lease=10000`` ms, ``keep_alive=10``). Keep-alive frames (1 byte) are below the relay's size
+  exemption and never dropped, so at 95% loss the session lives on them; ``../shared/DESIGN.md``
+  measured that keep_alive=100 survived 95% loss when every frame was subject to it. Ten per
+  lease (one a second) keeps a 9-second margin against a stalled relay, and costs a tenth of the
+  datagrams (at 64 agents, ~1,300 datagrams/s through the relay and router at 100).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import socket
 import zenoh
 
 RADIO_LEASE_MS = 10_000
-RADIO_KEEP_ALIVE = 100
+RADIO_KEEP_ALIVE = 10
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, prefix: str = "") -> argparse.ArgumentParser:
@@ -77,7 +81,7 @@ def session_config(
 ) -> zenoh.Config:
     """A Zenoh config: loopback-friendly, no scouting, no shared memory, no timestamps.
 
-    radio=True adds the radio-plane transport settings (batching off, lease 10 s, 100 keep-alives
+    radio=True adds the radio-plane transport settings (batching off, lease 10 s, 10 keep-alives
     per lease). ``connect``/``listen`` are endpoint strings (``tcp/127.0.0.1:7447``,
     ``udp/127.0.0.1:7448``).
     """

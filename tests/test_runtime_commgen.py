@@ -45,3 +45,25 @@ def test_commgen_lockstep_matches_batched_mask_model(tmp_path):
     want = np.asarray(positions)
     assert got.shape == want.shape
     np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+@pytest.mark.parametrize("dropout,seed", [(0.3, 5), (0.5, 11), (0.05, 2)])
+def test_blackout_schedule_is_the_mask_models(dropout, seed):
+    """The runtime's blackout ticks are exactly the timesteps CommgenPolicy(dropout=d, seed=s)
+    silences in its first episode: same T, same round(d * T), same draws."""
+    from commgen_swarm.generators import generate
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.policies.commgen import CommgenPolicy
+    from commgen_swarm.runtime_config import blackout_schedule
+    from commgen_swarm.simulator import SimConfig, Simulator
+
+    cases = generate("random", 4, 1, seed)
+    spec = make_spec(cases, ["echo"] * 4, "unused", network={"blackout": dropout, "blackout_seed": seed})
+    sim = Simulator(cases, SimConfig())
+    policy = CommgenPolicy(SwarmPolicy(tiny_model(0)), dropout=dropout, seed=seed)
+    policy.reset(sim.state, np.ones((1, 4), dtype=bool), sim.config)
+    horizon = spec.horizon()
+    assert int(policy._episode_steps[0]) == horizon
+    want = set(np.flatnonzero(policy._silent[0, :horizon]).tolist())
+    assert spec.blackout_ticks() == want == blackout_schedule(seed, dropout, horizon)
+    assert len(want) == int(round(dropout * horizon))

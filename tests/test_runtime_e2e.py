@@ -82,3 +82,48 @@ def test_lockstep_reproduces_batched_simulator(tmp_path):
         np.testing.assert_allclose(got[key], want, rtol=0, atol=1e-9, err_msg=key)
     status = json.loads((tmp_path / "run" / "outcome.json").read_text())["status"]
     assert status == [["active", "arrived", "collided", "timed_out"][s] for s in sim.state.status[0]]
+
+
+def test_blackout_ticks_are_exactly_the_schedule(tmp_path):
+    """Lockstep, no loss: a tick hears nothing iff the shared schedule blacks it out (the relay
+    decides by each message's own tick, so no tick boundary leaks)."""
+    spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run",  # a long window: exact counts
+                     network={"blackout": 0.3, "blackout_seed": 11, "comm_window_ms": 250.0},
+                     runtime={"max_steps": 30})
+    result = Launcher(spec, record=False, quiet=True, wall_timeout_s=60).launch()
+    out = result.outcome
+    assert out["steps"] == 30 and out["late_actions"] == 0
+    dark = spec.blackout_ticks()
+    assert len(dark) == round(0.3 * spec.horizon()) and any(t < 30 for t in dark)
+    assert out["heard_per_tick"] == [0 if t in dark else 12 for t in range(30)]
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.5])
+def test_radio_range_delivers_to_neighbours_only(tmp_path, loss):
+    """Lanes 3 m apart, range 3.5 m: each agent hears its lane neighbours only; loss applies to
+    the in-range messages, so the delivered fraction over them still reads 1 - loss."""
+    window = 1000.0 if loss == 0.0 else 40.0  # no loss: every tick completes early, counts exact
+    spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run", runtime={"max_steps": 60},
+                     network={"radio_range_m": 3.5, "loss": loss, "seed": 4, "comm_window_ms": window})
+    out = Launcher(spec, record=False, quiet=True, wall_timeout_s=60).launch().outcome
+    assert out["late_actions"] == 0
+    assert out["expected_per_tick"] == [6] * 60  # 0-1, 1-2, 2-3, both ways
+    if loss == 0.0:
+        assert out["heard_per_tick"] == [6] * 60
+    else:
+        assert abs(out["delivered_fraction"] - 0.5) < 0.1  # 360 messages: ~4 sigma
+
+
+def test_radio_range_follows_agents_that_pass_each_other(tmp_path):
+    """Two agents pass each other 1 m apart: the listen range subscribes each to the other
+    before it comes within 5 m, so every in-range message of every tick is heard."""
+    from commgen_swarm.simulator import Cases
+
+    cases = Cases(np.array([[0.0, 0.0], [20.0, 1.0]]), np.array([[20.0, 0.0], [0.0, 1.0]]),
+                  np.full(2, 0.3), np.full(2, 1.0))
+    spec = make_spec(cases, ["echo"] * 2, tmp_path / "run", runtime={"max_steps": 190},
+                     network={"radio_range_m": 5.0, "comm_window_ms": 1000.0})
+    out = Launcher(spec, record=False, quiet=True, wall_timeout_s=60).launch().outcome
+    expected = out["expected_per_tick"]
+    assert expected[0] == 0 and 2 in expected and expected[-1] == 0  # out, in, out of range
+    assert out["heard_per_tick"] == expected

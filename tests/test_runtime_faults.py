@@ -137,3 +137,69 @@ def test_relay_settings_change_while_running():
         assert relay.settings.loss == 0.9 and len(relay.ports) == 2
     finally:
         relay.close()
+
+
+def _relay_blackout_probe() -> dict:
+    """In a forked child (Zenoh is never opened in the test process, whose later tests fork the
+    runtime's children): a router, a relay with a blackout schedule and no world, two radio
+    sessions, one message per tick 0..39."""
+    import threading
+
+    import zenoh
+
+    from commgen_swarm.radio import Relay
+    from commgen_swarm.zenoh_config import free_ports, router_config, session_config
+
+    (udp,) = free_ports(1)
+    router = zenoh.open(router_config([f"udp/127.0.0.1:{udp}"]))
+    relay = Relay(("127.0.0.1", udp), [0, 0], NetworkSection(blackout=0.5, blackout_seed=3), horizon=40)
+    th = threading.Thread(target=relay.run, daemon=True)
+    th.start()
+    a = zenoh.open(session_config(connect=[f"udp/127.0.0.1:{relay.ports[0]}"], radio=True))
+    b = zenoh.open(session_config(connect=[f"udp/127.0.0.1:{relay.ports[1]}"], radio=True))
+    got = []
+    b.declare_subscriber("t/radio/0", lambda s: got.append(wire.radio_trailer(s.payload.to_bytes())[0]))
+    pub = a.declare_publisher("t/radio/0", reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+    time.sleep(0.5)
+    for t in range(40):
+        pub.put(wire.encode_radio(wire.Radio(t, 0, np.ones(16))))
+        time.sleep(0.005)
+    deadline = time.monotonic() + 3.0
+    while len(got) < 20 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.2)
+    st = relay.stats()
+    out = {"armed": relay.armed, "blackout": sorted(relay.blackout), "got": sorted(got),
+           "down_sent": st.down_sent[1], "down_dropped": st.down_dropped[1], "exempt": st.exempt[1]}
+    relay.stop()
+    th.join(2.0)
+    relay.close()
+    a.close()
+    b.close()
+    router.close()
+    return out
+
+
+def test_relay_blacks_out_by_the_tick_each_message_carries():
+    """No world ticks at all: the relay still drops exactly the scheduled ticks' messages,
+    reading each datagram's tick from its trailer (and never drops Zenoh's own frames)."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child
+        code = 1
+        try:
+            os.close(r)
+            os.write(w, json.dumps(_relay_blackout_probe()).encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(w)
+    with os.fdopen(r) as f:
+        raw = f.read()
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0 and raw
+    out = json.loads(raw)
+    assert not out["armed"]  # nothing told the relay a tick: the messages' own ticks decided
+    assert len(out["blackout"]) == 20
+    assert out["got"] == sorted(set(range(40)) - set(out["blackout"]))
+    assert out["down_sent"] == 40 and out["down_dropped"] == 20 and out["exempt"] > 0

@@ -9,9 +9,11 @@ Each tick ``t``:
    * **lockstep**: ``runtime.action_deadline_s`` after the tick's start;
    * **realtime**: ticks start on a fixed wall-clock grid of period ``dt / runtime.speed``; the
      deadline is the end of the tick's period less the time the world needs to step and publish
-     (a running estimate, at most a fifth of the period), so the next tick starts on time. Each
-     observation carries its ``budget`` (seconds left until the deadline), so agents close their
-     comm window in time;
+     (a running estimate, at most a tenth of the period), so the next tick starts on time. Each
+     observation carries its ``budget`` (seconds left until the deadline) and the deadline on
+     the world's wall clock, so agents close their comm window in time. The first tick waits for
+     every action as in lockstep (first routes and code paths are slow in every process): the
+     wall-clock grid starts when it is done;
 3. a missing action holds the agent's last command and is counted (``late_actions``, an event);
    an action for a past tick is rejected as stale;
 4. ``Simulator.step`` -- collision, arrival and time-out rules are the simulator's -- and publish
@@ -42,7 +44,7 @@ from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_r
 from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT, Simulator
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
-_DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))
+_DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the world's log
 PRIVILEGED_POLICIES = ("cadrl", "orca")
 COMMUNICATING_POLICIES = ("commgen", "echo")
 
@@ -62,6 +64,11 @@ class WorldProcess:
         self.actions: dict[int, np.ndarray] = {}
         self.alive = np.zeros(self.n, dtype=bool)
         self.ever_alive = np.zeros(self.n, dtype=bool)
+        self.radio_alive = np.zeros(self.n, dtype=bool)  # agent i's radio session's token
+        self.radio_lost = np.zeros(self.n, dtype=np.int64)  # ... disappeared while running
+        self.running = False
+        self.late_per_agent = np.zeros(self.n, dtype=np.int64)
+        self.late_per_tick: list[int] = []
         self.recorder_up = False
         self.stop = threading.Event()
         self.stop_reason = ""
@@ -120,6 +127,10 @@ class WorldProcess:
             if role == "agent" and 0 <= i < self.n:
                 self.alive[i] = up
                 self.ever_alive[i] |= up
+            elif role == "radio" and 0 <= i < self.n:
+                if self.radio_alive[i] and not up and self.running and self.alive[i]:
+                    self.radio_lost[i] += 1  # the radio session died while its agent lived
+                self.radio_alive[i] = up
             elif role == "recorder":
                 self.recorder_up = up
             self.cond.notify_all()
@@ -167,7 +178,9 @@ class WorldProcess:
                 time.sleep(spec.runtime.settle_s)
                 ses.put(k.meta, meta)
                 t_loop = time.monotonic()
+                self.running = True
                 reason = self._loop(obs_pubs, state_pub, event_pub, max_steps, traj)
+                self.running = False
                 self.loop_wall_s = time.monotonic() - t_loop
                 self._await_last_telemetry()
             self._publish_state(state_pub)
@@ -185,10 +198,14 @@ class WorldProcess:
         return outcome
 
     def _wait_for_agents(self) -> bool:
+        """Every agent up (its sensing token), every communicating agent's radio session up (its
+        radio token: declared after its radio subscriptions, through the relay and the radio
+        router, so tick 0's messages have their routes), and the recorder if expected."""
         deadline = time.monotonic() + self.spec.runtime.startup_timeout_s
         with self.cond:
             while not self.stop.is_set():
-                ready = self.alive.all() and (self.recorder_up or not self.spec.expect_recorder)
+                ready = (self.alive.all() and self.radio_alive[self.talker].all()
+                         and (self.recorder_up or not self.spec.expect_recorder))
                 if ready:
                     return True
                 left = deadline - time.monotonic()
@@ -231,6 +248,7 @@ class WorldProcess:
         next_start = time.monotonic()
         lost_reported = np.zeros(self.n, dtype=bool)
         step_s = 0.002  # running estimate of the time to step and start the next tick
+        first_tick = sim.state.step
         while not sim.done and sim.state.step < max_steps:
             if self.stop.is_set():
                 return self.stop_reason
@@ -243,10 +261,10 @@ class WorldProcess:
             obs = sim.observations()[0]
             active = sim.state.active[0]
             priv = wire.Privileged.from_world_state(sim.state) if self.expert.any() else None
-            if lockstep:
+            if lockstep or t == first_tick:  # realtime: the clock starts once everyone acted once
                 deadline = tick_start + spec.runtime.action_deadline_s
             else:
-                deadline = max(next_start, tick_start) + period - min(0.2 * period, 1.5 * step_s)
+                deadline = max(next_start, tick_start) + period - min(0.1 * period, 1.5 * step_s)
             hears = self._radio_pairs(sim.state.position[0])  # [i, j]: i is expected to hear j
             self.expected_by_tick[t] = int(hears.sum())
             self.heard_expected += self.expected_by_tick[t]
@@ -256,9 +274,10 @@ class WorldProcess:
                     ranged = near is not None and self.talker[i]
                     obs_pubs[i].put(wire.encode_obs(wire.Obs(
                         t, i, obs[i], bool(active[i]), priv if (self.expert[i] and active[i]) else None,
-                        budget=deadline - time.monotonic(),
+                        budget=deadline - time.monotonic(), deadline=time.time() + (deadline - time.monotonic()),
                         peers=np.flatnonzero(hears[i]).tolist() if ranged else None,
                         near=np.flatnonzero(near[i]).tolist() if ranged else None)))
+            t_obs_done = time.monotonic()
             waiting = np.flatnonzero(active & self.alive)
             with self.cond:
                 while not self.stop.is_set():
@@ -271,11 +290,14 @@ class WorldProcess:
                 got = dict(self.actions)
                 self.tick = t + 1  # anything for tick t arriving from now on is stale
             t_step = time.monotonic()
+            self.late_per_tick.append(int(np.sum(active)) - sum(1 for i in np.flatnonzero(active) if i in got))
             for i in np.flatnonzero(active):
                 self.actions_expected += 1
                 if i in got:
                     held[i] = got[i]
-                elif self.alive[i]:
+                    continue
+                self.late_per_agent[i] += 1
+                if self.alive[i]:
                     self.late_actions += 1
                     event_pub.put(wire.encode_event(wire.Event(t, sim.state.time, "late_action", int(i))))
                 elif not lost_reported[i]:
@@ -285,8 +307,9 @@ class WorldProcess:
                 else:
                     self.late_actions += 1
             if _DEBUG:
-                print(f"tick {t} got {len(got)}/{len(waiting)} at {time.monotonic() - tick_start:.4f} "
-                      f"deadline {deadline - tick_start:.4f} start_lag {tick_start - next_start:.4f}", flush=True)
+                print(f"tick {t} start {tick_start:.4f} obs_sent {t_obs_done - tick_start:.4f} got "
+                      f"{len(got)}/{len(waiting)} at {time.monotonic() - tick_start:.4f} deadline "
+                      f"{deadline - tick_start:.4f} late_start {tick_start - next_start:.4f}", flush=True)
             before = sim.state.status[0].copy()
             sim.step(held[None])
             traj["action"].append(sim.state.last_action[0].copy())
@@ -296,6 +319,8 @@ class WorldProcess:
             took = time.monotonic() - t_step
             step_s = max(took, 0.9 * step_s + 0.1 * took)
             if not lockstep:
+                if t == first_tick:
+                    next_start = time.monotonic()
                 next_start += period
                 delay = next_start - time.monotonic()
                 if delay > 0:
@@ -354,6 +379,10 @@ class WorldProcess:
             "actions_expected": outcome.actions_expected, "stale_actions": self.stale_actions,
             "policies": self.spec.policies,
             "heard": self.heard_total, "heard_expected": self.heard_expected,
+            "heard_per_tick": [self.heard_by_tick.get(t, 0) for t in range(outcome.steps)],
+            "expected_per_tick": [self.expected_by_tick.get(t, 0) for t in range(outcome.steps)],
+            "late_per_agent": self.late_per_agent.tolist(), "late_per_tick": self.late_per_tick,
+            "radio_sessions_lost": self.radio_lost.tolist(),
             "delivered_fraction": (self.heard_total / self.heard_expected) if self.heard_expected else None,
             "communicating_agents": talkers, "rejected": self.rejected.as_dict(),
             "agents_up_at": self.t_agents_up, "loop_wall_s": self.loop_wall_s,
