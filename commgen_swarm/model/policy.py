@@ -162,7 +162,8 @@ class SwarmPolicy:
         self._has_plan[rows[:, 0], rows[:, 1]] = True
         self._plan_reference[bi, ni] = obs[bi, ni][:, [2, 1]]
         first = self.model.normalizer.denormalize_actions(plans[:, :1], obs[bi, ni, 2], obs[bi, ni, 1])[:, 0]
-        out[rows[:, 0], rows[:, 1]] = self.limits.clip(first.double().numpy(), obs[bi, ni, 2].double().numpy())
+        pref = np.asarray(observations, dtype=np.float64)[rows[:, 0], rows[:, 1], 2]  # clip in float64
+        out[rows[:, 0], rows[:, 1]] = self.limits.clip(first.double().numpy(), pref)
         return out
 
     def current_plans(self, pref_speed: np.ndarray | None = None) -> np.ndarray:
