@@ -19,6 +19,16 @@ by that tick (:func:`~commgen_swarm.runtime_config.blackout_schedule`, computed 
 the mask model's definition), and the radio range by the sender's and receiver's positions at that
 tick (from the world's state). Every radio datagram is subject to the loss model.
 
+Zenoh sends keep-alives only on an *idle* link, and a router busy sending data that the relay
+drops is not idle: with enough loss and little traffic a receiver hears nothing for a whole lease
+and its session expires (measured: 2 agents, loss 1.0, both radio sessions lost within 25 s). So
+when the relay drops a data datagram on a link that has passed nothing for ``KEEPALIVE_S`` (Zenoh's
+own keep-alive interval here: lease / keep_alive = 1 s), it passes a keep-alive frame in its place,
+as the sender would have sent had it been idle. The frame is Zenoh's own KeepAlive (1.x encodes
+it as the single byte 0x04; the relay also adopts any KeepAlive frame it forwards): it carries no
+sequence number, so it changes nothing but the lease. Messages are still lost exactly as the loss
+model says.
+
 Other datagrams follow the facts in ``../shared/DESIGN.md``: Zenoh's open handshake (4 small
 datagrams, sent once) fails under loss, so none is dropped before the relay is *armed* (the world's
 first tick, or ``arm_after_s`` for standalone use), and those shorter than ``exempt_below_bytes``
@@ -46,6 +56,8 @@ from commgen_swarm import wire
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule, in_radio_range
 
 _RECV = 65535
+KEEPALIVE_S = 1.0  # = RADIO_LEASE_MS / RADIO_KEEP_ALIVE in zenoh_config
+_ZENOH_KEEPALIVE_ID = 0x04  # Zenoh transport message id of KeepAlive (a 1-byte datagram on UDP)
 
 
 class LinkModel:
@@ -120,6 +132,10 @@ class Relay:
         self.queue: list = []  # (due, seq, link, data, addr): datagrams held for latency / jitter
         self.out: dict[int, list] = {}  # link -> datagrams to deliver in the link's next burst
         self.out_since: dict[int, float] = {}  # link -> when its oldest waiting datagram came
+        # Zenoh's KeepAlive frame (1.x: one header byte, id 0x04); replaced by the frames seen
+        self.keepalive: bytes | None = bytes([_ZENOH_KEEPALIVE_ID])
+        self.last_down = [0.0] * len(ports)  # link -> when it last passed a datagram to its agent
+        self.last_up = [0.0] * len(ports)  # link -> ... to the router
         self._seq = 0
         self.tick = -1
         self.armed = False
@@ -212,11 +228,17 @@ class Relay:
         radio = wire.radio_trailer(data) is not None
         if not radio and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
             c.exempt += 1
+            if len(data) == 1 and data[0] & 0x1F == _ZENOH_KEEPALIVE_ID:
+                self.keepalive = data
         else:
             c.up_sent += 1
             if net.uplink_loss > 0 and self.uplinks[link].rng.random() < net.uplink_loss:
                 c.up_dropped += 1
-                return
+                if self.keepalive is None or now - self.last_up[link] < KEEPALIVE_S:
+                    return
+                data = self.keepalive  # the link would otherwise go silent for a lease
+                c.exempt += 1
+        self.last_up[link] = now
         try:
             up.send(data)
         except OSError:
@@ -229,6 +251,8 @@ class Relay:
         hdr = wire.radio_trailer(data)
         if hdr is None and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
             c.exempt += 1
+            if len(data) == 1 and data[0] & 0x1F == _ZENOH_KEEPALIVE_ID:
+                self.keepalive = data
         else:
             if hdr is not None:
                 tick, sender = hdr
@@ -244,6 +268,11 @@ class Relay:
             c.down_sent += 1
             if blacked or self.links[link].drop(net):
                 c.down_dropped += 1
+                if self.keepalive is None or now - self.last_down[link] < KEEPALIVE_S:
+                    return
+                data, delay = self.keepalive, 0.0  # the link would otherwise go silent for a lease
+                c.exempt += 1
+                self._deliver(link, data, addr, now)
                 return
             c.down_delivered += 1
             delay = net.latency_ms * 1e-3
@@ -259,6 +288,7 @@ class Relay:
 
     def _deliver(self, link: int, data: bytes, addr, now: float) -> None:
         """Queue a datagram for the receiver's next burst (see :meth:`_flush`)."""
+        self.last_down[link] = now
         box = self.out.get(link)
         if box is None:
             self.out[link] = [(data, addr)]

@@ -39,3 +39,16 @@ def test_sessions_survive_95_percent_loss_and_agents_keep_acting(tmp_path):
     assert 0.02 <= s["relay_delivered_over_sent"] <= 0.09 and s["relay"]["down_sent"] >= 1200
     assert s["relay"]["exempt"] > 0  # keep-alives and other Zenoh frames passed the relay
     assert child_pids() == []
+
+
+def test_sessions_survive_total_loss_with_sparse_traffic(tmp_path):
+    """2 agents, loss 1.0: nothing of the data reaches anyone, and Zenoh sends no keep-alive on a
+    link busy with (dropped) data -- the relay's stand-in keep-alives keep both radio sessions up
+    past the lease (without them both were lost within 25 s)."""
+    s = _soak_module().run_soak(duration_s=12.0, loss=1.0, agents=2, out=tmp_path, seed=2)
+    assert s["ticks"] == 120 and s["radio_sessions_up"] == [0, 1]
+    assert s["radio_tokens_lost"] == 0 and s["radio_sessions_lost"] == [0, 0]
+    assert s["heard"] == 0 and s["relay"]["down_delivered"] == 0
+    assert s["relay"]["up_sent"] >= 2 * 120 - 4  # both kept publishing every tick (the last
+    # counters the monitor saw may predate the last tick)
+    assert s["acted_fraction_min"] >= 0.98

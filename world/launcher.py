@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import json
 import os
 import signal
@@ -67,6 +68,10 @@ class LaunchResult:
 
 
 def _child_setup(log_path: str | None) -> None:
+    # the preloaded heap (numpy, zenoh, torch, weights: ~180k objects with torch) is never
+    # garbage: freeze it, so a full collection never scans it (measured ~130 ms with torch, a
+    # whole tick) and never touches its pages (they stay shared copy-on-write with the parent)
+    gc.freeze()
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     except OSError:

@@ -45,6 +45,7 @@ from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIM
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
 _DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the world's log
+_OBS_EXPRESS = bool(os.environ.get("COMMGEN_OBS_EXPRESS"))
 PRIVILEGED_POLICIES = ("cadrl", "orca")
 COMMUNICATING_POLICIES = ("commgen", "echo")
 
@@ -147,16 +148,18 @@ class WorldProcess:
         with zenoh.open(session_config(**self.zenoh_kwargs)) as ses:
             return self._run(ses)
 
-    def _publisher(self, ses, key):
+    def _publisher(self, ses, key, express: bool = True):
         return ses.declare_publisher(key, reliability=zenoh.Reliability.RELIABLE,
-                                     congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+                                     congestion_control=zenoh.CongestionControl.BLOCK, express=express)
 
     def _run(self, ses) -> wire.Outcome:
         k, spec, sim = self.keys, self.spec, self.sim
         subs = [ses.declare_subscriber(k.act_all, self._on_act),
                 ses.declare_subscriber(k.telemetry_all, self._on_telemetry),
                 ses.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True)]
-        obs_pubs = [self._publisher(ses, k.obs(i)) for i in range(self.n)]
+        # observations go out as one burst that the session may pack into few TCP writes (not
+        # express); each wakes its agent, so they are encoded first and put back to back
+        obs_pubs = [self._publisher(ses, k.obs(i), express=_OBS_EXPRESS) for i in range(self.n)]
         state_pub, event_pub = self._publisher(ses, k.state), self._publisher(ses, k.events)
         max_steps = spec.runtime.max_steps or sim.max_steps()
         meta = wire.encode_meta(wire.Meta(
@@ -269,14 +272,19 @@ class WorldProcess:
             self.expected_by_tick[t] = int(hears.sum())
             self.heard_expected += self.expected_by_tick[t]
             near = self._near(sim.state.position[0])
+            budget = deadline - time.monotonic()  # at the put, less the encoding time (small)
+            wall_deadline = time.time() + budget
+            msgs = []
             for i in range(self.n):
                 if self.alive[i]:
                     ranged = near is not None and self.talker[i]
-                    obs_pubs[i].put(wire.encode_obs(wire.Obs(
+                    msgs.append((i, wire.encode_obs(wire.Obs(
                         t, i, obs[i], bool(active[i]), priv if (self.expert[i] and active[i]) else None,
-                        budget=deadline - time.monotonic(), deadline=time.time() + (deadline - time.monotonic()),
+                        budget=budget, deadline=wall_deadline,
                         peers=np.flatnonzero(hears[i]).tolist() if ranged else None,
-                        near=np.flatnonzero(near[i]).tolist() if ranged else None)))
+                        near=np.flatnonzero(near[i]).tolist() if ranged else None))))
+            for i, payload in msgs:
+                obs_pubs[i].put(payload)
             t_obs_done = time.monotonic()
             waiting = np.flatnonzero(active & self.alive)
             with self.cond:
