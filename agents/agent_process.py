@@ -79,7 +79,6 @@ class AgentProcess:
         self._rx_ready = threading.Event()
         self._n_rx = 0
         self._act_s = 0.0  # running estimate of the time from window close to action sent
-        self._wake_s = 0.0  # ... of how late this process wakes from a timed wait (CPU contention)
         self._radio_keys = [self.keys.radio(j) for j in range(self.n)]
         self._radio = None  # the radio session
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
@@ -138,12 +137,8 @@ class AgentProcess:
             self._drain(tick)
             box = self.inbox.get(tick, {})
             missing = len(expected) - len(expected & box.keys())
-            now = time.monotonic()
-            left = deadline - now
+            left = deadline - time.monotonic()
             if missing <= 0 or left <= 0 or self.stop.is_set():
-                if left <= 0:  # the window ran out: how late did the wait wake up?
-                    over = -left
-                    self._wake_s = max(over, 0.8 * self._wake_s + 0.2 * over)
                 break
             self._want = missing
             self._rx_ready.clear()
@@ -259,18 +254,18 @@ class AgentProcess:
     def window_deadline(self, m: wire.Obs, t_recv: float) -> float:
         """When the comm window of this tick closes (monotonic): ``comm_window_ms`` after the
         observation arrived, but early enough to act before the world's deadline, less a guard
-        (5 ms + a tenth of the budget), 1.5 x the time acting takes and how late this process
-        wakes from a timed wait (running estimates: on a loaded machine a late action costs more
-        than a shorter window). The deadline is the world's wall-clock one
-        (exact on one host: it counts the observation's time in transit), never later than the
-        budget from arrival (a skewed clock only shortens the window)."""
+        (5 ms + a tenth of the budget) and 1.5 x the time acting takes (a running estimate). The
+        deadline is the world's wall-clock one (exact on one host: it counts the observation's
+        time in transit), never later than the budget from arrival (a skewed clock only shortens
+        the window). Also subtracting how late timed waits wake up on a loaded machine was tried:
+        it cost delivered messages and did not reduce late actions."""
         end = t_recv + self.window
         if m.budget is not None:
             left = m.budget
             if m.deadline is not None:
                 left = min(left, m.deadline - time.time() + (time.monotonic() - t_recv))
             guard = 0.005 + 0.1 * max(m.budget, 0.0)
-            end = min(end, t_recv + left - guard - 1.5 * self._act_s - self._wake_s)
+            end = min(end, t_recv + left - guard - 1.5 * self._act_s)
         return end
 
     def _tick(self, m: wire.Obs, act_pub, tel_pub, radio_pub) -> None:

@@ -3,9 +3,11 @@
     .venv/bin/python benchmarks/runtime_radio_latency.py --count 1000
 
 Two radio sessions (Zenoh client, UDP, batching off, the runtime's radio settings) reach one
-router either directly or through the lossy relay (loss 0, its own process). A pings B, B
-answers; one-way latency = round trip / 2. Also the sensing plane (TCP to the router) for
-reference.
+router either directly or through the lossy relay (loss 0, its own process), once with the
+relay's default (``coalesce_ms`` 0: a receive round's datagrams forwarded at once) and once
+holding bursts up to 2 ms (``coalesce_ms`` 2: a lone datagram waits the full hold).
+A pings B, B answers; one-way latency = round trip / 2. Also the sensing plane (TCP to the
+router) for reference.
 """
 
 from __future__ import annotations
@@ -21,10 +23,12 @@ import time
 import numpy as np
 
 
-def _relay_child(upstream: int, ports: list[int]) -> None:
+def _relay_child(upstream: int, ports: list[int], coalesce_ms: float | None = None) -> None:
     from commgen_swarm.radio import Relay
+    from commgen_swarm.runtime_config import NetworkSection
 
-    relay = Relay(("127.0.0.1", upstream), ports)
+    net = NetworkSection() if coalesce_ms is None else NetworkSection(coalesce_ms=coalesce_ms)
+    relay = Relay(("127.0.0.1", upstream), ports, net)
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     relay.run()
     relay.close()
@@ -77,7 +81,7 @@ def main(argv=None) -> int:
     ns = ap.parse_args(argv)
     from commgen_swarm.zenoh_config import free_ports
 
-    tcp, udp, ra, rb = free_ports(4)
+    tcp, udp, ra, rb, ra0, rb0 = free_ports(6)
     pid = os.fork()
     if pid == 0:
         import zenoh
@@ -91,25 +95,29 @@ def main(argv=None) -> int:
         os._exit(0)
     rpid = os.fork()
     if rpid == 0:
-        _relay_child(udp, [ra, rb])
+        _relay_child(udp, [ra, rb], coalesce_ms=2.0)
+    rpid0 = os.fork()
+    if rpid0 == 0:
+        _relay_child(udp, [ra0, rb0], coalesce_ms=0.0)
     try:
         time.sleep(1.0)
         rows = {}
         for name, ea, eb, radio in (
             ("sensing: TCP via router", [f"tcp/127.0.0.1:{tcp}"], [f"tcp/127.0.0.1:{tcp}"], False),
             ("radio: UDP via router", [f"udp/127.0.0.1:{udp}"], [f"udp/127.0.0.1:{udp}"], True),
-            ("radio: UDP via relay + router", [f"udp/127.0.0.1:{ra}"], [f"udp/127.0.0.1:{rb}"], True),
+            ("radio: UDP via relay (0) + router", [f"udp/127.0.0.1:{ra0}"], [f"udp/127.0.0.1:{rb0}"], True),
+            ("radio: UDP via relay (2 ms) + router", [f"udp/127.0.0.1:{ra}"], [f"udp/127.0.0.1:{rb}"], True),
         ):
             lat = measure(ea, eb, radio, ns.count)
             rows[name] = {"n": int(lat.size), "p50_us": float(np.percentile(lat, 50)),
                           "p99_us": float(np.percentile(lat, 99))}
-            print(f"{name:<32} n={lat.size:>5} p50 {rows[name]['p50_us']:7.0f} us  p99 {rows[name]['p99_us']:7.0f} us",
+            print(f"{name:<38} n={lat.size:>5} p50 {rows[name]['p50_us']:7.0f} us  p99 {rows[name]['p99_us']:7.0f} us",
                   flush=True)
         if ns.json:
             with open(ns.json, "w") as f:
                 json.dump(rows, f, indent=1)
     finally:
-        for p in (rpid, pid):
+        for p in (rpid0, rpid, pid):
             os.kill(p, signal.SIGTERM)
             os.waitpid(p, 0)
     return 0

@@ -77,10 +77,11 @@ class NetworkSection(BaseModel):
         "order is preserved on each link",
     )
     coalesce_ms: float = Field(
-        2.0, ge=0.0, le=1000.0,
-        description="the relay delivers each receiver's datagrams in bursts, holding the first of a "
-        "burst at most this long (adds up to this much latency; 0: at the end of each receive "
-        "round). Fewer wake-ups per datagram is what lets 64 agents talk all-to-all",
+        0.0, ge=0.0, le=1000.0,
+        description="the relay delivers each receiver's datagrams in bursts: 0 sends a receiver's "
+        "datagrams of one receive round back to back (no added delay); > 0 also holds the first of "
+        "a burst up to this long (fewer wake-ups per datagram, up to this much added latency: a "
+        "lone datagram waits it out)",
     )
     blackout: float = Field(
         0.0, ge=0.0, le=1.0,
