@@ -45,7 +45,6 @@ from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIM
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
 _DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the world's log
-_OBS_EXPRESS = bool(os.environ.get("COMMGEN_OBS_EXPRESS"))
 PRIVILEGED_POLICIES = ("cadrl", "orca")
 COMMUNICATING_POLICIES = ("commgen", "echo")
 
@@ -159,7 +158,7 @@ class WorldProcess:
                 ses.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True)]
         # observations go out as one burst that the session may pack into few TCP writes (not
         # express); each wakes its agent, so they are encoded first and put back to back
-        obs_pubs = [self._publisher(ses, k.obs(i), express=_OBS_EXPRESS) for i in range(self.n)]
+        obs_pubs = [self._publisher(ses, k.obs(i), express=False) for i in range(self.n)]
         state_pub, event_pub = self._publisher(ses, k.state), self._publisher(ses, k.events)
         max_steps = spec.runtime.max_steps or sim.max_steps()
         meta = wire.encode_meta(wire.Meta(
