@@ -1,9 +1,12 @@
 # Stage 3 of the default checkpoint: a second DAgger round on top of stage 2 (dagger.yaml):
 #   python -m training.dagger --checkpoint runs/m1-dagger/final --episodes 240 --batch 40 --seed 98 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 --out data/dagger_m2
+#   python -m training.dagger --checkpoint runs/m1-dagger/final --episodes 200 --batch 40 --seed 97 \
+#       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 \
+#       --noncooperative-fraction 0.6 --out data/dagger_m3
 #   commgen-swarm train training/configs/dagger2.yaml
-data: [data/cadrl_4agents_margin010, data/dagger_m1, data/dagger_m2]
-data_weights: [0.6, 0.2, 0.2]
+data: [data/cadrl_4agents_margin010, data/dagger_m1, data/dagger_m2, data/dagger_m3]
+data_weights: [0.55, 0.15, 0.15, 0.15]
 init_checkpoint: runs/m1-dagger/final
 output_dir: runs/m1-dagger2
 model:
