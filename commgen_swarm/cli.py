@@ -137,7 +137,7 @@ def cmd_eval(args) -> int:
         if "commgen" in names:
             ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
             options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
-                       "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else 1.0),
+                       "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
                        "dropout": args.dropout, "link_loss": args.link_loss}
         factory = policies_factory(names, **options)
         result = run_episodes_parallel(
@@ -229,10 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="non-cooperative agents per episode, e.g. 0,2")
     p.add_argument("--generator", default="random", choices=["random", "circle"], help="case generator")
     p.add_argument("--episodes", type=int, default=None, help="episodes per setting (default 100, or the scenario's)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=1000,
+                   help="case seed (default 1000; seed 0 of the random generator is the demonstration set)")
     p.add_argument("--seeds", type=_int_list, default=None, help="several seeds: mean ± std over seeds")
     p.add_argument("--checkpoint", help="commgen checkpoint folder (default checkpoints/commgen-default)")
-    p.add_argument("--guidance", type=float, default=None, help="commgen guidance weight w")
+    p.add_argument("--guidance", type=float, default=None, help="commgen guidance weight w (default: the checkpoint's)")
     p.add_argument("--dropout", type=float, default=0.0, help="fraction of timesteps without messages")
     p.add_argument("--link-loss", type=float, default=0.0, help="per-link message loss probability")
     p.add_argument("--dt", type=float, default=0.1)

@@ -99,7 +99,8 @@ class Scenario(BaseModel):
         default_factory=dict, description="agent index -> policy, e.g. {6: noncooperative}"
     )
     checkpoint: str = Field(DEFAULT_CHECKPOINT, description="commgen checkpoint folder (relative to the repo or absolute)")
-    guidance_weight: float = Field(1.0, description="commgen guidance w (0 independent, 1 conditioned, >1 extrapolated)")
+    guidance_weight: float | None = Field(
+        None, description="commgen guidance w (0 independent, 1 conditioned, >1 extrapolated); default: the checkpoint's")
     network: NetworkSection = Field(default_factory=NetworkSection, description="radio degradation (runtime)")
     runtime: RuntimeSection = Field(default_factory=RuntimeSection, description="tick protocol (runtime)")
 

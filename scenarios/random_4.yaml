@@ -1,7 +1,7 @@
 # Four agents on random cases of the reference distribution (the training scale).
 name: random-4
 description: 4 agents, random case distribution of gym-collision-avoidance (train scale)
-seed: 0
+seed: 1000   # disjoint from the demonstration cases (collect uses seed 0)
 episodes: 100
 generator: {name: random, num_agents: 4}
 policy: commgen

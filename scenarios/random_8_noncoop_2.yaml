@@ -1,7 +1,7 @@
 # Eight agents on random cases, two of which ignore everyone and drive straight to their goal.
 name: random-8-noncoop-2
 description: 8 agents (6 cooperative, 2 non-cooperative), random case distribution
-seed: 0
+seed: 1000   # disjoint from the demonstration cases (collect uses seed 0)
 episodes: 100
 generator: {name: random, num_agents: 8}
 policy: commgen
