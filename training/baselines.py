@@ -33,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from safetensors.torch import load_file, save_file
 
 from commgen_swarm.policies.bc import BCConfig, BCModel, BCPolicy, check_agent_count, save_bc
-from training.train import SceneTensors, fit_normalizer, learning_rate
+from training.train import SceneTensors, fit_normalizer, learning_rate, publish_latest
 
 
 class BaselineTrainConfig(BaseModel):
@@ -203,11 +203,7 @@ def train_baseline(config: BaselineTrainConfig, data=None, progress: bool = True
         if done % config.checkpoint_every == 0 or done == config.steps:
             folder = out / "checkpoints" / f"step_{done:07d}"
             _save_state(folder, model, optimizer, done, generator, config)
-            tmp = out / "latest.tmp"
-            shutil.rmtree(tmp, ignore_errors=True)
-            shutil.copytree(folder, tmp)
-            shutil.rmtree(latest, ignore_errors=True)
-            tmp.rename(latest)
+            publish_latest(folder, latest)
     bar.close()
     metrics.close()
     save_bc(model.to("cpu"), out / "final", extra={"training": {"step": config.steps, "data": config.data}})

@@ -287,11 +287,7 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
         if done % config.checkpoint_every == 0 or done == config.steps:
             folder = out / "checkpoints" / f"step_{done:07d}"
             save_training_state(folder, model, optimizer, done, generator, config)
-            tmp = out / "latest.tmp"
-            shutil.rmtree(tmp, ignore_errors=True)
-            shutil.copytree(folder, tmp)
-            shutil.rmtree(latest, ignore_errors=True)
-            tmp.rename(latest)
+            publish_latest(folder, latest)
     bar.close()
     save_checkpoint(model.to("cpu"), out / "final", config.inference,
                     extra={"training": {"step": config.steps, "data": config.data}})
@@ -301,6 +297,16 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
 
 def _parse_value(text: str):
     return yaml.safe_load(text)
+
+
+def publish_latest(folder: Path, latest: Path) -> None:
+    """Make ``latest`` a copy of checkpoint ``folder``, swapped in whole (a crash never leaves a
+    half-written ``latest``)."""
+    tmp = latest.with_name(latest.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(folder, tmp)
+    shutil.rmtree(latest, ignore_errors=True)
+    tmp.rename(latest)
 
 
 def main(argv: list[str] | None = None) -> int:
