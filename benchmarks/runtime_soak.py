@@ -118,7 +118,10 @@ def run_soak(duration_s: float = 120.0, loss: float = 0.95, agents: int = 4, out
     o = res.outcome or {}
     mon_path = out / "run" / "soak_monitor.json"
     mon = json.loads(mon_path.read_text()) if mon_path.exists() else {"events": [], "link_stats": None}
-    downs = [e for e in mon["events"] if e["kind"] == "lost"]
+    # a radio token that goes down after the world's end message is the agent shutting down: its
+    # sensing and radio tokens travel different routers, so their DELETEs may come in either order
+    end_t = mon.get("end_t")
+    downs = [e for e in mon["events"] if e["kind"] == "lost" and (end_t is None or e["t"] < end_t)]
     ups = {e["agent"] for e in mon["events"] if e["kind"] == "up"}
     ls = mon.get("link_stats") or {}
     ticks = o.get("steps", 0)
