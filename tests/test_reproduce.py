@@ -9,7 +9,7 @@ import pytest
 
 from _commgen_fixtures import demo_dataset
 from commgen_swarm.dataset import save_dataset
-from training.reproduce import METHOD, QUICK, Units, aggregate, method_unavailable, plot_rate_curve
+from training.reproduce import METHOD, NO_COMM_SWITCH, QUICK, Units, aggregate, method_unavailable, plot_rate_curve
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -39,14 +39,11 @@ def test_aggregate_over_training_and_evaluation_seeds():
     assert row["time_to_goal"] == pytest.approx(5.0)
 
 
-def test_no_communication_ablation_is_reported_as_unavailable_without_a_switch():
+def test_no_communication_ablation_is_trainable():
     from training.config import TrainConfig
 
-    note = method_unavailable(METHOD["no_comm"])
-    if "communication" in TrainConfig.model_fields:
-        assert note is None
-    else:
-        assert note.startswith("not available") and "communication" in note
+    assert method_unavailable(METHOD["no_comm"]) is None
+    assert TrainConfig(**{NO_COMM_SWITCH: False, "inference": {"guidance_weight": 0.0}}).communication is False
 
 
 def test_dropout_plot_with_a_real_network_sweep(tmp_path):

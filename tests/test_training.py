@@ -96,3 +96,26 @@ def test_dagger_relabels_first_actions_and_trains(tmp_path):
     scenes = SceneTensors([data, demo_dataset(episodes=1, num_agents=4, horizon=TINY.horizon)])
     assert not scenes.tensors["full_plan"][:8].any() and scenes.tensors["full_plan"][8:].all()
     train(tiny_config(tmp_path, steps=5, log_every=5, checkpoint_every=5), data=[data], progress=False)
+
+
+def test_training_without_communication_never_touches_the_messages(tmp_path, data):
+    with pytest.raises(ValueError, match="guidance_weight"):
+        tiny_config(tmp_path, communication=False)  # a conditioned field it never trained
+    config = tiny_config(tmp_path, communication=False, steps=20, checkpoint_every=10,
+                         inference={**TrainConfig().inference.model_dump(), "guidance_weight": 0.0})
+    torch.manual_seed(0)
+    train(config, data=data, progress=False)
+    run = tmp_path / "run"
+    logs = [r for r in read_metrics(run) if r["kind"] == "train"]
+    assert all(r["loss_cfm"] == 0.0 and r["loss_aux"] == 0.0 for r in logs)
+    assert logs[-1]["loss_ufm"] < logs[0]["loss_ufm"]
+    # the communication module keeps its initial weights (same seed, zero steps of it)
+    trained = load_file(run / "final" / "model.safetensors")
+    start = load_file(run / "checkpoints" / "step_0000010" / "model.safetensors")
+    comm = [k for k in trained if k.startswith("communication.")]
+    field = [k for k in trained if k.startswith("velocity_field.")]
+    assert comm and field
+    assert all(torch.equal(trained[k], start[k]) for k in comm)
+    assert any(not torch.equal(trained[k], start[k]) for k in field)
+    policy = SwarmPolicy.from_pretrained(run / "final")
+    assert policy.inference.guidance_weight == 0.0

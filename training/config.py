@@ -37,6 +37,9 @@ class TrainConfig(BaseModel):
     steps: int = Field(20000, gt=0, description="optimizer steps")
     train_on_padding: bool = Field(True, description="padded plan entries past an agent's end ([0, 0] = "
                                    "stand still) are flow targets too, so a plan's tail near the goal means stop")
+    communication: bool = Field(True, description="false: the ablation without communication -- no messages "
+                                "are sent, and the policy is trained on L_UFM alone (the unconditioned field; "
+                                "needs inference.guidance_weight 0)")
     link_dropout: float = Field(0.0, ge=0.0, lt=1.0, description="train-time probability that a message "
                                 "is lost (per link); the paper trains with 0")
     log_every: int = Field(50, gt=0)
@@ -56,6 +59,9 @@ class TrainConfig(BaseModel):
             folders = self.data if isinstance(self.data, list) else [self.data]
             if len(self.data_weights) != len(folders) or any(w < 0 for w in self.data_weights) or sum(self.data_weights) <= 0:
                 raise ValueError(f"data_weights needs one non-negative weight per dataset, got {self.data_weights=}")
+        if not self.communication and self.inference.guidance_weight != 0.0:
+            raise ValueError("communication: false trains no conditioned field; set inference.guidance_weight: 0 "
+                             f"(got {self.inference.guidance_weight})")
         if any(n < 1 for n in self.eval_agent_counts):
             raise ValueError(f"eval_agent_counts must be positive, got {self.eval_agent_counts=}")
         return self

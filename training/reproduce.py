@@ -57,7 +57,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_TRAIN_YAML = REPO_ROOT / "training" / "configs" / "default.yaml"
 
 NO_COMM_SWITCH = "communication"
-"""The TrainConfig field that would train the proposed model without messages (absent today)."""
+"""The TrainConfig field that trains the proposed model without messages."""
 
 
 # =========================================================================== budgets
@@ -147,7 +147,7 @@ class Method:
 
 METHODS = [
     Method("proposed", "Proposed", "proposed", paper="Proposed"),
-    Method("no_comm", "Proposed w/o communication", "proposed", train={NO_COMM_SWITCH: False},
+    Method("no_comm", "Proposed w/o communication", "proposed", train={NO_COMM_SWITCH: False, "inference.guidance_weight": 0.0},
            eval_options={"guidance_weight": 0.0}, paper="Proposed w/o Communication"),
     Method("no_aux", "Proposed w/o auxiliary loss (λ2 = 0)", "proposed", train={"lambda_2": 0.0},
            paper="Proposed w/o Auxiliary Loss"),

@@ -107,7 +107,9 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
 
     # who hears whom: agents that run the policy send; optional train-time link loss
     comm_mask = expert[:, None, :].expand(b, n, n)
-    if config.link_dropout > 0:
+    if not config.communication:  # ablation: nobody hears anybody
+        comm_mask = torch.zeros_like(comm_mask)
+    elif config.link_dropout > 0:
         keep = torch.rand(b, n, n, generator=generator, device=device) >= config.link_dropout
         comm_mask = comm_mask & keep
     features, m_bar, has_message = model.encode(obs, comm_mask)    # [B,N,F], [B,N,d_c], [B,N]
@@ -123,6 +125,10 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
         tau = torch.rand((b, n), generator=generator, device=device)
         return noise, tau
 
+    if not config.communication:  # without messages the unconditioned field is the whole policy
+        l_ufm = unconditional_flow_matching_loss(model.velocity_field, actions, features, plan_valid, *draw())
+        zero = l_ufm.new_zeros(())
+        return {"total": l_ufm, "cfm": zero, "ufm": l_ufm, "aux": zero, "intent": zero}
     l_cfm = conditional_flow_matching_loss(model.velocity_field, actions, features, m_bar, cond_valid, *draw())
     l_ufm = unconditional_flow_matching_loss(model.velocity_field, actions, features, plan_valid, *draw())
 
