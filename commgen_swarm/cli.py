@@ -138,7 +138,7 @@ def cmd_eval(args) -> int:
             ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
             options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
                        "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
-                       "dropout": args.dropout, "link_loss": args.link_loss}
+                       "dropout": args.dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale}
         factory = policies_factory(names, **options)
         result = run_episodes_parallel(
             cases, factory, names, cfg, workers=args.workers, chunk_size=args.chunk,
@@ -234,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_int_list, default=None, help="several seeds: mean ± std over seeds")
     p.add_argument("--checkpoint", help="commgen checkpoint folder (default checkpoints/commgen-default)")
     p.add_argument("--guidance", type=float, default=None, help="commgen guidance weight w (default: the checkpoint's)")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="commgen starting-noise std, the sampling temperature (default: the checkpoint's)")
     p.add_argument("--dropout", type=float, default=0.0, help="fraction of timesteps without messages")
     p.add_argument("--link-loss", type=float, default=0.0, help="per-link message loss probability")
     p.add_argument("--dt", type=float, default=0.1)

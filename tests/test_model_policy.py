@@ -50,9 +50,9 @@ def test_seeded_and_save_load_round_trip(tmp_path):
     assert other.guidance_weight == 0.0
 
 
-@pytest.mark.parametrize("w", [1.0, 0.5])
-def test_per_agent_form_equals_swarm_form(w):
-    policy = make_policy(guidance_weight=w, euler_steps=5)
+@pytest.mark.parametrize("w, noise_scale", [(1.0, 1.0), (0.5, 1.0), (1.0, 0.5)])
+def test_per_agent_form_equals_swarm_form(w, noise_scale):
+    policy = make_policy(guidance_weight=w, euler_steps=5, noise_scale=noise_scale)
     n, seed = 4, 11
     rng = np.random.default_rng(1)
     policy.reset(n, seed=seed)
@@ -73,6 +73,21 @@ def test_per_agent_form_equals_swarm_form(w):
         np.testing.assert_allclose(controllers[0].plan, policy.current_plans()[0, 0], atol=1e-5)
     controllers[0].reset()
     assert np.all(controllers[0].plan == 0)
+
+
+def test_noise_scale_is_the_sampling_temperature():
+    """noise_scale 0: the plan no longer depends on the noise seed; 1 (default) it does."""
+    rng = np.random.default_rng(3)
+    obs = random_observations(rng, 1, 4)[0]
+    for scale, same in ((0.0, True), (1.0, False)):
+        policy = make_policy(euler_steps=2, noise_scale=scale)
+        actions = []
+        for seed in (0, 1):
+            policy.reset(4, seed=seed)
+            actions.append(policy.act(obs))
+        assert np.allclose(actions[0], actions[1]) == same
+    with pytest.raises(ValueError):
+        InferenceConfig(noise_scale=-0.1)
 
 
 def test_batched_form_equals_swarm_form_per_episode():

@@ -46,6 +46,10 @@ class InferenceConfig(BaseModel):
     guidance_weight: float = Field(
         1.0, description="w in u = (1-w) u_uncond + w u_cond (0 independent, 1 conditioned, >1 extrapolated)"
     )
+    noise_scale: float = Field(
+        1.0, ge=0.0, description="standard deviation of the starting noise (sampling temperature: 1 = the "
+        "training distribution, < 1 samples nearer the field's mode, 0 = deterministic)"
+    )
     refine_without_messages: bool = Field(
         True, description="no message received: refine the warm-started plan with the unconditioned field "
         "(False: execute the shifted plan as is)"

@@ -227,7 +227,8 @@ class AgentController:
         has_message = m_bar is not None
         w, steps = inference.guidance_weight, inference.euler_steps
         keep = self._has_plan and not has_message and not inference.refine_without_messages
-        noise = None if keep else torch.randn(self.policy.horizon, 2, generator=self._generator).numpy()
+        noise = None if keep else \
+            torch.randn(self.policy.horizon, 2, generator=self._generator).numpy() * np.float32(inference.noise_scale)
 
         def u(a: np.ndarray, tau: float) -> np.ndarray:
             if not has_message:
@@ -282,6 +283,7 @@ def plan_step(model: CommGenModel, inference: InferenceConfig, features: torch.T
     for r, g in enumerate(generators):
         if not bool(keep[r]):
             noise[r] = torch.randn(k, 2, generator=g)
+    noise = noise * inference.noise_scale
     out = previous.clone()
     field = model.velocity_field
 

@@ -48,10 +48,11 @@ class CommgenPolicy:
     def from_options(cls, checkpoint: str | Path | None = None, guidance_weight: float | None = None,
                      dropout: float = 0.0, link_loss: float = 0.0, seed: int = 0,
                      euler_steps: int | None = None, refine_without_messages: bool | None = None,
-                     **_ignored) -> "CommgenPolicy":
+                     noise_scale: float | None = None, **_ignored) -> "CommgenPolicy":
         """Build from a checkpoint folder (default: the shipped ``checkpoints/commgen-default``)."""
         overrides = {k: v for k, v in (("guidance_weight", guidance_weight), ("euler_steps", euler_steps),
-                                       ("refine_without_messages", refine_without_messages)) if v is not None}
+                                       ("refine_without_messages", refine_without_messages),
+                                       ("noise_scale", noise_scale)) if v is not None}
         swarm = SwarmPolicy.from_pretrained(checkpoint or DEFAULT_CHECKPOINT, **overrides)
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 
