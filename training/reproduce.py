@@ -502,23 +502,34 @@ def _ckpt_marker(ctx: Context, method: Method, seed: int | None) -> str | None:
     return marker.read_text() if marker.exists() else None
 
 
-def step_dropout(ctx: Context) -> dict:
-    """Success vs fraction of timesteps without messages (mask model), and trajectories."""
-    from commgen_swarm.generators import circle_swap, generate
+def sweep_option(ctx: Context, unit: str, option: str, levels: list[float], episodes: int, case_seed: int,
+                 level_name) -> list[dict]:
+    """The proposed method's success on 4-agent random cases (seed ``case_seed``) at each value of one
+    inference option, one unit per (training seed, level): records ``{seed, option: level, ...}``."""
+    from commgen_swarm.generators import generate
 
     method, records = METHOD["proposed"], []
-    eps = ctx.budget.dropout_episodes
     for seed in ctx.budget.seeds:
-        for d in ctx.budget.dropout_levels:
-            name = f"dropout/seed{seed}/d{int(round(d * 100)):02d}"
-            spec = learner_spec(ctx, method, seed, 20_000, dropout=d)
+        for level in levels:
+            name = f"{unit}/seed{seed}/{level_name(level)}"
+            spec = learner_spec(ctx, method, seed, case_seed, **{option: level})
 
             def run(spec=spec, name=name):
-                cases = generate("random", 4, eps, 20_000)
-                return summarize_slices(evaluate(cases, spec, 0, ctx.sim_config, ctx, name), [eps])[0]
-            res = ctx.units.run(name, {"learner": spec, "episodes": eps, "ckpt": _ckpt_marker(ctx, method, seed),
+                cases = generate("random", 4, episodes, case_seed)
+                return summarize_slices(evaluate(cases, spec, 0, ctx.sim_config, ctx, name), [episodes])[0]
+            res = ctx.units.run(name, {"learner": spec, "episodes": episodes, "ckpt": _ckpt_marker(ctx, method, seed),
                                        "timeout_ratio": ctx.sim_config.timeout_ratio}, run)
-            records.append({"seed": seed, "dropout": d, **res})
+            records.append({"seed": seed, option: level, **res})
+    return records
+
+
+def step_dropout(ctx: Context) -> dict:
+    """Success vs fraction of timesteps without messages (mask model), and trajectories."""
+    from commgen_swarm.generators import circle_swap
+
+    method = METHOD["proposed"]
+    records = sweep_option(ctx, "dropout", "dropout", ctx.budget.dropout_levels, ctx.budget.dropout_episodes,
+                           20_000, lambda d: f"d{int(round(d * 100)):02d}")
     trajectories = {}
     case = circle_swap(4, radius=0.5, pref_speed=1.5)
     seed0 = ctx.budget.seeds[0]
@@ -542,21 +553,11 @@ def load_network_sweep(ctx: Context) -> dict | None:
 
 
 def step_guidance(ctx: Context) -> dict:
-    from commgen_swarm.generators import generate, pair_swap
+    from commgen_swarm.generators import pair_swap
 
-    method, records, trajectories = METHOD["proposed"], [], {}
-    eps = ctx.budget.guidance_episodes
-    for seed in ctx.budget.seeds:
-        for w in ctx.budget.guidance_weights:
-            name = f"guidance/seed{seed}/w{w:g}"
-            spec = learner_spec(ctx, method, seed, 30_000, guidance_weight=w)
-
-            def run(spec=spec, name=name):
-                cases = generate("random", 4, eps, 30_000)
-                return summarize_slices(evaluate(cases, spec, 0, ctx.sim_config, ctx, name), [eps])[0]
-            res = ctx.units.run(name, {"learner": spec, "episodes": eps, "ckpt": _ckpt_marker(ctx, method, seed),
-                                       "timeout_ratio": ctx.sim_config.timeout_ratio}, run)
-            records.append({"seed": seed, "guidance_weight": w, **res})
+    method, trajectories = METHOD["proposed"], {}
+    records = sweep_option(ctx, "guidance", "guidance_weight", ctx.budget.guidance_weights,
+                           ctx.budget.guidance_episodes, 30_000, lambda w: f"w{w:g}")
     seed0 = ctx.budget.seeds[0]
     for w in ctx.budget.guidance_weights:
         spec = learner_spec(ctx, method, seed0, 0, guidance_weight=w)
