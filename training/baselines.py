@@ -24,44 +24,26 @@ import argparse
 import json
 import time
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from safetensors.torch import load_file, save_file
 
 from commgen_swarm.policies.bc import BCConfig, BCModel, BCPolicy, check_agent_count, save_bc
-from training.train import SceneTensors, fit_normalizer, learning_rate, publish_latest
+from training.config import RunConfig
+from training.train import SceneTensors, fit_normalizer, learning_rate, publish_latest, start_run
 
 
-class BaselineTrainConfig(BaseModel):
-    """Everything that determines one BC training run."""
-
-    model_config = ConfigDict(extra="forbid")
+class BaselineTrainConfig(RunConfig):
+    """Everything that determines one BC training run (optimiser and run fields: :class:`RunConfig`)."""
 
     data: str = Field("data/cadrl_4agents", description="dataset folder (scenes.npz + meta.json)")
     output_dir: str = Field("runs/bc", description="checkpoints, metrics.jsonl, config")
     model: BCConfig = Field(default_factory=BCConfig)
-    lr: float = Field(1e-3, gt=0.0, description="peak AdamW learning rate")
-    min_lr_ratio: float = Field(0.05, ge=0.0, le=1.0, description="cosine decay floor, fraction of lr")
-    warmup_steps: int = Field(500, ge=0)
-    weight_decay: float = Field(1e-4, ge=0.0)
-    grad_clip: float = Field(1.0, gt=0.0)
-    batch_scenes: int = Field(256, gt=0, description="scenes per batch (each scene = all N agents)")
-    steps: int = Field(20000, gt=0, description="optimizer steps")
     train_on_padding: bool = Field(True, description="padded chunk entries past an agent's end ([0, 0]) are "
                                    "targets too, as for the main model")
-    log_every: int = Field(50, gt=0)
     eval_every: int = Field(0, ge=0, description="closed-loop evaluation period in steps (0: off)")
-    checkpoint_every: int = Field(2000, gt=0)
-    eval_agent_counts: list[int] = Field(default_factory=lambda: [4, 6, 8])
-    eval_episodes: int = Field(40, gt=0)
-    eval_seed: int = Field(1_000_000)
-    seed: int = 0
-    device: Literal["cpu", "cuda"] = "cpu"
-    num_threads: int = Field(2, ge=1)
-    resume: bool = Field(True, description="continue from output_dir/latest when it exists")
 
 
 # --------------------------------------------------------------------------- loss
@@ -145,14 +127,7 @@ def train_baseline(config: BaselineTrainConfig, data=None, progress: bool = True
     ``config.data``). Returns the last logged record."""
     from tqdm.auto import tqdm
 
-    torch.set_num_threads(config.num_threads)
-    torch.manual_seed(config.seed)
-    device = config.device
-    if device == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("device=cuda but torch sees no GPU")
-    out = Path(config.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "train_config.json").write_text(json.dumps(config.model_dump(mode="json"), indent=2))
+    out, device = start_run(config)
     if data is None:
         from commgen_swarm.dataset import load_dataset
 

@@ -11,10 +11,31 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from commgen_swarm.model.config import InferenceConfig, ModelConfig
 
 
-class TrainConfig(BaseModel):
-    """Everything that determines a training run (paper Section III-D)."""
+class RunConfig(BaseModel):
+    """What every training run here shares: optimiser, schedule, logging, checkpoints, device."""
 
     model_config = ConfigDict(extra="forbid")
+
+    lr: float = Field(1e-3, gt=0.0, description="peak AdamW learning rate")
+    min_lr_ratio: float = Field(0.05, ge=0.0, le=1.0, description="cosine decay floor, fraction of lr")
+    warmup_steps: int = Field(500, ge=0)
+    weight_decay: float = Field(1e-4, ge=0.0)
+    grad_clip: float = Field(1.0, gt=0.0)
+    batch_scenes: int = Field(256, gt=0, description="scenes per batch (each scene = all N agents)")
+    steps: int = Field(20000, gt=0, description="optimizer steps")
+    log_every: int = Field(50, gt=0)
+    checkpoint_every: int = Field(2000, gt=0)
+    eval_agent_counts: list[int] = Field(default_factory=lambda: [4, 6, 8])
+    eval_episodes: int = Field(40, gt=0, description="random cases per agent count")
+    eval_seed: int = Field(1_000_000, description="seed of the training-curve cases (not a benchmark seed)")
+    seed: int = 0
+    device: Literal["cpu", "cuda"] = "cpu"
+    num_threads: int = Field(2, ge=1, description="torch CPU threads")
+    resume: bool = Field(True, description="continue from output_dir/latest when it exists")
+
+
+class TrainConfig(RunConfig):
+    """Everything that determines a training run (paper Section III-D)."""
 
     data: str | list[str] = Field("data/cadrl_4agents", description="dataset folder(s) (scenes.npz + meta.json); "
                                   "several are concatenated")
@@ -28,13 +49,6 @@ class TrainConfig(BaseModel):
                                        description="receding-horizon settings used in the closed-loop evals and saved with the checkpoint")
     lambda_1: float = Field(0.5, ge=0.0, lt=1.0, description="weight of L_UFM in Eq. (15)")
     lambda_2: float = Field(0.5, ge=0.0, lt=1.0, description="weight of L_aux in Eq. (15)")
-    lr: float = Field(1e-3, gt=0.0, description="peak AdamW learning rate")
-    min_lr_ratio: float = Field(0.05, ge=0.0, le=1.0, description="cosine decay floor, fraction of lr")
-    warmup_steps: int = Field(500, ge=0)
-    weight_decay: float = Field(1e-4, ge=0.0)
-    grad_clip: float = Field(1.0, gt=0.0)
-    batch_scenes: int = Field(256, gt=0, description="scenes per batch (each scene = all N agents)")
-    steps: int = Field(20000, gt=0, description="optimizer steps")
     train_on_padding: bool = Field(True, description="padded plan entries past an agent's end ([0, 0] = "
                                    "stand still) are flow targets too, so a plan's tail near the goal means stop")
     communication: bool = Field(True, description="false: the ablation without communication -- no messages "
@@ -42,16 +56,7 @@ class TrainConfig(BaseModel):
                                 "needs inference.guidance_weight 0)")
     link_dropout: float = Field(0.0, ge=0.0, lt=1.0, description="train-time probability that a message "
                                 "is lost (per link); the paper trains with 0")
-    log_every: int = Field(50, gt=0)
     eval_every: int = Field(2000, ge=0, description="closed-loop evaluation period in steps (0: off)")
-    checkpoint_every: int = Field(2000, gt=0)
-    eval_agent_counts: list[int] = Field(default_factory=lambda: [4, 6, 8])
-    eval_episodes: int = Field(40, gt=0, description="random cases per agent count")
-    eval_seed: int = Field(1_000_000, description="seed of the training-curve cases (not a benchmark seed)")
-    seed: int = 0
-    device: Literal["cpu", "cuda"] = "cpu"
-    num_threads: int = Field(2, ge=1, description="torch CPU threads")
-    resume: bool = Field(True, description="continue from output_dir/latest when it exists")
 
     @model_validator(mode="after")
     def _check(self) -> "TrainConfig":

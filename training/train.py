@@ -42,7 +42,7 @@ from commgen_swarm.model.losses import (
 )
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.policy import SwarmPolicy, save_checkpoint
-from training.config import TrainConfig
+from training.config import RunConfig, TrainConfig
 
 SCENE_FIELDS = ("obs", "next_obs", "actions", "action_mask", "global_ref", "active", "expert")
 
@@ -213,20 +213,26 @@ def learning_rate(config: TrainConfig, step: int) -> float:
     return config.lr * (floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
 
+def start_run(config: RunConfig) -> tuple[Path, str]:
+    """Threads, seeds and device of a run; creates ``output_dir`` with ``train_config.json`` in it.
+    Returns (output folder, device)."""
+    torch.set_num_threads(config.num_threads)
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed)
+    if config.device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device=cuda but torch sees no GPU")
+    out = Path(config.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "train_config.json").write_text(json.dumps(config.model_dump(mode="json"), indent=2))
+    return out, config.device
+
+
 def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
     """Run (or resume) training. ``data``: an in-memory SceneDataset (default: load config.data).
     Returns the last logged losses and evaluation."""
     from tqdm.auto import tqdm
 
-    torch.set_num_threads(config.num_threads)
-    torch.manual_seed(config.seed)
-    np.random.seed(config.seed)
-    device = config.device
-    if device == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("device=cuda but torch sees no GPU")
-    out = Path(config.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "train_config.json").write_text(json.dumps(config.model_dump(mode="json"), indent=2))
+    out, device = start_run(config)
 
     if data is None:
         from commgen_swarm.dataset import load_dataset
