@@ -89,3 +89,18 @@ def test_quick_pipeline_end_to_end_and_resume(tmp_path):
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "(1 units run," in proc.stdout
+
+
+def test_scaled_budget_names_a_reduced_run_and_rejects_bad_counts():
+    import argparse
+
+    from training.reproduce import FULL, scaled_budget
+
+    parser = argparse.ArgumentParser()
+    b = scaled_budget(FULL, parser, seeds=2, steps=3000, eval_seeds=2, sweep_episodes=20)
+    assert b.seeds == [0, 1] and b.proposed["steps"] == 3000 and b.bc["steps"] == 3000
+    assert b.eval_seeds == FULL.eval_seeds[:2] and b.dropout_episodes == 20 and b.executor_swap_episodes == 20
+    assert b.name == "reduced (--seeds 2 --steps 3000 --eval-seeds 2 --sweep-episodes 20)"
+    assert scaled_budget(FULL, parser).name == "full"
+    with pytest.raises(SystemExit):
+        scaled_budget(FULL, parser, steps=0)
