@@ -192,8 +192,9 @@ class AgentProcess:
         if radio is not None:
             self._radio = radio
             if self.spec.network.radio_range_m is None:
-                subs.append(radio.declare_subscriber(k.radio_all, self._on_radio,
-                                                     allowed_origin=zenoh.Locality.REMOTE))
+                subs.append(radio.declare_subscriber(
+                    k.radio_all, zenoh.handlers.Callback(self._on_radio, indirect=False),
+                    allowed_origin=zenoh.Locality.REMOTE))
             else:  # only the peers near the start positions; each observation updates the set
                 s0 = np.asarray(self.spec.start, dtype=np.float64)
                 near = in_radio_range(s0, radio_listen_range(

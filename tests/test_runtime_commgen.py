@@ -18,9 +18,6 @@ def _xdg(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
 
 
-@pytest.mark.xfail(strict=False, reason="timing-sensitive: on a busy machine one radio message can miss the 500 ms comm "
-                   "window (seen once in CI-like runs: delivered 0.99); then the runtime legitimately differs from the "
-                   "no-loss mask model. Known, issue 4.")
 def test_commgen_lockstep_matches_batched_mask_model(tmp_path):
     from commgen_swarm.evaluation import rollout
     from commgen_swarm.generators import generate
@@ -32,7 +29,9 @@ def test_commgen_lockstep_matches_batched_mask_model(tmp_path):
     SwarmPolicy(tiny_model(0)).save_pretrained(ckpt)
     cases = generate("random", 4, 1, 2)
     spec = make_spec(cases, ["commgen"] * 4, tmp_path / "run", seed=5,
-                     network={"comm_window_ms": 500.0}, runtime={"max_steps": 25}, checkpoint=ckpt)
+                     # a long comm window costs nothing without loss (an agent acts once every peer is
+                     # heard) and keeps a stalled process on a busy machine from missing a message
+                     network={"comm_window_ms": 3000.0}, runtime={"max_steps": 25}, checkpoint=ckpt)
     result = Launcher(spec, record=False, quiet=True, wall_timeout_s=90).launch()
     assert all(rc == 0 for rc in result.children.values()), result.children
     assert child_pids() == []
