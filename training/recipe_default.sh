@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# The whole recipe of checkpoints/commgen-default, start to end (CPU, about 55 min on 2 cores):
+#   bash training/recipe_default.sh            # then: cp runs/m1-dagger5/final/* checkpoints/commgen-default/
+# Every step skips what already exists, so a killed run picks up where it stopped (training
+# itself resumes from its output_dir/latest). Run nothing else heavy meanwhile: two torch jobs on
+# two cores slow each other down many times over (OpenMP threads spin).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+CLI=${CLI:-.venv/bin/commgen-swarm}
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
+
+have() { [ -f "$1/scenes.npz" ] || [ -f "$1/config.json" ]; }
+
+relabel() {  # relabel CHECKPOINT SEED EPISODES NONCOOP_FRACTION BATCH OUT
+  have "$6" && return 0
+  OMP_NUM_THREADS=1 "$PY" -m training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
+    --noncooperative-fraction "$4" --batch "$5" --euler-steps 1 --guidance 2.0 --max-steps 120 \
+    --expert-radius-margin 0.1 --out "$6"
+}
+
+train() {  # train CONFIG OUTPUT_DIR [--set ...]
+  have "$2/final" && return 0
+  "$CLI" train "$1" "${@:3}"
+}
+
+# demonstrations: SA-CADRL planning with radii grown by 0.1 m (more clearance to imitate)
+have data/cadrl_4agents_margin010 || "$CLI" collect --episodes 2000 --seed 0 --expert-radius-margin 0.1 \
+  --out data/cadrl_4agents_margin010
+# stage 1: behaviour cloning with the full loss (Eq. 15)
+train training/configs/default.yaml runs/m1 --set output_dir=runs/m1
+# stages 2-6: DAgger rounds (the expert relabels the states the current policy visits), fine-tune
+relabel runs/m1/final 99 240 0.25 40 data/dagger_m1
+train training/configs/dagger.yaml runs/m1-dagger
+relabel runs/m1-dagger/final 98 240 0.25 40 data/dagger_m2
+relabel runs/m1-dagger/final 97 200 0.6 40 data/dagger_m3
+train training/configs/dagger2.yaml runs/m1-dagger2
+relabel runs/m1-dagger2/final 96 300 0.25 50 data/dagger_m4
+relabel runs/m1-dagger2/final 95 300 0.7 50 data/dagger_m5
+train training/configs/dagger3.yaml runs/m1-dagger3
+relabel runs/m1-dagger3/final 94 300 0.25 50 data/dagger_m6
+relabel runs/m1-dagger3/final 93 400 0.8 50 data/dagger_m7
+train training/configs/dagger4.yaml runs/m1-dagger4
+relabel runs/m1-dagger4/final 92 300 0.25 50 data/dagger_m8
+relabel runs/m1-dagger4/final 91 400 0.8 50 data/dagger_m9
+train training/configs/dagger5.yaml runs/m1-dagger5
+echo "done: runs/m1-dagger5/final (cp runs/m1-dagger5/final/* checkpoints/commgen-default/ to ship it)"
