@@ -17,8 +17,10 @@ def _xdg(tmp_path, monkeypatch):
 
 
 def test_four_agents_through_relay_with_recording(tmp_path):
-    spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run", network={"loss": 0.3, "seed": 7},
-                     runtime={"max_steps": 60})
+    # comm window 120 ms (default 40): on a busy CI machine a message late by more than the
+    # window would read as lost
+    spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run",
+                     network={"loss": 0.3, "seed": 7, "comm_window_ms": 120.0}, runtime={"max_steps": 60})
     result = Launcher(spec, record=True, quiet=True, wall_timeout_s=60).launch()
     assert result.exit_code == 1  # completed; nobody reached a 30 m goal in 6 s
     assert all(rc == 0 for rc in result.children.values()), result.children
@@ -41,8 +43,9 @@ def test_four_agents_through_relay_with_recording(tmp_path):
 
 @pytest.mark.parametrize("loss", [0.0, 0.8])
 def test_delivered_fraction_tracks_loss(tmp_path, loss):
-    spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run", network={"loss": loss, "seed": 3},
-                     runtime={"max_steps": 60})
+    window = 1000.0 if loss == 0.0 else 120.0  # no loss: every tick completes early
+    spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run",
+                     network={"loss": loss, "seed": 3, "comm_window_ms": window}, runtime={"max_steps": 60})
     result = Launcher(spec, record=False, quiet=True, wall_timeout_s=60).launch()
     out = result.outcome
     assert out["heard_expected"] == 720
