@@ -101,7 +101,7 @@ FULL = Budget(
     name="full",
     seeds=[0, 1, 2, 3],
     data_episodes=2000,
-    proposed={},  # training/configs/default.yaml as is (20000 steps, curves every 2000 on 4/6/8 agents)
+    proposed={},  # training/configs/default.yaml as is (8000 steps, curves every 2000 on 4/6/8 agents)
     bc={"steps": 20000, "batch_scenes": 256, "warmup_steps": 500},
     table_agents=[4, 8], extra_agents=[6, 16], noncooperative=[0, 2],
     eval_seeds=[10_000, 10_001, 10_002, 10_003], eval_episodes=25,
