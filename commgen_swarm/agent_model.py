@@ -48,6 +48,14 @@ class AgentLimits(BaseModel):
         turn = np.clip(out[..., 1], -self.max_heading_change, self.max_heading_change)
         return np.stack([speed, turn], axis=-1)
 
+    def clip_one(self, speed: float, turn: float, pref_speed: float) -> np.ndarray:
+        """:meth:`clip` for one command in plain floats (the per-agent hot path) -> [2] float64."""
+        speed, turn = float(speed), float(turn)
+        speed = speed if math.isfinite(speed) else 0.0
+        turn = turn if math.isfinite(turn) else 0.0
+        lo, h = self.min_speed, self.max_heading_change
+        return np.array([min(max(speed, lo), max(float(pref_speed), lo)), min(max(turn, -h), h)])
+
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""

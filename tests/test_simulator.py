@@ -37,6 +37,17 @@ def test_commands_are_clipped_to_the_agent_model():
     np.testing.assert_allclose(sim.state.last_action[0, 0], [0.0, 0.0])  # no reversing, NaN -> 0
 
 
+def test_clip_one_is_clip_for_one_command():
+    limits = AgentLimits(max_heading_change=math.pi / 6, min_speed=0.05)
+    rng = np.random.default_rng(0)
+    commands = np.concatenate([rng.normal(0.0, 2.0, size=(200, 2)),
+                               [[np.nan, 0.3], [0.5, np.inf], [-np.inf, -np.nan], [0.01, -4.0]]])
+    prefs = np.concatenate([rng.uniform(0.0, 2.0, size=200), [1.0, 0.02, 1.5, 0.5]])
+    want = limits.clip(commands, prefs)
+    got = np.stack([limits.clip_one(a, b, v) for (a, b), v in zip(commands, prefs)])
+    np.testing.assert_array_equal(got, want)
+
+
 def test_heading_wraps():
     sim = Simulator(one_agent(heading=3.0))
     sim.step(np.array([[[0.0, 0.5]]]))

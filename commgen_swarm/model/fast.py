@@ -71,6 +71,9 @@ class FastNetwork:
         self.message = _mlp_weights(comm.message_encoder.net)
         self.interaction = _mlp_weights(comm.interaction_encoder.interaction)
         self.compatibility = _mlp_weights(comm.interaction_encoder.compatibility)
+        # I and alpha read the same pair features: their first layers run as one product
+        (wi, bi), (wc, bc) = self.interaction[0], self.compatibility[0]
+        self.pair_first = (np.concatenate([wi, wc], axis=1), np.concatenate([bi, bc]), wi.shape[1])
         vf = model.velocity_field
         self.horizon, self.tau_dim = vf.horizon, vf.tau_dim
         self.null = f32(vf.null_embedding)
@@ -107,21 +110,34 @@ class FastNetwork:
         if self.pair:
             parts.append(pair_geometry(mine[:, d:], received[:, d:]))
         pair = np.concatenate(parts, axis=-1).astype(np.float32)
-        z = _run_mlp(self.interaction, pair)
-        alpha = _run_mlp(self.compatibility, pair)[:, 0]
+        w_first, b_first, split = self.pair_first
+        if len(self.interaction) > 1 and len(self.compatibility) > 1:
+            h = _silu(pair @ w_first + b_first)
+            z = _run_mlp(self.interaction[1:], h[:, :split])
+            alpha = _run_mlp(self.compatibility[1:], h[:, split:])[:, 0]
+        else:
+            z = _run_mlp(self.interaction, pair)
+            alpha = _run_mlp(self.compatibility, pair)[:, 0]
         w = np.exp(alpha - alpha.max())
         w = w / w.sum()
         return (w[:, None] * z).sum(0)
 
     def velocity(self, plan: np.ndarray, features: np.ndarray, tau: float, condition: np.ndarray) -> np.ndarray:
         """plan [K, 2], features [F], condition [d_c] -> u [K, 2]."""
+        return self.velocities(plan, features, tau, condition[None])[0]
+
+    def velocities(self, plan: np.ndarray, features: np.ndarray, tau: float, conditions: np.ndarray) -> np.ndarray:
+        """The field at one point under C conditions in one pass: plan [K, 2], features [F],
+        conditions [C, d_c] -> u [C, K, 2] (guidance needs C = 2: the message and the null)."""
         angles = np.float32(100.0) * np.float32(tau) * self.freqs
-        x = np.concatenate([plan.reshape(-1), features, np.sin(angles), np.cos(angles), condition]).astype(np.float32)
-        h = x @ self.inp[0] + self.inp[1]
+        x = np.concatenate([plan.reshape(-1), features, np.sin(angles), np.cos(angles)]).astype(np.float32)
+        w_in, b_in = self.inp
+        split = x.shape[0]
+        h = (x @ w_in[:split] + b_in) + conditions.astype(np.float32) @ w_in[split:]   # [C, H]
         for nw, nb, w1, b1, w2, b2 in self.blocks:
             h = h + (_silu(_silu(_layer_norm(h, nw, nb)) @ w1 + b1) @ w2 + b2)
         nw, nb, w, b = self.out
-        return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(self.horizon, 2)
+        return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(-1, self.horizon, 2)
 
     def first_action(self, plan: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Standardised plan [K, 2] -> its first command [speed, heading change] (unclipped)."""

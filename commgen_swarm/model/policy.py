@@ -231,13 +231,12 @@ class AgentController:
             torch.randn(self.policy.horizon, 2, generator=self._generator).numpy() * np.float32(inference.noise_scale)
 
         def u(a: np.ndarray, tau: float) -> np.ndarray:
-            if not has_message:
+            if not has_message or w == 0.0:
                 return net.velocity(a, features, tau, net.null)
-            u_c = net.velocity(a, features, tau, m_bar) if w != 0.0 else None
             if w == 1.0:
-                return u_c
-            u_u = net.velocity(a, features, tau, net.null)
-            return u_u if u_c is None else (1.0 - w) * u_u + w * u_c
+                return net.velocity(a, features, tau, m_bar)
+            u_c, u_u = net.velocities(a, features, tau, np.stack([m_bar, net.null]))  # one pass for both
+            return (1.0 - w) * u_u + w * u_c
 
         if not self._has_plan:
             plan, dt = noise, 1.0 / steps
@@ -254,7 +253,8 @@ class AgentController:
         self._plan = plan.astype(np.float32)
         self._has_plan = True
         self._obs = obs
-        return self.policy.limits.clip(net.first_action(self._plan, obs), np.float64(obs[2]))
+        speed, turn = net.first_action(self._plan, obs)
+        return self.policy.limits.clip_one(speed, turn, obs[2])
 
     @property
     def plan(self) -> np.ndarray:
