@@ -96,3 +96,20 @@ def test_pair_geometry_is_exact_for_mutual_nearest_neighbours():
     np.testing.assert_allclose(f[5:7], [hd @ e_par[0], hd @ e_perp[0]], atol=1e-9)
     np.testing.assert_allclose(f[9:11], [0.5, 1.5])
     np.testing.assert_allclose(pair_geometry_np(obs[:1], obs[1:])[0], f, atol=1e-5)
+
+
+@pytest.mark.parametrize("senders", [1, 3, 8, 9, 15])
+def test_one_receiver_pair_geometry_matches_the_torch_one(senders):
+    """The per-agent form's geometry (scalar loop for few senders, NumPy beyond) equals the
+    torch features of the swarm form, including a sender with no neighbour ([-20, 0, 0, 0])."""
+    from commgen_swarm.model.communication import pair_geometry
+    from commgen_swarm.model.fast import pair_geometry_from
+
+    rng = np.random.default_rng(senders)
+    o_i = rng.normal(size=8).astype(np.float32)
+    o_j = rng.normal(size=(senders, 8)).astype(np.float32)
+    o_j[0, 4:8] = [-20.0, 0.0, 0.0, 0.0]
+    want = pair_geometry(torch.as_tensor(o_i).expand(senders, 8), torch.as_tensor(o_j)).numpy()
+    got = pair_geometry_from(o_i, o_j)
+    assert got.dtype == np.float32 and got.shape == (senders, 13)
+    np.testing.assert_allclose(got, want, atol=1e-5)

@@ -57,6 +57,27 @@ def pair_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
     ], axis=-1).astype(np.float32)
 
 
+_LOOP_BELOW = 9  # up to this many senders the scalar loop beats NumPy's per-call overhead
+
+
+def pair_geometry_from(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
+    """:func:`pair_geometry` for one receiver: o_i [8], o_j [k, 8] -> [k, 13] float32. The
+    receiver's terms are computed once; few senders take a plain-float loop (same formulas)."""
+    if o_j.shape[0] >= _LOOP_BELOW:
+        return pair_geometry(np.broadcast_to(o_i, o_j.shape), o_j)
+    pix, piy, vix, viy = (float(x) for x in o_i[4:8])
+    dist_i, speed_i, angle_i = math.sqrt(pix * pix + piy * piy), math.sqrt(vix * vix + viy * viy), math.atan2(piy, pix)
+    rows = []
+    for d_j, phi_j, vpref_j, r_j, pjx, pjy, vjx, vjy in o_j.tolist():
+        t = angle_i - math.atan2(-pjy, -pjx)
+        c, s = math.cos(t), math.sin(t)
+        rvx, rvy = c * vjx - s * vjy, s * vjx + c * vjy
+        rows.append((dist_i - math.sqrt(pjx * pjx + pjy * pjy), speed_i - math.sqrt(vjx * vjx + vjy * vjy),
+                     math.sqrt((vix + rvx) ** 2 + (viy + rvy) ** 2), c, s, math.cos(t + phi_j), math.sin(t + phi_j),
+                     (pix + d_j * c) / 5.0, (piy + d_j * s) / 5.0, r_j, vpref_j, d_j / 5.0, dist_i / 5.0))
+    return np.array(rows, dtype=np.float32).reshape(-1, 13)
+
+
 class FastNetwork:
     """Execution parameters of a :class:`CommGenModel` as float32 NumPy arrays."""
 
@@ -108,7 +129,7 @@ class FastNetwork:
         mine = np.broadcast_to(own, received.shape)
         parts = [mine[:, :d], received[:, :d]]
         if self.pair:
-            parts.append(pair_geometry(mine[:, d:], received[:, d:]))
+            parts.append(pair_geometry_from(own[d:], received[:, d:]))
         pair = np.concatenate(parts, axis=-1).astype(np.float32)
         w_first, b_first, split = self.pair_first
         if len(self.interaction) > 1 and len(self.compatibility) > 1:
