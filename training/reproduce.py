@@ -759,7 +759,7 @@ def plot_rate_curve(rows: list[dict], x: str, path: Path, xlabel: str, title: st
         sub = sorted(sub, key=lambda r: r[nx])
         label = "timesteps blacked out" if nx == "blackout" else "per-link loss p"
         ax.errorbar([r[nx] for r in sub], [r["success"] for r in sub], yerr=[r.get("success_std") or 0 for r in sub],
-                    fmt="-s", capsize=3, label=f"success, real lossy network (x = {label})")
+                    fmt="-s", capsize=3, label=f"success, real lossy network, the sweep's policy (x = {label})")
     ax.set(xlabel=xlabel, ylabel="fraction of agents", ylim=(-0.02, 1.02), title=title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
@@ -964,7 +964,10 @@ def _dropout_section(ctx: Context, dropout: dict) -> list[str]:
     lines.append("")
     net = dropout.get("network")
     if net:
-        lines.append(f"The real-network curve is read from `{_rel(Path(net['path']))}` (`commgen-swarm sweep`).")
+        lines.append(f"The real-network curve is read from `{_rel(Path(net['path']))}` (`commgen-swarm sweep`): "
+                     "it runs the policy its scenario file names (for `scenarios/random_4.yaml`, the shipped "
+                     "checkpoint), not this run's models, through the multi-process runtime and the lossy relay; "
+                     "the sweep's own plot beside it compares it with the mask model of the same policy.")
     else:
         lines.append("No real-network sweep found (run `commgen-swarm sweep scenarios/random_4.yaml --blackout "
                      f"0,0.25,0.5,0.75,0.95 --loss 0 --out {_rel(ctx.out)}/network_sweep` to add it).")
