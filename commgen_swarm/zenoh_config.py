@@ -27,6 +27,7 @@ import zenoh
 
 RADIO_LEASE_MS = 10_000
 RADIO_KEEP_ALIVE = 10
+RADIO_WAIT_BEFORE_DROP_US = 5_000
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, prefix: str = "") -> argparse.ArgumentParser:
@@ -114,6 +115,9 @@ def radio_transport(conf: zenoh.Config) -> zenoh.Config:
     _set(conf, "transport/link/tx/lease", RADIO_LEASE_MS)
     _set(conf, "transport/link/tx/keep_alive", RADIO_KEEP_ALIVE)
     _set(conf, "transport/link/tx/queue/batching/enabled", False)
+    # a best-effort message is dropped when the tx queue has no room for this long (default 1 ms:
+    # on two busy cores a scheduling hiccup, not a congested radio, then lost a message)
+    _set(conf, "transport/link/tx/queue/congestion_control/drop/wait_before_drop", RADIO_WAIT_BEFORE_DROP_US)
     return conf
 
 
