@@ -54,9 +54,10 @@ import numpy as np
 
 from commgen_swarm import wire
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule, in_radio_range
+from commgen_swarm.zenoh_config import RADIO_KEEP_ALIVE, RADIO_LEASE_MS
 
 _RECV = 65535
-KEEPALIVE_S = 1.0  # = RADIO_LEASE_MS / RADIO_KEEP_ALIVE in zenoh_config
+KEEPALIVE_S = RADIO_LEASE_MS / RADIO_KEEP_ALIVE / 1000.0  # Zenoh's own keep-alive interval here
 _ZENOH_KEEPALIVE_ID = 0x04  # Zenoh transport message id of KeepAlive (a 1-byte datagram on UDP)
 
 
@@ -210,6 +211,18 @@ class Relay:
             self.armed = True
         return self.armed
 
+    def _adopt_keepalive(self, data: bytes) -> None:
+        """Remember a KeepAlive frame passing through (the form the stand-ins then use)."""
+        if len(data) == 1 and data[0] & 0x1F == _ZENOH_KEEPALIVE_ID:
+            self.keepalive = data
+
+    def _stand_in(self, last_passed: float, now: float) -> bytes | None:
+        """The keep-alive to pass in place of a dropped datagram when the link has passed nothing
+        for ``KEEPALIVE_S`` (it would otherwise go silent for a lease), else None."""
+        if self.keepalive is None or now - last_passed < KEEPALIVE_S:
+            return None
+        return self.keepalive
+
     def _client_socket(self, link: int, addr) -> socket.socket:
         key = (link, addr)
         up = self.clients.get(key)
@@ -228,15 +241,14 @@ class Relay:
         radio = wire.radio_trailer(data) is not None
         if not radio and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
             c.exempt += 1
-            if len(data) == 1 and data[0] & 0x1F == _ZENOH_KEEPALIVE_ID:
-                self.keepalive = data
+            self._adopt_keepalive(data)
         else:
             c.up_sent += 1
             if net.uplink_loss > 0 and self.uplinks[link].rng.random() < net.uplink_loss:
                 c.up_dropped += 1
-                if self.keepalive is None or now - self.last_up[link] < KEEPALIVE_S:
+                data = self._stand_in(self.last_up[link], now)
+                if data is None:
                     return
-                data = self.keepalive  # the link would otherwise go silent for a lease
                 c.exempt += 1
         self.last_up[link] = now
         try:
@@ -251,8 +263,7 @@ class Relay:
         hdr = wire.radio_trailer(data)
         if hdr is None and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
             c.exempt += 1
-            if len(data) == 1 and data[0] & 0x1F == _ZENOH_KEEPALIVE_ID:
-                self.keepalive = data
+            self._adopt_keepalive(data)
         else:
             if hdr is not None:
                 tick, sender = hdr
@@ -268,11 +279,10 @@ class Relay:
             c.down_sent += 1
             if blacked or self.links[link].drop(net):
                 c.down_dropped += 1
-                if self.keepalive is None or now - self.last_down[link] < KEEPALIVE_S:
-                    return
-                data, delay = self.keepalive, 0.0  # the link would otherwise go silent for a lease
-                c.exempt += 1
-                self._deliver(link, data, addr, now)
+                stand_in = self._stand_in(self.last_down[link], now)
+                if stand_in is not None:
+                    c.exempt += 1
+                    self._deliver(link, stand_in, addr, now)
                 return
             c.down_delivered += 1
             delay = net.latency_ms * 1e-3

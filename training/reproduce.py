@@ -501,10 +501,15 @@ def step_table(ctx: Context) -> list[dict]:
     return records
 
 
+@functools.lru_cache(maxsize=1)
+def _shipped_digest() -> str:
+    return hashlib.sha256((SHIPPED_CHECKPOINT / "model.safetensors").read_bytes()).hexdigest()[:16]
+
+
 def _ckpt_marker(ctx: Context, method: Method, seed: int | None) -> str | None:
     """The training unit's marker content, so an evaluation is redone when its model was retrained."""
     if method.family == "shipped":  # the weights' digest: re-evaluated when the checkpoint changes
-        return hashlib.sha256((SHIPPED_CHECKPOINT / "model.safetensors").read_bytes()).hexdigest()[:16]
+        return _shipped_digest()
     if method.family == "expert" or seed is None:
         return None
     marker = ctx.units.paths(f"train/{method.trained_as or method.key}/seed{seed}")[1]

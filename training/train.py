@@ -105,20 +105,20 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
     device = obs.device
     learn = active & expert                                         # [B, N] imitated agents
 
-    # who hears whom: agents that run the policy send; optional train-time link loss
-    comm_mask = expert[:, None, :].expand(b, n, n)
-    if not config.communication:  # ablation: nobody hears anybody
-        comm_mask = torch.zeros_like(comm_mask)
-    elif config.link_dropout > 0:
-        keep = torch.rand(b, n, n, generator=generator, device=device) >= config.link_dropout
-        comm_mask = comm_mask & keep
-    features, m_bar, has_message = model.encode(obs, comm_mask)    # [B,N,F], [B,N,d_c], [B,N]
+    if config.communication:
+        # who hears whom: agents that run the policy send; optional train-time link loss
+        comm_mask = expert[:, None, :].expand(b, n, n)
+        if config.link_dropout > 0:
+            keep = torch.rand(b, n, n, generator=generator, device=device) >= config.link_dropout
+            comm_mask = comm_mask & keep
+        features, m_bar, has_message = model.encode(obs, comm_mask)    # [B,N,F], [B,N,d_c], [B,N]
+    else:  # ablation: nobody hears anybody, so the communication module never runs
+        features = model.normalizer.observations(obs)
 
     actions = model.normalizer.normalize_actions(batch["actions"], obs[..., 2], obs[..., 1])   # [B,N,K,2]
     padding_is_stop = batch["full_plan"][:, None, None] & config.train_on_padding
     plan_valid = learn[..., None] & (batch["action_mask"] | padding_is_stop)
     plan_valid = plan_valid[..., None]                                             # [B,N,K,1]
-    cond_valid = plan_valid & has_message[..., None, None]
 
     def draw():
         noise = torch.randn(actions.shape, generator=generator, device=device)
@@ -129,6 +129,7 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
         l_ufm = unconditional_flow_matching_loss(model.velocity_field, actions, features, plan_valid, *draw())
         zero = l_ufm.new_zeros(())
         return {"total": l_ufm, "cfm": zero, "ufm": l_ufm, "aux": zero, "intent": zero}
+    cond_valid = plan_valid & has_message[..., None, None]
     l_cfm = conditional_flow_matching_loss(model.velocity_field, actions, features, m_bar, cond_valid, *draw())
     l_ufm = unconditional_flow_matching_loss(model.velocity_field, actions, features, plan_valid, *draw())
 

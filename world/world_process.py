@@ -297,22 +297,21 @@ class WorldProcess:
                 got = dict(self.actions)
                 self.tick = t + 1  # anything for tick t arriving from now on is stale
             t_step = time.monotonic()
-            self.late_per_tick.append(int(np.sum(active)) - sum(1 for i in np.flatnonzero(active) if i in got))
+            late_now = 0
             for i in np.flatnonzero(active):
                 self.actions_expected += 1
                 if i in got:
                     held[i] = got[i]
                     continue
+                late_now += 1
                 self.late_per_agent[i] += 1
                 if self.alive[i]:
-                    self.late_actions += 1
                     event_pub.put(wire.encode_event(wire.Event(t, sim.state.time, "late_action", int(i))))
                 elif not lost_reported[i]:
                     lost_reported[i] = True
-                    self.late_actions += 1
                     event_pub.put(wire.encode_event(wire.Event(t, sim.state.time, "agent_lost", int(i))))
-                else:
-                    self.late_actions += 1
+            self.late_actions += late_now
+            self.late_per_tick.append(late_now)
             if _DEBUG:
                 print(f"tick {t} start {tick_start:.4f} obs_sent {t_obs_done - tick_start:.4f} got "
                       f"{len(got)}/{len(waiting)} at {time.monotonic() - tick_start:.4f} deadline "

@@ -92,9 +92,11 @@ class FastNetwork:
         self.message = _mlp_weights(comm.message_encoder.net)
         self.interaction = _mlp_weights(comm.interaction_encoder.interaction)
         self.compatibility = _mlp_weights(comm.interaction_encoder.compatibility)
-        # I and alpha read the same pair features: their first layers run as one product
-        (wi, bi), (wc, bc) = self.interaction[0], self.compatibility[0]
-        self.pair_first = (np.concatenate([wi, wc], axis=1), np.concatenate([bi, bc]), wi.shape[1])
+        # I and alpha read the same pair features: their first (hidden) layers run as one product
+        self.pair_first = None
+        if len(self.interaction) > 1 and len(self.compatibility) > 1:
+            (wi, bi), (wc, bc) = self.interaction[0], self.compatibility[0]
+            self.pair_first = (np.concatenate([wi, wc], axis=1), np.concatenate([bi, bc]), wi.shape[1])
         vf = model.velocity_field
         self.horizon, self.tau_dim = vf.horizon, vf.tau_dim
         self.null = f32(vf.null_embedding)
@@ -131,8 +133,8 @@ class FastNetwork:
         if self.pair:
             parts.append(pair_geometry_from(own[d:], received[:, d:]))
         pair = np.concatenate(parts, axis=-1).astype(np.float32)
-        w_first, b_first, split = self.pair_first
-        if len(self.interaction) > 1 and len(self.compatibility) > 1:
+        if self.pair_first is not None:
+            w_first, b_first, split = self.pair_first
             h = _silu(pair @ w_first + b_first)
             z = _run_mlp(self.interaction[1:], h[:, :split])
             alpha = _run_mlp(self.compatibility[1:], h[:, split:])[:, 0]
