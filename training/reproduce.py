@@ -201,9 +201,12 @@ def method_unavailable(method: Method) -> str | None:
     if method.key == "cadrl" and importlib.util.find_spec("gym_collision_avoidance") is None:
         return "not available: gym-collision-avoidance is not installed (scripts/install.sh)"
     if method.key == "ga3c":
-        if importlib.util.find_spec("tensorflow") is None:
-            return "not available: GA3C-CADRL needs TensorFlow, which is not installed"
-        return "not available: no GA3C-CADRL adapter in commgen_swarm.policies yet"
+        from commgen_swarm.policies.ga3c import checkpoint_prefix
+
+        try:
+            checkpoint_prefix()  # the package and its pretrained checkpoint (no TensorFlow needed)
+        except (ImportError, FileNotFoundError) as exc:
+            return f"not available: {exc}"
     return None
 
 

@@ -1,6 +1,7 @@
 """Policies for the batched harness, by name.
 
-``make_policy(name, **options)`` builds one: ``cadrl`` (privileged SA-CADRL expert), ``orca``
+``make_policy(name, **options)`` builds one: ``cadrl`` (privileged SA-CADRL expert), ``ga3c``
+(privileged GA3C-CADRL expert, run in numpy from the pretrained checkpoint), ``orca``
 (classical baseline), ``noncooperative`` (straight to the goal) and ``commgen`` (the learned
 communication-conditioned flow-matching policy; needs ``checkpoint``) and ``bc`` (any of the
 behavioural-cloning baselines of ``training/baselines.py``; needs ``checkpoint``).
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 import functools
 
-POLICY_NAMES = ("commgen", "cadrl", "orca", "noncooperative", "bc")
+POLICY_NAMES = ("commgen", "cadrl", "ga3c", "orca", "noncooperative", "bc")
 
 
 def make_policy(name: str, **options):
@@ -20,6 +21,10 @@ def make_policy(name: str, **options):
         from commgen_swarm.policies.cadrl import CADRLPolicy
 
         return CADRLPolicy()
+    if name == "ga3c":
+        from commgen_swarm.policies.ga3c import GA3CPolicy
+
+        return GA3CPolicy()
     if name == "noncooperative":
         from commgen_swarm.policies.noncooperative import NonCooperativePolicy
 
