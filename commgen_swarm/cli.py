@@ -121,6 +121,18 @@ def _eval_settings(args):
     return settings
 
 
+def _shield_options(args) -> bool | dict | None:
+    """The eval flags' shield setting: None (the checkpoint's), False (off), or ShieldConfig fields."""
+    fields = {"horizon_s": args.shield_horizon, "margin": args.shield_margin,
+              "neighbour_radius": args.shield_radius}
+    given = {k: v for k, v in fields.items() if v is not None}
+    if given and args.shield is False:
+        raise SystemExit("--shield-horizon/--shield-margin/--shield-radius contradict --no-shield")
+    if given:
+        return given
+    return None if args.shield is None else bool(args.shield)
+
+
 def cmd_eval(args) -> int:
     from commgen_swarm.evaluation import format_table, run_episodes_parallel, summarize
     from commgen_swarm.policies import policies_factory
@@ -138,7 +150,8 @@ def cmd_eval(args) -> int:
             ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
             options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
                        "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
-                       "dropout": args.dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale}
+                       "dropout": args.dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
+                       "shield": _shield_options(args)}
         factory = policies_factory(names, **options)
         result = run_episodes_parallel(
             cases, factory, names, cfg, workers=args.workers, chunk_size=args.chunk,
@@ -222,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="closed-loop evaluation in the batched simulator")
     p.add_argument("scenario", nargs="?", help="scenario YAML (else use the generator flags)")
-    p.add_argument("--policy", choices=["commgen", "cadrl", "orca", "noncooperative", "bc"],
+    p.add_argument("--policy", choices=["commgen", "cadrl", "ga3c", "orca", "noncooperative", "bc"],
                    help="policy of the cooperative agents (default: the scenario's, or cadrl)")
     p.add_argument("--agents", type=_int_list, default=[4], help="agent counts, e.g. 4,6,8")
     p.add_argument("--noncooperative", type=_int_list, default=[0],
@@ -236,6 +249,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=float, default=None, help="commgen guidance weight w (default: the checkpoint's)")
     p.add_argument("--noise-scale", type=float, default=None,
                    help="commgen starting-noise std, the sampling temperature (default: the checkpoint's)")
+    p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
+                   help="commgen: the local safety filter on (defaults, or the --shield-* values) or off "
+                   "(commgen_swarm/shield.py; default: the checkpoint's setting)")
+    p.add_argument("--shield-horizon", type=float, default=None, help="shield look-ahead time (s)")
+    p.add_argument("--shield-margin", type=float, default=None, help="shield clearance beyond the radii (m)")
+    p.add_argument("--shield-radius", type=float, default=None,
+                   help="neighbour radius the shield assumes (m; default: the agent's own)")
     p.add_argument("--dropout", type=float, default=0.0, help="fraction of timesteps without messages")
     p.add_argument("--link-loss", type=float, default=0.0, help="per-link message loss probability")
     p.add_argument("--dt", type=float, default=0.1)

@@ -50,9 +50,10 @@ def test_seeded_and_save_load_round_trip(tmp_path):
     assert other.guidance_weight == 0.0
 
 
-@pytest.mark.parametrize("w, noise_scale", [(1.0, 1.0), (0.5, 1.0), (1.0, 0.5)])
-def test_per_agent_form_equals_swarm_form(w, noise_scale):
-    policy = make_policy(guidance_weight=w, euler_steps=5, noise_scale=noise_scale)
+@pytest.mark.parametrize("w, noise_scale, shield", [(1.0, 1.0, None), (0.5, 1.0, None), (1.0, 0.5, None),
+                                                    (1.0, 1.0, {"horizon_s": 4.0, "margin": 0.5})])
+def test_per_agent_form_equals_swarm_form(w, noise_scale, shield):
+    policy = make_policy(guidance_weight=w, euler_steps=5, noise_scale=noise_scale, shield=shield)
     n, seed = 4, 11
     rng = np.random.default_rng(1)
     policy.reset(n, seed=seed)
@@ -71,6 +72,9 @@ def test_per_agent_form_equals_swarm_form(w, noise_scale):
         ])
         np.testing.assert_allclose(per_agent, swarm, atol=1e-5, rtol=1e-5)
         np.testing.assert_allclose(controllers[0].plan, policy.current_plans()[0, 0], atol=1e-5)
+    if shield is not None:  # the comparison covered replaced commands, in both forms alike
+        assert policy.shield_interventions > 0
+        assert sum(c.shield_interventions for c in controllers) == policy.shield_interventions
     controllers[0].reset()
     assert np.all(controllers[0].plan == 0)
 

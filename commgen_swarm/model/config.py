@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from commgen_swarm.agent_model import ACTION_DIM
 from commgen_swarm.observation import GLOBAL_REF_DIM, OBS_DIM
+from commgen_swarm.shield import ShieldConfig
 
 
 class ModelConfig(BaseModel):
@@ -49,6 +50,10 @@ class InferenceConfig(BaseModel):
     noise_scale: float = Field(
         1.0, ge=0.0, description="standard deviation of the starting noise (sampling temperature: 1 = the "
         "training distribution, < 1 samples nearer the field's mode, 0 = deterministic)"
+    )
+    shield: ShieldConfig | None = Field(
+        None, description="local safety filter on the executed command (commgen_swarm.shield; beyond the "
+        "paper); None: the policy's command as is"
     )
     refine_without_messages: bool = Field(
         True, description="no message received: refine the warm-started plan with the unconditioned field "

@@ -16,7 +16,10 @@ Receding horizon, per agent:
   1 - 1/S, one field evaluation back to tau = 1;
 * no message received: the field is conditioned on the null embedding (independent behaviour) or,
   with ``refine_without_messages=False``, the shifted plan is executed unchanged;
-* only the first action of the plan is executed.
+* only the first action of the plan is executed;
+* with ``inference.shield`` set, that action passes the local safety filter of
+  :mod:`commgen_swarm.shield` (each agent's own observation and last speed only), which replaces it
+  when it would bring the agent into its nearest neighbour; the plan itself is kept.
 
 Randomness is per agent: agent i of episode b draws from its own ``torch.Generator`` seeded from
 ``(seed, b, i)``, so the swarm form, the batched form and the per-agent form
@@ -43,6 +46,7 @@ from commgen_swarm.model.flow import (
     warm_start_alpha,
 )
 from commgen_swarm.model.network import CommGenModel
+from commgen_swarm.shield import command_is_safe, shield_commands
 
 CHECKPOINT_FORMAT = "commgen-swarm/commgen-policy/v1"
 CONFIG_FILE = "config.json"
@@ -69,6 +73,8 @@ class SwarmPolicy:
         self._has_plan: np.ndarray | None = None     # [B, N] bool
         self._generators: list[list[torch.Generator]] = []
         self._seed = 0
+        self._last_speed: np.ndarray | None = None  # [B, N] speed executed last step (the shield's)
+        self.shield_interventions = 0  # commands the shield replaced since reset
 
     # ----------------------------------------------------------------- settings
     @property
@@ -125,6 +131,8 @@ class SwarmPolicy:
         self._has_plan = np.zeros((b, n), dtype=bool)
         self._plan_reference = torch.ones(b, n, 2)  # (v_pref, phi) of the observation behind each plan
         self._generators = [[agent_generator(seed, i, e) for i in range(n)] for e in range(b)]
+        self._last_speed = np.zeros((b, n))  # agents start at rest
+        self.shield_interventions = 0
 
     def act(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
             active: np.ndarray | None = None) -> np.ndarray:
@@ -162,8 +170,14 @@ class SwarmPolicy:
         self._has_plan[rows[:, 0], rows[:, 1]] = True
         self._plan_reference[bi, ni] = obs[bi, ni][:, [2, 1]]
         first = self.model.normalizer.denormalize_actions(plans[:, :1], obs[bi, ni, 2], obs[bi, ni, 1])[:, 0]
-        pref = np.asarray(observations, dtype=np.float64)[rows[:, 0], rows[:, 1], 2]  # clip in float64
-        out[rows[:, 0], rows[:, 1]] = self.limits.clip(first.double().numpy(), pref)
+        own = np.asarray(observations, dtype=np.float64)[rows[:, 0], rows[:, 1]]  # clip in float64
+        commands = self.limits.clip(first.double().numpy(), own[:, 2])
+        if self.inference.shield is not None:
+            commands, replaced = shield_commands(own, commands, self._last_speed[rows[:, 0], rows[:, 1]],
+                                                 self.limits, self.inference.shield)
+            self.shield_interventions += int(replaced.sum())
+        out[rows[:, 0], rows[:, 1]] = commands
+        self._last_speed = out[..., 0].copy()  # inactive agents stand still
         return out
 
     def current_plans(self, pref_speed: np.ndarray | None = None) -> np.ndarray:
@@ -202,6 +216,8 @@ class AgentController:
         self._has_plan = False
         self._generator = agent_generator(self.seed, self.agent_index, self.episode)
         self._obs = np.zeros(8)
+        self._last_speed = 0.0  # the speed executed last step (the shield's own velocity)
+        self.shield_interventions = 0
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (obs, features, message)
 
     def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -254,7 +270,14 @@ class AgentController:
         self._has_plan = True
         self._obs = obs
         speed, turn = net.first_action(self._plan, obs)
-        return self.policy.limits.clip_one(speed, turn, obs[2])
+        command = self.policy.limits.clip_one(speed, turn, obs[2])
+        shield = inference.shield
+        if shield is not None and not command_is_safe(obs, command[0], command[1], self._last_speed, shield):
+            command = shield_commands(obs[None], command[None], np.array([self._last_speed]),
+                                      self.policy.limits, shield)[0][0]
+            self.shield_interventions += 1
+        self._last_speed = float(command[0])
+        return command
 
     @property
     def plan(self) -> np.ndarray:

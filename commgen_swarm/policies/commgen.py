@@ -23,7 +23,17 @@ import numpy as np
 
 from commgen_swarm.model.policy import SwarmPolicy
 from commgen_swarm.observation import local_observations
+from commgen_swarm.shield import ShieldConfig
 from commgen_swarm.simulator import SimConfig, WorldState
+
+def shield_setting(shield: bool | dict | ShieldConfig) -> ShieldConfig | None:
+    """An option's shield: False -> off (None), True -> the defaults, a dict -> its fields."""
+    if isinstance(shield, ShieldConfig):
+        return shield
+    if isinstance(shield, bool):
+        return ShieldConfig() if shield else None
+    return ShieldConfig(**shield)
+
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "commgen-default"
 
@@ -48,11 +58,16 @@ class CommgenPolicy:
     def from_options(cls, checkpoint: str | Path | None = None, guidance_weight: float | None = None,
                      dropout: float = 0.0, link_loss: float = 0.0, seed: int = 0,
                      euler_steps: int | None = None, refine_without_messages: bool | None = None,
-                     noise_scale: float | None = None, **_ignored) -> "CommgenPolicy":
-        """Build from a checkpoint folder (default: the shipped ``checkpoints/commgen-default``)."""
+                     noise_scale: float | None = None, shield: bool | dict | None = None,
+                     **_ignored) -> "CommgenPolicy":
+        """Build from a checkpoint folder (default: the shipped ``checkpoints/commgen-default``).
+        Options left None keep the checkpoint's inference settings; ``shield``: False off, True the
+        default :class:`~commgen_swarm.shield.ShieldConfig`, a dict its fields."""
         overrides = {k: v for k, v in (("guidance_weight", guidance_weight), ("euler_steps", euler_steps),
                                        ("refine_without_messages", refine_without_messages),
                                        ("noise_scale", noise_scale)) if v is not None}
+        if shield is not None:
+            overrides["shield"] = shield_setting(shield)
         swarm = SwarmPolicy.from_pretrained(checkpoint or DEFAULT_CHECKPOINT, **overrides)
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 

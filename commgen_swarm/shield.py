@@ -1,0 +1,121 @@
+"""A local safety filter on the learned policy's command (beyond the paper; off by default).
+
+The flow policy imitates an expert that saw every neighbour; our agent sees one (the nearest) plus
+what the messages say, and at 8 agents most of its failures are collisions. The shield checks the
+policy's command against the nearest neighbour of the agent's own 8-number observation, with
+nothing else (no privileged state, no messages), and replaces it only when it would bring the two
+discs closer than their radii plus a margin within a look-ahead time, assuming the neighbour keeps
+its velocity (a velocity-obstacle test, the same test ORCA and classic VO planners build on).
+The replacement is the safe candidate command whose velocity is nearest the policy's; when no
+candidate is safe, the one whose closest approach is largest.
+
+What the observation gives (ego frame, :mod:`commgen_swarm.observation`): the neighbour's relative
+position ``p`` and relative velocity ``v_j - v_i``. The agent's own velocity ``v_i`` is its last
+executed command (speed along the heading phi), which every agent knows; so the neighbour's
+velocity is ``v_rel + v_i``. The neighbour's radius is not observed: the shield assumes
+``neighbour_radius`` (None: the agent's own radius).
+
+Shapes: M agents; obs [M, 8]; commands [M, 2] (speed, heading change).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from commgen_swarm.agent_model import AgentLimits
+
+
+class ShieldConfig(BaseModel):
+    """Settings of the local safety filter."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    horizon_s: float = Field(1.0, gt=0.0, description="look-ahead time of the collision test (s)")
+    margin: float = Field(0.05, ge=0.0, description="clearance kept beyond the two radii (m)")
+    neighbour_radius: float | None = Field(None, gt=0.0, description="assumed radius of the neighbour "
+                                           "(m; None: the agent's own radius)")
+    headings: int = Field(24, ge=1, description="candidate heading changes, evenly over the turn limit")
+    speed_fractions: tuple[float, ...] = Field((1.0, 0.5, 0.0), description="candidate speeds as "
+                                               "fractions of v_pref")
+
+
+def own_velocity(obs: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """The agent's velocity in its ego frame from its last speed: obs [M, 8], speed [M] -> [M, 2]."""
+    phi = obs[:, 1]
+    return speed[:, None] * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+
+
+def command_velocity(obs: np.ndarray, commands: np.ndarray) -> np.ndarray:
+    """Ego-frame velocity a command gives: obs [M, 8], commands [M, C, 2] -> [M, C, 2]."""
+    heading = obs[:, 1, None] + commands[..., 1]
+    return commands[..., 0, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+
+
+def closest_approach(p: np.ndarray, w: np.ndarray, horizon: float) -> np.ndarray:
+    """Smallest |p + w t| over t in [0, horizon]: p [M, 1, 2] (neighbour minus self), w [M, C, 2]
+    (neighbour's velocity minus ours) -> [M, C]."""
+    ww = np.sum(w * w, axis=-1)
+    t = np.clip(-np.sum(p * w, axis=-1) / np.maximum(ww, 1e-12), 0.0, horizon)
+    return np.linalg.norm(p + w * t[..., None], axis=-1)
+
+
+def candidate_commands(obs: np.ndarray, commands: np.ndarray, limits: AgentLimits,
+                       config: ShieldConfig) -> np.ndarray:
+    """The policy's command first, then a grid of (speed, heading change): [M, 1 + S * H, 2]."""
+    turns = np.linspace(-limits.max_heading_change, limits.max_heading_change, config.headings,
+                        endpoint=limits.max_heading_change < np.pi)
+    fractions = np.asarray(config.speed_fractions, dtype=np.float64)
+    speeds = obs[:, 2, None, None] * fractions[None, :, None]              # [M, S, 1]
+    grid = np.stack(np.broadcast_arrays(speeds, np.broadcast_to(turns, speeds.shape[:2] + turns.shape)),
+                    axis=-1).reshape(len(obs), -1, 2)
+    return np.concatenate([commands[:, None, :], grid], axis=1)
+
+
+def command_is_safe(obs: np.ndarray, speed: float, turn: float, last_speed: float, config: ShieldConfig) -> bool:
+    """The test of :func:`shield_commands` for one agent's one command, in plain floats (the
+    per-agent hot path runs it first and builds the candidate grid only when it fails).
+    obs: [8]."""
+    phi, r, p_x, p_y = float(obs[1]), float(obs[3]), float(obs[4]), float(obs[5])
+    r_j = r if config.neighbour_radius is None else config.neighbour_radius
+    reach = r + r_j + config.margin
+    c, s = math.cos(phi), math.sin(phi)
+    vj_x, vj_y = float(obs[6]) + last_speed * c, float(obs[7]) + last_speed * s
+    w_x, w_y = vj_x - speed * math.cos(phi + turn), vj_y - speed * math.sin(phi + turn)
+    pw = p_x * w_x + p_y * w_y
+    if math.hypot(p_x, p_y) < reach:
+        return pw >= 0.0
+    t = min(max(-pw / max(w_x * w_x + w_y * w_y, 1e-12), 0.0), config.horizon_s)
+    return math.hypot(p_x + w_x * t, p_y + w_y * t) >= reach
+
+
+def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarray, limits: AgentLimits,
+                    config: ShieldConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Filter commands. obs [M, 8]; commands [M, 2] (within limits); last_speed [M] (the speed
+    executed last step) -> (commands [M, 2], replaced [M] bool)."""
+    obs = np.asarray(obs, dtype=np.float64).reshape(-1, 8)
+    commands = np.asarray(commands, dtype=np.float64).reshape(-1, 2)
+    if len(obs) == 0:
+        return commands.copy(), np.zeros(0, dtype=bool)
+    p = obs[:, None, 4:6]
+    v_neighbour = obs[:, 6:8] + own_velocity(obs, np.asarray(last_speed, dtype=np.float64).reshape(-1))
+    r_j = obs[:, 3] if config.neighbour_radius is None else np.full(len(obs), config.neighbour_radius)
+    reach = (obs[:, 3] + r_j + config.margin)[:, None]                    # [M, 1]
+    cand = candidate_commands(obs, commands, limits, config)               # [M, C, 2]
+    w = v_neighbour[:, None, :] - command_velocity(obs, cand)              # [M, C, 2]
+    approach = closest_approach(p, w, config.horizon_s)                    # [M, C]
+    inside = np.linalg.norm(p, axis=-1) < reach                            # [M, 1]
+    receding = np.sum(p * w, axis=-1) >= 0.0                               # distance not shrinking
+    safe = np.where(inside, receding, approach >= reach)
+    if safe[:, 0].all():
+        return commands.copy(), np.zeros(len(obs), dtype=bool)
+    v_cand = command_velocity(obs, cand)
+    cost = np.sum((v_cand - v_cand[:, :1]) ** 2, axis=-1)
+    cost = np.where(safe, cost, 1e6 - approach)                            # unsafe: keep the most room
+    best = np.argmin(cost, axis=1)
+    replaced = ~safe[:, 0]
+    chosen = cand[np.arange(len(obs)), best]
+    out = np.where(replaced[:, None], chosen, commands)
+    return out, replaced

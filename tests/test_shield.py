@@ -1,0 +1,95 @@
+"""The local safety filter: it replaces only commands that run into the nearest neighbour."""
+
+import math
+
+import numpy as np
+import pytest
+
+from commgen_swarm.agent_model import AgentLimits
+from commgen_swarm.observation import NO_NEIGHBOUR, local_observations
+from commgen_swarm.shield import ShieldConfig, command_is_safe, shield_commands
+
+LIMITS = AgentLimits()
+CONFIG = ShieldConfig()
+
+
+def obs_with_neighbour(p, v_rel, phi=0.0, d_goal=5.0, v_pref=1.0, radius=0.5):
+    """One observation [8]: heading phi off the goal direction, neighbour at p with relative velocity v_rel."""
+    return np.array([d_goal, phi, v_pref, radius, *p, *v_rel], dtype=np.float64)
+
+
+def test_head_on_command_is_replaced_by_a_safe_one():
+    # a motionless neighbour 1.5 m straight ahead (surface gap 0.5 m) and we drive at it at 1 m/s
+    obs = obs_with_neighbour((1.5, 0.0), (-1.0, 0.0))  # relative velocity: v_j - v_i with v_i = (1, 0)
+    command = np.array([[1.0, 0.0]])
+    out, replaced = shield_commands(obs[None], command, np.array([1.0]), LIMITS, CONFIG)
+    assert replaced.tolist() == [True]
+    assert not command_is_safe(obs, 1.0, 0.0, 1.0, CONFIG)
+    assert command_is_safe(obs, out[0, 0], out[0, 1], 1.0, CONFIG)
+    assert 0.0 <= out[0, 0] <= 1.0 and abs(out[0, 1]) <= math.pi
+
+
+@pytest.mark.parametrize("neighbour", [
+    (*NO_NEIGHBOUR,),                        # nobody around
+    (-1.5, 0.0, -1.0, 0.0),                  # behind us, falling back
+    (0.0, 3.0, -1.0, 0.0),                   # abeam, 3 m away, standing still
+])
+def test_safe_commands_pass_unchanged(neighbour):
+    obs = obs_with_neighbour(neighbour[:2], neighbour[2:])
+    command = np.array([[1.0, 0.1]])
+    out, replaced = shield_commands(obs[None], command, np.array([1.0]), LIMITS, CONFIG)
+    assert replaced.tolist() == [False]
+    np.testing.assert_array_equal(out, command)
+
+
+def test_respects_the_turn_limit_and_prefers_the_nearest_safe_velocity():
+    limits = AgentLimits(max_heading_change=math.pi / 6)
+    obs = obs_with_neighbour((1.5, 0.0), (-1.0, 0.0))
+    out, replaced = shield_commands(obs[None], np.array([[1.0, 0.0]]), np.array([1.0]), limits, CONFIG)
+    assert replaced[0] and abs(out[0, 1]) <= math.pi / 6 + 1e-12
+    # a neighbour crossing from the left, far enough that slowing down is not needed: a small change wins
+    far = obs_with_neighbour((3.0, 2.0), (-1.0, -1.0))
+    out2, _ = shield_commands(far[None], np.array([[1.0, 0.0]]), np.array([1.0]), LIMITS, CONFIG)
+    assert np.hypot(*(out2[0] - [1.0, 0.0])) < 1.0
+
+
+def test_scalar_test_agrees_with_the_batched_one():
+    rng = np.random.default_rng(0)
+    obs = np.column_stack([rng.uniform(0, 8, 500), rng.uniform(-np.pi, np.pi, 500), rng.uniform(0.5, 2, 500),
+                           rng.uniform(0.2, 0.8, 500), rng.uniform(-3, 3, (500, 2)), rng.uniform(-2, 2, (500, 2))])
+    commands = np.column_stack([rng.uniform(0, 0.5, 500), rng.uniform(-np.pi, np.pi, 500)])
+    last = rng.uniform(0, 1, 500)
+    _, replaced = shield_commands(obs, commands, last, LIMITS, CONFIG)
+    scalar = np.array([command_is_safe(o, c[0], c[1], s, CONFIG) for o, c, s in zip(obs, commands, last)])
+    assert 0 < replaced.sum() < 500
+    np.testing.assert_array_equal(~scalar, replaced)
+
+
+def test_two_shielded_agents_driving_at_each_other_never_touch():
+    """A head-on swap where both agents insist on driving straight at their goal: the filter alone
+    keeps them apart (it uses nothing but each agent's own observation and last speed)."""
+    pos = np.array([[-3.0, 0.0], [3.0, 0.05]])
+    goal = pos[::-1].copy()
+    heading = np.array([0.0, math.pi])
+    radius, pref = np.array([0.5, 0.5]), np.array([1.0, 1.0])
+    vel, last = np.zeros((2, 2)), np.zeros(2)
+    dt, closest = 0.1, np.inf
+    for _ in range(120):
+        obs = local_observations(pos[None], vel[None], heading[None], goal[None], radius[None], pref[None])[0]
+        to_goal = goal - pos
+        straight = np.column_stack([pref, np.arctan2(to_goal[:, 1], to_goal[:, 0]) - heading])
+        straight[:, 1] = (straight[:, 1] + np.pi) % (2 * np.pi) - np.pi
+        cmd, _ = shield_commands(obs, straight, last, LIMITS, CONFIG)
+        heading = heading + cmd[:, 1]
+        vel = cmd[:, :1] * np.column_stack([np.cos(heading), np.sin(heading)])
+        pos = pos + vel * dt
+        last = cmd[:, 0]
+        closest = min(closest, np.linalg.norm(pos[0] - pos[1]) - radius.sum())
+    assert closest > 0.0
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError):
+        ShieldConfig(horizon_s=0.0)
+    with pytest.raises(ValueError):
+        ShieldConfig(wrong=1)
