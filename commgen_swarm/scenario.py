@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from commgen_swarm.agent_model import AgentLimits
 from commgen_swarm.generators import GENERATORS, generate
 from commgen_swarm.runtime_config import NetworkSection, RuntimeSection
+from commgen_swarm.shield import ShieldConfig
 from commgen_swarm.simulator import Cases, SimConfig
 
 POLICY_NAMES = ("commgen", "cadrl", "orca", "noncooperative")
@@ -101,6 +102,9 @@ class Scenario(BaseModel):
     checkpoint: str = Field(DEFAULT_CHECKPOINT, description="commgen checkpoint folder (relative to the repo or absolute)")
     guidance_weight: float | None = Field(
         None, description="commgen guidance w (0 independent, 1 conditioned, >1 extrapolated); default: the checkpoint's")
+    shield: bool | ShieldConfig | None = Field(
+        None, description="commgen local safety filter: true (defaults), false (off), its settings, or "
+        "unset (the checkpoint's)")
     network: NetworkSection = Field(default_factory=NetworkSection, description="radio degradation (runtime)")
     runtime: RuntimeSection = Field(default_factory=RuntimeSection, description="tick protocol (runtime)")
 
@@ -124,6 +128,16 @@ class Scenario(BaseModel):
         return v
 
     # ------------------------------------------------------------------ derived
+    def commgen_options(self) -> dict:
+        """SwarmPolicy.from_pretrained overrides this scenario sets (JSON-ready)."""
+        options: dict[str, Any] = {}
+        if self.guidance_weight is not None:
+            options["guidance_weight"] = self.guidance_weight
+        if self.shield is not None:
+            shield = ShieldConfig() if self.shield is True else (self.shield or None)
+            options["shield"] = None if shield is None else shield.model_dump(mode="json")
+        return options
+
     @property
     def num_agents(self) -> int:
         return len(self.agents) if self.agents is not None else self.generator.num_agents

@@ -51,6 +51,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from commgen_swarm.executor import ExecutorConfig, NoiseConfig
+from commgen_swarm.shield import ShieldConfig
 from commgen_swarm.simulator import Cases, SimConfig
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -164,7 +165,10 @@ METHODS = [
            paper="Proposed w/o Unconditioned Loss"),
     Method("proposed_w0", "Proposed, messages ignored at test (w = 0, not retrained)", "proposed",
            eval_options={"guidance_weight": 0.0}, trained_as="proposed"),
-    Method("shipped", "Proposed, shipped checkpoint (+ DAgger, not retrained here)", "shipped"),
+    Method("shipped", "Proposed, shipped checkpoint (+ DAgger, not retrained here)", "shipped",
+           eval_options={"shield": False}),
+    Method("shipped_shield", "Proposed, shipped checkpoint + local safety filter (beyond the paper)", "shipped",
+           eval_options={"shield": True}),
     Method("bc", "Decentralized BC", "bc", train={"kind": "decentralized"}, paper="Decentralized BC"),
     Method("bc_attention", "Decentralized BC w/ attention communication", "bc", train={"kind": "attention"},
            paper="Decentralized BC w/ Attention-Based Communication"),
@@ -174,6 +178,8 @@ METHODS = [
     Method("ga3c", "Privileged GA3C-CADRL", "expert"),
     Method("orca", "ORCA", "expert"),
     Method("noncooperative", "Go-to-goal (floor)", "expert"),
+    Method("noncooperative_shield", "Go-to-goal + local safety filter (the filter alone)", "expert",
+           eval_options={"shield": True}),
 ]
 METHOD = {m.key: m for m in METHODS}
 
@@ -277,7 +283,8 @@ class Units:
 def build_policies(learner: dict) -> dict:
     """{"learner": the evaluated policy, "noncooperative": go-to-goal agents}; runs in workers.
 
-    learner: {"type": "commgen"|"bc"|"expert", "checkpoint", "name", "options", "executor"}."""
+    learner: {"type": "commgen"|"bc"|"expert", "checkpoint", "name", "options", "executor", "shield"
+    (experts: behind the local safety filter)}."""
     import torch
 
     from commgen_swarm.policies.noncooperative import NonCooperativePolicy
@@ -296,6 +303,10 @@ def build_policies(learner: dict) -> dict:
         from commgen_swarm.policies import make_policy
 
         policy = make_policy(learner["name"])
+        if learner.get("shield"):
+            from commgen_swarm.policies.shielded import ShieldedPolicy
+
+            policy = ShieldedPolicy(policy)
     if learner.get("executor"):
         from commgen_swarm.executor import ExecutedPolicy
 
@@ -459,9 +470,10 @@ def step_train(ctx: Context) -> None:
 
 def learner_spec(ctx: Context, method: Method, seed: int | None, eval_seed: int, **options) -> dict:
     if method.family == "expert":
-        return {"type": "expert", "name": method.key}
+        return {"type": "expert", "name": method.key.removesuffix("_shield"), **method.eval_options}
     if method.family == "shipped":
-        return {"type": "commgen", "checkpoint": str(SHIPPED_CHECKPOINT), "options": {"seed": eval_seed}}
+        return {"type": "commgen", "checkpoint": str(SHIPPED_CHECKPOINT),
+                "options": {"seed": eval_seed, **method.eval_options}}
     source = method.trained_as or method.key
     ckpt = ctx.checkpoints[(source, seed)]
     if method.family == "bc":
@@ -954,6 +966,12 @@ def _setup_section(ctx: Context) -> list[str]:
                  f"λ2 = {proposed.lambda_2}, S = {proposed.inference.euler_steps} Euler steps, w = "
                  f"{proposed.inference.guidance_weight}).")
     lines.append(f"* BC baselines: {json.dumps(b.bc)}; same normaliser and scenes as the proposed model.")
+    lines.append("* Local safety filter (rows marked so; ours, not the paper's, `commgen_swarm/shield.py`): each "
+                 "agent checks its command against the nearest neighbour of its own 8-number observation "
+                 "(velocity-obstacle test, neighbour assumed to keep its velocity and to have the agent's radius) "
+                 "and, when it would collide within the look-ahead, executes the nearest safe candidate command "
+                 f"instead ({ShieldConfig().model_dump_json()}). The go-to-goal row behind it shows what the "
+                 "filter does on its own.")
     lines.append(f"* Episodes: dt = {ctx.sim_config.dt} s, goal tolerance {ctx.sim_config.goal_tolerance} m, "
                  f"time limit {ctx.sim_config.timeout_ratio} × the straight-line time; a time-out is a failure.")
     lines.append(f"* Training seeds {b.seeds}; evaluation seeds {b.eval_seeds} (random cases of the reference "

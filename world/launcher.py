@@ -429,8 +429,7 @@ def spec_from_scenario(path: str, *, run_id: str | None = None, out_dir: str | N
     return RunSpec.from_parts(
         cases, sc.sim_config(), names, run_id=run_id, checkpoint=ckpt, seed=seed, network=net,
         runtime=rt, out_dir=out_dir or str(Path("runs") / run_id),
-        policy_options=({"guidance_weight": sc.guidance_weight}
-                        if "commgen" in names and sc.guidance_weight is not None else {}),
+        policy_options=sc.commgen_options() if "commgen" in names else {},
     )
 
 
