@@ -93,3 +93,18 @@ def test_config_is_validated():
         ShieldConfig(horizon_s=0.0)
     with pytest.raises(ValueError):
         ShieldConfig(wrong=1)
+
+
+def test_go_to_goal_behind_the_filter_stops_colliding_in_the_harness():
+    from commgen_swarm.evaluation import run_episodes, summarize
+    from commgen_swarm.generators import pair_swap
+    from commgen_swarm.policies.noncooperative import NonCooperativePolicy
+    from commgen_swarm.policies.shielded import ShieldedPolicy
+
+    cases = pair_swap()
+    plain = summarize(run_episodes(cases, {"p": NonCooperativePolicy()}, ["p"] * 2))
+    shielded_policy = ShieldedPolicy(NonCooperativePolicy())
+    shielded = summarize(run_episodes(cases, {"p": shielded_policy}, ["p"] * 2))
+    assert plain["collision"] == 1.0          # head on
+    assert shielded["success"] == 1.0 and shielded_policy.interventions > 0
+    # it sees one neighbour only: four agents converging on one point still collide (a known limit)
