@@ -18,11 +18,6 @@ def _xdg(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
 
 
-@pytest.mark.xfail(strict=False, reason="known bug, issue 4: in about 1 run of 4 one radio message of 300 (seen at "
-                   "tick 1) never reaches its receiver although loss is 0 and the comm window is 3 s, so it is not "
-                   "a timing window; then the runtime legitimately differs from the all-heard mask model. Likely "
-                   "Zenoh's 1 ms wait-before-drop on a busy machine: raised to 5 ms for the radio plane, 8 of 8 "
-                   "runs passed after (2 of 7 had failed before); kept xfail until more runs confirm it")
 def test_commgen_lockstep_matches_batched_mask_model(tmp_path):
     from commgen_swarm.evaluation import rollout
     from commgen_swarm.generators import generate

@@ -41,8 +41,6 @@ def test_sessions_survive_95_percent_loss_and_agents_keep_acting(tmp_path):
     assert child_pids() == []
 
 
-@pytest.mark.xfail(strict=False, reason="failed once in an earlier CI-like run (one radio token lost at loss 1.0), "
-                   "before the monitor stopped counting shutdown DELETEs as losses; not seen since. Issue 4.")
 def test_sessions_survive_total_loss_with_sparse_traffic(tmp_path):
     """2 agents, loss 1.0: nothing of the data reaches anyone, and Zenoh sends no keep-alive on a
     link busy with (dropped) data -- the relay's stand-in keep-alives keep both radio sessions up
