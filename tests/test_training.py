@@ -119,3 +119,19 @@ def test_training_without_communication_never_touches_the_messages(tmp_path, dat
     assert any(not torch.equal(trained[k], start[k]) for k in field)
     policy = SwarmPolicy.from_pretrained(run / "final")
     assert policy.inference.guidance_weight == 0.0
+
+
+def test_ship_checkpoint_copies_weights_and_sets_the_filter(tmp_path):
+    from _commgen_fixtures import tiny_model
+    from commgen_swarm.model.config import InferenceConfig
+    from training.ship_checkpoint import main as ship_main
+
+    SwarmPolicy(tiny_model(), InferenceConfig(guidance_weight=1.5)).save_pretrained(tmp_path / "run")
+    assert ship_main([str(tmp_path / "run"), str(tmp_path / "ship"), "--shield"]) == 0
+    shipped = SwarmPolicy.from_pretrained(tmp_path / "ship")
+    assert shipped.inference.shield is not None and shipped.guidance_weight == 1.5
+    assert (tmp_path / "run" / "model.safetensors").read_bytes() == (tmp_path / "ship" / "model.safetensors").read_bytes()
+    ship_main([str(tmp_path / "ship"), str(tmp_path / "off"), "--no-shield"])
+    assert SwarmPolicy.from_pretrained(tmp_path / "off").inference.shield is None
+    with pytest.raises(SystemExit, match="not a checkpoint folder"):
+        ship_main([str(tmp_path / "nothing"), str(tmp_path / "x")])

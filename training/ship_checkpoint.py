@@ -1,0 +1,53 @@
+"""Copy a trained checkpoint folder to where it ships, setting its default inference options.
+
+    python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default --shield
+
+Only ``config.json`` and ``model.safetensors`` are copied (weights byte for byte); the inference
+options given here replace the trained run's, and the result is loaded once to check it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from commgen_swarm.model.config import InferenceConfig
+from commgen_swarm.model.policy import CONFIG_FILE, WEIGHTS_FILE, SwarmPolicy
+from commgen_swarm.shield import ShieldConfig
+
+
+def ship(source: Path, target: Path, shield: bool | None) -> dict:
+    """Copy source -> target; shield True/False sets the local safety filter on/off (None: as trained).
+    Returns the shipped inference settings."""
+    for name in (CONFIG_FILE, WEIGHTS_FILE):
+        if not (source / name).is_file():
+            raise SystemExit(f"{source} is not a checkpoint folder: no {name}")
+    meta = json.loads((source / CONFIG_FILE).read_text())
+    inference = InferenceConfig(**meta.get("inference", {}))
+    if shield is not None:
+        inference = inference.model_copy(update={"shield": ShieldConfig() if shield else None})
+    meta["inference"] = inference.model_dump(mode="json")
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(source / WEIGHTS_FILE, target / WEIGHTS_FILE)
+    (target / CONFIG_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    SwarmPolicy.from_pretrained(target)  # it loads
+    return meta["inference"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m training.ship_checkpoint", description=__doc__.split("\n\n")[0])
+    ap.add_argument("source", type=Path, help="trained checkpoint folder (e.g. runs/m1-dagger5/final)")
+    ap.add_argument("target", type=Path, help="where it ships (e.g. checkpoints/commgen-default)")
+    ap.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
+                    help="local safety filter on (default settings) or off (default: as trained)")
+    args = ap.parse_args(argv)
+    if args.source.resolve() == args.target.resolve():
+        raise SystemExit("source and target are the same folder")
+    print(json.dumps(ship(args.source, args.target, args.shield)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
