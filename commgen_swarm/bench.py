@@ -115,6 +115,22 @@ def _stats(samples: np.ndarray | None) -> dict | None:
             "mean_ms": float(ms.mean()), "n": int(ms.size)}
 
 
+def time_shield_replacement(decisions: int) -> np.ndarray:
+    """Seconds of one full candidate search of the safety filter (a command that must be replaced,
+    the filter's worst case per decision): [decisions]."""
+    from commgen_swarm.agent_model import AgentLimits
+    from commgen_swarm.shield import ShieldConfig, shield_commands
+
+    obs = np.array([[5.0, 0.0, 1.0, 0.5, 1.5, 0.0, -1.0, 0.0]])  # a standing neighbour dead ahead
+    command, last, limits, config = np.array([[1.0, 0.0]]), np.array([1.0]), AgentLimits(), ShieldConfig()
+    out = np.empty(decisions)
+    for k in range(decisions):
+        t0 = time.perf_counter()
+        shield_commands(obs, command, last, limits, config)
+        out[k] = time.perf_counter() - t0
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     import torch
 
@@ -132,11 +148,25 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     policy, source = _load_policy(args.checkpoint)
     commgen = _stats(time_commgen_decision(policy, args.agents, args.decisions, args.seed))
+    shield_on = policy.inference.shield is not None
+    if shield_on:
+        from commgen_swarm.model.policy import SwarmPolicy
+
+        bare = SwarmPolicy(policy.model, policy.inference.model_copy(update={"shield": None}), policy.limits)
+        unshielded = _stats(time_commgen_decision(bare, args.agents, args.decisions, args.seed))
+    else:
+        unshielded = commgen
+    replacement = _stats(time_shield_replacement(max(200, args.decisions // 4)))
     cadrl = _stats(time_cadrl_decision(args.agents, args.cadrl_decisions, args.seed))
     thr = batched_throughput(args.checkpoint, args.agents, args.episodes, args.threads, args.seed)
     print(f"model: {source}")
     print(f"decision, 1 thread, {args.agents} agents ({args.agents - 1} messages received):")
-    print(f"  commgen  median {commgen['median_ms']:.3f} ms   p99 {commgen['p99_ms']:.3f} ms   (n={commgen['n']})")
+    print(f"  commgen  median {commgen['median_ms']:.3f} ms   p99 {commgen['p99_ms']:.3f} ms   (n={commgen['n']}; "
+          f"safety filter {'on: its check of the command included' if shield_on else 'off'})")
+    if shield_on:
+        print(f"  commgen without the filter  median {unshielded['median_ms']:.3f} ms   p99 {unshielded['p99_ms']:.3f} ms")
+    print(f"  filter replacing a command (full candidate search, added when it intervenes)  median "
+          f"{replacement['median_ms']:.3f} ms   p99 {replacement['p99_ms']:.3f} ms")
     if cadrl:
         print(f"  SA-CADRL median {cadrl['median_ms']:.3f} ms   p99 {cadrl['p99_ms']:.3f} ms   (n={cadrl['n']})")
     print(f"batched evaluation: {thr['agent_steps_per_s']:.0f} agent-steps/s "
@@ -144,5 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"model": source, "commgen_decision": commgen,
+                                               "shield": shield_on, "commgen_decision_unshielded": unshielded,
+                                               "shield_replacement": replacement,
                                                "cadrl_decision": cadrl, "throughput": thr}, indent=2))
     return 0

@@ -57,3 +57,14 @@ def test_schema_is_json(capsys):
     assert main(["schema"]) == 0
     schema = json.loads(capsys.readouterr().out)
     assert "generator" in schema["properties"] and schema["additionalProperties"] is False
+
+
+def test_bench_prints_decision_times_with_and_without_the_filter(tmp_path, capsys):
+    from commgen_swarm.bench import main
+
+    out = tmp_path / "bench.json"
+    assert main(["--decisions", "20", "--cadrl-decisions", "2", "--episodes", "2", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "commgen  median" in text and "filter replacing a command" in text
+    report = json.loads(out.read_text())
+    assert report["commgen_decision"]["n"] == 20 and report["shield_replacement"]["median_ms"] > 0
