@@ -115,6 +115,11 @@ class CommgenAdapter:
         except Exception:  # a controller before its first act
             return None
 
+    @property
+    def shield_interventions(self) -> int:
+        """Commands the controller's safety filter replaced so far (0 with the filter off)."""
+        return int(self.ctrl.shield_interventions)
+
     def message(self, obs):
         return np.asarray(self.ctrl.message(np.asarray(obs, dtype=np.float32)), dtype=np.float32)
 

@@ -302,7 +302,7 @@ class AgentProcess:
         tel_pub.put(wire.encode_telemetry(wire.Telemetry(
             tick=m.tick, agent=self.index, plan=plan if plan is not None else np.zeros((0, 2)),
             heard=heard, late=self.late_radio, rejected=self.rejected.total,
-            compute_ms=(time.perf_counter() - t0) * 1e3)))
+            compute_ms=(time.perf_counter() - t0) * 1e3, shielded=getattr(a, "shield_interventions", 0))))
         self.ticks += 1
 
 

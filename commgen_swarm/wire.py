@@ -44,7 +44,8 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
     Act        tick:int agent:int action:f8[2]
     Telemetry  tick:int agent:int plan:f4[K,2] (K = plan_len, 0..MAX_PLAN) plan_len:int
                heard:[int] (peers whose tick message arrived in the window) late:int
-               rejected:int (cumulative) compute_ms:float
+               rejected:int (cumulative) compute_ms:float shielded:int (cumulative: commands the
+               agent's safety filter replaced)
     Radio      NOT msgpack: a fixed little-endian binary layout (it is N^2 per tick, and the relay
                reads its tick and sender from the datagram without decoding anything else):
                msg: d x f4 (or f2) | zero pad (to RADIO_MIN_PAYLOAD bytes in all) |
@@ -612,6 +613,7 @@ class Telemetry:
     late: int = 0
     rejected: int = 0
     compute_ms: float = 0.0
+    shielded: int = 0  # commands this agent's safety filter replaced so far (commgen_swarm.shield)
 
 
 def encode_telemetry(m: Telemetry) -> bytes:
@@ -620,14 +622,14 @@ def encode_telemetry(m: Telemetry) -> bytes:
     return _pack("telemetry", {
         "tick": int(m.tick), "agent": int(m.agent), "plan": _bin(plan, "f4"),
         "plan_len": int(plan.shape[0]), "heard": [int(h) for h in m.heard], "late": int(m.late),
-        "rejected": int(m.rejected), "compute_ms": float(m.compute_ms),
+        "rejected": int(m.rejected), "compute_ms": float(m.compute_ms), "shielded": int(m.shielded),
     })
 
 
 def decode_telemetry(payload, n: int, key_agent: int | None = None) -> Telemetry:
     n = _n(n)
     o = _unpack(payload, "telemetry", {"tick", "agent", "plan", "plan_len", "heard", "late",
-                                       "rejected", "compute_ms"})
+                                       "rejected", "compute_ms", "shielded"})
     agent = _int(o, "agent", 0, n - 1)
     _agent_matches(agent, key_agent)
     k = _int(o, "plan_len", 0, MAX_PLAN)
@@ -638,7 +640,7 @@ def decode_telemetry(payload, n: int, key_agent: int | None = None) -> Telemetry
     return Telemetry(tick=_int(o, "tick", 0, MAX_TICK), agent=agent,
                      plan=_arr(o, "plan", "f4", (k, 2)), heard=heard,
                      late=_int(o, "late", 0, MAX_TICK), rejected=_int(o, "rejected", 0, MAX_TICK),
-                     compute_ms=_float(o, "compute_ms", 0.0))
+                     compute_ms=_float(o, "compute_ms", 0.0), shielded=_int(o, "shielded", 0, MAX_TICK))
 
 
 @dataclass

@@ -194,7 +194,7 @@ def _wire_run(n: int = 3, ticks: int = 6) -> list[tuple[str, bytes]]:
             if status[i] != 0:  # a done agent sends no telemetry
                 continue
             tm = wire.Telemetry(tick=t, agent=i, plan=np.tile([1.0, 0.0], (5, 1)),
-                                heard=[j for j in range(n) if j != i], compute_ms=1.0 + i)
+                                heard=[j for j in range(n) if j != i], compute_ms=1.0 + i, shielded=t // 2)
             out.append((keys.telemetry(i), wire.encode_telemetry(tm)))
         ls = wire.LinkStats(time=0.1 * t, tick=t, agents=list(range(n)), up_sent=[t] * n, up_dropped=[0] * n,
                             down_sent=[2 * t] * n, down_dropped=[t // 2] * n,
@@ -236,7 +236,7 @@ def test_node_records_wire_messages_and_rejects_hostile_ones(tmp_path):
     entities = {c[0] for c in summary_lines(rrd)}
     assert {"/world/goals/2", "/world/agents/2", "/world/plans/1", "/world/links", "/events",
             "/metrics/radio/delivered_fraction", "/metrics/links/2", "/metrics/late_actions",
-            "/metrics/compute_ms/max"} <= entities
+            "/metrics/compute_ms/max", "/metrics/shield_interventions"} <= entities
     assert rows_of(rrd, "/world/agents/0", "Points2D:positions") == 6
     assert rows_of(rrd, "/world/links", "LineStrips2D:strips") == 6  # once per tick
     # one derived arrival (the world's own arrival event is the same one) + the outcome line

@@ -163,8 +163,9 @@ def default_blueprint() -> rrb.Blueprint:
                 ),
                 rrb.TimeSeriesView(
                     origin="/metrics",
-                    contents=["+ /metrics/agents_done", "+ /metrics/late_actions"],
-                    name="agents done / late actions",
+                    contents=["+ /metrics/agents_done", "+ /metrics/late_actions",
+                              "+ /metrics/shield_interventions"],
+                    name="agents done / late actions / filter interventions",
                 ),
                 rrb.TimeSeriesView(
                     origin="/metrics/radio",
@@ -731,6 +732,7 @@ class RecorderNode:
         # tick -> (links heard, agents that reported, their compute_ms)
         self._links: dict[int, tuple[set[tuple[int, int]], set[int], list[float]]] = {}
         self._links_logged: set[int] = set()
+        self._shielded: dict[int, int] = {}  # agent -> commands its safety filter replaced so far
         self.counts: dict[str, int] = {}
         k = keys
         self._exact = {k.meta: "meta", k.state: "state", k.events: "event", k.outcome: "outcome",
@@ -820,6 +822,7 @@ class RecorderNode:
         links.update((int(h), tm.agent) for h in tm.heard if int(h) != tm.agent)
         reporters.add(tm.agent)
         compute.append(tm.compute_ms)
+        self._shielded[tm.agent] = max(self._shielded.get(tm.agent, 0), tm.shielded)
         if tm.tick in self._links_logged or len(reporters) >= self.meta.n:
             self._log_links(tm.tick)  # complete (or a late report for a tick already drawn)
         return self._count("telemetry")
@@ -831,6 +834,8 @@ class RecorderNode:
         if compute:
             self.recorder.log_metric(tick, "compute_ms/max", max(compute))
             self.recorder.log_metric(tick, "compute_ms/mean", sum(compute) / len(compute))
+        if self._shielded:
+            self.recorder.log_metric(tick, "shield_interventions", sum(self._shielded.values()))
         self._links_logged.add(tick)
 
     def flush_links(self, before: int | None = None) -> None:
