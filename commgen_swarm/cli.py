@@ -151,7 +151,7 @@ def cmd_eval(args) -> int:
             options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
                        "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
                        "dropout": args.dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
-                       "shield": _shield_options(args)}
+                       "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages}
             if options["shield"] is None and sc is not None and "shield" in sc.commgen_options():
                 options["shield"] = sc.commgen_options()["shield"] or False
         factory = policies_factory(names, **options)
@@ -258,6 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shield-margin", type=float, default=None, help="shield clearance beyond the radii (m)")
     p.add_argument("--shield-radius", type=float, default=None,
                    help="neighbour radius the shield assumes (m; default: the agent's own)")
+    p.add_argument("--refine-without-messages", action=argparse.BooleanOptionalAction, default=None,
+                   help="commgen, no message received: refine the warm-started plan with the unconditioned "
+                   "field, or execute it as is (default: the checkpoint's setting)")
     p.add_argument("--dropout", type=float, default=0.0, help="fraction of timesteps without messages")
     p.add_argument("--link-loss", type=float, default=0.0, help="per-link message loss probability")
     p.add_argument("--dt", type=float, default=0.1)

@@ -131,7 +131,8 @@ def test_ship_checkpoint_copies_weights_and_sets_the_filter(tmp_path):
     shipped = SwarmPolicy.from_pretrained(tmp_path / "ship")
     assert shipped.inference.shield is not None and shipped.guidance_weight == 1.5
     assert (tmp_path / "run" / "model.safetensors").read_bytes() == (tmp_path / "ship" / "model.safetensors").read_bytes()
-    ship_main([str(tmp_path / "ship"), str(tmp_path / "off"), "--no-shield"])
-    assert SwarmPolicy.from_pretrained(tmp_path / "off").inference.shield is None
+    ship_main([str(tmp_path / "ship"), str(tmp_path / "off"), "--no-shield", "--no-refine-without-messages"])
+    off = SwarmPolicy.from_pretrained(tmp_path / "off").inference
+    assert off.shield is None and off.refine_without_messages is False
     with pytest.raises(SystemExit, match="not a checkpoint folder"):
         ship_main([str(tmp_path / "nothing"), str(tmp_path / "x")])

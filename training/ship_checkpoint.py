@@ -1,6 +1,7 @@
 """Copy a trained checkpoint folder to where it ships, setting its default inference options.
 
-    python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default --shield
+    python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default --shield \
+        --refine-without-messages
 
 Only ``config.json`` and ``model.safetensors`` are copied (weights byte for byte); the inference
 options given here replace the trained run's, and the result is loaded once to check it.
@@ -18,9 +19,10 @@ from commgen_swarm.model.policy import CONFIG_FILE, WEIGHTS_FILE, SwarmPolicy
 from commgen_swarm.shield import ShieldConfig
 
 
-def ship(source: Path, target: Path, shield: bool | None) -> dict:
-    """Copy source -> target; shield True/False sets the local safety filter on/off (None: as trained).
-    Returns the shipped inference settings."""
+def ship(source: Path, target: Path, shield: bool | None, refine_without_messages: bool | None = None) -> dict:
+    """Copy source -> target; shield True/False sets the local safety filter on/off, and
+    refine_without_messages the no-message fallback (None: as trained). Returns the shipped
+    inference settings."""
     for name in (CONFIG_FILE, WEIGHTS_FILE):
         if not (source / name).is_file():
             raise SystemExit(f"{source} is not a checkpoint folder: no {name}")
@@ -28,6 +30,8 @@ def ship(source: Path, target: Path, shield: bool | None) -> dict:
     inference = InferenceConfig(**meta.get("inference", {}))
     if shield is not None:
         inference = inference.model_copy(update={"shield": ShieldConfig() if shield else None})
+    if refine_without_messages is not None:
+        inference = inference.model_copy(update={"refine_without_messages": refine_without_messages})
     meta["inference"] = inference.model_dump(mode="json")
     target.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(source / WEIGHTS_FILE, target / WEIGHTS_FILE)
@@ -42,10 +46,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("target", type=Path, help="where it ships (e.g. checkpoints/commgen-default)")
     ap.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
                     help="local safety filter on (default settings) or off (default: as trained)")
+    ap.add_argument("--refine-without-messages", action=argparse.BooleanOptionalAction, default=None,
+                    help="no message received: refine the plan with the unconditioned field, or execute it "
+                    "as is (default: as trained)")
     args = ap.parse_args(argv)
     if args.source.resolve() == args.target.resolve():
         raise SystemExit("source and target are the same folder")
-    print(json.dumps(ship(args.source, args.target, args.shield)))
+    print(json.dumps(ship(args.source, args.target, args.shield, args.refine_without_messages)))
     return 0
 
 
