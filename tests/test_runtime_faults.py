@@ -203,3 +203,15 @@ def test_relay_blacks_out_by_the_tick_each_message_carries():
     assert len(out["blackout"]) == 20
     assert out["got"] == sorted(set(range(40)) - set(out["blackout"]))
     assert out["down_sent"] == 40 and out["down_dropped"] == 20 and out["exempt"] > 0
+
+
+def test_startup_timeout_names_who_is_missing(tmp_path):
+    from world.world_process import WorldProcess
+
+    spec = make_spec(lanes(3), ["echo", "echo", "noncooperative"], tmp_path)
+    world = WorldProcess(spec)
+    world.alive[:] = [True, False, True]
+    world.radio_alive[:] = [True, False, False]
+    msg = world._missing_at_startup()
+    # agent 1 has neither session; agent 2 runs no radio, so only its sensing session counts
+    assert "sensing session [1]" in msg and "radio session [1]" in msg and "2" not in msg.split("radio")[1]

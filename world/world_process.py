@@ -175,6 +175,9 @@ class WorldProcess:
             self.t_started = time.time()
             if not self._wait_for_agents():
                 reason = "startup" if not self.stop.is_set() else self.stop_reason
+                if reason == "startup":
+                    print(f"world: start-up timed out after {spec.runtime.startup_timeout_s:g} s: "
+                          f"{self._missing_at_startup()}", file=sys.stderr, flush=True)
             else:
                 self.t_agents_up = time.time()
                 time.sleep(spec.runtime.settle_s)
@@ -215,6 +218,17 @@ class WorldProcess:
                     return False
                 self.cond.wait(min(left, 0.2))
         return False
+
+    def _missing_at_startup(self) -> str:
+        """Who the world was still waiting for (the start-up timeout's message)."""
+        with self.cond:
+            no_sensing = [int(i) for i in np.flatnonzero(~self.alive)]
+            no_radio = [int(i) for i in np.flatnonzero(self.talker & ~self.radio_alive)]
+            recorder = self.spec.expect_recorder and not self.recorder_up
+        parts = [f"agents without a sensing session {no_sensing}" if no_sensing else "",
+                 f"agents without a radio session {no_radio}" if no_radio else "",
+                 "the recorder" if recorder else ""]
+        return "; ".join(p for p in parts if p) or "nobody (it came up just now)"
 
     def _await_last_telemetry(self, timeout: float = 0.5) -> None:
         """The last tick's telemetry is sent after its action: wait for it, so the delivered
