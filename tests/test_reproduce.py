@@ -77,6 +77,9 @@ def test_quick_pipeline_end_to_end_and_resume(tmp_path):
         for k in (0, 2):
             assert ("proposed", n, k) in rows and ("bc_attention", n, k) in rows
     assert ("bc_centralized", 4, 0) in rows and ("bc_centralized", 8, 0) not in rows
+    for key in ("shipped", "shipped_shield", "noncooperative_shield", "ga3c"):  # untrained rows
+        if not method_unavailable(METHOD[key]):
+            assert (key, 4, 2) in rows and METHOD[key].label in md, key
     assert rows[("proposed", 4, 0)]["runs"] == len(QUICK.seeds) * len(QUICK.eval_seeds)
     with (out / "table.csv").open() as f:
         assert len(list(csv.DictReader(f))) == len(table["rows"])
