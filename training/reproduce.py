@@ -951,6 +951,23 @@ def _hms(seconds: float) -> str:
     return f"{h} h {m:02d} min" if h else (f"{m} min {s:02d} s" if m else f"{s} s")
 
 
+def _filter_paragraph(by: dict, settings) -> list[str]:
+    """What the local safety filter changes, from the table's own rows: the shipped checkpoint with
+    and without it, and go-to-goal with and without it."""
+    cells = []
+    for n, k in settings:
+        keys = ("shipped", "shipped_shield", "noncooperative", "noncooperative_shield")
+        r = [by.get((key, n, k)) for key in keys]
+        if None in r:
+            continue
+        cells.append(f"N={n} {'nc' + str(k) if k else 'coop'}: shipped {r[0]['success']:.2f} -> "
+                     f"{r[1]['success']:.2f} with the filter, go-to-goal {r[2]['success']:.2f} -> {r[3]['success']:.2f}")
+    if not cells:
+        return []
+    return ["Local safety filter (success without -> with): " + "; ".join(cells) + ". The difference between "
+            "the two pairs is what the learned policy adds beyond what the filter does alone.", ""]
+
+
 def _setup_section(ctx: Context) -> list[str]:
     d, b = ctx.data, ctx.budget
     meta = d.meta
@@ -1125,6 +1142,7 @@ def _discussion(ctx: Context, by: dict, dropout: dict, guidance: dict, executor:
     if ordering:
         lines.append("Learned methods ranked by success: " + "; ".join(ordering) + ".")
         lines.append("")
+    lines += _filter_paragraph(by, settings)
     drows = sorted(aggregate(dropout["records"], ("dropout",)), key=lambda r: r["dropout"])
     if len(drows) >= 2:
         lines.append(f"Dropout: success {drows[0]['success']:.2f} at d = {drows[0]['dropout']:.2f}, "
