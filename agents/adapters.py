@@ -155,6 +155,10 @@ def make_adapter(name: str, index: int, spec):
         from commgen_swarm.policies.cadrl import CADRLPolicy
 
         return BatchedPolicyAdapter(CADRLPolicy(), index, spec.sim_config())
+    if name == "ga3c":
+        from commgen_swarm.policies.ga3c import GA3CPolicy
+
+        return BatchedPolicyAdapter(GA3CPolicy(), index, spec.sim_config())
     if name == "orca":
         try:
             from commgen_swarm.policies.orca import ORCAPolicy
@@ -182,6 +186,10 @@ def preload(spec) -> None:
         from commgen_swarm.policies.cadrl import load_value_network
 
         load_value_network()
+    if "ga3c" in names:
+        from commgen_swarm.policies.ga3c import load_weights
+
+        load_weights()
     if "orca" in names:
         try:
             import commgen_swarm.policies.orca  # noqa: F401

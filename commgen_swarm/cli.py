@@ -153,7 +153,7 @@ def cmd_eval(args) -> int:
                        "dropout": args.dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
                        "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages}
             if options["shield"] is None and sc is not None and "shield" in sc.commgen_options():
-                options["shield"] = sc.commgen_options()["shield"] or False
+                options["shield"] = sc.commgen_options()["shield"]
         factory = policies_factory(names, **options)
         result = run_episodes_parallel(
             cases, factory, names, cfg, workers=args.workers, chunk_size=args.chunk,

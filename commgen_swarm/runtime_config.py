@@ -191,7 +191,7 @@ def radio_listen_range(range_m: float, max_speed: float, dt: float) -> float:
     return float(range_m) + 10.0 * float(max_speed) * float(dt)
 
 
-POLICY_NAMES = ("cadrl", "noncooperative", "orca", "commgen", "echo")
+POLICY_NAMES = ("cadrl", "ga3c", "noncooperative", "orca", "commgen", "echo")
 """Agent policies the runtime can run (``echo`` is a test policy: non-cooperative motion plus a
 radio message that names its sender and tick)."""
 

@@ -33,11 +33,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from commgen_swarm.agent_model import AgentLimits
 from commgen_swarm.generators import GENERATORS, generate
 from commgen_swarm.runtime_config import NetworkSection, RuntimeSection
-from commgen_swarm.shield import ShieldConfig
+from commgen_swarm.shield import ShieldConfig, shield_setting
 from commgen_swarm.simulator import Cases, SimConfig
 
-POLICY_NAMES = ("commgen", "cadrl", "orca", "noncooperative")
-PolicyName = Literal["commgen", "cadrl", "orca", "noncooperative"]
+POLICY_NAMES = ("commgen", "cadrl", "ga3c", "orca", "noncooperative")
+PolicyName = Literal["commgen", "cadrl", "ga3c", "orca", "noncooperative"]
 DEFAULT_CHECKPOINT = "checkpoints/commgen-default"
 
 
@@ -133,9 +133,9 @@ class Scenario(BaseModel):
         options: dict[str, Any] = {}
         if self.guidance_weight is not None:
             options["guidance_weight"] = self.guidance_weight
-        if self.shield is not None:
-            shield = ShieldConfig() if self.shield is True else (self.shield or None)
-            options["shield"] = None if shield is None else shield.model_dump(mode="json")
+        if self.shield is not None:  # False (off) or the filter's fields
+            shield = shield_setting(self.shield)
+            options["shield"] = False if shield is None else shield.model_dump(mode="json")
         return options
 
     @property

@@ -42,6 +42,17 @@ class ShieldConfig(BaseModel):
                                                "fractions of v_pref")
 
 
+def shield_setting(value: "bool | dict | ShieldConfig | None") -> "ShieldConfig | None":
+    """An option's filter: True -> the defaults, a dict -> its fields, False/None -> off."""
+    if isinstance(value, ShieldConfig) or value is None:
+        return value
+    if isinstance(value, bool):
+        return ShieldConfig() if value else None
+    if isinstance(value, dict):
+        return ShieldConfig(**value)
+    raise TypeError(f"shield must be true/false, a ShieldConfig or its fields, got {value!r}")
+
+
 def own_velocity(obs: np.ndarray, speed: np.ndarray) -> np.ndarray:
     """The agent's velocity in its ego frame from its last speed: obs [M, 8], speed [M] -> [M, 2]."""
     phi = obs[:, 1]

@@ -108,3 +108,26 @@ def test_go_to_goal_behind_the_filter_stops_colliding_in_the_harness():
     assert plain["collision"] == 1.0          # head on
     assert shielded["success"] == 1.0 and shielded_policy.interventions > 0
     # it sees one neighbour only: four agents converging on one point still collide (a known limit)
+
+
+@pytest.mark.parametrize("value, on", [(True, True), (False, False), ({"horizon_s": 2.0}, True)])
+def test_scenario_shield_reaches_the_policy_in_every_form(tmp_path, value, on):
+    """A scenario's `shield` means the same to the runtime's loader (from_pretrained) and to the
+    batched harness (CommgenPolicy.from_options, the sweep's mask model)."""
+    from _commgen_fixtures import tiny_model
+    from commgen_swarm.model.config import InferenceConfig
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.policies.commgen import CommgenPolicy
+    from commgen_swarm.scenario import Scenario
+
+    SwarmPolicy(tiny_model(), InferenceConfig(shield=ShieldConfig(margin=0.3))).save_pretrained(tmp_path / "c")
+    sc = Scenario(generator={"name": "random", "num_agents": 4}, shield=value)
+    options = sc.commgen_options()
+    runtime = SwarmPolicy.from_pretrained(tmp_path / "c", **options).inference.shield
+    harness = CommgenPolicy.from_options(str(tmp_path / "c"), **options).swarm.inference.shield
+    assert runtime == harness and (runtime is not None) == on
+    if isinstance(value, dict):
+        assert runtime.horizon_s == 2.0
+    unset = Scenario(generator={"name": "random", "num_agents": 4}).commgen_options()
+    assert "shield" not in unset
+    assert SwarmPolicy.from_pretrained(tmp_path / "c", **unset).inference.shield.margin == 0.3

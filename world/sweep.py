@@ -49,18 +49,14 @@ def mask_model(spec, scenario_path: str, loss: float, blackout: float, seed: int
                                                       seed=seed, **spec.policy_options)}
     names = set(spec.policies) - {"commgen"}
     for name in names:
-        if name == "cadrl":
-            from commgen_swarm.policies.cadrl import CADRLPolicy
-
-            policies[name] = CADRLPolicy()
-        elif name == "orca":
-            from commgen_swarm.policies.orca import ORCAPolicy
-
-            policies[name] = ORCAPolicy()
-        elif name in ("noncooperative", "echo"):
+        if name in ("noncooperative", "echo"):
             from commgen_swarm.policies.noncooperative import NonCooperativePolicy
 
             policies[name] = NonCooperativePolicy()
+        else:  # cadrl, ga3c, orca: the batched harness's own
+            from commgen_swarm.policies import make_policy
+
+            policies[name] = make_policy(name)
     assign = ["noncooperative" if p == "echo" else p for p in spec.policies]
     res = run_episodes(spec.cases(), policies, np.array(assign, dtype=object), spec.sim_config())
     return float(res.metrics["success"].mean()), float(res.metrics["collision"].mean())

@@ -45,7 +45,7 @@ from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIM
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
 _DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the world's log
-PRIVILEGED_POLICIES = ("cadrl", "orca")
+PRIVILEGED_POLICIES = ("cadrl", "ga3c", "orca")
 COMMUNICATING_POLICIES = ("commgen", "echo")
 
 

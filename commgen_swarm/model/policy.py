@@ -46,7 +46,7 @@ from commgen_swarm.model.flow import (
     warm_start_alpha,
 )
 from commgen_swarm.model.network import CommGenModel
-from commgen_swarm.shield import command_is_safe, shield_commands
+from commgen_swarm.shield import command_is_safe, shield_commands, shield_setting
 
 CHECKPOINT_FORMAT = "commgen-swarm/commgen-policy/v1"
 CONFIG_FILE = "config.json"
@@ -114,6 +114,8 @@ class SwarmPolicy:
         model = CommGenModel(ModelConfig(**meta["model"]))
         model.load_state_dict(load_file(str(path / WEIGHTS_FILE)))
         inf = inference or InferenceConfig(**meta.get("inference", {}))
+        if "shield" in inference_overrides:  # True / False / fields, as scenarios and flags give it
+            inference_overrides = {**inference_overrides, "shield": shield_setting(inference_overrides["shield"])}
         if inference_overrides:
             inf = InferenceConfig(**{**inf.model_dump(), **inference_overrides})
         return cls(model, inf, limits)

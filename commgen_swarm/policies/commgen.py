@@ -23,17 +23,8 @@ import numpy as np
 
 from commgen_swarm.model.policy import SwarmPolicy
 from commgen_swarm.observation import local_observations
-from commgen_swarm.shield import ShieldConfig
+from commgen_swarm.shield import shield_setting
 from commgen_swarm.simulator import SimConfig, WorldState
-
-def shield_setting(shield: bool | dict | ShieldConfig) -> ShieldConfig | None:
-    """An option's shield: False -> off (None), True -> the defaults, a dict -> its fields."""
-    if isinstance(shield, ShieldConfig):
-        return shield
-    if isinstance(shield, bool):
-        return ShieldConfig() if shield else None
-    return ShieldConfig(**shield)
-
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "commgen-default"
 
