@@ -131,16 +131,17 @@ class CommgenAdapter:
 _SWARM_CACHE: dict[str, object] = {}
 
 
-def load_swarm_policy(checkpoint: str, **options):
-    """The learned policy, loaded once per process (the launcher preloads it before forking)."""
-    key = f"{checkpoint}|{sorted(options.items())}"
+def load_swarm_policy(checkpoint: str, limits=None, **options):
+    """The learned policy, loaded once per process (the launcher preloads it before forking).
+    limits: the run's AgentLimits (the policy clips, and its safety filter searches, within them)."""
+    key = f"{checkpoint}|{limits!r}|{sorted(options.items())}"
     if key not in _SWARM_CACHE:
         try:
             from commgen_swarm import SwarmPolicy
         except ImportError as exc:
             raise ImportError("commgen agents need commgen_swarm.SwarmPolicy (the learned policy), "
                               "which is not available in this checkout") from exc
-        _SWARM_CACHE[key] = SwarmPolicy.from_pretrained(checkpoint, **options)
+        _SWARM_CACHE[key] = SwarmPolicy.from_pretrained(checkpoint, limits=limits, **options)
     return _SWARM_CACHE[key]
 
 
@@ -172,7 +173,7 @@ def make_adapter(name: str, index: int, spec):
             torch.set_num_threads(1)
         except ImportError:
             pass
-        policy = load_swarm_policy(spec.checkpoint, **spec.policy_options)
+        policy = load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)
         # the seed CommgenPolicy(seed=spec.seed) uses for its first episode batch, so the runtime
         # and the batched mask model draw the same noise
         return CommgenAdapter(policy.agent_controller(index, seed=spec.seed * 1_000_003, episode=0))
@@ -199,4 +200,4 @@ def preload(spec) -> None:
         import torch
 
         torch.set_num_threads(1)
-        load_swarm_policy(spec.checkpoint, **spec.policy_options)
+        load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)

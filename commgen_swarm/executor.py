@@ -128,6 +128,10 @@ class ExecutedPolicy:
     def __init__(self, policy, config: ExecutorConfig | None = None, name: str | None = None) -> None:
         self.policy = policy
         self.config = config or ExecutorConfig()
+        swarm = getattr(policy, "swarm", None)
+        if self.config.mode == "waypoint" and getattr(getattr(swarm, "inference", None), "shield", None):
+            raise ValueError("waypoint execution tracks the policy's plan, which the safety filter does not "
+                             "change: turn the filter off (shield=False) to evaluate it, or use mode 'raw'")
         self.name = name or f"{policy.name}+{self.config.mode}"
         self.privileged = getattr(policy, "privileged", False)
         self._batch = 0

@@ -12,8 +12,11 @@ candidate is safe, the one whose closest approach is largest.
 What the observation gives (ego frame, :mod:`commgen_swarm.observation`): the neighbour's relative
 position ``p`` and relative velocity ``v_j - v_i``. The agent's own velocity ``v_i`` is its last
 executed command (speed along the heading phi), which every agent knows; so the neighbour's
-velocity is ``v_rel + v_i``. The neighbour's radius is not observed: the shield assumes
-``neighbour_radius`` (None: the agent's own radius).
+velocity is ``v_rel + v_i``. (In the process runtime a late action makes the world hold the
+previous command, so for that step the agent's idea of its own speed is off by the difference.)
+The neighbour's radius is not observed: the shield assumes ``neighbour_radius`` (None: the
+agent's own radius). The candidates are clipped to the agent's limits before they are tested,
+so what is tested is what the simulator executes.
 
 Shapes: M agents; obs [M, 8]; commands [M, 2] (speed, heading change).
 """
@@ -23,9 +26,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from commgen_swarm.agent_model import AgentLimits
+from commgen_swarm.observation import NO_NEIGHBOUR
 
 
 class ShieldConfig(BaseModel):
@@ -38,8 +42,16 @@ class ShieldConfig(BaseModel):
     neighbour_radius: float | None = Field(None, gt=0.0, description="assumed radius of the neighbour "
                                            "(m; None: the agent's own radius)")
     headings: int = Field(24, ge=1, description="candidate heading changes, evenly over the turn limit")
-    speed_fractions: tuple[float, ...] = Field((1.0, 0.5, 0.0), description="candidate speeds as "
-                                               "fractions of v_pref")
+    speed_fractions: tuple[float, ...] = Field((1.0, 0.5, 0.0), min_length=1, description="candidate "
+                                               "speeds as fractions of v_pref, each in [0, 1] (0: stop, "
+                                               "keeping the policy's heading change)")
+
+    @field_validator("speed_fractions")
+    @classmethod
+    def _fractions_in_range(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not 0.0 <= f <= 1.0 for f in v):
+            raise ValueError(f"speed fractions must lie in [0, 1], got {v}")
+        return v
 
 
 def shield_setting(value: "bool | dict | ShieldConfig | None") -> "ShieldConfig | None":
@@ -73,22 +85,40 @@ def closest_approach(p: np.ndarray, w: np.ndarray, horizon: float) -> np.ndarray
     return np.linalg.norm(p + w * t[..., None], axis=-1)
 
 
+def candidate_turns(limits: AgentLimits, config: ShieldConfig) -> np.ndarray:
+    """Candidate heading changes: ``headings`` evenly over the turn limit, and always 0 -> [H]."""
+    h = limits.max_heading_change
+    turns = np.linspace(-h, h, config.headings, endpoint=h < np.pi)
+    return np.union1d(turns, [0.0])
+
+
 def candidate_commands(obs: np.ndarray, commands: np.ndarray, limits: AgentLimits,
                        config: ShieldConfig) -> np.ndarray:
-    """The policy's command first, then a grid of (speed, heading change): [M, 1 + S * H, 2]."""
-    turns = np.linspace(-limits.max_heading_change, limits.max_heading_change, config.headings,
-                        endpoint=limits.max_heading_change < np.pi)
-    fractions = np.asarray(config.speed_fractions, dtype=np.float64)
-    speeds = obs[:, 2, None, None] * fractions[None, :, None]              # [M, S, 1]
+    """The policy's command first, then every (moving speed, heading change) of the grid, then
+    "stop" with the policy's own heading change (one stop: all stops have the same velocity), all
+    within the agent's limits: [M, C, 2]."""
+    turns = candidate_turns(limits, config)
+    moving = np.asarray([f for f in config.speed_fractions if f > 0.0], dtype=np.float64)
+    speeds = obs[:, 2, None, None] * moving[None, :, None]                 # [M, S, 1]
     grid = np.stack(np.broadcast_arrays(speeds, np.broadcast_to(turns, speeds.shape[:2] + turns.shape)),
                     axis=-1).reshape(len(obs), -1, 2)
-    return np.concatenate([commands[:, None, :], grid], axis=1)
+    parts = [commands[:, None, :], grid]
+    if any(f == 0.0 for f in config.speed_fractions):
+        parts.append(np.stack([np.zeros(len(obs)), commands[:, 1]], axis=-1)[:, None, :])
+    return limits.clip(np.concatenate(parts, axis=1), obs[:, 2, None])
+
+
+def _alone(obs: np.ndarray) -> np.ndarray:
+    """Rows whose neighbour block is the observation's "nobody around" placeholder: [M] bool."""
+    return np.all(obs[:, 4:8] == NO_NEIGHBOUR, axis=-1)
 
 
 def command_is_safe(obs: np.ndarray, speed: float, turn: float, last_speed: float, config: ShieldConfig) -> bool:
     """The test of :func:`shield_commands` for one agent's one command, in plain floats (the
     per-agent hot path runs it first and builds the candidate grid only when it fails).
     obs: [8]."""
+    if obs[4] == NO_NEIGHBOUR[0] and obs[5] == NO_NEIGHBOUR[1] and obs[6] == 0.0 and obs[7] == 0.0:
+        return True  # nobody around
     phi, r, p_x, p_y = float(obs[1]), float(obs[3]), float(obs[4]), float(obs[5])
     r_j = r if config.neighbour_radius is None else config.neighbour_radius
     reach = r + r_j + config.margin
@@ -110,6 +140,8 @@ def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarra
     commands = np.asarray(commands, dtype=np.float64).reshape(-1, 2)
     if len(obs) == 0:
         return commands.copy(), np.zeros(0, dtype=bool)
+    # the filter tests commands as the simulator will execute them
+    commands = limits.clip(commands, obs[:, 2])
     p = obs[:, None, 4:6]
     v_neighbour = obs[:, 6:8] + own_velocity(obs, np.asarray(last_speed, dtype=np.float64).reshape(-1))
     r_j = obs[:, 3] if config.neighbour_radius is None else np.full(len(obs), config.neighbour_radius)
@@ -119,7 +151,7 @@ def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarra
     approach = closest_approach(p, w, config.horizon_s)                    # [M, C]
     inside = np.linalg.norm(p, axis=-1) < reach                            # [M, 1]
     receding = np.sum(p * w, axis=-1) >= 0.0                               # distance not shrinking
-    safe = np.where(inside, receding, approach >= reach)
+    safe = np.where(inside, receding, approach >= reach) | _alone(obs)[:, None]
     if safe[:, 0].all():
         return commands.copy(), np.zeros(len(obs), dtype=bool)
     v_cand = command_velocity(obs, cand)

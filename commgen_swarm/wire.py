@@ -44,8 +44,8 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
     Act        tick:int agent:int action:f8[2]
     Telemetry  tick:int agent:int plan:f4[K,2] (K = plan_len, 0..MAX_PLAN) plan_len:int
                heard:[int] (peers whose tick message arrived in the window) late:int
-               rejected:int (cumulative) compute_ms:float shielded:int (cumulative: commands the
-               agent's safety filter replaced)
+               rejected:int (cumulative) compute_ms:float [shielded:int] (cumulative: commands the
+               agent's safety filter replaced; optional, 0 when absent)
     Radio      NOT msgpack: a fixed little-endian binary layout (it is N^2 per tick, and the relay
                reads its tick and sender from the datagram without decoding anything else):
                msg: d x f4 (or f2) | zero pad (to RADIO_MIN_PAYLOAD bytes in all) |
@@ -629,7 +629,7 @@ def encode_telemetry(m: Telemetry) -> bytes:
 def decode_telemetry(payload, n: int, key_agent: int | None = None) -> Telemetry:
     n = _n(n)
     o = _unpack(payload, "telemetry", {"tick", "agent", "plan", "plan_len", "heard", "late",
-                                       "rejected", "compute_ms", "shielded"})
+                                       "rejected", "compute_ms"}, optional={"shielded"})
     agent = _int(o, "agent", 0, n - 1)
     _agent_matches(agent, key_agent)
     k = _int(o, "plan_len", 0, MAX_PLAN)
@@ -640,7 +640,8 @@ def decode_telemetry(payload, n: int, key_agent: int | None = None) -> Telemetry
     return Telemetry(tick=_int(o, "tick", 0, MAX_TICK), agent=agent,
                      plan=_arr(o, "plan", "f4", (k, 2)), heard=heard,
                      late=_int(o, "late", 0, MAX_TICK), rejected=_int(o, "rejected", 0, MAX_TICK),
-                     compute_ms=_float(o, "compute_ms", 0.0), shielded=_int(o, "shielded", 0, MAX_TICK))
+                     compute_ms=_float(o, "compute_ms", 0.0),
+                     shielded=_int(o, "shielded", 0, MAX_TICK) if "shielded" in o else 0)
 
 
 @dataclass

@@ -69,3 +69,23 @@ def test_blackout_schedule_is_the_mask_models(dropout, seed):
     want = set(np.flatnonzero(policy._silent[0, :horizon]).tolist())
     assert spec.blackout_ticks() == want == blackout_schedule(seed, dropout, horizon)
     assert len(want) == int(round(dropout * horizon))
+
+
+def test_runtime_commgen_agent_uses_the_runs_command_limits(tmp_path):
+    """The runtime's controller clips (and its safety filter searches) within the scenario's limits,
+    as the batched harness does."""
+    import math
+
+    from _runtime_helpers import lanes
+    from agents.adapters import make_adapter
+    from commgen_swarm.agent_model import AgentLimits
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.runtime_config import RunSpec
+    from commgen_swarm.simulator import SimConfig
+
+    SwarmPolicy(tiny_model(0)).save_pretrained(tmp_path / "ckpt")
+    limits = AgentLimits(max_heading_change=math.pi / 6)
+    spec = RunSpec.from_parts(lanes(2), SimConfig(limits=limits), ["commgen", "commgen"], run_id="lim",
+                              out_dir=str(tmp_path), checkpoint=str(tmp_path / "ckpt"))
+    adapter = make_adapter("commgen", 0, spec)
+    assert adapter.ctrl.policy.limits == limits

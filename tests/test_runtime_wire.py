@@ -152,3 +152,13 @@ def test_run_ids_namespace_keys():
     assert a.act(1) != b.act(1) and a.act(1).startswith("commgen/run-a/")
     with pytest.raises(ValueError):
         wire.Keys("bad/id")
+
+
+def test_telemetry_without_the_filter_count_still_decodes():
+    import msgpack
+
+    tm = wire.Telemetry(tick=3, agent=1, plan=np.zeros((2, 2)), heard=[0], shielded=7)
+    assert wire.decode_telemetry(wire.encode_telemetry(tm), 4).shielded == 7
+    body = msgpack.unpackb(wire.encode_telemetry(tm), raw=False)
+    del body["shielded"]  # a sender from before the field existed
+    assert wire.decode_telemetry(msgpack.packb(body), 4).shielded == 0

@@ -42,15 +42,41 @@ def test_safe_commands_pass_unchanged(neighbour):
     np.testing.assert_array_equal(out, command)
 
 
-def test_respects_the_turn_limit_and_prefers_the_nearest_safe_velocity():
+def test_respects_the_turn_limit_and_picks_the_nearest_safe_velocity():
+    from commgen_swarm.shield import candidate_commands, command_velocity
+
     limits = AgentLimits(max_heading_change=math.pi / 6)
     obs = obs_with_neighbour((1.5, 0.0), (-1.0, 0.0))
-    out, replaced = shield_commands(obs[None], np.array([[1.0, 0.0]]), np.array([1.0]), limits, CONFIG)
+    command = np.array([[1.0, 0.0]])
+    out, replaced = shield_commands(obs[None], command, np.array([1.0]), limits, CONFIG)
     assert replaced[0] and abs(out[0, 1]) <= math.pi / 6 + 1e-12
-    # a neighbour crossing from the left, far enough that slowing down is not needed: a small change wins
-    far = obs_with_neighbour((3.0, 2.0), (-1.0, -1.0))
-    out2, _ = shield_commands(far[None], np.array([[1.0, 0.0]]), np.array([1.0]), LIMITS, CONFIG)
-    assert np.hypot(*(out2[0] - [1.0, 0.0])) < 1.0
+    # brute force over the same candidates: the chosen one is safe and its velocity is the nearest
+    cand = candidate_commands(obs[None], command, limits, CONFIG)[0]
+    safe = [c for c in cand if command_is_safe(obs, c[0], c[1], 1.0, CONFIG)]
+    v = command_velocity(obs[None], np.array(safe)[None])[0]
+    v_policy = command_velocity(obs[None], command[None])[0, 0]
+    v_out = command_velocity(obs[None], out[None])[0, 0]
+    assert command_is_safe(obs, out[0, 0], out[0, 1], 1.0, CONFIG)
+    assert np.isclose(np.linalg.norm(v_out - v_policy), np.min(np.linalg.norm(v - v_policy, axis=1)))
+
+
+def test_stopping_keeps_the_policys_heading_change_and_candidates_respect_the_limits():
+    from commgen_swarm.shield import candidate_commands
+
+    limits = AgentLimits(max_heading_change=math.pi / 6, min_speed=0.3)
+    obs = obs_with_neighbour((1.5, 0.0), (-1.0, 0.0))
+    cand = candidate_commands(obs[None], np.array([[0.8, 0.1]]), limits, CONFIG)[0]
+    np.testing.assert_array_equal(cand, limits.clip(cand, np.full(len(cand), 1.0)))  # as executed
+    assert np.any(np.all(np.isclose(cand, [0.3, 0.1]), axis=1))  # "stop" = the slowest, same turn
+    assert np.isclose(cand[:, 1], 0.0).any()  # straight ahead is always a candidate
+    # hemmed in: only stopping is safe, and it does not spin the agent round
+    boxed = obs_with_neighbour((0.9, 0.0), (0.0, 0.0))
+    out, replaced = shield_commands(boxed[None], np.array([[1.0, 0.2]]), np.array([0.0]), AgentLimits(), CONFIG)
+    assert replaced[0]
+    if out[0, 0] == 0.0:
+        assert out[0, 1] == 0.2
+    with pytest.raises(ValueError):
+        ShieldConfig(speed_fractions=(1.5,))
 
 
 def test_scalar_test_agrees_with_the_batched_one():
@@ -86,6 +112,13 @@ def test_two_shielded_agents_driving_at_each_other_never_touch():
         last = cmd[:, 0]
         closest = min(closest, np.linalg.norm(pos[0] - pos[1]) - radius.sum())
     assert closest > 0.0
+
+
+def test_no_neighbour_placeholder_is_never_a_threat():
+    obs = obs_with_neighbour(NO_NEIGHBOUR[:2], NO_NEIGHBOUR[2:])
+    long = ShieldConfig(horizon_s=60.0)
+    out, replaced = shield_commands(obs[None], np.array([[0.0, 0.0]]), np.array([1.0]), LIMITS, long)
+    assert not replaced[0] and command_is_safe(obs, 0.0, 0.0, 1.0, long)
 
 
 def test_config_is_validated():

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The whole recipe of checkpoints/commgen-default, start to end (CPU, about 55 min on 2 cores):
-#   bash training/recipe_default.sh            # then: cp runs/m1-dagger5/final/* checkpoints/commgen-default/
+#   bash training/recipe_default.sh            # then ship it with training/ship_checkpoint.py (last line)
 # Every step skips what already exists, so a killed run picks up where it stopped (training
 # itself resumes from its output_dir/latest). Run nothing else heavy meanwhile: two torch jobs on
 # two cores slow each other down many times over (OpenMP threads spin).

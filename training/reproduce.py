@@ -305,8 +305,9 @@ def build_policies(learner: dict) -> dict:
         policy = make_policy(learner["name"])
         if learner.get("shield"):
             from commgen_swarm.policies.shielded import ShieldedPolicy
+            from commgen_swarm.shield import shield_setting
 
-            policy = ShieldedPolicy(policy)
+            policy = ShieldedPolicy(policy, shield_setting(learner["shield"]))
     if learner.get("executor"):
         from commgen_swarm.executor import ExecutedPolicy
 
@@ -525,12 +526,16 @@ def step_table(ctx: Context) -> list[dict]:
 
 @functools.lru_cache(maxsize=1)
 def _shipped_digest() -> str:
-    return hashlib.sha256((SHIPPED_CHECKPOINT / "model.safetensors").read_bytes()).hexdigest()[:16]
+    """The shipped checkpoint's weights and stored inference settings (both change its numbers)."""
+    inference = json.loads((SHIPPED_CHECKPOINT / "config.json").read_text()).get("inference", {})
+    digest = hashlib.sha256((SHIPPED_CHECKPOINT / "model.safetensors").read_bytes())
+    digest.update(json.dumps(inference, sort_keys=True).encode())
+    return digest.hexdigest()[:16]
 
 
 def _ckpt_marker(ctx: Context, method: Method, seed: int | None) -> str | None:
     """The training unit's marker content, so an evaluation is redone when its model was retrained."""
-    if method.family == "shipped":  # the weights' digest: re-evaluated when the checkpoint changes
+    if method.family == "shipped":  # re-evaluated when the checkpoint's weights or settings change
         return _shipped_digest()
     if method.family == "expert" or seed is None:
         return None

@@ -108,14 +108,17 @@ class SwarmPolicy:
     def from_pretrained(cls, path: str | Path, inference: InferenceConfig | None = None,
                         limits: AgentLimits | None = None, **inference_overrides) -> "SwarmPolicy":
         """Load a checkpoint folder (``config.json`` + ``model.safetensors``); no network, no pickle.
-        ``inference_overrides`` (e.g. ``guidance_weight=0.5``) update the stored inference config."""
+        ``inference_overrides`` (e.g. ``guidance_weight=0.5``) update the stored inference config;
+        ``shield`` may be True (default filter), False (off), the filter's fields, or None (as stored)."""
         path = Path(path)
         meta = json.loads((path / CONFIG_FILE).read_text())
         model = CommGenModel(ModelConfig(**meta["model"]))
         model.load_state_dict(load_file(str(path / WEIGHTS_FILE)))
         inf = inference or InferenceConfig(**meta.get("inference", {}))
-        if "shield" in inference_overrides:  # True / False / fields, as scenarios and flags give it
-            inference_overrides = {**inference_overrides, "shield": shield_setting(inference_overrides["shield"])}
+        if "shield" in inference_overrides:  # True / False / fields as scenarios and flags give it;
+            shield = inference_overrides.pop("shield")  # None keeps the checkpoint's, as everywhere
+            if shield is not None:
+                inference_overrides = {**inference_overrides, "shield": shield_setting(shield)}
         if inference_overrides:
             inf = InferenceConfig(**{**inf.model_dump(), **inference_overrides})
         return cls(model, inf, limits)
@@ -184,7 +187,8 @@ class SwarmPolicy:
 
     def current_plans(self, pref_speed: np.ndarray | None = None) -> np.ndarray:
         """Current plans [B, N, K, 2] ``[speed, heading change]`` in physical units (not clipped),
-        the first row being the action just executed; zeros before an agent's first act. Plans are
+        the first row being the policy's action before the safety filter (the executed one unless the
+        filter replaced it); zeros before an agent's first act. Plans are
         read against the observation they were made from (its v_pref and phi), so ``pref_speed``
         is accepted for compatibility and not needed."""
         assert self._plans is not None, "call reset/act first"
@@ -275,9 +279,10 @@ class AgentController:
         command = self.policy.limits.clip_one(speed, turn, obs[2])
         shield = inference.shield
         if shield is not None and not command_is_safe(obs, command[0], command[1], self._last_speed, shield):
-            command = shield_commands(obs[None], command[None], np.array([self._last_speed]),
-                                      self.policy.limits, shield)[0][0]
-            self.shield_interventions += 1
+            filtered, replaced = shield_commands(obs[None], command[None], np.array([self._last_speed]),
+                                                 self.policy.limits, shield)
+            command = filtered[0]
+            self.shield_interventions += int(replaced[0])
         self._last_speed = float(command[0])
         return command
 

@@ -58,7 +58,7 @@ class CommgenPolicy:
                                        ("refine_without_messages", refine_without_messages),
                                        ("noise_scale", noise_scale)) if v is not None}
         if shield is not None:
-            overrides["shield"] = shield_setting(shield)
+            overrides["shield"] = shield_setting(shield) or False  # False: off (None would keep it)
         swarm = SwarmPolicy.from_pretrained(checkpoint or DEFAULT_CHECKPOINT, **overrides)
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 

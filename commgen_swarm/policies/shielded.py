@@ -23,7 +23,7 @@ class ShieldedPolicy:
         self.name = f"{policy.name}+shield"
         self.privileged = getattr(policy, "privileged", False)
         self.limits = SimConfig().limits
-        self.interventions = 0
+        self.interventions = 0  # commands replaced over the wrapper's life (all its episodes)
 
     def reset(self, state: WorldState, controlled: np.ndarray, config: SimConfig) -> None:
         self.limits = config.limits
