@@ -164,6 +164,18 @@ def _progress_bar(total: int, description: str):
     return tqdm(total=total, desc=description, unit="ep", leave=False, dynamic_ncols=True)
 
 
+def _one_thread_per_worker() -> None:
+    """Worker processes share the cores: one torch thread each (two 2-thread torch processes on two
+    cores slow each other down many times over, their OpenMP threads spin)."""
+    import os
+    import sys
+
+    os.environ["OMP_NUM_THREADS"] = "1"  # torch imported later in the worker reads it
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
 def _run_chunk(args):
     make_policies, cases, assignment, sim_config = args
     return run_episodes(cases, make_policies(), assignment, sim_config).metrics
@@ -196,7 +208,7 @@ def run_episodes_parallel(
             if bar is not None:
                 bar.update(hi - lo)
     else:
-        with mp.get_context("fork").Pool(workers) as pool:
+        with mp.get_context("fork").Pool(workers, initializer=_one_thread_per_worker) as pool:
             for part, (lo, hi) in zip(pool.imap(_run_chunk, tasks), bounds):
                 parts.append(part)
                 if bar is not None:
