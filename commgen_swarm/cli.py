@@ -152,8 +152,8 @@ def cmd_eval(args) -> int:
                        "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
                        "dropout": args.dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
                        "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages}
-            if options["shield"] is None and sc is not None and "shield" in sc.commgen_options():
-                options["shield"] = sc.commgen_options()["shield"]
+            if options["shield"] is None and sc is not None:  # the flags win over the scenario file
+                options["shield"] = sc.commgen_options().get("shield")
         factory = policies_factory(names, **options)
         result = run_episodes_parallel(
             cases, factory, names, cfg, workers=args.workers, chunk_size=args.chunk,

@@ -147,14 +147,14 @@ def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarra
     r_j = obs[:, 3] if config.neighbour_radius is None else np.full(len(obs), config.neighbour_radius)
     reach = (obs[:, 3] + r_j + config.margin)[:, None]                    # [M, 1]
     cand = candidate_commands(obs, commands, limits, config)               # [M, C, 2]
-    w = v_neighbour[:, None, :] - command_velocity(obs, cand)              # [M, C, 2]
+    v_cand = command_velocity(obs, cand)                                   # [M, C, 2]
+    w = v_neighbour[:, None, :] - v_cand
     approach = closest_approach(p, w, config.horizon_s)                    # [M, C]
     inside = np.linalg.norm(p, axis=-1) < reach                            # [M, 1]
     receding = np.sum(p * w, axis=-1) >= 0.0                               # distance not shrinking
     safe = np.where(inside, receding, approach >= reach) | _alone(obs)[:, None]
     if safe[:, 0].all():
         return commands.copy(), np.zeros(len(obs), dtype=bool)
-    v_cand = command_velocity(obs, cand)
     cost = np.sum((v_cand - v_cand[:, :1]) ** 2, axis=-1)
     cost = np.where(safe, cost, 1e6 - approach)                            # unsafe: keep the most room
     best = np.argmin(cost, axis=1)
