@@ -67,7 +67,9 @@ class AgentProcess:
         self.latest: wire.Obs | None = None
         self.current_tick = -1
         self.closed_tick = -1
-        self.inbox: dict[int, dict[int, np.ndarray]] = {}  # tick -> sender -> message (decoded)
+        # tick -> sender -> (header, payload): checked but for the numbers' finiteness, which
+        # _take checks for all of a tick's messages at once
+        self.inbox: dict[int, dict[int, tuple[wire.RadioHeader, bytes]]] = {}
         self.late_radio = 0
         self.stop = threading.Event()
         self.ticks = 0
@@ -107,8 +109,8 @@ class AgentProcess:
             self._rx_ready.set()
 
     def _drain(self, tick: int) -> None:
-        """Main thread: decode the queued radio samples into ``inbox`` (this tick and the next);
-        count late ones (their tick's window closed), reject the rest."""
+        """Main thread: check the queued radio samples' headers into ``inbox`` (this tick and
+        the next); count late ones (their tick's window closed), reject the rest."""
         rx, n = self._rx, self.n
         while rx:
             sample = rx.popleft()
@@ -121,18 +123,19 @@ class AgentProcess:
                 key = str(sample.key_expr)
                 key_agent = hdr[1] if (hdr is not None and hdr[1] < n and key == self._radio_keys[hdr[1]]) \
                     else wire.Keys.last_index(key)
-                m = wire.decode_radio(raw, n, key_agent=key_agent)
-                if m.sender == self.index:
+                h = wire.radio_header(raw, n, key_agent=key_agent)
+                if h.sender == self.index:
                     continue
-                if m.sender not in self.peers:
-                    raise wire.WireError("agent", f"{m.sender} is not a communicating peer")
-                wire.check_tick(m.tick, tick, ahead=1)
-                self.inbox.setdefault(m.tick, {})[m.sender] = m.msg
+                if h.sender not in self.peers:
+                    raise wire.WireError("agent", f"{h.sender} is not a communicating peer")
+                wire.check_tick(h.tick, tick, ahead=1)
+                self.inbox.setdefault(h.tick, {})[h.sender] = (h, raw)
             except wire.WireError as e:
                 self.rejected.add("radio", e)
 
-    def _gather(self, tick: int, expected: set[int], deadline: float) -> dict[int, np.ndarray]:
-        """This tick's messages: until every expected peer is heard or ``deadline``."""
+    def _gather(self, tick: int, expected: set[int], deadline: float) -> dict[int, tuple]:
+        """This tick's checked headers and payloads (sender -> (header, payload)): until every
+        expected peer is heard or ``deadline``."""
         while True:
             self._drain(tick)
             box = self.inbox.get(tick, {})
@@ -148,6 +151,30 @@ class AgentProcess:
         self._want = 1 << 30
         self.closed_tick = tick  # later arrivals for this tick are late
         return self.inbox.pop(tick, {})
+
+    def _take(self, box: dict[int, tuple], dim: int) -> tuple[list[int], np.ndarray]:
+        """The heard peers (sorted) and their messages ``[k, dim]``, decoded in one step; a
+        message of another size or number format than the tick's first, or not all finite, is
+        rejected."""
+        heard = sorted(box)
+        if not heard:
+            return [], np.zeros((0, dim), dtype=np.float32)
+        code = box[heard[0]][0].code
+        keep = []
+        for j in heard:
+            h = box[j][0]
+            if h.dim != dim or h.code != code:
+                self.rejected.add("radio", wire.WireError("shape", f"msg of {h.dim} numbers (code {h.code}), "
+                                                                   f"expected {dim} (code {code})"))
+            else:
+                keep.append(j)
+        msgs, finite = wire.radio_numbers([box[j][1] for j in keep], dim, code)
+        if not finite.all():
+            for _ in range(int((~finite).sum())):
+                self.rejected.add("radio", wire.WireError("nonfinite", "msg"))
+            keep = [j for j, ok in zip(keep, finite) if ok]
+            msgs = msgs[finite]
+        return keep, msgs
 
     def _on_end(self, sample) -> None:
         try:
@@ -282,11 +309,7 @@ class AgentProcess:
                 self._sync_radio_subs(m.near)
             expected = self.peers if m.peers is None else (self.peers & set(m.peers))
             box = self._gather(m.tick, expected, self.window_deadline(m, t_recv))
-            heard = sorted(box)
-            if heard:
-                received = np.stack([box[j] for j in heard]).astype(np.float32)
-            else:
-                received = np.zeros((0, np.asarray(msg).shape[-1]), dtype=np.float32)
+            heard, received = self._take(box, int(np.asarray(msg).size))
         t_act = time.monotonic()
         if _DEBUG:  # monotonic clock: comparable with the world's lines on one host
             print(f"tick {m.tick} obs_at {t_recv:.4f} budget {m.budget or 0.0:.4f} window {t_act - t_recv:.4f} "

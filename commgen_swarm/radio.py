@@ -54,7 +54,7 @@ import numpy as np
 
 from commgen_swarm import wire
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule, in_radio_range
-from commgen_swarm.zenoh_config import RADIO_KEEP_ALIVE, RADIO_LEASE_MS
+from commgen_swarm.zenoh_config import RADIO_KEEP_ALIVE, RADIO_LEASE_MS, RADIO_RX_BUFFER_BYTES
 
 _RECV = 65535
 KEEPALIVE_S = RADIO_LEASE_MS / RADIO_KEEP_ALIVE / 1000.0  # Zenoh's own keep-alive interval here
@@ -108,8 +108,9 @@ class Relay:
 
     def __init__(self, upstream: tuple[str, int], ports: list[int], settings: NetworkSection | None = None,
                  seed: int = 0, host: str = "127.0.0.1", arm_after_s: float | None = None,
-                 horizon: int | None = None) -> None:
+                 horizon: int | None = None, merge_bytes: int = RADIO_RX_BUFFER_BYTES) -> None:
         self.upstream = upstream
+        self.merge_bytes = int(merge_bytes)  # largest merged datagram (0: never merge)
         self.horizon = horizon  # T of the blackout schedule (the episode's time limit in ticks)
         self.settings = settings or NetworkSection()
         self.blackout = self._schedule(self.settings)
@@ -288,23 +289,25 @@ class Relay:
             delay = net.latency_ms * 1e-3
             if net.jitter_ms > 0:
                 delay += max(0.0, self.links[link].rng.gauss(0.0, net.jitter_ms * 1e-3))
+        radio = hdr is not None
         if delay <= 0.0 and not self.queue:
-            self._deliver(link, data, addr, now)
+            self._deliver(link, data, addr, now, radio)
             return
         due = max(now + delay, self.links[link].last_due)  # order preserved per link
         self.links[link].last_due = due
         self._seq += 1
-        heapq.heappush(self.queue, (due, self._seq, link, data, addr))
+        heapq.heappush(self.queue, (due, self._seq, link, data, addr, radio))
 
-    def _deliver(self, link: int, data: bytes, addr, now: float) -> None:
-        """Queue a datagram for the receiver's next burst (see :meth:`_flush`)."""
+    def _deliver(self, link: int, data: bytes, addr, now: float, radio: bool = False) -> None:
+        """Queue a datagram for the receiver's next burst (see :meth:`_flush`); ``radio``: it
+        carries one radio message (a Zenoh data frame), so it may share a datagram with others."""
         self.last_down[link] = now
         box = self.out.get(link)
         if box is None:
-            self.out[link] = [(data, addr)]
+            self.out[link] = [(data, addr, radio)]
             self.out_since[link] = now
         else:
-            box.append((data, addr))
+            box.append((data, addr, radio))
 
     def _flush(self, now: float) -> float | None:
         """Send each link's waiting datagrams back to back once the oldest has waited
@@ -317,7 +320,7 @@ class Relay:
             since = self.out_since[link]
             if now - since >= hold:
                 sock = self.listen[link]
-                for data, addr in self.out.pop(link):
+                for data, addr in merge_frames(self.out.pop(link), self.merge_bytes):
                     try:
                         sock.sendto(data, addr)
                     except OSError:
@@ -356,8 +359,8 @@ class Relay:
                         self._downlink(ident, data, now)
             now = time.monotonic()
             while self.queue and self.queue[0][0] <= now:
-                _, _, link, data, addr = heapq.heappop(self.queue)
-                self._deliver(link, data, addr, now)
+                _, _, link, data, addr, radio = heapq.heappop(self.queue)
+                self._deliver(link, data, addr, now, radio)
             flush_due = self._flush(now) if self.out else None
             if now >= next_report:
                 next_report = now + tick_period
@@ -372,6 +375,35 @@ class Relay:
                 pass
             s.close()
         self.sel.close()
+
+
+def merge_frames(items: list, limit: int) -> list[tuple[bytes, object]]:
+    """One receiver's waiting datagrams ``[(data, addr, radio)]`` as the datagrams to send: runs
+    of radio datagrams to one address joined into one datagram of at most ``limit`` bytes.
+
+    Zenoh reads a UDP datagram as a batch, a sequence of transport messages, and each radio
+    datagram (batching off) is one data frame with its own sequence number; back-to-back frames
+    in order are therefore a valid batch, read as the same messages one by one. The loss model
+    has already decided each message's fate: merging changes how many datagrams the receiver
+    wakes up for (one per burst instead of one per message), not which messages it gets.
+    Anything else (handshake, keep-alive, foreign datagrams) goes out alone, unchanged."""
+    out: list[tuple[bytes, object]] = []
+    run: list[bytes] = []
+    run_addr = None
+    size = 0
+    for data, addr, radio in items:
+        if run and (not radio or addr != run_addr or size + len(data) > limit):
+            out.append((b"".join(run) if len(run) > 1 else run[0], run_addr))
+            run, size = [], 0
+        if radio and limit > 0:
+            run.append(data)
+            run_addr = addr
+            size += len(data)
+        else:
+            out.append((data, addr))
+    if run:
+        out.append((b"".join(run) if len(run) > 1 else run[0], run_addr))
+    return out
 
 
 # -------------------------------------------------------------------- process entry point

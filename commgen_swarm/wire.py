@@ -75,6 +75,7 @@ import struct
 import threading
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import msgpack
 import numpy as np
@@ -685,7 +686,17 @@ def radio_trailer(data) -> tuple[int, int] | None:
     return tick, sender
 
 
-def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> Radio:
+class RadioHeader(NamedTuple):
+    """A radio payload's checked trailer: its numbers are ``payload[:dim * itemsize]``."""
+    tick: int
+    sender: int
+    dim: int
+    code: int  # dtype code (see RADIO_DTYPES)
+
+
+def radio_header(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> RadioHeader:
+    """Check everything about a radio payload but its numbers' finiteness (see
+    :func:`radio_numbers`, which checks many messages at once); raises WireError."""
     if isinstance(payload, memoryview):
         payload = payload.tobytes()
     elif hasattr(payload, "to_bytes") and not isinstance(payload, (bytes, bytearray)):
@@ -712,10 +723,33 @@ def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None 
     if sender > _n(n) - 1:
         raise WireError("agent", f"sender={sender} outside [0, {n - 1}]")
     _agent_matches(sender, key_agent)
-    msg = np.frombuffer(payload, dtype=dt, count=d).astype(np.float32)
-    if not np.isfinite(msg).all():
+    return RadioHeader(tick, sender, d, code)
+
+
+def radio_numbers(payloads: list[bytes], dim: int, code: int) -> tuple[np.ndarray, np.ndarray]:
+    """The numbers of ``k`` radio payloads whose headers (:func:`radio_header`) all said ``dim``
+    and ``code``, in one step: ``(msgs [k, dim] float32, finite [k] bool)``; a row that is not
+    all finite must be rejected."""
+    dt = _RADIO_CODES[code]
+    width = dim * dt.itemsize
+    if not payloads:
+        return np.zeros((0, dim), dtype=np.float32), np.zeros(0, dtype=bool)
+    raw = b"".join(p[:width] for p in payloads)
+    msgs = np.frombuffer(raw, dtype=dt).reshape(len(payloads), dim).astype(np.float32)
+    return msgs, np.isfinite(msgs).all(axis=1)
+
+
+def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> Radio:
+    """One radio payload, fully checked (numbers finite too)."""
+    if isinstance(payload, memoryview):
+        payload = payload.tobytes()
+    elif hasattr(payload, "to_bytes") and not isinstance(payload, (bytes, bytearray)):
+        payload = payload.to_bytes()  # zenoh.ZBytes
+    h = radio_header(payload, n, key_agent=key_agent, dim=dim)
+    msgs, finite = radio_numbers([payload], h.dim, h.code)
+    if not finite[0]:
         raise WireError("nonfinite", "msg")
-    return Radio(tick=tick, sender=sender, msg=msg)
+    return Radio(tick=h.tick, sender=h.sender, msg=msgs[0])
 
 
 @dataclass

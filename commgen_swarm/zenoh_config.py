@@ -28,6 +28,10 @@ import zenoh
 RADIO_LEASE_MS = 10_000
 RADIO_KEEP_ALIVE = 10
 RADIO_WAIT_BEFORE_DROP_US = 5_000
+# radio receive buffer and batch size (Zenoh's default 65535 is cleared for every datagram read:
+# measured at 32 agents, a fifth of the agents' CPU went to it); the relay merges a receiver's
+# waiting radio frames into datagrams of at most this size
+RADIO_RX_BUFFER_BYTES = 8192
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, prefix: str = "") -> argparse.ArgumentParser:
@@ -115,6 +119,8 @@ def radio_transport(conf: zenoh.Config) -> zenoh.Config:
     _set(conf, "transport/link/tx/lease", RADIO_LEASE_MS)
     _set(conf, "transport/link/tx/keep_alive", RADIO_KEEP_ALIVE)
     _set(conf, "transport/link/tx/queue/batching/enabled", False)
+    _set(conf, "transport/link/rx/buffer_size", RADIO_RX_BUFFER_BYTES)
+    _set(conf, "transport/link/tx/batch_size", RADIO_RX_BUFFER_BYTES)
     # a best-effort message is dropped when the tx queue has no room for this long (default 1 ms:
     # on two busy cores a scheduling hiccup, not a congested radio, then lost a message)
     _set(conf, "transport/link/tx/queue/congestion_control/drop/wait_before_drop", RADIO_WAIT_BEFORE_DROP_US)

@@ -17,7 +17,7 @@ import pytest
 
 from _runtime_helpers import child_pids, descendants, lanes, make_spec
 from commgen_swarm import wire
-from commgen_swarm.radio import LinkModel
+from commgen_swarm.radio import LinkModel, merge_frames
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule
 from world.launcher import Launcher
 
@@ -124,6 +124,17 @@ def test_loss_models():
         assert len(sched) == int(round(d * horizon)) and all(0 <= t < horizon for t in sched)
         assert sched == blackout_schedule(4, d, horizon)
     assert blackout_schedule(4, 0.5, 60) != blackout_schedule(5, 0.5, 60)
+
+
+def test_relay_merges_a_receivers_radio_frames_and_nothing_else():
+    a, b = ("127.0.0.1", 1), ("127.0.0.1", 2)
+    items = [(b"r1", a, True), (b"r2", a, True), (b"k", a, False), (b"r3", a, True),
+             (b"r4", b, True), (b"r5" * 3, b, True), (b"r6", b, True)]
+    # runs of radio frames to one address are joined (up to the limit); the rest goes out alone
+    assert merge_frames(items, 6) == [(b"r1r2", a), (b"k", a), (b"r3", a), (b"r4", b), (b"r5r5r5", b), (b"r6", b)]
+    assert merge_frames(items, 100) == [(b"r1r2", a), (b"k", a), (b"r3", a), (b"r4r5r5r5r6", b)]
+    assert merge_frames(items, 0) == [(d, x) for d, x, _ in items]  # 0: never merge
+    assert merge_frames([], 100) == []
 
 
 def test_relay_settings_change_while_running():

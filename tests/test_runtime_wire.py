@@ -147,6 +147,19 @@ def test_radio_decoder_rejects_hostile_layouts():
         wire.decode_radio(good, N, 1, dim=16)
 
 
+def test_radio_numbers_checks_many_messages_at_once():
+    payloads = [wire.encode_radio(wire.Radio(7, j, np.full(4, float(j)))) for j in range(3)]
+    payloads.append(np.array([1, np.nan, 0, 0], np.float32).tobytes() + payloads[0][16:])
+    heads = [wire.radio_header(p, N) for p in payloads]
+    assert {(h.dim, h.code) for h in heads} == {(4, heads[0].code)}
+    msgs, finite = wire.radio_numbers(payloads, 4, heads[0].code)
+    assert msgs.shape == (4, 4) and msgs.dtype == np.float32
+    np.testing.assert_array_equal(msgs[:3], np.repeat(np.arange(3.0), 4).reshape(3, 4))
+    assert finite.tolist() == [True, True, True, False]
+    empty, ok = wire.radio_numbers([], 4, heads[0].code)
+    assert empty.shape == (0, 4) and ok.shape == (0,)
+
+
 def test_run_ids_namespace_keys():
     a, b = wire.Keys("run-a"), wire.Keys("run-b")
     assert a.act(1) != b.act(1) and a.act(1).startswith("commgen/run-a/")
