@@ -29,6 +29,13 @@ it as the single byte 0x04; the relay also adopts any KeepAlive frame it forward
 sequence number, so it changes nothing but the lease. Messages are still lost exactly as the loss
 model says.
 
+Delivery: a receiver's datagrams that passed the loss model are sent in bursts (one per receive
+round, or after ``coalesce_ms``), and the radio frames of a burst are merged into datagrams of up to
+``RADIO_RX_BUFFER_BYTES`` (:func:`merge_frames`): Zenoh reads a UDP datagram as a batch of
+transport messages, so back-to-back frames are read as the same messages one by one. Each message
+was still kept or dropped on its own; the merge only spares the receiver a wake-up and a system
+call per message, which at 32 agents all-to-all was most of what a message cost.
+
 Other datagrams follow the facts in ``../shared/DESIGN.md``: Zenoh's open handshake (4 small
 datagrams, sent once) fails under loss, so none is dropped before the relay is *armed* (the world's
 first tick, or ``arm_after_s`` for standalone use), and those shorter than ``exempt_below_bytes``

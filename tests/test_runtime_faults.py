@@ -191,16 +191,16 @@ def _relay_blackout_probe() -> dict:
     return out
 
 
-def test_relay_blacks_out_by_the_tick_each_message_carries():
-    """No world ticks at all: the relay still drops exactly the scheduled ticks' messages,
-    reading each datagram's tick from its trailer (and never drops Zenoh's own frames)."""
+def _in_child(probe) -> dict:
+    """``probe()`` in a forked child (Zenoh is never opened in the test process, whose later
+    tests fork the runtime's children); its JSON-able result."""
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # child
         code = 1
         try:
             os.close(r)
-            os.write(w, json.dumps(_relay_blackout_probe()).encode())
+            os.write(w, json.dumps(probe()).encode())
             code = 0
         finally:
             os._exit(code)
@@ -209,11 +209,70 @@ def test_relay_blacks_out_by_the_tick_each_message_carries():
         raw = f.read()
     _, status = os.waitpid(pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0 and raw
-    out = json.loads(raw)
+    return json.loads(raw)
+
+
+def test_relay_blacks_out_by_the_tick_each_message_carries():
+    """No world ticks at all: the relay still drops exactly the scheduled ticks' messages,
+    reading each datagram's tick from its trailer (and never drops Zenoh's own frames)."""
+    out = _in_child(_relay_blackout_probe)
     assert not out["armed"]  # nothing told the relay a tick: the messages' own ticks decided
     assert len(out["blackout"]) == 20
     assert out["got"] == sorted(set(range(40)) - set(out["blackout"]))
     assert out["down_sent"] == 40 and out["down_dropped"] == 20 and out["exempt"] > 0
+
+
+def _relay_merge_probe() -> dict:
+    """A router, a relay holding each receiver's datagrams 150 ms (so a burst of 60 large
+    messages is merged into a few datagrams near the limit), two radio sessions."""
+    import threading
+
+    import zenoh
+
+    from commgen_swarm import radio
+    from commgen_swarm.zenoh_config import RADIO_RX_BUFFER_BYTES, free_ports, router_config, session_config
+
+    sent_sizes = []
+    merge = radio.merge_frames
+
+    def counting(items, limit):
+        out = merge(items, limit)
+        sent_sizes.extend(len(d) for d, _ in out if len(d) > 100)
+        return out
+
+    radio.merge_frames = counting
+    (udp,) = free_ports(1)
+    router = zenoh.open(router_config([f"udp/127.0.0.1:{udp}"]))
+    relay = radio.Relay(("127.0.0.1", udp), [0, 0], NetworkSection(coalesce_ms=150.0), arm_after_s=0.0)
+    th = threading.Thread(target=relay.run, daemon=True)
+    th.start()
+    a = zenoh.open(session_config(connect=[f"udp/127.0.0.1:{relay.ports[0]}"], radio=True))
+    b = zenoh.open(session_config(connect=[f"udp/127.0.0.1:{relay.ports[1]}"], radio=True))
+    got = []
+    b.declare_subscriber("t/radio/0", lambda s: got.append(wire.decode_radio(s.payload, 1).tick))
+    pub = a.declare_publisher("t/radio/0", reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+    time.sleep(0.5)
+    for t in range(60):
+        pub.put(wire.encode_radio(wire.Radio(t, 0, np.full(wire.MAX_MESSAGE_DIM, float(t)))))
+    deadline = time.monotonic() + 3.0
+    while len(got) < 60 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    out = {"got": got, "sizes": sent_sizes, "limit": RADIO_RX_BUFFER_BYTES,
+           "delivered": relay.stats().down_delivered[1]}
+    relay.stop()
+    th.join(2.0)
+    relay.close()
+    a.close()
+    b.close()
+    router.close()
+    return out
+
+
+def test_merged_radio_frames_reach_the_receiver_as_the_same_messages():
+    out = _in_child(_relay_merge_probe)
+    assert out["got"] == list(range(60)) and out["delivered"] == 60  # every message, in order
+    assert len(out["sizes"]) < 20  # merged: far fewer datagrams than messages ...
+    assert max(out["sizes"]) <= out["limit"] and max(out["sizes"]) > out["limit"] // 2  # ... up to the limit
 
 
 def test_startup_timeout_names_who_is_missing(tmp_path):
