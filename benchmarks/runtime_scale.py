@@ -2,6 +2,9 @@
 
     .venv/bin/python benchmarks/runtime_scale.py --agents 8,16,32,64 --steps 30 [--policy echo]
         [--radio-range-m 10] [--loss 0.2] [--comm-window-ms 40] [--pause 10]
+        [--json results/runtime_scale.json] [--png results/runtime_scale.png]
+    .venv/bin/python benchmarks/runtime_scale.py --plot results/runtime_scale.json [more.json ...]
+        --png results/runtime_scale.png      # plot saved rows again, no new run
 
 Realtime mode at 10 Hz (dt 0.1 s, speed 1): the world ticks on the wall clock and an action that
 misses its tick's deadline is late (the last command is held). ``echo`` agents exchange a 16-number
@@ -76,6 +79,42 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None)
     }
 
 
+def _label(rows: list[dict]) -> str:
+    net = rows[0].get("network") or {}
+    rng = net.get("radio_range_m")
+    return (f"radio range {rng:g} m" if rng else "all-to-all") + (f", loss {net['loss']:g}" if net.get("loss") else "")
+
+
+def plot(groups: list[tuple[str, list[dict]]], png: str) -> None:
+    """Late-action percentage and delivered fraction vs number of agent processes, one line per
+    group of rows (e.g. all-to-all and with a radio range)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_late, ax_del) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for label, rows in groups:
+        rows = sorted((r for r in rows if r.get("steps")), key=lambda r: r["agents"])
+        n = [r["agents"] for r in rows]
+        ax_late.plot(n, [100 * r["late_fraction"] for r in rows], "o-", label=label)
+        ax_del.plot(n, [r["delivered_fraction"] if r["delivered_fraction"] is not None else float("nan")
+                        for r in rows], "o-", label=label)
+    ax_late.axhline(0.5, color="gray", ls=":", lw=1, label="goal: 0.5% late")
+    ax_late.set(xlabel="agent processes", ylabel="late actions (%)", title="actions after the tick's deadline")
+    ax_del.set(xlabel="agent processes", ylabel="fraction", ylim=(0, 1.05),
+               title="messages heard within their comm window")
+    for ax in (ax_late, ax_del):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("swarm runtime at 10 Hz (realtime) on this machine", fontsize=10)
+    fig.tight_layout()
+    Path(png).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    print(f"plot: {png}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--agents", default="8,16,32,64")
@@ -85,8 +124,23 @@ def main(argv=None) -> int:
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss")
     ap.add_argument("--comm-window-ms", type=float, default=None)
     ap.add_argument("--pause", type=float, default=5.0, help="seconds between runs (shared CPUs)")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=None, help="write the rows here")
+    ap.add_argument("--png", default=None, help="plot late actions and delivered fraction vs N here")
+    ap.add_argument("--plot", nargs="+", default=None, metavar="JSON",
+                    help="no run: plot rows saved by --json (one line per file) to --png")
     ns = ap.parse_args(argv)
+    if ns.plot:
+        if not ns.png:
+            ap.error("--plot needs --png")
+        groups = []
+        for path in ns.plot:
+            try:
+                rows = json.loads(Path(path).read_text())
+            except (OSError, ValueError) as e:
+                ap.error(f"cannot read {path}: {e}")
+            groups.append((_label(rows), rows))
+        plot(groups, ns.png)
+        return 0
     network = {k: v for k, v in (("radio_range_m", ns.radio_range_m), ("loss", ns.loss),
                                  ("comm_window_ms", ns.comm_window_ms)) if v is not None}
     os.environ.setdefault("XDG_CONFIG_HOME", tempfile.mkdtemp())
@@ -106,6 +160,8 @@ def main(argv=None) -> int:
               f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7} {r['load']:>5.1f}")
     if ns.json:
         Path(ns.json).write_text(json.dumps(rows, indent=1))
+    if ns.png:
+        plot([(_label(rows), rows)], ns.png)
     return 0
 
 
