@@ -66,6 +66,12 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None)
     res = Launcher(spec, record=False, quiet=True, wall_timeout_s=300, on_poll=poll).launch()
     o = res.outcome or {}
     mem = [s for s in samples if s[0]]
+    error = None
+    if o.get("reason") not in ("max_steps", "done"):  # keep why, before the run folder goes
+        try:
+            error = (out / "logs" / "world.log").read_text().strip().splitlines()[-3:]
+        except OSError:
+            error = ["no world log"]
     return {
         "agents": n, "policy": policy, "steps": o.get("steps"), "tick_rate_hz": o.get("tick_rate_hz"),
         "late_fraction": o.get("late_actions", 0) / max(o.get("actions_expected", 1), 1),
@@ -75,7 +81,7 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None)
         "pss_mb_per_agent": (sum(m[1] for m in mem) / len(mem) / 1024) if mem else None,
         "late_per_tick": o.get("late_per_tick"),
         "wall_s": time.monotonic() - t0, "reason": o.get("reason"), "load": load,
-        "network": network or {},
+        "network": network or {}, "error": error,
     }
 
 

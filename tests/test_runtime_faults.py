@@ -3,6 +3,7 @@ run completes; the relay's loss models and live control."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -150,10 +151,10 @@ def test_relay_settings_change_while_running():
         relay.close()
 
 
-def _relay_blackout_probe() -> dict:
-    """In a forked child (Zenoh is never opened in the test process, whose later tests fork the
-    runtime's children): a router, a relay with a blackout schedule and no world, two radio
-    sessions, one message per tick 0..39."""
+@contextlib.contextmanager
+def _relay_between_two_radio_sessions(settings: NetworkSection, **relay_kw):
+    """A router, a relay (serving in a thread) and two radio sessions ``a`` (link 0) and ``b``
+    (link 1) through it: yields ``(relay, a, b)``. Only in a forked child (see :func:`_in_child`)."""
     import threading
 
     import zenoh
@@ -163,32 +164,41 @@ def _relay_blackout_probe() -> dict:
 
     (udp,) = free_ports(1)
     router = zenoh.open(router_config([f"udp/127.0.0.1:{udp}"]))
-    relay = Relay(("127.0.0.1", udp), [0, 0], NetworkSection(blackout=0.5, blackout_seed=3), horizon=40)
+    relay = Relay(("127.0.0.1", udp), [0, 0], settings, **relay_kw)
     th = threading.Thread(target=relay.run, daemon=True)
     th.start()
     a = zenoh.open(session_config(connect=[f"udp/127.0.0.1:{relay.ports[0]}"], radio=True))
     b = zenoh.open(session_config(connect=[f"udp/127.0.0.1:{relay.ports[1]}"], radio=True))
-    got = []
-    b.declare_subscriber("t/radio/0", lambda s: got.append(wire.radio_trailer(s.payload.to_bytes())[0]))
-    pub = a.declare_publisher("t/radio/0", reliability=zenoh.Reliability.BEST_EFFORT, express=True)
-    time.sleep(0.5)
-    for t in range(40):
-        pub.put(wire.encode_radio(wire.Radio(t, 0, np.ones(16))))
-        time.sleep(0.005)
-    deadline = time.monotonic() + 3.0
-    while len(got) < 20 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.2)
-    st = relay.stats()
-    out = {"armed": relay.armed, "blackout": sorted(relay.blackout), "got": sorted(got),
-           "down_sent": st.down_sent[1], "down_dropped": st.down_dropped[1], "exempt": st.exempt[1]}
-    relay.stop()
-    th.join(2.0)
-    relay.close()
-    a.close()
-    b.close()
-    router.close()
-    return out
+    try:
+        yield relay, a, b
+    finally:
+        relay.stop()
+        th.join(2.0)
+        relay.close()
+        a.close()
+        b.close()
+        router.close()
+
+
+def _relay_blackout_probe() -> dict:
+    """A relay with a blackout schedule and no world; one message per tick 0..39."""
+    import zenoh
+
+    with _relay_between_two_radio_sessions(NetworkSection(blackout=0.5, blackout_seed=3), horizon=40) as (relay, a, b):
+        got = []
+        b.declare_subscriber("t/radio/0", lambda s: got.append(wire.radio_trailer(s.payload.to_bytes())[0]))
+        pub = a.declare_publisher("t/radio/0", reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+        time.sleep(0.5)
+        for t in range(40):
+            pub.put(wire.encode_radio(wire.Radio(t, 0, np.ones(16))))
+            time.sleep(0.005)
+        deadline = time.monotonic() + 3.0
+        while len(got) < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.2)
+        st = relay.stats()
+        return {"armed": relay.armed, "blackout": sorted(relay.blackout), "got": sorted(got),
+                "down_sent": st.down_sent[1], "down_dropped": st.down_dropped[1], "exempt": st.exempt[1]}
 
 
 def _in_child(probe) -> dict:
@@ -223,14 +233,12 @@ def test_relay_blacks_out_by_the_tick_each_message_carries():
 
 
 def _relay_merge_probe() -> dict:
-    """A router, a relay holding each receiver's datagrams 150 ms (so a burst of 60 large
-    messages is merged into a few datagrams near the limit), two radio sessions."""
-    import threading
-
+    """A relay holding each receiver's datagrams 150 ms, so a burst of 60 large messages is
+    merged into a few datagrams near the limit."""
     import zenoh
 
     from commgen_swarm import radio
-    from commgen_swarm.zenoh_config import RADIO_RX_BUFFER_BYTES, free_ports, router_config, session_config
+    from commgen_swarm.zenoh_config import RADIO_RX_BUFFER_BYTES
 
     sent_sizes = []
     merge = radio.merge_frames
@@ -241,31 +249,18 @@ def _relay_merge_probe() -> dict:
         return out
 
     radio.merge_frames = counting
-    (udp,) = free_ports(1)
-    router = zenoh.open(router_config([f"udp/127.0.0.1:{udp}"]))
-    relay = radio.Relay(("127.0.0.1", udp), [0, 0], NetworkSection(coalesce_ms=150.0), arm_after_s=0.0)
-    th = threading.Thread(target=relay.run, daemon=True)
-    th.start()
-    a = zenoh.open(session_config(connect=[f"udp/127.0.0.1:{relay.ports[0]}"], radio=True))
-    b = zenoh.open(session_config(connect=[f"udp/127.0.0.1:{relay.ports[1]}"], radio=True))
-    got = []
-    b.declare_subscriber("t/radio/0", lambda s: got.append(wire.decode_radio(s.payload, 1).tick))
-    pub = a.declare_publisher("t/radio/0", reliability=zenoh.Reliability.BEST_EFFORT, express=True)
-    time.sleep(0.5)
-    for t in range(60):
-        pub.put(wire.encode_radio(wire.Radio(t, 0, np.full(wire.MAX_MESSAGE_DIM, float(t)))))
-    deadline = time.monotonic() + 3.0
-    while len(got) < 60 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    out = {"got": got, "sizes": sent_sizes, "limit": RADIO_RX_BUFFER_BYTES,
-           "delivered": relay.stats().down_delivered[1]}
-    relay.stop()
-    th.join(2.0)
-    relay.close()
-    a.close()
-    b.close()
-    router.close()
-    return out
+    with _relay_between_two_radio_sessions(NetworkSection(coalesce_ms=150.0), arm_after_s=0.0) as (relay, a, b):
+        got = []
+        b.declare_subscriber("t/radio/0", lambda s: got.append(wire.decode_radio(s.payload, 1).tick))
+        pub = a.declare_publisher("t/radio/0", reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+        time.sleep(0.5)
+        for t in range(60):
+            pub.put(wire.encode_radio(wire.Radio(t, 0, np.full(wire.MAX_MESSAGE_DIM, float(t)))))
+        deadline = time.monotonic() + 3.0
+        while len(got) < 60 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return {"got": got, "sizes": sent_sizes, "limit": RADIO_RX_BUFFER_BYTES,
+                "delivered": relay.stats().down_delivered[1]}
 
 
 def test_merged_radio_frames_reach_the_receiver_as_the_same_messages():
