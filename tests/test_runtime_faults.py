@@ -280,3 +280,21 @@ def test_startup_timeout_names_who_is_missing(tmp_path):
     msg = world._missing_at_startup()
     # agent 1 has neither session; agent 2 runs no radio, so only its sensing session counts
     assert "sensing session [1]" in msg and "radio session [1]" in msg and "2" not in msg.split("radio")[1]
+
+
+def test_sweep_plot_puts_the_swept_setting_on_the_x_axis(tmp_path):
+    from world.sweep import plot, plot_axes
+
+    def row(loss, blackout):
+        return {"loss": loss, "blackout": blackout, "success": 1.0, "success_std": 0.0, "collision": 0.0,
+                "delivered": (1 - loss) * (1 - blackout), "mask_success": 1.0, "mask_collision": 0.0}
+
+    blackouts = [row(0.0, d) for d in (0.0, 0.5, 0.95)]
+    losses = [row(p, 0.0) for p in (0.0, 0.5, 0.9)]
+    grid = [row(p, d) for p in (0.0, 0.5) for d in (0.0, 0.5)]
+    assert plot_axes(blackouts) == ("blackout", "loss")
+    assert plot_axes(losses) == ("loss", "blackout")
+    assert plot_axes(grid) == ("loss", "blackout")
+    assert plot_axes([row(0.0, 0.0)]) == ("loss", "blackout")
+    plot(blackouts, tmp_path / "sweep.png")
+    assert (tmp_path / "sweep.png").stat().st_size > 1000

@@ -126,19 +126,32 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def plot_axes(rows: list[dict]) -> tuple[str, str]:
+    """(x axis, one line per level of) for a sweep's rows: per-receiver loss on the x axis and a
+    line per blackout fraction, unless only the blackout fraction varies."""
+    levels = {k: {r[k] for r in rows} for k in ("loss", "blackout")}
+    if len(levels["loss"]) == 1 and len(levels["blackout"]) > 1:
+        return "blackout", "loss"
+    return "loss", "blackout"
+
+
 def plot(rows: list[dict], path: Path) -> None:
+    """Outcome and delivered fraction against the swept setting (see :func:`plot_axes`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    levels = {k: sorted({r[k] for r in rows}) for k in ("loss", "blackout")}
+    x_key, line_key = plot_axes(rows)
+    x_label = {"loss": "per-receiver loss p", "blackout": "fraction d of ticks blacked out"}[x_key]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for d in sorted({r["blackout"] for r in rows}):
-        sub = [r for r in rows if r["blackout"] == d]
-        x = [r["loss"] for r in sub]
-        tag = f" (blackout {d:g})" if len({r['blackout'] for r in rows}) > 1 else ""
+    for level in levels[line_key]:
+        sub = sorted((r for r in rows if r[line_key] == level), key=lambda r: r[x_key])
+        x = [r[x_key] for r in sub]
+        tag = f" ({line_key} {level:g})" if len(levels[line_key]) > 1 else ""
         axes[0].errorbar(x, [r["success"] for r in sub], yerr=[r["success_std"] or 0 for r in sub],
-                         marker="o", label=f"runtime success{tag}")
+                         marker="o", capsize=3, label=f"runtime success{tag}")
         axes[0].plot(x, [r["collision"] for r in sub], "--", marker="x", label=f"runtime collision{tag}")
         if any(r["mask_success"] is not None for r in sub):
             axes[0].plot(x, [r["mask_success"] for r in sub], marker="s", label=f"mask model success{tag}")
@@ -146,10 +159,8 @@ def plot(rows: list[dict], path: Path) -> None:
         axes[1].plot(x, [r["delivered"] if r["delivered"] is not None else np.nan for r in sub], marker="o",
                      label=f"measured{tag}")
         axes[1].plot(x, [(1 - r["loss"]) * (1 - r["blackout"]) for r in sub], "k:", label=f"(1-p)(1-d){tag}")
-    axes[0].set(xlabel="per-receiver loss p", ylabel="fraction of agents", ylim=(-0.02, 1.02),
-                title="outcome vs radio loss")
-    axes[1].set(xlabel="per-receiver loss p", ylabel="delivered fraction", ylim=(-0.02, 1.02),
-                title="radio messages delivered")
+    axes[0].set(xlabel=x_label, ylabel="fraction of agents", ylim=(-0.02, 1.02), title=f"outcome vs {x_key}")
+    axes[1].set(xlabel=x_label, ylabel="delivered fraction", ylim=(-0.02, 1.02), title="radio messages delivered")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
