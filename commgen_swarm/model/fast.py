@@ -34,9 +34,12 @@ def _run_mlp(layers, x: np.ndarray) -> np.ndarray:
 
 
 def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) -> np.ndarray:
-    mean = x.mean(-1, keepdims=True)
-    var = ((x - mean) ** 2).mean(-1, keepdims=True)
-    return (x - mean) / np.sqrt(var + eps) * w + b
+    # add.reduce / n is what ndarray.mean computes, without its Python-level wrapper (a third of
+    # this function's time at these sizes); the centred values are computed once
+    n = x.shape[-1]
+    centred = x - np.add.reduce(x, axis=-1, keepdims=True) / n
+    var = np.add.reduce(centred * centred, axis=-1, keepdims=True) / n
+    return centred / np.sqrt(var + eps) * w + b
 
 
 def pair_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
