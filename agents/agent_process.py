@@ -153,28 +153,30 @@ class AgentProcess:
         return self.inbox.pop(tick, {})
 
     def _take(self, box: dict[int, tuple], dim: int) -> tuple[list[int], np.ndarray]:
-        """The heard peers (sorted) and their messages ``[k, dim]``, decoded in one step; a
-        message of another size or number format than the tick's first, or not all finite, is
-        rejected."""
-        heard = sorted(box)
+        """The heard peers (sorted) and their messages ``[k, dim]``, decoded in one numpy step
+        per number format; a message of another size than the agent's own, or not all finite,
+        is rejected (and its sender not heard). A message arrives in ``inbox`` before its
+        numbers are checked, so a non-finite one counts as arrived while the window is open,
+        as any message forged on a peer's key would."""
+        by_code: dict[int, list[int]] = {}
+        for j in sorted(box):
+            h = box[j][0]
+            if h.dim != dim:
+                self.rejected.add("radio", wire.WireError("shape", f"msg has {h.dim} numbers, expected {dim}"))
+            else:
+                by_code.setdefault(h.code, []).append(j)
+        rows: dict[int, np.ndarray] = {}
+        for code, senders in by_code.items():
+            msgs, finite = wire.radio_numbers([box[j][1] for j in senders], dim, code)
+            for j, m, ok in zip(senders, msgs, finite):
+                if ok:
+                    rows[j] = m
+                else:
+                    self.rejected.add("radio", wire.WireError("nonfinite", "msg"))
+        heard = sorted(rows)
         if not heard:
             return [], np.zeros((0, dim), dtype=np.float32)
-        code = box[heard[0]][0].code
-        keep = []
-        for j in heard:
-            h = box[j][0]
-            if h.dim != dim or h.code != code:
-                self.rejected.add("radio", wire.WireError("shape", f"msg of {h.dim} numbers (code {h.code}), "
-                                                                   f"expected {dim} (code {code})"))
-            else:
-                keep.append(j)
-        msgs, finite = wire.radio_numbers([box[j][1] for j in keep], dim, code)
-        if not finite.all():
-            for _ in range(int((~finite).sum())):
-                self.rejected.add("radio", wire.WireError("nonfinite", "msg"))
-            keep = [j for j, ok in zip(keep, finite) if ok]
-            msgs = msgs[finite]
-        return keep, msgs
+        return heard, np.stack([rows[j] for j in heard])
 
     def _on_end(self, sample) -> None:
         try:

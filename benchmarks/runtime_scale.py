@@ -86,7 +86,7 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None)
 
 
 def _label(rows: list[dict]) -> str:
-    net = rows[0].get("network") or {}
+    net = (rows[0].get("network") or {}) if rows else {}
     rng = net.get("radio_range_m")
     return (f"radio range {rng:g} m" if rng else "all-to-all") + (f", loss {net['loss']:g}" if net.get("loss") else "")
 
@@ -144,6 +144,8 @@ def main(argv=None) -> int:
                 rows = json.loads(Path(path).read_text())
             except (OSError, ValueError) as e:
                 ap.error(f"cannot read {path}: {e}")
+            if not isinstance(rows, list) or not rows:
+                ap.error(f"{path} holds no rows")
             groups.append((_label(rows), rows))
         plot(groups, ns.png)
         return 0

@@ -17,7 +17,11 @@ A radio datagram is recognised by the trailer of its payload (:func:`commgen_swa
 the payload ends the datagram), which carries the message's tick and sender: blackouts are decided
 by that tick (:func:`~commgen_swarm.runtime_config.blackout_schedule`, computed once per setting,
 the mask model's definition), and the radio range by the sender's and receiver's positions at that
-tick (from the world's state). Every radio datagram is subject to the loss model.
+tick (from the world's state). The world publishes a tick's state before its observations, but
+on the sensing plane, so a message can reach the relay first: with a radio range on, a datagram
+of a tick whose positions have not arrived waits for them (and its link's later datagrams behind
+it, to keep their order) up to ``STATE_WAIT_S``; only then do the latest positions decide. Every
+radio datagram is subject to the loss model.
 
 Zenoh sends keep-alives only on an *idle* link, and a router busy sending data that the relay
 drops is not idle: with enough loss and little traffic a receiver hears nothing for a whole lease
@@ -66,6 +70,8 @@ from commgen_swarm.zenoh_config import RADIO_KEEP_ALIVE, RADIO_LEASE_MS, RADIO_R
 _RECV = 65535
 KEEPALIVE_S = RADIO_LEASE_MS / RADIO_KEEP_ALIVE / 1000.0  # Zenoh's own keep-alive interval here
 _ZENOH_KEEPALIVE_ID = 0x04  # Zenoh transport message id of KeepAlive (a 1-byte datagram on UDP)
+STATE_WAIT_S = 0.02  # radio range: how long a datagram may wait for its tick's positions
+_ZENOH_FRAME_ID = 0x05  # ... of Frame (a Fragment, 0x06, runs to the datagram's end: never merged)
 
 
 class LinkModel:
@@ -138,7 +144,7 @@ class Relay:
         self.uplinks = [LinkModel(self.seed * 1_000_003 + 500_000 + i) for i in range(len(ports))]
         self.counters = [_Counters() for _ in ports]
         self.clients: dict[tuple[int, tuple], socket.socket] = {}
-        self.queue: list = []  # (due, seq, link, data, addr): datagrams held for latency / jitter
+        self.queue: list = []  # (due, seq, link, data, addr, radio): datagrams held for latency / jitter
         self.out: dict[int, list] = {}  # link -> datagrams to deliver in the link's next burst
         self.out_since: dict[int, float] = {}  # link -> when its oldest waiting datagram came
         # Zenoh's KeepAlive frame (1.x: one header byte, id 0x04); replaced by the frames seen
@@ -152,6 +158,13 @@ class Relay:
         self.arm_after_s = arm_after_s
         self.rejected = wire.RejectCounter()
         self._stop = threading.Event()
+        # radio range: link -> [(key, data, give up at)] held, in order, until the world's state
+        # of their tick says who is in range; set_tick wakes the datapath through this pair
+        self.held: dict[int, list] = {}
+        self._wake_r, self._wake_w = socket.socketpair()
+        for w in (self._wake_r, self._wake_w):
+            w.setblocking(False)
+        self.sel.register(self._wake_r, selectors.EVENT_READ, ("wake", None))
 
     # ---------------------------------------------------------------- control
     def _schedule(self, net: NetworkSection) -> frozenset[int]:
@@ -176,6 +189,11 @@ class Relay:
             self.positions = kept
         self.tick = max(self.tick, tick)
         self.armed = True
+        if self.held:
+            try:
+                self._wake_w.send(b"!")
+            except OSError:  # full (already woken) or closed
+                pass
 
     def in_range(self, tick: int, receiver: int, sender: int) -> bool:
         """Whether ``receiver`` is in radio range of ``sender`` at ``tick`` (the positions of that
@@ -264,11 +282,44 @@ class Relay:
         except OSError:
             pass
 
-    def _downlink(self, key, data: bytes, now: float) -> None:
+    def _awaits_state(self, hdr) -> bool:
+        """Radio range on and this message's tick newer than every position the relay knows:
+        the world's state of that tick is still on its way (it is published before the tick's
+        observations, but on another path)."""
+        return (hdr is not None and self.settings.radio_range_m is not None and bool(self.positions)
+                and hdr[0] > max(self.positions))
+
+    def _release_held(self, now: float) -> float | None:
+        """Pass on each link's held datagrams, in order, once their tick's positions are known
+        (or they waited ``STATE_WAIT_S``: then the latest positions decide). Returns when the
+        next one gives up waiting, or None."""
+        next_due = None
+        for link in list(self.held):
+            q = self.held[link]
+            while q:
+                key, data, due = q[0]
+                if now < due and self._awaits_state(wire.radio_trailer(data)):
+                    next_due = due if next_due is None else min(next_due, due)
+                    break
+                q.pop(0)
+                self._downlink(key, data, now, released=True)
+            if not q:
+                del self.held[link]
+        return next_due
+
+    def _downlink(self, key, data: bytes, now: float, released: bool = False) -> None:
         link, addr = key
         net, c = self.settings, self.counters[link]
         delay = 0.0
         hdr = wire.radio_trailer(data)
+        if not released:
+            held = self.held.get(link)
+            if held is not None:  # the link waits for a tick's state: keep its datagrams in order
+                held.append((key, data, now + STATE_WAIT_S))
+                return
+            if self._awaits_state(hdr):
+                self.held[link] = [(key, data, now + STATE_WAIT_S)]
+                return
         if hdr is None and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
             c.exempt += 1
             self._adopt_keepalive(data)
@@ -296,7 +347,7 @@ class Relay:
             delay = net.latency_ms * 1e-3
             if net.jitter_ms > 0:
                 delay += max(0.0, self.links[link].rng.gauss(0.0, net.jitter_ms * 1e-3))
-        radio = hdr is not None
+        radio = hdr is not None and data[0] & 0x1F == _ZENOH_FRAME_ID  # a whole message: mergeable
         if delay <= 0.0 and not self.queue:
             self._deliver(link, data, addr, now, radio)
             return
@@ -341,14 +392,22 @@ class Relay:
         """Serve until :meth:`stop`. ``on_tick(relay)`` is called every ``tick_period`` seconds
         (publishing the counters)."""
         next_report = time.monotonic() + tick_period
-        flush_due = None
+        flush_due = held_due = None
         while not self._stop.is_set():
             now = time.monotonic()
             timeout = min(next_report, self.queue[0][0] if self.queue else next_report,
-                          flush_due if flush_due is not None else next_report) - now
+                          flush_due if flush_due is not None else next_report,
+                          held_due if held_due is not None else next_report) - now
             for key, _ in self.sel.select(max(0.0, min(timeout, 0.05))):
                 kind, ident = key.data
                 sock = key.fileobj
+                if kind == "wake":
+                    try:
+                        while sock.recv(4096):
+                            pass
+                    except OSError:
+                        pass
+                    continue
                 for _ in range(64):  # drain a burst without re-polling
                     try:
                         if kind == "listen":
@@ -365,6 +424,7 @@ class Relay:
                     else:
                         self._downlink(ident, data, now)
             now = time.monotonic()
+            held_due = self._release_held(now) if self.held else None
             while self.queue and self.queue[0][0] <= now:
                 _, _, link, data, addr, radio = heapq.heappop(self.queue)
                 self._deliver(link, data, addr, now, radio)
@@ -375,7 +435,7 @@ class Relay:
                     on_tick(self)
 
     def close(self) -> None:
-        for s in list(self.listen) + list(self.clients.values()):
+        for s in [self._wake_r, self._wake_w] + list(self.listen) + list(self.clients.values()):
             try:
                 self.sel.unregister(s)
             except (KeyError, ValueError):
@@ -393,7 +453,10 @@ def merge_frames(items: list, limit: int) -> list[tuple[bytes, object]]:
     in order are therefore a valid batch, read as the same messages one by one. The loss model
     has already decided each message's fate: merging changes how many datagrams the receiver
     wakes up for (one per burst instead of one per message), not which messages it gets.
-    Anything else (handshake, keep-alive, foreign datagrams) goes out alone, unchanged."""
+    Anything else (handshake, keep-alive, a fragment of a large message, foreign datagrams) goes
+    out alone, unchanged. Every receiver must read datagrams of ``limit`` bytes: the radio
+    sessions' receive buffer is set to it (:data:`~commgen_swarm.zenoh_config.RADIO_RX_BUFFER_BYTES`);
+    a receiver configured with a smaller one would cut merged datagrams short."""
     out: list[tuple[bytes, object]] = []
     run: list[bytes] = []
     run_addr = None

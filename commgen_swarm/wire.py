@@ -209,13 +209,19 @@ def _pack(kind: str, body: dict) -> bytes:
     return msgpack.packb(body, use_bin_type=True)
 
 
-def _unpack(payload, kind: str, required: set[str], optional: set[str] = frozenset()) -> dict:
+def _as_bytes(payload) -> bytes:
+    """bytes of a payload given as bytes, a memoryview or a zenoh.ZBytes; WireError otherwise."""
     if isinstance(payload, memoryview):
         payload = payload.tobytes()
     elif hasattr(payload, "to_bytes") and not isinstance(payload, (bytes, bytearray)):
         payload = payload.to_bytes()  # zenoh.ZBytes
     if not isinstance(payload, (bytes, bytearray)):
         raise WireError("malformed", f"payload of type {type(payload).__name__}")
+    return payload
+
+
+def _unpack(payload, kind: str, required: set[str], optional: set[str] = frozenset()) -> dict:
+    payload = _as_bytes(payload)
     if len(payload) > LIMITS[kind]:
         raise WireError("oversized", f"{kind} payload of {len(payload)} bytes > {LIMITS[kind]}")
     try:
@@ -697,12 +703,7 @@ class RadioHeader(NamedTuple):
 def radio_header(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> RadioHeader:
     """Check everything about a radio payload but its numbers' finiteness (see
     :func:`radio_numbers`, which checks many messages at once); raises WireError."""
-    if isinstance(payload, memoryview):
-        payload = payload.tobytes()
-    elif hasattr(payload, "to_bytes") and not isinstance(payload, (bytes, bytearray)):
-        payload = payload.to_bytes()  # zenoh.ZBytes
-    if not isinstance(payload, (bytes, bytearray)):
-        raise WireError("malformed", f"payload of type {type(payload).__name__}")
+    payload = _as_bytes(payload)
     size = len(payload)
     if size > LIMITS["radio"]:
         raise WireError("oversized", f"radio payload of {size} bytes > {LIMITS['radio']}")
@@ -741,10 +742,7 @@ def radio_numbers(payloads: list[bytes], dim: int, code: int) -> tuple[np.ndarra
 
 def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> Radio:
     """One radio payload, fully checked (numbers finite too)."""
-    if isinstance(payload, memoryview):
-        payload = payload.tobytes()
-    elif hasattr(payload, "to_bytes") and not isinstance(payload, (bytes, bytearray)):
-        payload = payload.to_bytes()  # zenoh.ZBytes
+    payload = _as_bytes(payload)
     h = radio_header(payload, n, key_agent=key_agent, dim=dim)
     msgs, finite = radio_numbers([payload], h.dim, h.code)
     if not finite[0]:

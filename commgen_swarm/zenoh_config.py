@@ -114,23 +114,30 @@ def session_config(
     return conf
 
 
-def radio_transport(conf: zenoh.Config) -> zenoh.Config:
-    """Transport settings for the lossy radio plane (also needed on the router that serves it)."""
+def radio_transport(conf: zenoh.Config, buffers: bool = True) -> zenoh.Config:
+    """Transport settings for the lossy radio plane (also needed on the router that serves it);
+    ``buffers``: also its small receive buffer and batch size (not for the sensing router,
+    which carries whole-swarm observations and states)."""
     _set(conf, "transport/link/tx/lease", RADIO_LEASE_MS)
     _set(conf, "transport/link/tx/keep_alive", RADIO_KEEP_ALIVE)
     _set(conf, "transport/link/tx/queue/batching/enabled", False)
-    _set(conf, "transport/link/rx/buffer_size", RADIO_RX_BUFFER_BYTES)
-    _set(conf, "transport/link/tx/batch_size", RADIO_RX_BUFFER_BYTES)
+    if buffers:
+        _set(conf, "transport/link/rx/buffer_size", RADIO_RX_BUFFER_BYTES)
+        _set(conf, "transport/link/tx/batch_size", RADIO_RX_BUFFER_BYTES)
     # a best-effort message is dropped when the tx queue has no room for this long (default 1 ms:
     # on two busy cores a scheduling hiccup, not a congested radio, then lost a message)
     _set(conf, "transport/link/tx/queue/congestion_control/drop/wait_before_drop", RADIO_WAIT_BEFORE_DROP_US)
     return conf
 
 
-def router_config(listen, radio: bool = True, config_file: str | None = None, connect=()) -> zenoh.Config:
+def router_config(listen, radio: bool = True, config_file: str | None = None, connect=(),
+                  radio_buffers: bool = True) -> zenoh.Config:
     """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane), optionally
-    joined to other routers (``connect``)."""
-    conf = session_config("router", listen=listen, connect=connect, config_file=config_file, radio=radio)
+    joined to other routers (``connect``); ``radio_buffers=False`` keeps Zenoh's own buffer and
+    batch sizes (the sensing router)."""
+    conf = session_config("router", listen=listen, connect=connect, config_file=config_file)
+    if radio:
+        radio_transport(conf, buffers=radio_buffers)
     return conf
 
 

@@ -138,6 +138,68 @@ def test_relay_merges_a_receivers_radio_frames_and_nothing_else():
     assert merge_frames([], 100) == []
 
 
+def test_relay_merges_only_whole_frames():
+    """A Zenoh Fragment (id 0x06) reads to its datagram's end, so one ending in a radio trailer
+    must never be merged with the frames after it; a Frame (0x05) may be."""
+    from commgen_swarm.radio import Relay
+
+    relay = Relay(("127.0.0.1", 9), [0, 0], NetworkSection())
+    try:
+        relay.armed = True
+        payload = wire.encode_radio(wire.Radio(3, 0, np.ones(4)))
+        addr = ("127.0.0.1", 5)
+        for first in (0x05, 0x06, 0x25):  # frame, fragment, frame with a flag bit set
+            relay._downlink((1, addr), bytes([first, 0, 0]) + payload, 0.0)
+        assert [radio for _, _, radio in relay.out[1]] == [True, False, True]
+    finally:
+        relay.close()
+
+
+def test_relay_holds_a_message_until_its_ticks_positions_decide_the_range():
+    """Radio range: a message of a tick whose state has not reached the relay waits for it (with
+    its link's later datagrams, in order); after STATE_WAIT_S the latest positions decide."""
+    from commgen_swarm.radio import STATE_WAIT_S, Relay
+
+    far, near = np.array([[0.0, 0.0], [9.0, 0.0]]), np.array([[0.0, 0.0], [4.0, 0.0]])
+    frame = lambda tick, sender: bytes([0x05, 0, 0]) + wire.encode_radio(wire.Radio(tick, sender, np.ones(4)))  # noqa: E731
+    addr = ("127.0.0.1", 5)
+    relay = Relay(("127.0.0.1", 9), [0, 0], NetworkSection(radio_range_m=5.0))
+    try:
+        relay.set_tick(75, far)
+        relay._downlink((1, addr), frame(76, 0), 0.0)
+        relay._downlink((1, addr), frame(76, 0) + b"", 0.001)
+        assert 1 not in relay.out and len(relay.held[1]) == 2  # waiting, not dropped as out of range
+        assert relay._release_held(0.002) == STATE_WAIT_S  # still waiting: due when the first gives up
+        relay.set_tick(76, near)  # tick 76's state: the agents have come within range
+        assert relay._release_held(0.003) is None and not relay.held
+        assert len(relay.out[1]) == 2 and relay.counters[1].out_of_range == 0
+        relay._downlink((0, addr), frame(77, 1), 1.0)  # tick 77's state never comes
+        relay._release_held(1.0 + STATE_WAIT_S / 2)
+        assert relay.held  # still waiting
+        relay._release_held(1.0 + STATE_WAIT_S)
+        assert not relay.held and relay.counters[0].out_of_range == 0 and len(relay.out[0]) == 1  # tick 76's: in range
+    finally:
+        relay.close()
+
+
+def test_agent_decodes_a_ticks_messages_by_number_format_and_rejects_the_bad_ones():
+    from agents.agent_process import AgentProcess
+
+    agent = AgentProcess.__new__(AgentProcess)  # only _take's state: no sessions
+    agent.rejected = wire.RejectCounter()
+    raw = {1: wire.encode_radio(wire.Radio(7, 1, np.full(4, 1.0)), "f2"),
+           2: wire.encode_radio(wire.Radio(7, 2, np.full(4, 2.0))),
+           3: wire.encode_radio(wire.Radio(7, 3, np.full(5, 3.0))),  # another size
+           4: np.array([np.inf, 0, 0, 0], np.float32).tobytes() + wire.encode_radio(wire.Radio(7, 4, np.zeros(4)))[16:],
+           5: wire.encode_radio(wire.Radio(7, 5, np.full(4, 5.0)), "f2")}
+    box = {j: (wire.radio_header(p, 8), p) for j, p in raw.items()}
+    heard, msgs = agent._take(box, 4)
+    assert heard == [1, 2, 5]  # both number formats decoded, in sender order
+    np.testing.assert_allclose(msgs, np.repeat([[1.0], [2.0], [5.0]], 4, axis=1))
+    assert dict(agent.rejected.counts) == {("radio", "shape"): 1, ("radio", "nonfinite"): 1}
+    assert agent._take({}, 4)[1].shape == (0, 4)
+
+
 def test_relay_settings_change_while_running():
     from commgen_swarm.radio import Relay
 

@@ -114,7 +114,9 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 
 
 # ------------------------------------------------------------------------ child bodies
-def run_router(listen: list[str], connect: list[str] = ()) -> int:
+def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True) -> int:
+    """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (Zenoh's
+    own buffer and batch sizes: it carries whole-swarm observations and states)."""
     import threading
 
     import zenoh
@@ -124,7 +126,7 @@ def run_router(listen: list[str], connect: list[str] = ()) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(router_config(listen, connect=list(connect))):
+    with zenoh.open(router_config(listen, connect=list(connect), radio_buffers=radio_plane)):
         print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else ""), flush=True)
         stop.wait()
     return 0
@@ -282,7 +284,7 @@ class Launcher:
             self.spec = spec
             (out / "run.json").write_text(spec.model_dump_json(indent=1))
             logs = out / "logs"
-            self.children.append(fork_child("router", "router", lambda: run_router(sensing),
+            self.children.append(fork_child("router", "router", lambda: run_router(sensing, radio_plane=False),
                                             str(logs / "router.log")))
             if not _wait_port(tcp, 15.0):
                 failure = "the router did not come up"
