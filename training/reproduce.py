@@ -272,11 +272,34 @@ class Units:
         return result
 
     def seconds(self) -> dict[str, float]:
-        """Duration of every finished unit (over all runs that contributed)."""
+        """Duration of every finished unit (over all runs that contributed). A training unit that
+        found its run already trained (a changed setting re-ran the unit, the trainer resumed at
+        its last step) took a moment; it counts the training run's own clock instead."""
         out = {}
         for marker in sorted(self.root.rglob("*.done")):
-            out[str(marker.relative_to(self.root))[:-5]] = json.loads(marker.read_text())["seconds"]
+            name = str(marker.relative_to(self.root))[:-5]
+            seconds = json.loads(marker.read_text())["seconds"]
+            if name.startswith("train/"):
+                seconds = max(seconds, self._logged_training_seconds(name))
+            out[name] = seconds
         return out
+
+    def _logged_training_seconds(self, name: str) -> float:
+        """The last ``elapsed_s`` in the unit's training log (``metrics.jsonl`` beside its
+        checkpoint), 0 when there is none."""
+        try:
+            ckpt = json.loads(self.paths(name)[0].read_text()).get("checkpoint")
+            lines = (Path(ckpt).parent / "metrics.jsonl").read_text().splitlines()
+        except (OSError, ValueError, TypeError, AttributeError):
+            return 0.0
+        for line in reversed(lines):
+            try:
+                elapsed = json.loads(line).get("elapsed_s")
+            except ValueError:
+                continue
+            if isinstance(elapsed, (int, float)):
+                return float(elapsed)
+        return 0.0
 
 
 # =========================================================================== policies
@@ -941,7 +964,8 @@ def _timing_section(timing: dict) -> list[str]:
     lines.append(f"This invocation: {_hms(timing['wall'])} wall time on {timing['cpus']} CPU cores "
                  f"({timing['ran']} units run, {timing['skipped']} reused from earlier runs). "
                  f"All finished units together (over every run that contributed): {_hms(sum(units.values()))} "
-                 f"= data {_hms(units.get('data', 0.0))} + training {_hms(train)} + evaluation {_hms(ev)}.")
+                 f"= data {_hms(units.get('data', 0.0))} + training {_hms(train)} + evaluation {_hms(ev)} "
+                 "(a training unit that found its run already trained counts the run's own logged time).")
     if per_method:
         lines.append("Training time per method (all seeds): " +
                      ", ".join(f"{k} {_hms(v)}" for k, v in per_method.items()) + ".")
