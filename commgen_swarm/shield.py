@@ -117,8 +117,9 @@ def command_is_safe(obs: np.ndarray, speed: float, turn: float, last_speed: floa
     """The test of :func:`shield_commands` for one agent's one command, in plain floats (the
     per-agent hot path runs it first and builds the candidate grid only when it fails).
     obs: [8]."""
-    if obs[4] == NO_NEIGHBOUR[0] and obs[5] == NO_NEIGHBOUR[1] and obs[6] == 0.0 and obs[7] == 0.0:
-        return True  # nobody around
+    if (obs[4] == NO_NEIGHBOUR[0] and obs[5] == NO_NEIGHBOUR[1] and obs[6] == NO_NEIGHBOUR[2]
+            and obs[7] == NO_NEIGHBOUR[3]):
+        return True  # nobody around (the placeholder _alone tests for)
     phi, r, p_x, p_y = float(obs[1]), float(obs[3]), float(obs[4]), float(obs[5])
     r_j = r if config.neighbour_radius is None else config.neighbour_radius
     reach = r + r_j + config.margin

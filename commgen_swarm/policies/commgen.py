@@ -23,7 +23,6 @@ import numpy as np
 
 from commgen_swarm.model.policy import SwarmPolicy
 from commgen_swarm.observation import local_observations
-from commgen_swarm.shield import shield_setting
 from commgen_swarm.simulator import SimConfig, WorldState
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "commgen-default"
@@ -57,8 +56,8 @@ class CommgenPolicy:
         overrides = {k: v for k, v in (("guidance_weight", guidance_weight), ("euler_steps", euler_steps),
                                        ("refine_without_messages", refine_without_messages),
                                        ("noise_scale", noise_scale)) if v is not None}
-        if shield is not None:
-            overrides["shield"] = shield_setting(shield) or False  # False: off (None would keep it)
+        if shield is not None:  # True / False / fields: from_pretrained reads them (shield_setting)
+            overrides["shield"] = shield
         swarm = SwarmPolicy.from_pretrained(checkpoint or DEFAULT_CHECKPOINT, **overrides)
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 
