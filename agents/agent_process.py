@@ -313,16 +313,16 @@ class AgentProcess:
             box = self._gather(m.tick, expected, self.window_deadline(m, t_recv))
             heard, received = self._take(box, int(np.asarray(msg).size))
         t_act = time.monotonic()
-        if _DEBUG:  # monotonic clock: comparable with the world's lines on one host
-            print(f"tick {m.tick} obs_at {t_recv:.4f} budget {m.budget or 0.0:.4f} window {t_act - t_recv:.4f} "
-                  f"deadline_in {self.window_deadline(m, t_recv) - t_recv:.4f} heard {len(heard)} "
-                  f"radio_in {self._n_rx} late {self.late_radio}", flush=True)
         if m.active:
             state = m.state.to_world_state() if (a.privileged and m.state is not None) else None
             action = np.asarray(a.act(m.obs, received, state), dtype=np.float64).reshape(2)
             act_pub.put(wire.encode_act(wire.Act(m.tick, self.index, action)))
             took = time.monotonic() - t_act
             self._act_s = took if self.ticks == 0 else max(took, 0.8 * self._act_s + 0.2 * took)
+        if _DEBUG:  # monotonic clock: comparable with the world's lines on one host
+            print(f"tick {m.tick} obs_at {t_recv:.4f} budget {m.budget or 0.0:.4f} window {t_act - t_recv:.4f} "
+                  f"deadline_in {self.window_deadline(m, t_recv) - t_recv:.4f} heard {len(heard)} "
+                  f"radio_in {self._n_rx} late {self.late_radio} sent {time.monotonic() - t_recv:.4f}", flush=True)
         plan = a.plan if m.active else None
         tel_pub.put(wire.encode_telemetry(wire.Telemetry(
             tick=m.tick, agent=self.index, plan=plan if plan is not None else np.zeros((0, 2)),

@@ -105,7 +105,7 @@ class LinkModel:
 
 class _Counters:
     __slots__ = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt",
-                 "out_of_range", "stale")
+                 "out_of_range", "stale", "expired")
 
     def __init__(self) -> None:
         for k in self.__slots__:
@@ -153,6 +153,7 @@ class Relay:
         self.last_up = [0.0] * len(ports)  # link -> ... to the router
         self._seq = 0
         self.tick = -1
+        self.tick_seen: dict[int, float] = {}  # tick -> when its state reached the relay (the last few)
         self.armed = False
         self._t0 = time.monotonic()
         self.arm_after_s = arm_after_s
@@ -187,6 +188,10 @@ class Relay:
             kept = {t: p for t, p in self.positions.items() if t >= tick - 8}
             kept[tick] = np.asarray(positions, dtype=np.float64)
             self.positions = kept
+        if tick not in self.tick_seen:
+            seen = {t: at for t, at in self.tick_seen.items() if t >= tick - 8}
+            seen[tick] = time.monotonic()
+            self.tick_seen = seen  # copy-on-write, as positions
         self.tick = max(self.tick, tick)
         self.armed = True
         if self.held:
@@ -228,7 +233,7 @@ class Relay:
             down_sent=[x.down_sent for x in c], down_dropped=[x.down_dropped for x in c],
             down_delivered=[x.down_delivered for x in c], exempt=[x.exempt for x in c],
             settings=self.settings.model_dump(mode="json"), out_of_range=[x.out_of_range for x in c],
-            stale=[x.stale for x in c],
+            stale=[x.stale for x in c], expired=[x.expired for x in c],
         )
 
     # ---------------------------------------------------------------- datapath
@@ -328,6 +333,9 @@ class Relay:
                 tick, sender = hdr
                 if tick < self.tick:  # the world has moved on: no receiver can use it any more
                     c.stale += 1
+                    return
+                if now - self.tick_seen.get(tick, now) > net.lifetime_s():  # every window closed
+                    c.expired += 1
                     return
                 if net.radio_range_m is not None and not self.in_range(tick, link, sender):
                     c.out_of_range += 1

@@ -12,7 +12,11 @@ agent ``j``'s tick-``t`` message with probability ``1 - loss``. The sender -> ro
 lossless unless ``uplink_loss`` is set (then a message dropped there is lost for every receiver,
 and the per-receiver loss compounds to ``1 - (1 - uplink_loss) (1 - loss)``). A message that
 arrives after the receiver's comm window for its tick closed is discarded and counted as late; it
-is never mixed into a later tick.
+is never mixed into a later tick. The relay itself drops a message it would forward after the
+message's lifetime (``lifetime_ms``; by default the comm window plus 25 ms, counted from its tick's
+start as the relay saw it): no receiver could still use it. Such a message is counted
+``expired``, apart from the loss model's drops; with CPU to spare it does not happen, and on an
+oversubscribed machine it sheds load that would only have been read and thrown away.
 
 The Gilbert-Elliott model is a two-state chain per receiver link, stepped once per data datagram:
 in the *bad* state every datagram is lost, in the *good* state none; ``burst_length`` is the mean
@@ -104,9 +108,20 @@ class NetworkSection(BaseModel):
         40.0, gt=0.0, le=10000.0,
         description="how long an agent waits for its peers' messages of a tick (ms, wall clock)",
     )
+    lifetime_ms: float | None = Field(
+        None, gt=0.0, le=600000.0,
+        description="the relay drops a radio message (counted `expired`) once this long has passed "
+        "since its tick began, as the relay saw the world's state of that tick; None: "
+        "comm_window_ms + 25 ms. A message that old could only reach a receiver whose window is "
+        "closed; dropping it at the relay spares every receiver the cost of reading it",
+    )
     seed: int | None = Field(
         None, description="seed of the relay's loss draws (default: derived from the scenario seed)",
     )
+
+    def lifetime_s(self) -> float:
+        """How long a radio message lives at the relay (seconds, from its tick's start)."""
+        return (self.lifetime_ms if self.lifetime_ms is not None else self.comm_window_ms + 25.0) * 1e-3
 
 
 class RuntimeSection(BaseModel):
@@ -134,9 +149,15 @@ class RuntimeSection(BaseModel):
         60.0, gt=0.0, description="how long the world waits for every agent to come up",
     )
     agent_nice: int = Field(
-        5, ge=0, le=19,
+        10, ge=0, le=19,
         description="agent processes run at this much lower CPU priority (nice) than the world, "
-        "routers, relay and recorder, which serve them all",
+        "the sensing router and the recorder, which serve them all",
+    )
+    radio_nice: int = Field(
+        15, ge=0, le=19,
+        description="the radio plane (relay and radio router) runs at this nice: when the CPUs "
+        "are oversubscribed the emulated radio loses capacity (messages come late or not at all) "
+        "before the agents lose the time to act",
     )
     settle_s: float = Field(
         0.3, ge=0.0, le=30.0,

@@ -56,6 +56,7 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
                down_delivered exempt:[int] (one per agent link, cumulative datagram counts)
                settings:map (the NetworkSection in force) [out_of_range:[int]] (radio range drops)
                [stale:[int]] (radio datagrams that reached the relay after the world left their tick)
+               [expired:[int]] (... after their lifetime, ``NetworkSection.lifetime_ms``)
     RadioControl  any subset of the NetworkSection fields (validated by the relay)
 
 Every ``decode_*`` validates strictly and raises :class:`WireError` (never anything else) on:
@@ -764,16 +765,18 @@ class LinkStats:
     settings: dict = field(default_factory=dict)
     out_of_range: list[int] | None = None  # datagrams not delivered: sender out of radio range
     stale: list[int] | None = None  # datagrams not delivered: their tick was over when they came
+    expired: list[int] | None = None  # ... their lifetime ran out (NetworkSection.lifetime_ms)
 
 
 _LINK_FIELDS = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt")
+_LINK_OPTIONAL = ("out_of_range", "stale", "expired")
 
 
 def encode_link_stats(m: LinkStats) -> bytes:
     body = {k: [int(x) for x in getattr(m, k)] for k in _LINK_FIELDS}
     body.update(time=float(m.time), tick=int(m.tick), agents=[int(a) for a in m.agents],
                 settings=dict(m.settings))
-    for opt in ("out_of_range", "stale"):
+    for opt in _LINK_OPTIONAL:
         if getattr(m, opt) is not None:
             body[opt] = [int(x) for x in getattr(m, opt)]
     return _pack("link_stats", body)
@@ -782,7 +785,7 @@ def encode_link_stats(m: LinkStats) -> bytes:
 def decode_link_stats(payload, n: int) -> LinkStats:
     n = _n(n)
     o = _unpack(payload, "link_stats", set(_LINK_FIELDS) | {"time", "tick", "agents", "settings"},
-                {"out_of_range", "stale"})
+                set(_LINK_OPTIONAL))
     agents = o["agents"]
     if not isinstance(agents, list) or len(agents) > n:
         raise WireError("shape", "agents must be a list of at most n ids")
@@ -790,7 +793,7 @@ def decode_link_stats(payload, n: int) -> LinkStats:
     lists = {f: _int_list(o, f, k, 0, 2**62) for f in _LINK_FIELDS}
     if not isinstance(o["settings"], dict):
         raise WireError("field", "settings must be a map")
-    opt = {f: _int_list(o, f, k, 0, 2**62) for f in ("out_of_range", "stale") if f in o}
+    opt = {f: _int_list(o, f, k, 0, 2**62) for f in _LINK_OPTIONAL if f in o}
     return LinkStats(time=_float(o, "time", 0.0), tick=_int(o, "tick", -1, MAX_TICK), agents=agents,
                      settings=o["settings"], **opt, **lists)
 

@@ -130,3 +130,28 @@ def test_radio_range_follows_agents_that_pass_each_other(tmp_path):
     expected = out["expected_per_tick"]
     assert expected[0] == 0 and 2 in expected and expected[-1] == 0  # out, in, out of range
     assert out["heard_per_tick"] == expected
+
+
+def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp_path):
+    """When CPUs are short, the world and sensing router come first, agents next (agent_nice), the
+    emulated radio last (radio_nice): late messages, not late actions."""
+    import os
+
+    spec = make_spec(lanes(3), ["echo"] * 3, tmp_path / "run",
+                     runtime={"max_steps": 5, "agent_nice": 3, "radio_nice": 7})
+    seen: dict[str, int] = {}
+
+    def poll(children):
+        for c in children:
+            if c.rc is None:  # the latest reading: a child lowers its priority once it runs
+                try:
+                    seen[c.name] = os.getpriority(os.PRIO_PROCESS, c.pid)
+                except OSError:
+                    pass
+
+    result = Launcher(spec, record=False, quiet=True, wall_timeout_s=60, on_poll=poll).launch()
+    assert result.outcome["reason"] == "max_steps"
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    assert seen["world"] == seen["router"] == base
+    assert [seen[f"agent{i}"] for i in range(3)] == [min(base + 3, 19)] * 3
+    assert seen["relay"] == seen["radio_router"] == min(base + 7, 19)

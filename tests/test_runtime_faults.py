@@ -182,6 +182,33 @@ def test_relay_holds_a_message_until_its_ticks_positions_decide_the_range():
         relay.close()
 
 
+def test_relay_drops_a_message_past_its_lifetime_and_counts_it():
+    """A message older than its lifetime (from its tick's state reaching the relay) is dropped and
+    counted ``expired``, not delivered and not a loss of the loss model; a message of a tick whose
+    state the relay has not seen is never judged expired."""
+    from commgen_swarm.radio import Relay
+
+    net = NetworkSection(comm_window_ms=40.0)
+    assert net.lifetime_s() == pytest.approx(0.065)
+    assert NetworkSection(lifetime_ms=500.0).lifetime_s() == pytest.approx(0.5)
+    frame = lambda tick: bytes([0x05, 0, 0]) + wire.encode_radio(wire.Radio(tick, 0, np.ones(4)))  # noqa: E731
+    addr = ("127.0.0.1", 5)
+    relay = Relay(("127.0.0.1", 9), [0, 0], net)
+    try:
+        relay.set_tick(5)
+        seen = relay.tick_seen[5]
+        relay._downlink((1, addr), frame(5), seen + 0.064)
+        assert len(relay.out[1]) == 1
+        relay._downlink((1, addr), frame(5), seen + 0.066)
+        relay._downlink((1, addr), frame(6), seen + 10.0)  # tick 6: no state yet, so no age
+        c = relay.counters[1]
+        assert (c.expired, c.down_sent, c.down_dropped, len(relay.out[1])) == (1, 2, 0, 2)
+        stats = wire.decode_link_stats(wire.encode_link_stats(relay.stats()), 2)
+        assert stats.expired == [0, 1]
+    finally:
+        relay.close()
+
+
 def test_agent_decodes_a_ticks_messages_by_number_format_and_rejects_the_bad_ones():
     from agents.agent_process import AgentProcess
 

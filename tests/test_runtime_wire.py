@@ -30,7 +30,8 @@ def _valid() -> dict:
         "outcome": (wire.encode_outcome(wire.Outcome(3, 0.3, ["arrived"] * N, [True] * N, [False] * N, 0, 12, "done")),
                     lambda p: wire.decode_outcome(p, N)),
         "link_stats": (wire.encode_link_stats(wire.LinkStats(1.0, 3, [0, 1], [1, 2], [0, 0], [3, 4], [1, 1], [2, 3],
-                                                              [0, 0], {"loss": 0.5})), lambda p: wire.decode_link_stats(p, N)),
+                                                              [0, 0], {"loss": 0.5}, stale=[0, 1], expired=[2, 0])),
+                       lambda p: wire.decode_link_stats(p, N)),
         "radio_control": (wire.encode_radio_control({"loss": 0.5}), wire.decode_radio_control),
     }
 

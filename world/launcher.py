@@ -15,9 +15,13 @@ here, then every child is forked; Zenoh sessions are opened only after the fork)
     world    world/world_process.py
     agent i  agents/agent_process.py, one per agent
 
-Agents run at a lower CPU priority (``runtime.agent_nice``) than the processes that serve all of
-them (routers, relay, world, recorder): when the CPUs are oversubscribed, single-threaded
-infrastructure would otherwise get one agent thread's share and fall behind everyone.
+CPU priorities, for when the CPUs are oversubscribed: the world, the sensing router and the
+recorder run at the launcher's; agents at ``runtime.agent_nice`` below it (single-threaded
+infrastructure would otherwise get one agent thread's share and fall behind everyone); the radio
+plane (radio router and relay) at ``runtime.radio_nice``, lowest: the emulated radio then loses
+capacity (late or missing messages, which the agents are built to act without) before an agent
+loses the time to act (a late action changes the physics). The relay also drops the messages no
+window can still take (``network.lifetime_ms``), so an overloaded radio sheds its load early.
 
 Supervision: the launcher waits for the world to finish, then for the agents and the recorder to
 exit on their own (they see ``world/end``), then stops the relay and the router. A crashed relay
@@ -114,10 +118,22 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 
 
 # ------------------------------------------------------------------------ child bodies
-def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True) -> int:
+def _lower_priority(nice: int) -> None:
+    """Run this process ``nice`` steps below its parent's CPU priority (its threads, all started
+    after this, inherit it)."""
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
+def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True, nice: int = 0) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (Zenoh's
     own buffer and batch sizes: it carries whole-swarm observations and states)."""
     import threading
+
+    _lower_priority(nice)
 
     import zenoh
 
@@ -135,6 +151,7 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
 def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str]) -> int:
     from commgen_swarm.radio import Relay, serve
 
+    _lower_priority(spec.runtime.radio_nice)
     relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon())
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
@@ -155,11 +172,7 @@ def run_world(spec: RunSpec) -> int:
 def run_agent(spec: RunSpec, index: int) -> int:
     from agents.agent_process import AgentProcess
 
-    if spec.runtime.agent_nice:
-        try:
-            os.nice(spec.runtime.agent_nice)
-        except OSError:
-            pass
+    _lower_priority(spec.runtime.agent_nice)
     proc = AgentProcess(spec, index)
     signal.signal(signal.SIGTERM, lambda *_: proc.shutdown())
     signal.signal(signal.SIGINT, lambda *_: proc.shutdown())
@@ -291,7 +304,8 @@ class Launcher:
                 return self._finish(2, failure)
             self.children.append(fork_child(
                 "radio_router", "router",
-                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing),
+                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing,
+                                   nice=spec.runtime.radio_nice),
                 str(logs / "radio_router.log")))
             if not _wait_port(radio_tcp, 15.0):
                 failure = "the radio router did not come up"

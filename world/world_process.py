@@ -29,6 +29,7 @@ and writes ``outcome.json`` and the compact trajectory log ``trajectory.npz`` in
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import signal
@@ -75,6 +76,11 @@ class WorldProcess:
         self.late_actions = 0
         self.actions_expected = 0
         self.stale_actions = 0
+        self.awaited = 0  # how many actions the tick waits for (0: not waiting yet)
+        # telemetry samples, decoded by the main thread between ticks (bounded: a flood drops the
+        # oldest): off the action path, whose callbacks share the GIL with them
+        self._telemetry: collections.deque = collections.deque(maxlen=max(1024, 8 * self.n))
+        self._want_reports = False  # the run's end waits for the last tick's reports
         self.heard_by_tick: dict[int, int] = {}
         self.expected_by_tick: dict[int, int] = {}
         self.reports_by_tick: dict[int, int] = {}
@@ -96,25 +102,37 @@ class WorldProcess:
                         self.stale_actions += 1
                     raise
                 self.actions[m.agent] = m.action
-                self.cond.notify_all()
+                if len(self.actions) >= self.awaited:  # maybe the last one: wake the tick loop
+                    self.cond.notify_all()
         except wire.WireError as e:
             self.rejected.add("act", e)
 
     def _on_telemetry(self, sample) -> None:
-        try:
-            m = wire.decode_telemetry(sample.payload.to_bytes(), self.n,
-                                      key_agent=wire.Keys.last_index(sample.key_expr))
-            if m.tick > self.tick:
-                raise wire.WireError("future", f"telemetry tick {m.tick} > {self.tick}")
-            if not self.talker[m.agent] and m.heard:
-                raise wire.WireError("agent", "a silent agent reports messages")
+        """Zenoh thread: queue only (see :meth:`_read_telemetry`)."""
+        self._telemetry.append(sample)
+        if self._want_reports:
             with self.cond:
+                self.cond.notify_all()
+
+    def _read_telemetry(self) -> None:
+        """Main thread, between ticks: check the queued telemetry reports and count the radio
+        messages each agent heard (the delivered fraction). A report tells of a tick the world
+        has started (its ``tick`` at most the current one)."""
+        q = self._telemetry
+        while q:
+            sample = q.popleft()
+            try:
+                m = wire.decode_telemetry(sample.payload.to_bytes(), self.n,
+                                          key_agent=wire.Keys.last_index(sample.key_expr))
+                if m.tick > self.tick:
+                    raise wire.WireError("future", f"telemetry tick {m.tick} > {self.tick}")
+                if not self.talker[m.agent] and m.heard:
+                    raise wire.WireError("agent", "a silent agent reports messages")
                 self.heard_by_tick[m.tick] = self.heard_by_tick.get(m.tick, 0) + len(m.heard)
                 self.reports_by_tick[m.tick] = self.reports_by_tick.get(m.tick, 0) + 1
                 self.heard_total += len(m.heard)
-                self.cond.notify_all()
-        except wire.WireError as e:
-            self.rejected.add("telemetry", e)
+            except wire.WireError as e:
+                self.rejected.add("telemetry", e)
 
     def _on_alive(self, sample) -> None:
         try:
@@ -153,8 +171,9 @@ class WorldProcess:
 
     def _run(self, ses) -> wire.Outcome:
         k, spec, sim = self.keys, self.spec, self.sim
-        subs = [ses.declare_subscriber(k.act_all, self._on_act),
-                ses.declare_subscriber(k.telemetry_all, self._on_telemetry),
+        # actions and telemetry: called on Zenoh's thread (no hop to a Python thread per message)
+        subs = [ses.declare_subscriber(k.act_all, zenoh.handlers.Callback(self._on_act, indirect=False)),
+                ses.declare_subscriber(k.telemetry_all, zenoh.handlers.Callback(self._on_telemetry, indirect=False)),
                 ses.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True)]
         # observations go out as one burst that the session may pack into few TCP writes (not
         # express); each wakes its agent, so they are encoded first and put back to back
@@ -237,12 +256,15 @@ class WorldProcess:
             return
         last = self.sim.state.step - 1
         deadline = time.monotonic() + timeout
+        self._want_reports = True
         with self.cond:
-            while self.reports_by_tick.get(last, 0) < int(self.alive.sum()) and not self.stop.is_set():
+            while not self.stop.is_set():
+                self._read_telemetry()
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if self.reports_by_tick.get(last, 0) >= int(self.alive.sum()) or left <= 0:
                     break
-                self.cond.wait(left)
+                self.cond.wait(min(left, 0.05))
+        self._read_telemetry()
 
     def _publish_state(self, state_pub) -> None:
         s = self.sim.state
@@ -273,6 +295,7 @@ class WorldProcess:
             with self.cond:
                 self.tick = t
                 self.actions = {}
+                self.awaited = 0
             self._publish_state(state_pub)
             obs = sim.observations()[0]
             active = sim.state.active[0]
@@ -301,6 +324,7 @@ class WorldProcess:
             t_obs_done = time.monotonic()
             waiting = np.flatnonzero(active & self.alive)
             with self.cond:
+                self.awaited = len(waiting)
                 while not self.stop.is_set():
                     if all(self.actions.get(i) is not None for i in waiting):
                         break
@@ -329,13 +353,15 @@ class WorldProcess:
             if _DEBUG:
                 print(f"tick {t} start {tick_start:.4f} obs_sent {t_obs_done - tick_start:.4f} got "
                       f"{len(got)}/{len(waiting)} at {time.monotonic() - tick_start:.4f} deadline "
-                      f"{deadline - tick_start:.4f} late_start {tick_start - next_start:.4f}", flush=True)
+                      f"{deadline - tick_start:.4f} late_start {tick_start - next_start:.4f} "
+                      f"missing {[int(i) for i in waiting if i not in got]}", flush=True)
             before = sim.state.status[0].copy()
             sim.step(held[None])
             traj["action"].append(sim.state.last_action[0].copy())
             for key in ("position", "heading", "velocity", "status"):
                 traj[key].append(getattr(sim.state, key)[0].copy())
             self._events(before, event_pub)
+            self._read_telemetry()
             took = time.monotonic() - t_step
             step_s = max(took, 0.9 * step_s + 0.1 * took)
             if not lockstep:
