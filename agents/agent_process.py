@@ -235,6 +235,7 @@ class AgentProcess:
                 allowed_destination=zenoh.Locality.REMOTE)
         radio_token = radio.liveliness().declare_token(k.alive("radio", self.index)) if radio is not None else None
         token = ses.liveliness().declare_token(k.alive("agent", self.index))
+        lower_io_threads(self.spec.runtime.agent_io_nice)
         try:
             while not self.stop.is_set():
                 obs = self._next_obs()
@@ -329,6 +330,28 @@ class AgentProcess:
             heard=heard, late=self.late_radio, rejected=self.rejected.total,
             compute_ms=(time.perf_counter() - t0) * 1e3, shielded=getattr(a, "shield_interventions", 0))))
         self.ticks += 1
+
+
+def lower_io_threads(nice: int) -> int:
+    """Run every thread of this process but the calling one (Zenoh's network threads, its
+    callback thread) ``nice`` steps below the caller's CPU priority, so that on oversubscribed
+    CPUs an agent's decision is not queued behind the radio traffic its own sessions are reading.
+    Threads those threads start later inherit it. Linux (``/proc/self/task``); elsewhere a no-op.
+    Returns how many threads were lowered."""
+    if nice <= 0 or not os.path.isdir("/proc/self/task"):
+        return 0
+    me = threading.get_native_id()
+    target = min(os.getpriority(os.PRIO_PROCESS, me) + nice, 19)
+    lowered = 0
+    for tid in map(int, os.listdir("/proc/self/task")):
+        if tid == me:
+            continue
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, target)
+            lowered += 1
+        except OSError:  # the thread ended meanwhile
+            pass
+    return lowered
 
 
 def main(argv: list[str] | None = None, adapter=None) -> int:

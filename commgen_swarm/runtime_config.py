@@ -153,6 +153,11 @@ class RuntimeSection(BaseModel):
         description="agent processes run at this much lower CPU priority (nice) than the world, "
         "the sensing router and the recorder, which serve them all",
     )
+    agent_io_nice: int = Field(
+        3, ge=0, le=19,
+        description="an agent's network threads (Zenoh's, its callback thread) run this much "
+        "below its main thread, which decides and acts",
+    )
     radio_nice: int = Field(
         15, ge=0, le=19,
         description="the radio plane (relay and radio router) runs at this nice: when the CPUs "

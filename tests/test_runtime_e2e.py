@@ -138,14 +138,18 @@ def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp
     import os
 
     spec = make_spec(lanes(3), ["echo"] * 3, tmp_path / "run",
-                     runtime={"max_steps": 5, "agent_nice": 3, "radio_nice": 7})
+                     runtime={"max_steps": 5, "agent_nice": 3, "agent_io_nice": 2, "radio_nice": 7})
     seen: dict[str, int] = {}
+    io_threads: dict[str, set[int]] = {}
 
     def poll(children):
         for c in children:
             if c.rc is None:  # the latest reading: a child lowers its priority once it runs
                 try:
                     seen[c.name] = os.getpriority(os.PRIO_PROCESS, c.pid)
+                    if c.role == "agent":
+                        io_threads[c.name] = {os.getpriority(os.PRIO_PROCESS, int(t))
+                                              for t in os.listdir(f"/proc/{c.pid}/task") if int(t) != c.pid}
                 except OSError:
                     pass
 
@@ -154,4 +158,5 @@ def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp
     base = os.getpriority(os.PRIO_PROCESS, 0)
     assert seen["world"] == seen["router"] == base
     assert [seen[f"agent{i}"] for i in range(3)] == [min(base + 3, 19)] * 3
+    assert [io_threads[f"agent{i}"] for i in range(3)] == [{min(base + 5, 19)}] * 3  # Zenoh's threads
     assert seen["relay"] == seen["radio_router"] == min(base + 7, 19)

@@ -18,9 +18,10 @@ here, then every child is forked; Zenoh sessions are opened only after the fork)
 CPU priorities, for when the CPUs are oversubscribed: the world, the sensing router and the
 recorder run at the launcher's; agents at ``runtime.agent_nice`` below it (single-threaded
 infrastructure would otherwise get one agent thread's share and fall behind everyone); the radio
-plane (radio router and relay) at ``runtime.radio_nice``, lowest: the emulated radio then loses
-capacity (late or missing messages, which the agents are built to act without) before an agent
-loses the time to act (a late action changes the physics). The relay also drops the messages no
+plane (radio router and relay) at ``runtime.radio_nice``, lowest, once every process is up (the
+start-up handshakes go at full priority): the emulated radio then loses capacity (late or missing
+messages, which the agents are built to act without) before an agent loses the time to act (a
+late action changes the physics). The relay also drops the messages no
 window can still take (``network.lifetime_ms``), so an overloaded radio sheds its load early.
 
 Supervision: the launcher waits for the world to finish, then for the agents and the recorder to
@@ -128,12 +129,27 @@ def _lower_priority(nice: int) -> None:
             pass
 
 
-def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True, nice: int = 0) -> int:
+def lower_process_priority(pid: int, nice: int) -> int:
+    """Lower every thread of process ``pid`` by ``nice`` (capped at 19); threads it starts later
+    inherit it. Linux (``/proc``); elsewhere a no-op. Returns how many threads were lowered."""
+    lowered = 0
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return 0
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid) + nice, 19))
+            lowered += 1
+        except OSError:  # the thread ended meanwhile
+            pass
+    return lowered
+
+
+def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (Zenoh's
     own buffer and batch sizes: it carries whole-swarm observations and states)."""
     import threading
-
-    _lower_priority(nice)
 
     import zenoh
 
@@ -151,7 +167,6 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
 def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str]) -> int:
     from commgen_swarm.radio import Relay, serve
 
-    _lower_priority(spec.runtime.radio_nice)
     relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon())
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
@@ -304,8 +319,7 @@ class Launcher:
                 return self._finish(2, failure)
             self.children.append(fork_child(
                 "radio_router", "router",
-                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing,
-                                   nice=spec.runtime.radio_nice),
+                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing),
                 str(logs / "radio_router.log")))
             if not _wait_port(radio_tcp, 15.0):
                 failure = "the radio router did not come up"
@@ -341,12 +355,25 @@ class Launcher:
             for s, h in old.items():
                 signal.signal(s, h)
 
+    def _lower_radio_plane(self) -> None:
+        """Once every process is up, the radio router and relay drop to ``runtime.radio_nice``
+        (not before: at start-up they carry every radio session's handshake and declarations,
+        which Zenoh's UDP links do not resend if a socket buffer overflows)."""
+        for c in self.children:
+            if c.rc is None and c.name in ("radio_router", "relay"):
+                lower_process_priority(c.pid, self.spec.runtime.radio_nice)
+
     def _supervise(self, t0: float) -> LaunchResult:
         world = next(c for c in self.children if c.role == "world")
         deadline = None if self.wall_timeout_s is None else t0 + self.wall_timeout_s
         outcome_path = Path(self.spec.out_dir) / "outcome.json"
+        started = Path(self.spec.out_dir) / "started"  # WorldProcess.STARTED_FILE
+        radio_lowered = self.spec.runtime.radio_nice == 0
         while world.rc is None:
             self._reap(0.05)
+            if not radio_lowered and started.exists():
+                self._lower_radio_plane()
+                radio_lowered = True
             if self.on_poll is not None:
                 self.on_poll(self.children)
             if self.interrupted:

@@ -36,6 +36,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -77,6 +78,7 @@ class WorldProcess:
         self.actions_expected = 0
         self.stale_actions = 0
         self.awaited = 0  # how many actions the tick waits for (0: not waiting yet)
+        self._arrived: dict[int, float] = {}  # agent -> when its action came (debug timing only)
         # telemetry samples, decoded by the main thread between ticks (bounded: a flood drops the
         # oldest): off the action path, whose callbacks share the GIL with them
         self._telemetry: collections.deque = collections.deque(maxlen=max(1024, 8 * self.n))
@@ -102,6 +104,8 @@ class WorldProcess:
                         self.stale_actions += 1
                     raise
                 self.actions[m.agent] = m.action
+                if _DEBUG:
+                    self._arrived[m.agent] = time.monotonic()
                 if len(self.actions) >= self.awaited:  # maybe the last one: wake the tick loop
                     self.cond.notify_all()
         except wire.WireError as e:
@@ -199,6 +203,7 @@ class WorldProcess:
                           f"{self._missing_at_startup()}", file=sys.stderr, flush=True)
             else:
                 self.t_agents_up = time.time()
+                self._mark_started()
                 time.sleep(spec.runtime.settle_s)
                 ses.put(k.meta, meta)
                 t_loop = time.monotonic()
@@ -237,6 +242,16 @@ class WorldProcess:
                     return False
                 self.cond.wait(min(left, 0.2))
         return False
+
+    STARTED_FILE = "started"
+
+    def _mark_started(self) -> None:
+        """Tell the launcher (a file in the run folder) that every process is up, so it can lower
+        the radio plane's priority now that the start-up handshakes are done."""
+        try:
+            (Path(self.spec.out_dir) / self.STARTED_FILE).write_text(f"{self.t_agents_up}\n")
+        except OSError:
+            pass
 
     def _missing_at_startup(self) -> str:
         """Who the world was still waiting for (the start-up timeout's message)."""
@@ -354,7 +369,10 @@ class WorldProcess:
                 print(f"tick {t} start {tick_start:.4f} obs_sent {t_obs_done - tick_start:.4f} got "
                       f"{len(got)}/{len(waiting)} at {time.monotonic() - tick_start:.4f} deadline "
                       f"{deadline - tick_start:.4f} late_start {tick_start - next_start:.4f} "
-                      f"missing {[int(i) for i in waiting if i not in got]}", flush=True)
+                      f"missing {[int(i) for i in waiting if i not in got]} "
+                      f"arrived {sorted(round((a - tick_start) * 1e3, 1) for a in self._arrived.values())[-5:]}",
+                      flush=True)
+                self._arrived = {}
             before = sim.state.status[0].copy()
             sim.step(held[None])
             traj["action"].append(sim.state.last_action[0].copy())
