@@ -24,8 +24,11 @@ import json
 import os
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
@@ -47,6 +50,39 @@ def _mem_kb(pid: int) -> tuple[int, int]:
     return rss, pss
 
 
+class StallProbe:
+    """A thread that sleeps 1 ms at a time, at the world's CPU priority, and keeps how late each
+    sleep woke: the machine's scheduling stalls during a run, to read the late actions beside
+    (a stall of the whole VM delays every process at once and shows up here too)."""
+
+    def __init__(self) -> None:
+        self.gaps: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        while not self._stop.is_set():
+            time.sleep(0.001)
+            now = time.monotonic()
+            self.gaps.append(now - last - 0.001)
+            last = now
+
+    def __enter__(self) -> StallProbe:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def summary(self) -> dict:
+        if not self.gaps:
+            return {"stall_p999_ms": None, "stall_max_ms": None}
+        g = np.sort(np.asarray(self.gaps)) * 1e3
+        return {"stall_p999_ms": float(g[int(0.999 * (len(g) - 1))]), "stall_max_ms": float(g[-1])}
+
+
 def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None) -> dict:
     spec = make_spec(lanes(n, length=200.0, gap=2.0), [policy] * n, out, network=network,
                      runtime={"mode": "realtime", "speed": 1.0, "max_steps": steps, "startup_timeout_s": 120})
@@ -63,7 +99,8 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None)
                 samples.extend(_mem_kb(c.pid) for c in agents)
 
     t0 = time.monotonic()
-    res = Launcher(spec, record=False, quiet=True, wall_timeout_s=300, on_poll=poll).launch()
+    with StallProbe() as probe:
+        res = Launcher(spec, record=False, quiet=True, wall_timeout_s=300, on_poll=poll).launch()
     o = res.outcome or {}
     mem = [s for s in samples if s[0]]
     error = None
@@ -81,7 +118,7 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None)
         "pss_mb_per_agent": (sum(m[1] for m in mem) / len(mem) / 1024) if mem else None,
         "late_per_tick": o.get("late_per_tick"),
         "wall_s": time.monotonic() - t0, "reason": o.get("reason"), "load": load,
-        "network": network or {}, "error": error,
+        "network": network or {}, "error": error, **probe.summary(),
     }
 
 
@@ -130,6 +167,7 @@ def main(argv=None) -> int:
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss")
     ap.add_argument("--comm-window-ms", type=float, default=None)
     ap.add_argument("--pause", type=float, default=5.0, help="seconds between runs (shared CPUs)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each N (the spread is the figure)")
     ap.add_argument("--json", default=None, help="write the rows here")
     ap.add_argument("--png", default=None, help="plot late actions and delivered fraction vs N here")
     ap.add_argument("--plot", nargs="+", default=None, metavar="JSON",
@@ -154,18 +192,21 @@ def main(argv=None) -> int:
     os.environ.setdefault("XDG_CONFIG_HOME", tempfile.mkdtemp())
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for k, n in enumerate(int(x) for x in ns.agents.split(",")):
+        sizes = [int(x) for x in ns.agents.split(",") for _ in range(max(ns.repeat, 1))]
+        for k, n in enumerate(sizes):
             if k:
                 time.sleep(ns.pause)
-            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}", network)
+            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}_{k}", network)
             rows.append(row)
             print(json.dumps(row), flush=True)
-    print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'up s':>6} {'delivered':>9} {'RSS MB':>7} {'PSS MB':>7} {'load':>5}")
+    print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'up s':>6} {'delivered':>9} {'RSS MB':>7} {'PSS MB':>7} "
+          f"{'load':>5} {'stall p99.9/max ms':>19}")
     for r in rows:
         f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
         print(f"{r['agents']:>4} {f(r['tick_rate_hz'], '.2f'):>8} {100 * r['late_fraction']:>7.3f} "
               f"{f(r['agents_up_s'], '.2f'):>6} {f(r['delivered_fraction'], '.3f'):>9} "
-              f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7} {r['load']:>5.1f}")
+              f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7} {r['load']:>5.1f} "
+              f"{f(r.get('stall_p999_ms'), '.1f'):>9}/{f(r.get('stall_max_ms'), '.1f')}")
     if ns.json:
         Path(ns.json).write_text(json.dumps(rows, indent=1))
     if ns.png:
