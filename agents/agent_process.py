@@ -82,8 +82,11 @@ class AgentProcess:
         self._n_rx = 0
         self._act_s = 0.0  # running estimate of the time from window close to action sent
         self._radio_keys = [self.keys.radio(j) for j in range(self.n)]
-        self._radio = None  # the radio session
+        self._radio = None  # the radio session, and what is declared on it
+        self._radio_pub = self._radio_token = self._radio_all = None
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
+        self._rejoin = threading.Event()  # start-up: the world asks for a new radio session
+        self.rejoins = 0
         self._away: dict[int, int] = {}  # peer -> ticks it has been out of the listen range
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
@@ -199,56 +202,88 @@ class AgentProcess:
     # ------------------------------------------------------------------ main loop
     def run(self) -> int:
         with zenoh.open(session_config(**self.sensing_kw)) as ses:
-            radio = None
-            if self.adapter.communicates:
-                radio = zenoh.open(session_config(radio=True, **self.radio_kw))
             try:
-                return self._loop(ses, radio)
+                return self._loop(ses)
             finally:
-                if radio is not None:
-                    radio.close()
+                self._close_radio()
 
-    def _loop(self, ses, radio) -> int:
+    def _open_radio(self) -> None:
+        """Open the radio session and declare on it: the subscriptions (all peers, or the ones
+        near the start positions with a radio range: each observation updates the set), the
+        publisher and, last, the token that tells the world the routes are in place."""
+        k = self.keys
+        radio = self._radio = zenoh.open(session_config(radio=True, **self.radio_kw))
+        if self.spec.network.radio_range_m is None:
+            self._radio_all = radio.declare_subscriber(
+                k.radio_all, zenoh.handlers.Callback(self._on_radio, indirect=False),
+                allowed_origin=zenoh.Locality.REMOTE)
+        else:
+            s0 = np.asarray(self.spec.start, dtype=np.float64)
+            near = in_radio_range(s0, radio_listen_range(
+                self.spec.network.radio_range_m, float(np.max(self.spec.pref_speed)), self.spec.dt))
+            self._sync_radio_subs(np.flatnonzero(near[self.index]).tolist())
+        self._radio_pub = radio.declare_publisher(
+            k.radio(self.index), reliability=zenoh.Reliability.BEST_EFFORT,
+            congestion_control=zenoh.CongestionControl.DROP, express=True,
+            allowed_destination=zenoh.Locality.REMOTE)
+        self._radio_token = radio.liveliness().declare_token(k.alive("radio", self.index))
+
+    def _close_radio(self) -> None:
+        if self._radio is None:
+            return
+        for d in [self._radio_token, self._radio_all, *self._radio_subs.values()]:
+            if d is not None:
+                d.undeclare()
+        self._radio_subs.clear()
+        self._away.clear()
+        self._radio_token = self._radio_all = self._radio_pub = None
+        self._radio.close()
+        self._radio = None
+
+    def _on_rejoin(self, sample) -> None:
+        """Start-up: the world has not seen this agent's radio session; reopen it (main thread)."""
+        try:
+            agents = wire.decode_rejoin(sample.payload.to_bytes(), self.n)
+        except wire.WireError as e:
+            self.rejected.add("rejoin", e)
+            return
+        if self.index in agents and self.adapter.communicates and self.current_tick < 0:
+            self._rejoin.set()
+            with self.cond:
+                self.cond.notify_all()
+
+    def _loop(self, ses) -> int:
         k = self.keys
         subs = [ses.declare_subscriber(k.obs(self.index), self._on_obs),
                 ses.declare_subscriber(k.end, self._on_end),
+                ses.declare_subscriber(k.rejoin, self._on_rejoin),
                 ses.liveliness().declare_subscriber(k.alive("world", 0), self._on_world_alive)]
         act_pub = ses.declare_publisher(k.act(self.index), reliability=zenoh.Reliability.RELIABLE,
                                         congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         tel_pub = ses.declare_publisher(k.telemetry(self.index),
                                         congestion_control=zenoh.CongestionControl.DROP)
-        radio_pub = None
-        if radio is not None:
-            self._radio = radio
-            if self.spec.network.radio_range_m is None:
-                subs.append(radio.declare_subscriber(
-                    k.radio_all, zenoh.handlers.Callback(self._on_radio, indirect=False),
-                    allowed_origin=zenoh.Locality.REMOTE))
-            else:  # only the peers near the start positions; each observation updates the set
-                s0 = np.asarray(self.spec.start, dtype=np.float64)
-                near = in_radio_range(s0, radio_listen_range(
-                    self.spec.network.radio_range_m, float(np.max(self.spec.pref_speed)), self.spec.dt))
-                self._sync_radio_subs(np.flatnonzero(near[self.index]).tolist())
-            radio_pub = radio.declare_publisher(
-                k.radio(self.index), reliability=zenoh.Reliability.BEST_EFFORT,
-                congestion_control=zenoh.CongestionControl.DROP, express=True,
-                allowed_destination=zenoh.Locality.REMOTE)
-        radio_token = radio.liveliness().declare_token(k.alive("radio", self.index)) if radio is not None else None
+        if self.adapter.communicates:
+            self._open_radio()
         token = ses.liveliness().declare_token(k.alive("agent", self.index))
         lower_io_threads(self.spec.runtime.agent_io_nice)
         try:
             while not self.stop.is_set():
+                if self._rejoin.is_set():
+                    self._rejoin.clear()
+                    self._close_radio()
+                    self._open_radio()
+                    self.rejoins += 1
+                    print(f"agent {self.index}: radio session reopened (the world did not see it)", flush=True)
+                    lower_io_threads(self.spec.runtime.agent_io_nice)
+                    continue
                 obs = self._next_obs()
                 if obs is None:
                     continue
-                self._tick(obs, act_pub, tel_pub, radio_pub)
+                self._tick(obs, act_pub, tel_pub, self._radio_pub)
         finally:
             token.undeclare()
-            if radio_token is not None:
-                radio_token.undeclare()
-            for s in subs + list(self._radio_subs.values()):
+            for s in subs:
                 s.undeclare()
-            self._radio_subs.clear()
         return 0
 
     def _sync_radio_subs(self, near, keep_ticks: int = 20) -> None:
@@ -272,6 +307,8 @@ class AgentProcess:
     def _next_obs(self) -> wire.Obs | None:
         with self.cond:
             while not self.stop.is_set() and (self.latest is None or self.latest.tick <= self.current_tick):
+                if self._rejoin.is_set():
+                    return None
                 self.cond.wait(0.5)
             if self.stop.is_set():
                 return None

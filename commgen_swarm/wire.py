@@ -8,6 +8,7 @@ below, all under one per-run prefix, so two runs on one host never cross-talk::
     commgen/<run_id>/world/events        Event       world -> recorder   arrival / collision / timeout / late action
     commgen/<run_id>/world/outcome       Outcome     world -> launcher   once, at the end
     commgen/<run_id>/world/end           End         world -> all        the run is over: exit
+    commgen/<run_id>/world/rejoin        Rejoin      world -> agents     start-up: these agents reopen their radio session
     commgen/<run_id>/obs/<i>             Obs         world -> agent i    every tick (reliable; privileged state for experts)
     commgen/<run_id>/act/<i>             Act         agent i -> world    every tick the agent is active (reliable)
     commgen/<run_id>/telemetry/<i>       Telemetry   agent i -> recorder every tick (plan, peers heard)
@@ -34,6 +35,7 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
     Outcome    steps:int time:float status:[str]*N success:[bool]*N collision:[bool]*N
                late_actions:int actions_expected:int reason:str
     End        tick:int reason:str
+    Rejoin     agents:[int] (whose radio session's token has not reached the world)
     Obs        tick:int agent:int obs:f8[8] active:bool [state: Privileged]
                [budget:float] (s from publish to the world's action deadline of this tick)
                [deadline:float] (that deadline on the world's wall clock, time.time())
@@ -106,6 +108,7 @@ LIMITS = {
     "event": 256,
     "outcome": 1024 + MAX_AGENTS * 16,
     "end": 256,
+    "rejoin": 64 + MAX_AGENTS * 3,
     "obs": 320 + _state_limit() + MAX_AGENTS * 3,
     "act": 128,
     "telemetry": 512 + MAX_PLAN * 8 + MAX_AGENTS * 3,
@@ -161,6 +164,7 @@ class Keys:
         self.events = f"{p}/world/events"
         self.outcome = f"{p}/world/outcome"
         self.end = f"{p}/world/end"
+        self.rejoin = f"{p}/world/rejoin"
         self.radio_stats = f"{p}/radio_stats"
         self.radio_control = f"{p}/ctrl/radio"
         self.act_all = f"{p}/act/*"
@@ -485,6 +489,18 @@ def encode_end(tick: int, reason: str) -> bytes:
 def decode_end(payload) -> tuple[int, str]:
     o = _unpack(payload, "end", {"tick", "reason"})
     return _int(o, "tick", 0, MAX_TICK), _str(o, "reason", max_len=128)
+
+
+def encode_rejoin(agents) -> bytes:
+    return _pack("rejoin", {"agents": [int(a) for a in agents]})
+
+
+def decode_rejoin(payload, n: int) -> list[int]:
+    n = _n(n)
+    o = _unpack(payload, "rejoin", {"agents"})
+    if not isinstance(o["agents"], list) or len(o["agents"]) > n:
+        raise WireError("shape", "agents must be a list of at most n ids")
+    return _int_list(o, "agents", len(o["agents"]), 0, n - 1)
 
 
 @dataclass

@@ -387,3 +387,27 @@ def test_sweep_plot_puts_the_swept_setting_on_the_x_axis(tmp_path):
     assert plot_axes([row(0.0, 0.0)]) == ("loss", "blackout")
     plot(blackouts, tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 1000
+
+
+def test_a_radio_session_the_world_never_sees_is_reopened(tmp_path, monkeypatch):
+    """Start-up: agent 1's first radio token never reaches the world (as when a declaration is
+    lost to an overflowing UDP buffer); the world asks it to reopen its radio session, and the run
+    starts and completes with every message delivered."""
+    from agents.agent_process import AgentProcess
+
+    opened = AgentProcess._open_radio
+
+    def first_token_lost(self):
+        opened(self)
+        self.opens = getattr(self, "opens", 0) + 1
+        if self.index == 1 and self.opens == 1:
+            self._radio_token.undeclare()
+            self._radio_token = None
+
+    monkeypatch.setattr(AgentProcess, "_open_radio", first_token_lost)  # the launcher forks: children see it
+    spec = make_spec(lanes(3), ["echo"] * 3, tmp_path / "run", runtime={"max_steps": 8, "startup_timeout_s": 30})
+    result = Launcher(spec, record=False, quiet=True, wall_timeout_s=60).launch()
+    assert result.outcome["reason"] == "max_steps", result.outcome
+    assert result.outcome["radio_rejoins"] == 1
+    assert result.outcome["delivered_fraction"] == pytest.approx(1.0)
+    assert "radio session reopened" in (tmp_path / "run" / "logs" / "agent1.log").read_text()

@@ -27,6 +27,7 @@ def _valid() -> dict:
         "meta": (wire.encode_meta(wire.Meta("r", N, 0.1, 0, "lockstep", ["echo"] * N, z2, z2 + 1, z + 1, z + 1, 10)),
                  wire.decode_meta),
         "end": (wire.encode_end(3, "done"), wire.decode_end),
+        "rejoin": (wire.encode_rejoin([1, 2]), lambda p: wire.decode_rejoin(p, N)),
         "outcome": (wire.encode_outcome(wire.Outcome(3, 0.3, ["arrived"] * N, [True] * N, [False] * N, 0, 12, "done")),
                     lambda p: wire.decode_outcome(p, N)),
         "link_stats": (wire.encode_link_stats(wire.LinkStats(1.0, 3, [0, 1], [1, 2], [0, 0], [3, 4], [1, 1], [2, 3],

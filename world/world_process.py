@@ -47,6 +47,7 @@ from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIM
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
 _DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the world's log
+RADIO_REJOIN_S = 3.0  # start-up: a radio session unseen this long after the last arrival is reopened
 PRIVILEGED_POLICIES = ("cadrl", "ga3c", "orca")
 COMMUNICATING_POLICIES = ("commgen", "echo")
 
@@ -77,6 +78,7 @@ class WorldProcess:
         self.late_actions = 0
         self.actions_expected = 0
         self.stale_actions = 0
+        self.radio_rejoins = 0  # start-up: radio sessions the world asked to reopen
         self.awaited = 0  # how many actions the tick waits for (0: not waiting yet)
         self._arrived: dict[int, float] = {}  # agent -> when its action came (debug timing only)
         # telemetry samples, decoded by the main thread between ticks (bounded: a flood drops the
@@ -183,6 +185,7 @@ class WorldProcess:
         # express); each wakes its agent, so they are encoded first and put back to back
         obs_pubs = [self._publisher(ses, k.obs(i), express=False) for i in range(self.n)]
         state_pub, event_pub = self._publisher(ses, k.state), self._publisher(ses, k.events)
+        rejoin_pub = self._publisher(ses, k.rejoin)
         max_steps = spec.runtime.max_steps or sim.max_steps()
         meta = wire.encode_meta(wire.Meta(
             run_id=spec.run_id, n=self.n, dt=sim.config.dt, seed=spec.seed, mode=spec.runtime.mode,
@@ -196,7 +199,7 @@ class WorldProcess:
         reason = "done"
         try:
             self.t_started = time.time()
-            if not self._wait_for_agents():
+            if not self._wait_for_agents(rejoin_pub):
                 reason = "startup" if not self.stop.is_set() else self.stop_reason
                 if reason == "startup":
                     print(f"world: start-up timed out after {spec.runtime.startup_timeout_s:g} s: "
@@ -226,18 +229,36 @@ class WorldProcess:
                     s.undeclare()
         return outcome
 
-    def _wait_for_agents(self) -> bool:
+    def _wait_for_agents(self, rejoin_pub=None) -> bool:
         """Every agent up (its sensing token), every communicating agent's radio session up (its
         radio token: declared after its radio subscriptions, through the relay and the radio
-        router, so tick 0's messages have their routes), and the recorder if expected."""
+        router, so tick 0's messages have their routes), and the recorder if expected.
+
+        A radio session's declarations travel Zenoh's UDP link, which does not resend them: one
+        lost to an overflowing socket buffer in the start-up burst would leave its agent deaf or
+        unseen for good. So an agent whose sensing token is here but whose radio token is not,
+        ``RADIO_REJOIN_S`` after the last change, is told to reopen its radio session
+        (``world/rejoin``; counted as ``radio_rejoins``)."""
         deadline = time.monotonic() + self.spec.runtime.startup_timeout_s
+        last_change, seen = time.monotonic(), -1
         with self.cond:
             while not self.stop.is_set():
                 ready = (self.alive.all() and self.radio_alive[self.talker].all()
                          and (self.recorder_up or not self.spec.expect_recorder))
                 if ready:
                     return True
-                left = deadline - time.monotonic()
+                now = time.monotonic()
+                up = int(self.alive.sum() + self.radio_alive.sum())
+                if up != seen:
+                    last_change, seen = now, up
+                deaf = np.flatnonzero(self.talker & self.alive & ~self.radio_alive)
+                if rejoin_pub is not None and len(deaf) and now - last_change > RADIO_REJOIN_S:
+                    rejoin_pub.put(wire.encode_rejoin(deaf.tolist()))
+                    self.radio_rejoins += len(deaf)
+                    print(f"world: radio sessions of agents {deaf.tolist()} not seen: asked to reopen",
+                          file=sys.stderr, flush=True)
+                    last_change = now
+                left = deadline - now
                 if left <= 0:
                     return False
                 self.cond.wait(min(left, 0.2))
@@ -441,6 +462,7 @@ class WorldProcess:
             "time": outcome.time, "status": outcome.status, "success": outcome.success,
             "collision": outcome.collision, "late_actions": outcome.late_actions,
             "actions_expected": outcome.actions_expected, "stale_actions": self.stale_actions,
+            "radio_rejoins": self.radio_rejoins,
             "policies": self.spec.policies,
             "heard": self.heard_total, "heard_expected": self.heard_expected,
             "heard_per_tick": [self.heard_by_tick.get(t, 0) for t in range(outcome.steps)],
