@@ -116,7 +116,7 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None)
         "agents_up_s": res.timings.get("agents_up_s"), "delivered_fraction": o.get("delivered_fraction"),
         "rss_mb_per_agent": (sum(m[0] for m in mem) / len(mem) / 1024) if mem else None,
         "pss_mb_per_agent": (sum(m[1] for m in mem) / len(mem) / 1024) if mem else None,
-        "late_per_tick": o.get("late_per_tick"),
+        "late_per_tick": o.get("late_per_tick"), "radio_rejoins": o.get("radio_rejoins"),
         "wall_s": time.monotonic() - t0, "reason": o.get("reason"), "load": load,
         "network": network or {}, "error": error, **probe.summary(),
     }

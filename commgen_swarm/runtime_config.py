@@ -159,7 +159,7 @@ class RuntimeSection(BaseModel):
         "below its main thread, which decides and acts",
     )
     radio_nice: int = Field(
-        15, ge=0, le=19,
+        11, ge=0, le=19,
         description="the radio plane (relay and radio router) runs at this nice: when the CPUs "
         "are oversubscribed the emulated radio loses capacity (messages come late or not at all) "
         "before the agents lose the time to act",
