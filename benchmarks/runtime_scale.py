@@ -129,20 +129,24 @@ def _label(rows: list[dict]) -> str:
 
 
 def plot(groups: list[tuple[str, list[dict]]], png: str) -> None:
-    """Late-action percentage and delivered fraction vs number of agent processes, one line per
-    group of rows (e.g. all-to-all and with a radio range)."""
+    """Late-action percentage and delivered fraction vs number of agent processes: every run a
+    dot, one line per group of rows (e.g. all-to-all and with a radio range) through the medians."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (ax_late, ax_del) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for label, rows in groups:
-        rows = sorted((r for r in rows if r.get("steps")), key=lambda r: r["agents"])
-        n = [r["agents"] for r in rows]
-        ax_late.plot(n, [100 * r["late_fraction"] for r in rows], "o-", label=label)
-        ax_del.plot(n, [r["delivered_fraction"] if r["delivered_fraction"] is not None else float("nan")
-                        for r in rows], "o-", label=label)
+    for k, (label, rows) in enumerate(groups):
+        rows = [r for r in rows if r.get("steps")]  # failed runs have no figures
+        color = f"C{k}"
+        for ax, get in ((ax_late, lambda r: 100 * r["late_fraction"]),
+                        (ax_del, lambda r: r["delivered_fraction"] if r["delivered_fraction"] is not None
+                         else float("nan"))):
+            ax.plot([r["agents"] for r in rows], [get(r) for r in rows], "o", color=color, alpha=0.5, ms=4)
+            sizes = sorted({r["agents"] for r in rows})  # a line through each N's median run
+            ax.plot(sizes, [float(np.median([get(r) for r in rows if r["agents"] == n])) for n in sizes],
+                    "-", color=color, label=label)
     ax_late.axhline(0.5, color="gray", ls=":", lw=1, label="goal: 0.5% late")
     ax_late.set(xlabel="agent processes", ylabel="late actions (%)", title="actions after the tick's deadline")
     ax_del.set(xlabel="agent processes", ylabel="fraction", ylim=(0, 1.05),
