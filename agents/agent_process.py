@@ -86,6 +86,7 @@ class AgentProcess:
         self._radio_pub = self._radio_token = self._radio_all = None
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
         self._rejoin = threading.Event()  # start-up: the world asks for a new radio session
+        self._reopened_at = -1e9
         self.rejoins = 0
         self._away: dict[int, int] = {}  # peer -> ticks it has been out of the listen range
 
@@ -241,16 +242,38 @@ class AgentProcess:
         self._radio = None
 
     def _on_rejoin(self, sample) -> None:
-        """Start-up: the world has not seen this agent's radio session; reopen it (main thread)."""
+        """Zenoh thread, start-up: the world has not seen this agent's radio session; the main
+        thread reopens it (:meth:`_reopen_radio`). A request soon after a reopen is ignored: the
+        new session may still be on its way."""
         try:
             agents = wire.decode_rejoin(sample.payload.to_bytes(), self.n)
         except wire.WireError as e:
             self.rejected.add("rejoin", e)
             return
-        if self.index in agents and self.adapter.communicates and self.current_tick < 0:
-            self._rejoin.set()
-            with self.cond:
+        if self.index not in agents or not self.adapter.communicates:
+            return
+        with self.cond:
+            if self.current_tick < 0 and time.monotonic() - self._reopened_at > 2.0:
+                self._rejoin.set()
                 self.cond.notify_all()
+
+    def _reopen_radio(self) -> None:
+        """Main thread: close the radio session and open a new one, before the first tick only."""
+        self._rejoin.clear()
+        with self.cond:
+            if self.current_tick >= 0:
+                return
+        self._close_radio()
+        try:
+            self._open_radio()
+        except zenoh.ZError as e:  # stays deaf; the world may ask again
+            print(f"agent {self.index}: could not reopen the radio session: {e}", flush=True)
+            return
+        finally:
+            self._reopened_at = time.monotonic()
+        self.rejoins += 1
+        print(f"agent {self.index}: radio session reopened (the world did not see it)", flush=True)
+        lower_io_threads(self.spec.runtime.agent_io_nice)
 
     def _loop(self, ses) -> int:
         k = self.keys
@@ -269,12 +292,7 @@ class AgentProcess:
         try:
             while not self.stop.is_set():
                 if self._rejoin.is_set():
-                    self._rejoin.clear()
-                    self._close_radio()
-                    self._open_radio()
-                    self.rejoins += 1
-                    print(f"agent {self.index}: radio session reopened (the world did not see it)", flush=True)
-                    lower_io_threads(self.spec.runtime.agent_io_nice)
+                    self._reopen_radio()
                     continue
                 obs = self._next_obs()
                 if obs is None:

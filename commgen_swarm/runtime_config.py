@@ -14,7 +14,8 @@ and the per-receiver loss compounds to ``1 - (1 - uplink_loss) (1 - loss)``). A 
 arrives after the receiver's comm window for its tick closed is discarded and counted as late; it
 is never mixed into a later tick. The relay itself drops a message it would forward after the
 message's lifetime (``lifetime_ms``; by default the comm window plus 25 ms, counted from its tick's
-start as the relay saw it): no receiver could still use it. Such a message is counted
+start as the relay saw it): only a receiver whose observation came over 25 ms late could still use
+it (its window opens when its observation arrives). Such a message is counted
 ``expired``, apart from the loss model's drops; with CPU to spare it does not happen, and on an
 oversubscribed machine it sheds load that would only have been read and thrown away.
 
@@ -50,6 +51,9 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+LIFETIME_GRACE_MS = 25.0  # default radio message lifetime: the comm window plus this (50 was measured worse)
 
 
 class NetworkSection(BaseModel):
@@ -112,8 +116,8 @@ class NetworkSection(BaseModel):
         None, gt=0.0, le=600000.0,
         description="the relay drops a radio message (counted `expired`) once this long has passed "
         "since its tick began, as the relay saw the world's state of that tick; None: "
-        "comm_window_ms + 25 ms. A message that old could only reach a receiver whose window is "
-        "closed; dropping it at the relay spares every receiver the cost of reading it",
+        "comm_window_ms + 25 ms. Only a receiver whose observation came over 25 ms after that "
+        "could still take such a message; dropping it at the relay spares every receiver reading it",
     )
     seed: int | None = Field(
         None, description="seed of the relay's loss draws (default: derived from the scenario seed)",
@@ -121,7 +125,7 @@ class NetworkSection(BaseModel):
 
     def lifetime_s(self) -> float:
         """How long a radio message lives at the relay (seconds, from its tick's start)."""
-        return (self.lifetime_ms if self.lifetime_ms is not None else self.comm_window_ms + 25.0) * 1e-3
+        return (self.lifetime_ms if self.lifetime_ms is not None else self.comm_window_ms + LIFETIME_GRACE_MS) * 1e-3
 
 
 class RuntimeSection(BaseModel):
@@ -150,19 +154,20 @@ class RuntimeSection(BaseModel):
     )
     agent_nice: int = Field(
         10, ge=0, le=19,
-        description="agent processes run at this much lower CPU priority (nice) than the world, "
-        "the sensing router and the recorder, which serve them all",
+        description="agent processes run this many nice steps below the launcher (the world, the "
+        "sensing router and the recorder, which serve them all, run at its priority)",
     )
     agent_io_nice: int = Field(
         3, ge=0, le=19,
-        description="an agent's network threads (Zenoh's, its callback thread) run this much "
-        "below its main thread, which decides and acts",
+        description="an agent's network threads (Zenoh's, its callback thread) run this many nice "
+        "steps below its main thread, which decides and acts",
     )
     radio_nice: int = Field(
         11, ge=0, le=19,
-        description="the radio plane (relay and radio router) runs at this nice: when the CPUs "
-        "are oversubscribed the emulated radio loses capacity (messages come late or not at all) "
-        "before the agents lose the time to act",
+        description="once every process is up, the radio plane (relay and radio router) runs this "
+        "many nice steps below the launcher, below the agents' deciding threads: when the CPUs are "
+        "oversubscribed the emulated radio loses capacity (messages come late or not at all) before "
+        "the agents lose the time to act",
     )
     settle_s: float = Field(
         0.3, ge=0.0, le=30.0,

@@ -16,13 +16,14 @@ here, then every child is forked; Zenoh sessions are opened only after the fork)
     agent i  agents/agent_process.py, one per agent
 
 CPU priorities, for when the CPUs are oversubscribed: the world, the sensing router and the
-recorder run at the launcher's; agents at ``runtime.agent_nice`` below it (single-threaded
-infrastructure would otherwise get one agent thread's share and fall behind everyone); the radio
-plane (radio router and relay) at ``runtime.radio_nice``, lowest, once every process is up (the
-start-up handshakes go at full priority): the emulated radio then loses capacity (late or missing
-messages, which the agents are built to act without) before an agent loses the time to act (a
-late action changes the physics). The relay also drops the messages no
-window can still take (``network.lifetime_ms``), so an overloaded radio sheds its load early.
+recorder run at the launcher's; agents ``runtime.agent_nice`` steps below it (single-threaded
+infrastructure would otherwise get one agent thread's share and fall behind everyone), their
+network threads ``runtime.agent_io_nice`` lower still (the decision first); the radio plane (radio
+router and relay) ``runtime.radio_nice`` below the launcher, under the agents' deciding threads,
+once every process is up (the start-up handshakes go at full priority): the emulated radio then
+loses capacity (late or missing messages, which the agents are built to act without) before an
+agent loses the time to act (a late action changes the physics). The relay also drops messages
+past their lifetime (``network.lifetime_ms``), so an overloaded radio sheds load early.
 
 Supervision: the launcher waits for the world to finish, then for the agents and the recorder to
 exit on their own (they see ``world/end``), then stops the relay and the router. A crashed relay
@@ -288,6 +289,8 @@ class Launcher:
         spec = self.spec
         out = Path(spec.out_dir)
         (out / "logs").mkdir(parents=True, exist_ok=True)
+        for stale in ("started", "outcome.json"):  # a previous run in this folder must not be read as this one's
+            (out / stale).unlink(missing_ok=True)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.monotonic()
         failure = None

@@ -85,6 +85,7 @@ class WorldProcess:
         # oldest): off the action path, whose callbacks share the GIL with them
         self._telemetry: collections.deque = collections.deque(maxlen=max(1024, 8 * self.n))
         self._want_reports = False  # the run's end waits for the last tick's reports
+        self.telemetry_dropped = 0  # reports lost to a full queue (the delivered fraction misses them)
         self.heard_by_tick: dict[int, int] = {}
         self.expected_by_tick: dict[int, int] = {}
         self.reports_by_tick: dict[int, int] = {}
@@ -115,6 +116,8 @@ class WorldProcess:
 
     def _on_telemetry(self, sample) -> None:
         """Zenoh thread: queue only (see :meth:`_read_telemetry`)."""
+        if len(self._telemetry) == self._telemetry.maxlen:
+            self.telemetry_dropped += 1  # the oldest goes: counted, so the delivered fraction says so
         self._telemetry.append(sample)
         if self._want_reports:
             with self.cond:
@@ -303,6 +306,7 @@ class WorldProcess:
         self._read_telemetry()
 
     def _publish_state(self, state_pub) -> None:
+        self._read_telemetry()  # the reports that came while the world waited for this tick
         s = self.sim.state
         t = s.step
         heard = self.heard_by_tick.get(t - 1)
@@ -462,7 +466,7 @@ class WorldProcess:
             "time": outcome.time, "status": outcome.status, "success": outcome.success,
             "collision": outcome.collision, "late_actions": outcome.late_actions,
             "actions_expected": outcome.actions_expected, "stale_actions": self.stale_actions,
-            "radio_rejoins": self.radio_rejoins,
+            "radio_rejoins": self.radio_rejoins, "telemetry_dropped": self.telemetry_dropped,
             "policies": self.spec.policies,
             "heard": self.heard_total, "heard_expected": self.heard_expected,
             "heard_per_tick": [self.heard_by_tick.get(t, 0) for t in range(outcome.steps)],
