@@ -51,11 +51,13 @@ def _mem_kb(pid: int) -> tuple[int, int]:
 
 
 class StallProbe:
-    """A thread that sleeps 1 ms at a time, at the world's CPU priority, and keeps how late each
-    sleep woke: the machine's scheduling stalls during a run, to read the late actions beside
-    (a stall of the whole VM delays every process at once and shows up here too)."""
+    """A thread that sleeps ``period_s`` at a time, at the world's CPU priority, and keeps how
+    late each sleep woke: the machine's scheduling stalls during a run, to read the late actions
+    beside (a stall of the whole VM delays every process at once and shows up here too). 5 ms:
+    few enough wake-ups not to weigh on what it measures, short beside a 100 ms tick."""
 
-    def __init__(self) -> None:
+    def __init__(self, period_s: float = 0.005) -> None:
+        self.period_s = period_s
         self.gaps: list[float] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -63,9 +65,9 @@ class StallProbe:
     def _run(self) -> None:
         last = time.monotonic()
         while not self._stop.is_set():
-            time.sleep(0.001)
+            time.sleep(self.period_s)
             now = time.monotonic()
-            self.gaps.append(now - last - 0.001)
+            self.gaps.append(now - last - self.period_s)
             last = now
 
     def __enter__(self) -> StallProbe:
