@@ -40,6 +40,7 @@ import zenoh
 
 from agents.adapters import make_adapter
 from commgen_swarm import wire
+from commgen_swarm.priority import lower_other_threads
 from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
@@ -273,7 +274,7 @@ class AgentProcess:
             self._reopened_at = time.monotonic()
         self.rejoins += 1
         print(f"agent {self.index}: radio session reopened (the world did not see it)", flush=True)
-        lower_io_threads(self.spec.runtime.agent_io_nice)
+        lower_other_threads(self.spec.runtime.agent_io_nice)
 
     def _loop(self, ses) -> int:
         k = self.keys
@@ -288,7 +289,7 @@ class AgentProcess:
         if self.adapter.communicates:
             self._open_radio()
         token = ses.liveliness().declare_token(k.alive("agent", self.index))
-        lower_io_threads(self.spec.runtime.agent_io_nice)
+        lower_other_threads(self.spec.runtime.agent_io_nice)
         try:
             while not self.stop.is_set():
                 if self._rejoin.is_set():
@@ -385,28 +386,6 @@ class AgentProcess:
             heard=heard, late=self.late_radio, rejected=self.rejected.total,
             compute_ms=(time.perf_counter() - t0) * 1e3, shielded=getattr(a, "shield_interventions", 0))))
         self.ticks += 1
-
-
-def lower_io_threads(nice: int) -> int:
-    """Run every thread of this process but the calling one (Zenoh's network threads, its
-    callback thread) ``nice`` steps below the caller's CPU priority, so that on oversubscribed
-    CPUs an agent's decision is not queued behind the radio traffic its own sessions are reading.
-    Threads those threads start later inherit it. Linux (``/proc/self/task``); elsewhere a no-op.
-    Returns how many threads were lowered."""
-    if nice <= 0 or not os.path.isdir("/proc/self/task"):
-        return 0
-    me = threading.get_native_id()
-    target = min(os.getpriority(os.PRIO_PROCESS, me) + nice, 19)
-    lowered = 0
-    for tid in map(int, os.listdir("/proc/self/task")):
-        if tid == me:
-            continue
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, target)
-            lowered += 1
-        except OSError:  # the thread ended meanwhile
-            pass
-    return lowered
 
 
 def main(argv: list[str] | None = None, adapter=None) -> int:

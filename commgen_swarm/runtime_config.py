@@ -53,6 +53,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
+STARTED_FILE = "started"  # the world writes it in the run folder once every process is up
 LIFETIME_GRACE_MS = 25.0  # default radio message lifetime: the comm window plus this (50 was measured worse)
 
 

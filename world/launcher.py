@@ -50,7 +50,8 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from commgen_swarm.runtime_config import NetworkSection, RunSpec, RuntimeSection
+from commgen_swarm.priority import lower_own_priority, lower_process
+from commgen_swarm.runtime_config import STARTED_FILE, NetworkSection, RunSpec, RuntimeSection
 from commgen_swarm.zenoh_config import free_ports
 
 _PR_SET_PDEATHSIG = 1
@@ -120,33 +121,6 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 
 
 # ------------------------------------------------------------------------ child bodies
-def _lower_priority(nice: int) -> None:
-    """Run this process ``nice`` steps below its parent's CPU priority (its threads, all started
-    after this, inherit it)."""
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError:
-            pass
-
-
-def lower_process_priority(pid: int, nice: int) -> int:
-    """Lower every thread of process ``pid`` by ``nice`` (capped at 19); threads it starts later
-    inherit it. Linux (``/proc``); elsewhere a no-op. Returns how many threads were lowered."""
-    lowered = 0
-    try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        return 0
-    for tid in tids:
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid) + nice, 19))
-            lowered += 1
-        except OSError:  # the thread ended meanwhile
-            pass
-    return lowered
-
-
 def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (Zenoh's
     own buffer and batch sizes: it carries whole-swarm observations and states)."""
@@ -188,7 +162,7 @@ def run_world(spec: RunSpec) -> int:
 def run_agent(spec: RunSpec, index: int) -> int:
     from agents.agent_process import AgentProcess
 
-    _lower_priority(spec.runtime.agent_nice)
+    lower_own_priority(spec.runtime.agent_nice)
     proc = AgentProcess(spec, index)
     signal.signal(signal.SIGTERM, lambda *_: proc.shutdown())
     signal.signal(signal.SIGINT, lambda *_: proc.shutdown())
@@ -289,7 +263,7 @@ class Launcher:
         spec = self.spec
         out = Path(spec.out_dir)
         (out / "logs").mkdir(parents=True, exist_ok=True)
-        for stale in ("started", "outcome.json"):  # a previous run in this folder must not be read as this one's
+        for stale in (STARTED_FILE, "outcome.json"):  # a previous run in this folder must not be read as this one's
             (out / stale).unlink(missing_ok=True)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.monotonic()
@@ -364,13 +338,13 @@ class Launcher:
         which Zenoh's UDP links do not resend if a socket buffer overflows)."""
         for c in self.children:
             if c.rc is None and c.name in ("radio_router", "relay"):
-                lower_process_priority(c.pid, self.spec.runtime.radio_nice)
+                lower_process(c.pid, self.spec.runtime.radio_nice)
 
     def _supervise(self, t0: float) -> LaunchResult:
         world = next(c for c in self.children if c.role == "world")
         deadline = None if self.wall_timeout_s is None else t0 + self.wall_timeout_s
         outcome_path = Path(self.spec.out_dir) / "outcome.json"
-        started = Path(self.spec.out_dir) / "started"  # WorldProcess.STARTED_FILE
+        started = Path(self.spec.out_dir) / STARTED_FILE
         radio_lowered = self.spec.runtime.radio_nice == 0
         while world.rc is None:
             self._reap(0.05)

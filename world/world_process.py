@@ -42,7 +42,7 @@ import numpy as np
 import zenoh
 
 from commgen_swarm import wire
-from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_range
+from commgen_swarm.runtime_config import STARTED_FILE, RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT, Simulator
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
@@ -267,13 +267,11 @@ class WorldProcess:
                 self.cond.wait(min(left, 0.2))
         return False
 
-    STARTED_FILE = "started"
-
     def _mark_started(self) -> None:
         """Tell the launcher (a file in the run folder) that every process is up, so it can lower
         the radio plane's priority now that the start-up handshakes are done."""
         try:
-            (Path(self.spec.out_dir) / self.STARTED_FILE).write_text(f"{self.t_agents_up}\n")
+            (Path(self.spec.out_dir) / STARTED_FILE).write_text(f"{self.t_agents_up}\n")
         except OSError:
             pass
 

@@ -1,0 +1,56 @@
+"""CPU priorities of the runtime's processes and threads (Linux nice values).
+
+Only ever *lowered* (any user may); on a system without ``/proc`` the thread-level calls do
+nothing. Why each process gets which priority: :mod:`world.launcher`.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from typing import Callable
+
+
+def lower_own_priority(nice: int) -> None:
+    """Run this process ``nice`` steps below its current priority (threads it starts later
+    inherit it)."""
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
+def _set_threads_nice(pid: int, nice_of: Callable[[int], int], skip: int | None = None) -> int:
+    """Set each thread of ``pid`` (but ``skip``) to ``nice_of(tid)``, capped at 19. Returns how
+    many were set."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return 0
+    done = 0
+    for tid in tids:
+        if tid == skip:
+            continue
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, min(nice_of(tid), 19))
+            done += 1
+        except OSError:  # the thread ended meanwhile
+            pass
+    return done
+
+
+def lower_process(pid: int, nice: int) -> int:
+    """Lower every thread of process ``pid`` by ``nice`` steps; threads it starts later inherit
+    it. Returns how many threads were lowered."""
+    return _set_threads_nice(pid, lambda tid: os.getpriority(os.PRIO_PROCESS, tid) + nice)
+
+
+def lower_other_threads(nice: int) -> int:
+    """Run every thread of this process but the calling one ``nice`` steps below the caller
+    (idempotent: the target is the caller's priority plus ``nice``). Returns how many."""
+    if nice <= 0:
+        return 0
+    me = threading.get_native_id()
+    target = os.getpriority(os.PRIO_PROCESS, me) + nice
+    return _set_threads_nice(os.getpid(), lambda tid: target, skip=me)
