@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -160,3 +161,53 @@ def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp
     assert [seen[f"agent{i}"] for i in range(3)] == [min(base + 3, 19)] * 3
     assert [io_threads[f"agent{i}"] for i in range(3)] == [{min(base + 5, 19)}] * 3  # Zenoh's threads
     assert seen["relay"] == seen["radio_router"] == min(base + 7, 19)
+
+
+def test_a_remote_viewer_receives_the_served_recording(tmp_path):
+    """``launch --serve PORT``: the recorder serves the run over gRPC on all interfaces; a viewer
+    client (the rerun CLI saving what it is streamed) that connects mid-run gets the entities."""
+    import socket
+    import subprocess
+    import sys
+
+    import rerun as rr
+
+    from commgen_swarm.zenoh_config import free_ports
+
+    port, client_port = free_ports(2)
+    rerun_cli = str(Path(sys.executable).with_name("rerun"))
+    saved = tmp_path / "served.rrd"
+    client: list[subprocess.Popen] = []
+
+    def connect_when_served(children):
+        if client:
+            return
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+        except OSError:
+            return
+        client.append(subprocess.Popen(
+            [rerun_cli, "--port", str(client_port), "--save", str(saved), f"rerun+http://127.0.0.1:{port}/proxy"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
+    spec = make_spec(lanes(3), ["echo"] * 3, tmp_path / "run", runtime={"max_steps": 40})
+    result = Launcher(spec, record=True, quiet=True, wall_timeout_s=60, serve_port=port,
+                      on_poll=connect_when_served).launch()
+    assert result.outcome["steps"] == 40 and client, "the served port never accepted a connection"
+    try:
+        client[0].wait(20)  # the stream ends with the recorder
+    finally:
+        if client[0].poll() is None:
+            client[0].kill()
+    summary = str(rr.chunk.RrdReader(str(saved)).store().summary())
+    for entity in ("/world/agents/0", "/world/goals/2", "/metrics/delivered_fraction"):
+        assert entity in summary, entity
+    assert child_pids() == []
+
+
+def test_serving_without_the_recorder_is_refused(tmp_path):
+    spec = make_spec(lanes(2), ["echo"] * 2, tmp_path / "run")
+    with pytest.raises(ValueError, match="needs the recorder"):
+        Launcher(spec, record=False, serve_port=9876)
+    with pytest.raises(ValueError, match="1..65535"):
+        Launcher(spec, serve_port=70000)

@@ -1,6 +1,7 @@
 """The launcher: one command starts a whole run and leaves nothing behind.
 
-``commgen-swarm launch SCENARIO.yaml [--view] [--loss P] [--mode lockstep|realtime] ...``
+``commgen-swarm launch SCENARIO.yaml [--view] [--serve [PORT]] [--connect-viewer URL] [--loss P]
+[--mode lockstep|realtime] ...``
 
 Processes, each a forked child of the launcher (a forkserver: heavy imports -- numpy, zenoh, the
 simulator, the expert's network, torch and the learned policy's weights -- are loaded *once*
@@ -197,12 +198,22 @@ class Launcher:
 
     def __init__(self, spec: RunSpec, *, record: bool = True, view: bool = False,
                  rrd_path: str | None = None, quiet: bool = False, grace_s: float = 5.0,
-                 wall_timeout_s: float | None = None, extra_children=(), on_poll=None) -> None:
+                 wall_timeout_s: float | None = None, extra_children=(), on_poll=None,
+                 serve_port: int | None = None, viewer_url: str | None = None) -> None:
+        """view: spawn a local viewer; serve_port: the recorder also serves the recording over
+        gRPC on that port, all interfaces (a remote viewer: ``rerun rerun+http://HOST:PORT/proxy``);
+        viewer_url: it also streams to a viewer or server already running there."""
+        if (serve_port is not None or viewer_url) and not record:
+            raise ValueError("serving or streaming to a viewer needs the recorder (drop --no-record)")
+        if serve_port is not None and not 1 <= serve_port <= 65535:
+            raise ValueError(f"the serve port must be in 1..65535, got {serve_port}")
         self.on_poll = on_poll  # called with the children list while the world runs
         self.spec = spec
         self.extra_children = list(extra_children)  # (name, fn(spec) -> int), forked last
         self.record = record
         self.view = view
+        self.serve_port = serve_port
+        self.viewer_url = viewer_url
         self.rrd_path = rrd_path
         self.quiet = quiet
         self.grace_s = grace_s
@@ -310,6 +321,10 @@ class Launcher:
                         "--connect", sensing[0]]
                 if self.view:
                     argv.append("--rr-view")
+                if self.serve_port is not None:
+                    argv += ["--rr-serve", "--rr-port", str(self.serve_port)]
+                if self.viewer_url:
+                    argv += ["--rr-connect", self.viewer_url]
                 self.children.append(fork_child("recorder", "recorder", lambda: run_recorder(argv),
                                                 str(logs / "recorder.log")))
             t_agents = time.monotonic()
@@ -488,6 +503,11 @@ def main(argv: list[str] | None = None) -> int:
                                  description="run a scenario through the Zenoh swarm runtime")
     ap.add_argument("scenario", help="scenario YAML file")
     ap.add_argument("--view", action="store_true", help="spawn a live Rerun viewer")
+    ap.add_argument("--serve", nargs="?", type=int, const=9876, default=None, metavar="PORT",
+                    help="also serve the recording over gRPC for a remote viewer, on all interfaces "
+                    "(port 9876 if none given): rerun rerun+http://HOST:PORT/proxy")
+    ap.add_argument("--connect-viewer", default=None, metavar="URL",
+                    help="also stream to a viewer already running, e.g. rerun+http://10.0.0.5:9876/proxy")
     ap.add_argument("--no-record", action="store_true", help="no recorder (no .rrd)")
     ap.add_argument("--rrd", default=None, help="recording path (default <out>/recording.rrd)")
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss probability")
@@ -504,8 +524,15 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # ScenarioError and pydantic ValidationError both are ValueErrors
         print(f"launch: {e}", file=sys.stderr)
         return 2
-    result = Launcher(spec, record=not ns.no_record, view=ns.view, rrd_path=ns.rrd, quiet=ns.quiet,
-                      wall_timeout_s=ns.timeout).launch()
+    try:
+        launcher = Launcher(spec, record=not ns.no_record, view=ns.view, rrd_path=ns.rrd, quiet=ns.quiet,
+                            wall_timeout_s=ns.timeout, serve_port=ns.serve, viewer_url=ns.connect_viewer)
+    except ValueError as e:
+        print(f"launch: {e}", file=sys.stderr)
+        return 2
+    if not ns.quiet and ns.serve is not None:
+        print(f"serving the recording: rerun rerun+http://{socket.gethostname()}:{ns.serve}/proxy")
+    result = launcher.launch()
     if not ns.quiet and result.outcome is not None and not ns.no_record:
         print(f"recording: {ns.rrd or Path(result.out_dir) / 'recording.rrd'}")
     return result.exit_code
