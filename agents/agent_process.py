@@ -203,7 +203,7 @@ class AgentProcess:
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> int:
-        with zenoh.open(session_config(**self.sensing_kw)) as ses:
+        with zenoh.open(session_config(**self.sensing_kw, low_latency=self.spec.sensing_low_latency())) as ses:
             try:
                 return self._loop(ses)
             finally:

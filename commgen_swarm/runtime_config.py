@@ -174,6 +174,12 @@ class RuntimeSection(BaseModel):
         0.3, ge=0.0, le=30.0,
         description="pause after every agent is up, so subscriptions reach the router",
     )
+    low_latency: bool = Field(
+        True,
+        description="the sensing plane (observations, actions, state) uses Zenoh's low-latency "
+        "transport when every message of the run fits it (up to ~240 agents; larger runs use the "
+        "usual transport): a put is written by its own thread, not handed to a tx thread",
+    )
 
 
 def episode_horizon(start, goal, pref_speed, goal_tolerance: float, timeout_ratio: float, dt: float) -> int:
@@ -263,6 +269,16 @@ class RunSpec(BaseModel):
         """T of :func:`episode_horizon` for this run's case (what the blackout schedule spans)."""
         return episode_horizon(self.start, self.goal, self.pref_speed, self.goal_tolerance,
                                self.timeout_ratio, self.dt)
+
+    def sensing_low_latency(self) -> bool:
+        """Whether this run's sensing sessions ask for Zenoh's low-latency transport: asked for
+        (``runtime.low_latency``) and every message fits (the largest for N agents,
+        :func:`commgen_swarm.wire.sensing_payload_bound`, below
+        :data:`~commgen_swarm.zenoh_config.LOW_LATENCY_MAX_BYTES`, the transport does not fragment)."""
+        from commgen_swarm.wire import sensing_payload_bound
+        from commgen_swarm.zenoh_config import LOW_LATENCY_MAX_BYTES
+
+        return self.runtime.low_latency and sensing_payload_bound(self.n) <= LOW_LATENCY_MAX_BYTES
 
     def blackout_ticks(self, network: "NetworkSection | None" = None) -> frozenset[int]:
         """This run's blackout ticks under ``network`` (default: the run's own settings)."""

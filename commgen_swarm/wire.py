@@ -102,6 +102,17 @@ def _state_limit(n: int = MAX_AGENTS) -> int:
     return 512 + n * (14 * _F8 + 8)
 
 
+def sensing_payload_bound(n: int) -> int:
+    """The largest payload any sensing-plane message of an N-agent run may have (the byte
+    limits below, for N agents instead of MAX_AGENTS): world state, observation (with the
+    privileged state), meta, outcome, link counters, telemetry."""
+    return max(512 + n * (14 * _F8 + 8) + 320 + 3 * n,  # obs, the largest with its state
+               4096 + n * (6 * _F8 + 32),  # meta
+               1024 + n * 16,  # outcome
+               2048 + n * 7 * 9,  # link_stats
+               512 + MAX_PLAN * 8 + 3 * n)  # telemetry
+
+
 LIMITS = {
     "meta": 4096 + MAX_AGENTS * (6 * _F8 + 32),
     "state": _state_limit(),

@@ -7,7 +7,8 @@ lossy relay.
 
 Two planes (see ``../shared/DESIGN.md``):
 
-* **sensing** (observations, actions, state, telemetry): TCP to a router, reliable;
+* **sensing** (observations, actions, state, telemetry): TCP to a router, reliable; Zenoh's
+  low-latency transport when the run allows it (:func:`sensing_transport`);
 * **radio** (agent-to-agent messages): UDP through the lossy relay, with batching off (one message
   per datagram, so one drop is one message), a long lease and 10 keep-alives per lease
   (``lease=10000`` ms, ``keep_alive=10``). Keep-alive frames (1 byte) are below the relay's size
@@ -32,6 +33,14 @@ RADIO_WAIT_BEFORE_DROP_US = 5_000
 # measured at 32 agents, a fifth of the agents' CPU went to it); the relay merges a receiver's
 # waiting radio frames into datagrams of at most this size
 RADIO_RX_BUFFER_BYTES = 8192
+# Zenoh's low-latency transport does not fragment: a message must fit one batch. The sensing plane
+# then uses 32 KiB batches (negotiated down on every link to the router) and the router drops any
+# larger message on reassembly, so an oversized message from a client on the usual transport is
+# dropped there instead of breaking the router's low-latency link onward (measured: a 200 kB
+# message did, and actions were lost). A run asks for it only when its messages stay below
+# LOW_LATENCY_MAX_BYTES (tests/test_runtime_sensing_transport.py checks both limits against this Zenoh).
+LOW_LATENCY_BATCH_BYTES = 32 * 1024
+LOW_LATENCY_MAX_BYTES = 30 * 1024
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, prefix: str = "") -> argparse.ArgumentParser:
@@ -83,13 +92,17 @@ def session_config(
     listen=(),
     config_file: str | None = None,
     radio: bool = False,
+    low_latency: bool = False,
 ) -> zenoh.Config:
     """A Zenoh config: loopback-friendly, no scouting, no shared memory, no timestamps.
 
     radio=True adds the radio-plane transport settings (batching off, lease 10 s, 10 keep-alives
-    per lease). ``connect``/``listen`` are endpoint strings (``tcp/127.0.0.1:7447``,
-    ``udp/127.0.0.1:7448``).
+    per lease); low_latency=True (sensing sessions only) Zenoh's low-latency transport
+    (:func:`sensing_transport`). ``connect``/``listen`` are endpoint strings
+    (``tcp/127.0.0.1:7447``, ``udp/127.0.0.1:7448``).
     """
+    if radio and low_latency:
+        raise ValueError("the radio plane does not use the low-latency transport (the relay merges frames)")
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"Zenoh mode must be peer, client or router, got {mode!r}")
@@ -111,6 +124,22 @@ def session_config(
         _set(conf, "connect/exit_on_failure", False)
     if radio:
         radio_transport(conf)
+    if low_latency:
+        sensing_transport(conf)
+    return conf
+
+
+def sensing_transport(conf: zenoh.Config) -> zenoh.Config:
+    """Zenoh's low-latency transport (QoS off, which it requires): a message is written to the
+    link by the thread that puts it, with no transmission queue and no tx thread to wake. On two
+    busy cores that thread hop was most of an action's trip: at 64 agents, from an agent's put to
+    the world's callback, p50 7.5 -> 0.6 ms, p99 28 -> 12 ms; at 16 agents p50 1.4 -> 0.3 ms.
+    It does not fragment: batches of :data:`LOW_LATENCY_BATCH_BYTES`, every message of a run below
+    :data:`LOW_LATENCY_MAX_BYTES` (:meth:`commgen_swarm.runtime_config.RunSpec.sensing_low_latency`
+    checks a run's). A link whose other end does not ask for it uses Zenoh's usual transport."""
+    _set(conf, "transport/unicast/lowlatency", True)
+    _set(conf, "transport/unicast/qos/enabled", False)
+    _set(conf, "transport/link/tx/batch_size", LOW_LATENCY_BATCH_BYTES)
     return conf
 
 
@@ -131,11 +160,17 @@ def radio_transport(conf: zenoh.Config, buffers: bool = True) -> zenoh.Config:
 
 
 def router_config(listen, radio: bool = True, config_file: str | None = None, connect=(),
-                  radio_buffers: bool = True) -> zenoh.Config:
+                  radio_buffers: bool = True, low_latency: bool = False) -> zenoh.Config:
     """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane), optionally
     joined to other routers (``connect``); ``radio_buffers=False`` keeps Zenoh's own buffer and
-    batch sizes (the sensing router)."""
-    conf = session_config("router", listen=listen, connect=connect, config_file=config_file)
+    batch sizes (the sensing router); ``low_latency`` (the sensing router only): see
+    :func:`sensing_transport`."""
+    if low_latency and radio_buffers:
+        raise ValueError("only the sensing router (radio_buffers=False) may use the low-latency transport")
+    conf = session_config("router", listen=listen, connect=connect, config_file=config_file,
+                          low_latency=low_latency)
+    if low_latency:  # what could not be forwarded on a low-latency link is dropped on arrival
+        _set(conf, "transport/link/rx/max_message_size", LOW_LATENCY_BATCH_BYTES)
     if radio:
         radio_transport(conf, buffers=radio_buffers)
     return conf

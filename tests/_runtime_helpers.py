@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -52,3 +53,24 @@ def descendants(root: int) -> list[int]:
         found += kids
         todo += kids
     return found
+
+
+def in_child(probe) -> dict:
+    """``probe()`` in a forked child (Zenoh is never opened in the test process, whose later
+    tests fork the runtime's children); its JSON-able result."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child
+        code = 1
+        try:
+            os.close(r)
+            os.write(w, json.dumps(probe()).encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(w)
+    with os.fdopen(r) as f:
+        raw = f.read()
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0 and raw
+    return json.loads(raw)

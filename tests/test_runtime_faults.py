@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from _runtime_helpers import child_pids, descendants, lanes, make_spec
+from _runtime_helpers import child_pids, descendants, in_child, lanes, make_spec
 from commgen_swarm import wire
 from commgen_swarm.radio import LinkModel, merge_frames
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule
@@ -243,7 +243,7 @@ def test_relay_settings_change_while_running():
 @contextlib.contextmanager
 def _relay_between_two_radio_sessions(settings: NetworkSection, **relay_kw):
     """A router, a relay (serving in a thread) and two radio sessions ``a`` (link 0) and ``b``
-    (link 1) through it: yields ``(relay, a, b)``. Only in a forked child (see :func:`_in_child`)."""
+    (link 1) through it: yields ``(relay, a, b)``. Only in a forked child (see :func:`_runtime_helpers.in_child`)."""
     import threading
 
     import zenoh
@@ -290,31 +290,10 @@ def _relay_blackout_probe() -> dict:
                 "down_sent": st.down_sent[1], "down_dropped": st.down_dropped[1], "exempt": st.exempt[1]}
 
 
-def _in_child(probe) -> dict:
-    """``probe()`` in a forked child (Zenoh is never opened in the test process, whose later
-    tests fork the runtime's children); its JSON-able result."""
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # child
-        code = 1
-        try:
-            os.close(r)
-            os.write(w, json.dumps(probe()).encode())
-            code = 0
-        finally:
-            os._exit(code)
-    os.close(w)
-    with os.fdopen(r) as f:
-        raw = f.read()
-    _, status = os.waitpid(pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0 and raw
-    return json.loads(raw)
-
-
 def test_relay_blacks_out_by_the_tick_each_message_carries():
     """No world ticks at all: the relay still drops exactly the scheduled ticks' messages,
     reading each datagram's tick from its trailer (and never drops Zenoh's own frames)."""
-    out = _in_child(_relay_blackout_probe)
+    out = in_child(_relay_blackout_probe)
     assert not out["armed"]  # nothing told the relay a tick: the messages' own ticks decided
     assert len(out["blackout"]) == 20
     assert out["got"] == sorted(set(range(40)) - set(out["blackout"]))
@@ -353,7 +332,7 @@ def _relay_merge_probe() -> dict:
 
 
 def test_merged_radio_frames_reach_the_receiver_as_the_same_messages():
-    out = _in_child(_relay_merge_probe)
+    out = in_child(_relay_merge_probe)
     assert out["got"] == list(range(60)) and out["delivered"] == 60  # every message, in order
     assert len(out["sizes"]) < 20  # merged: far fewer datagrams than messages ...
     assert max(out["sizes"]) <= out["limit"] and max(out["sizes"]) > out["limit"] // 2  # ... up to the limit

@@ -122,9 +122,11 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 
 
 # ------------------------------------------------------------------------ child bodies
-def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True) -> int:
+def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True,
+               low_latency: bool = False) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (Zenoh's
-    own buffer and batch sizes: it carries whole-swarm observations and states)."""
+    own buffer and batch sizes: it carries whole-swarm observations and states; ``low_latency``:
+    see :func:`commgen_swarm.zenoh_config.sensing_transport`)."""
     import threading
 
     import zenoh
@@ -134,7 +136,8 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(router_config(listen, connect=list(connect), radio_buffers=radio_plane)):
+    with zenoh.open(router_config(listen, connect=list(connect), radio_buffers=radio_plane,
+                                  low_latency=low_latency)):
         print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else ""), flush=True)
         stop.wait()
     return 0
@@ -146,7 +149,7 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
     relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon())
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
-    serve(relay, spec.run_id, spec.n, {"connect": sensing})
+    serve(relay, spec.run_id, spec.n, {"connect": sensing, "low_latency": spec.sensing_low_latency()})
     return 0
 
 
@@ -300,8 +303,10 @@ class Launcher:
             self.spec = spec
             (out / "run.json").write_text(spec.model_dump_json(indent=1))
             logs = out / "logs"
-            self.children.append(fork_child("router", "router", lambda: run_router(sensing, radio_plane=False),
-                                            str(logs / "router.log")))
+            low_latency = spec.sensing_low_latency()
+            self.children.append(fork_child(
+                "router", "router", lambda: run_router(sensing, radio_plane=False, low_latency=low_latency),
+                str(logs / "router.log")))
             if not _wait_port(tcp, 15.0):
                 failure = "the router did not come up"
                 return self._finish(2, failure)
@@ -318,7 +323,7 @@ class Launcher:
                                             str(logs / "relay.log")))
             if self.record:
                 argv = ["--run-id", spec.run_id, "--out", self.rrd_path or str(out / "recording.rrd"),
-                        "--connect", sensing[0]]
+                        "--connect", sensing[0]] + (["--low-latency"] if low_latency else [])
                 if self.view:
                     argv.append("--rr-view")
                 if self.serve_port is not None:

@@ -913,6 +913,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rr-port", type=int, default=9876, help="gRPC port for --rr-serve / --rr-view (default 9876)")
     p.add_argument("--rr-connect", default=None, metavar="URL",
                    help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--low-latency", action="store_true",
+                   help="ask for Zenoh's low-latency transport (as the run's sensing router does)")
     p.add_argument("--linger", type=float, default=0.5,
                    help="seconds to keep recording after the world's End message (late telemetry)")
     p.add_argument("--meta-timeout", type=float, default=0.0,
@@ -962,7 +964,7 @@ def main(argv: list[str] | None = None) -> int:
         connect_url=args.rr_connect, trajectory_path=args.trajectory,
     )
     node = RecorderNode(recorder, keys)
-    conf = session_config(**zenoh_args_from(args))
+    conf = session_config(**zenoh_args_from(args), low_latency=args.low_latency)
     t_start = time.monotonic()
     end_seen_at = None
     try:

@@ -171,7 +171,7 @@ class WorldProcess:
 
     # ------------------------------------------------------------------ run
     def run(self) -> wire.Outcome:
-        with zenoh.open(session_config(**self.zenoh_kwargs)) as ses:
+        with zenoh.open(session_config(**self.zenoh_kwargs, low_latency=self.spec.sensing_low_latency())) as ses:
             return self._run(ses)
 
     def _publisher(self, ses, key, express: bool = True):
