@@ -6,7 +6,8 @@ lasted and when its action was sent (one host: all on the same monotonic clock).
 reads those logs and says, for every late action, whether it was *sent after the deadline* (the
 agent decided too late) or *sent in time and arrived late* (the sensing plane delayed it), and how
 the tick's time was spent: observation fan-out (first and last agent's arrival after the tick's
-start), agents' send times, the world's deadline.
+start), agents' send times, the world's deadline, and each action's trip from the agent's put to
+the world's callback.
 
     # analyse a run folder made with COMMGEN_DEBUG_TIMING=1
     python benchmarks/late_actions.py RUN_DIR
@@ -30,18 +31,27 @@ import numpy as np
 
 _WORLD = re.compile(r"tick (\d+) start ([\d.]+) obs_sent ([\d.]+) got (\d+)/(\d+) at ([\d.]+) "
                     r"deadline ([-\d.]+) late_start ([-\d.]+) missing (\[[^\]]*\])")
+_ACT = re.compile(r"act (\d+) (\d+) ([\d.]+)$")
 _AGENT = re.compile(r"tick (\d+) obs_at ([\d.]+) budget ([-\d.]+) window ([-\d.]+) "
                     r"deadline_in ([-\d.]+) heard (\d+) .*sent ([-\d.]+)")
 
 
 def parse_world(lines) -> dict[int, dict]:
-    """tick -> {start (monotonic s), deadline (s after start), missing [agent ids]}."""
-    out = {}
+    """tick -> {start (monotonic s), deadline (s after start), missing [agent ids], arrived
+    {agent: monotonic s its action reached the world's callback}}."""
+    out: dict[int, dict] = {}
+    arrived: dict[int, dict[int, float]] = {}
     for line in lines:
         m = _WORLD.match(line)
         if m:
             out[int(m[1])] = {"start": float(m[2]), "deadline": float(m[7]),
                               "missing": ast.literal_eval(m[9])}
+            continue
+        a = _ACT.match(line)
+        if a:
+            arrived.setdefault(int(a[1]), {})[int(a[2])] = float(a[3])
+    for t, w in out.items():
+        w["arrived"] = arrived.get(t, {})
     return out
 
 
@@ -59,7 +69,7 @@ def breakdown(world: dict[int, dict], agents: dict[int, dict[int, dict]]) -> dic
     """The report (times in ms after each tick's start): late actions by cause, observation
     fan-out, send times, deadlines. ``agents``: agent id -> :func:`parse_agent` of its log."""
     causes: Counter = Counter()
-    late_margin, first_obs, last_obs, sends, deadlines = [], [], [], [], []
+    late_margin, first_obs, last_obs, sends, deadlines, transit = [], [], [], [], [], []
     for t, w in world.items():
         obs_ms, dl = [], w["deadline"] * 1e3
         deadlines.append(dl)
@@ -70,6 +80,8 @@ def breakdown(world: dict[int, dict], agents: dict[int, dict[int, dict]]) -> dic
             obs = (r["obs_at"] - w["start"]) * 1e3
             obs_ms.append(obs)
             sends.append(obs + r["sent"] * 1e3)
+            if i in w.get("arrived", {}):  # agent's put -> world's callback (one clock)
+                transit.append((w["arrived"][i] - r["obs_at"] - r["sent"]) * 1e3)
         if obs_ms:
             first_obs.append(min(obs_ms))
             last_obs.append(max(obs_ms))
@@ -91,6 +103,7 @@ def breakdown(world: dict[int, dict], agents: dict[int, dict[int, dict]]) -> dic
         "obs_first_ms_p50_p90_p99": pct(first_obs), "obs_last_ms_p50_p90_p99": pct(last_obs),
         "sent_ms_p50_p90_p99": pct(sends), "deadline_ms_p50": pct(deadlines)[0] if deadlines else None,
         "late_margin_ms_p50_p90_p99": pct(late_margin),
+        "action_transit_ms_p50_p90_p99": pct(transit),
     }
 
 
@@ -118,6 +131,8 @@ def _print(rep: dict) -> None:
     print(f"  first agent's observation {rep['obs_first_ms_p50_p90_p99']}, "
           f"last agent's {rep['obs_last_ms_p50_p90_p99']}")
     print(f"  actions sent {rep['sent_ms_p50_p90_p99']}; world's deadline (p50) {rep['deadline_ms_p50']}")
+    if rep["action_transit_ms_p50_p90_p99"]:
+        print(f"  an action's trip, agent's put -> world's callback: {rep['action_transit_ms_p50_p90_p99']} ms")
     if rep["late_margin_ms_p50_p90_p99"]:
         print(f"  late ones: deadline minus send time {rep['late_margin_ms_p50_p90_p99']}")
 
@@ -133,7 +148,8 @@ def _launch(args) -> Path:
     out = Path(tempfile.mkdtemp(prefix="late_actions_"))
     net = {"radio_range_m": args.radio_range_m} if args.radio_range_m is not None else None
     spec = make_spec(lanes(args.agents, length=200.0, gap=2.0), ["echo"] * args.agents, out, network=net,
-                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": args.steps})
+                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": args.steps,
+                              "low_latency": not args.usual_transport})
     res = Launcher(spec, record=False, quiet=True, wall_timeout_s=300).launch()
     o = res.outcome or {}
     print(f"run {out}: late {o.get('late_actions')} / {o.get('actions_expected')}, "
@@ -147,6 +163,8 @@ def main(argv=None) -> int:
     ap.add_argument("--agents", type=int, default=64, help="without RUN_DIR: launch this many echo agents")
     ap.add_argument("--steps", type=int, default=150)
     ap.add_argument("--radio-range-m", type=float, default=None)
+    ap.add_argument("--usual-transport", action="store_true",
+                    help="sensing plane on Zenoh's usual transport (runtime.low_latency false)")
     ap.add_argument("--json", default=None, help="write the report here")
     args = ap.parse_args(argv)
     run_dir = Path(args.run_dir) if args.run_dir else _launch(args)

@@ -27,6 +27,7 @@ def test_breakdown_tells_a_late_decision_from_a_late_delivery():
         "missing [] arrived [40.0]",
         "tick 1 start 100.1000 obs_sent 0.0010 got 1/3 at 0.0900 deadline 0.0900 late_start 0.0000 "
         "missing [1, 2] arrived [50.0]",
+        "act 0 0 100.04700", "act 1 0 100.14800", "act 1 2 100.19500",  # agent 2's came after the deadline
         "something else",
     ])
     assert sorted(world) == [0, 1] and world[1]["missing"] == [1, 2]
@@ -47,6 +48,9 @@ def test_breakdown_tells_a_late_decision_from_a_late_delivery():
     assert rep["causes"] == {"sent after the deadline": 1, "sent in time, arrived late": 1}
     assert rep["obs_first_ms_p50_p90_p99"][0] == 5.0
     assert rep["deadline_ms_p50"] == 90.0
+    # trips: tick 0 agent 0 sent at 100.046, arrived 100.047; tick 1 agent 0 sent 100.146 ->
+    # 100.148, agent 2 sent 100.160 -> 100.195
+    assert rep["action_transit_ms_p50_p90_p99"][0] == 2.0 and rep["action_transit_ms_p50_p90_p99"][-1] > 30
 
 
 def test_a_real_run_is_read(tmp_path):
@@ -60,6 +64,7 @@ def test_a_real_run_is_read(tmp_path):
     first, last = rep["obs_first_ms_p50_p90_p99"], rep["obs_last_ms_p50_p90_p99"]
     assert first is not None and 0.0 <= first[0] <= last[0]  # and the agents' lines
     assert rep["sent_ms_p50_p90_p99"][0] > first[0]
+    assert rep["action_transit_ms_p50_p90_p99"] is not None  # the world's act lines too
 
 
 def test_a_folder_without_timing_lines_is_a_clear_error(tmp_path):

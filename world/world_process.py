@@ -97,8 +97,11 @@ class WorldProcess:
     # ------------------------------------------------------------------ callbacks
     def _on_act(self, sample) -> None:
         try:
+            t_cb = time.monotonic()
             m = wire.decode_act(sample.payload.to_bytes(), self.n,
                                 key_agent=wire.Keys.last_index(sample.key_expr))
+            if _DEBUG:  # every action's arrival, on time or not (benchmarks/late_actions.py)
+                print(f"act {m.tick} {m.agent} {t_cb:.5f}", flush=True)
             with self.cond:
                 try:
                     wire.check_tick(m.tick, self.tick, ahead=0)
