@@ -7,7 +7,8 @@ router either directly or through the lossy relay (loss 0, its own process), onc
 relay's default (``coalesce_ms`` 0: a receive round's datagrams forwarded at once) and once
 holding bursts up to 2 ms (``coalesce_ms`` 2: a lone datagram waits the full hold).
 A pings B, B answers; one-way latency = round trip / 2. Also the sensing plane (TCP to the
-router) for reference.
+router) for reference, with Zenoh's usual transport and with the low-latency one the runtime uses
+(``runtime.low_latency``, a router of its own).
 """
 
 from __future__ import annotations
@@ -35,13 +36,13 @@ def _relay_child(upstream: int, ports: list[int], coalesce_ms: float | None = No
     os._exit(0)
 
 
-def measure(endpoints_a, endpoints_b, radio: bool, count: int) -> np.ndarray:
+def measure(endpoints_a, endpoints_b, radio: bool, count: int, low_latency: bool = False) -> np.ndarray:
     import zenoh
 
     from commgen_swarm.zenoh_config import session_config
 
-    a = zenoh.open(session_config(connect=endpoints_a, radio=radio))
-    b = zenoh.open(session_config(connect=endpoints_b, radio=radio))
+    a = zenoh.open(session_config(connect=endpoints_a, radio=radio, low_latency=low_latency))
+    b = zenoh.open(session_config(connect=endpoints_b, radio=radio, low_latency=low_latency))
     got = threading.Event()
     box = {}
 
@@ -81,7 +82,7 @@ def main(argv=None) -> int:
     ns = ap.parse_args(argv)
     from commgen_swarm.zenoh_config import free_ports
 
-    tcp, udp, ra, rb, ra0, rb0 = free_ports(6)
+    tcp, udp, ra, rb, ra0, rb0, tcp_ll = free_ports(7)
     pid = os.fork()
     if pid == 0:
         import zenoh
@@ -91,6 +92,17 @@ def main(argv=None) -> int:
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         with zenoh.open(router_config([f"tcp/127.0.0.1:{tcp}", f"udp/127.0.0.1:{udp}"])):
+            stop.wait()
+        os._exit(0)
+    llpid = os.fork()
+    if llpid == 0:  # the runtime's sensing router: low-latency transport
+        import zenoh
+
+        from commgen_swarm.zenoh_config import router_config
+
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        with zenoh.open(router_config([f"tcp/127.0.0.1:{tcp_ll}"], radio_buffers=False, low_latency=True)):
             stop.wait()
         os._exit(0)
     rpid = os.fork()
@@ -104,11 +116,12 @@ def main(argv=None) -> int:
         rows = {}
         for name, ea, eb, radio in (
             ("sensing: TCP via router", [f"tcp/127.0.0.1:{tcp}"], [f"tcp/127.0.0.1:{tcp}"], False),
+            ("sensing: TCP via router, low latency", [f"tcp/127.0.0.1:{tcp_ll}"], [f"tcp/127.0.0.1:{tcp_ll}"], False),
             ("radio: UDP via router", [f"udp/127.0.0.1:{udp}"], [f"udp/127.0.0.1:{udp}"], True),
             ("radio: UDP via relay (0) + router", [f"udp/127.0.0.1:{ra0}"], [f"udp/127.0.0.1:{rb0}"], True),
             ("radio: UDP via relay (2 ms) + router", [f"udp/127.0.0.1:{ra}"], [f"udp/127.0.0.1:{rb}"], True),
         ):
-            lat = measure(ea, eb, radio, ns.count)
+            lat = measure(ea, eb, radio, ns.count, low_latency=name.endswith("low latency"))
             rows[name] = {"n": int(lat.size), "p50_us": float(np.percentile(lat, 50)),
                           "p99_us": float(np.percentile(lat, 99))}
             print(f"{name:<38} n={lat.size:>5} p50 {rows[name]['p50_us']:7.0f} us  p99 {rows[name]['p99_us']:7.0f} us",
@@ -117,7 +130,7 @@ def main(argv=None) -> int:
             with open(ns.json, "w") as f:
                 json.dump(rows, f, indent=1)
     finally:
-        for p in (rpid0, rpid, pid):
+        for p in (rpid0, rpid, llpid, pid):
             os.kill(p, signal.SIGTERM)
             os.waitpid(p, 0)
     return 0
