@@ -163,8 +163,9 @@ def router_config(listen, radio: bool = True, config_file: str | None = None, co
                   radio_buffers: bool = True, low_latency: bool = False) -> zenoh.Config:
     """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane), optionally
     joined to other routers (``connect``); ``radio_buffers=False`` keeps Zenoh's own buffer and
-    batch sizes (the sensing router); ``low_latency`` (the sensing router only): see
-    :func:`sensing_transport`."""
+    batch sizes (the sensing router); ``low_latency`` (the sensing router only): the low-latency
+    transport's 32 KiB batches instead, and larger messages dropped on arrival
+    (:func:`sensing_transport`)."""
     if low_latency and radio_buffers:
         raise ValueError("only the sensing router (radio_buffers=False) may use the low-latency transport")
     conf = session_config("router", listen=listen, connect=connect, config_file=config_file,

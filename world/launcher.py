@@ -124,9 +124,10 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 # ------------------------------------------------------------------------ child bodies
 def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True,
                low_latency: bool = False) -> int:
-    """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (Zenoh's
-    own buffer and batch sizes: it carries whole-swarm observations and states; ``low_latency``:
-    see :func:`commgen_swarm.zenoh_config.sensing_transport`)."""
+    """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (not the
+    radio plane's small buffers: it carries whole-swarm observations and states); ``low_latency``:
+    Zenoh's low-latency transport with 32 KiB batches, see
+    :func:`commgen_swarm.zenoh_config.sensing_transport`."""
     import threading
 
     import zenoh
