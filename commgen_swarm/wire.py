@@ -102,31 +102,31 @@ def _state_limit(n: int = MAX_AGENTS) -> int:
     return 512 + n * (14 * _F8 + 8)
 
 
+def limits(n: int = MAX_AGENTS) -> dict[str, int]:
+    """The byte limit of each message type for runs of up to ``n`` agents."""
+    return {
+        "meta": 4096 + n * (6 * _F8 + 32),
+        "state": _state_limit(n),
+        "event": 256,
+        "outcome": 1024 + n * 16,
+        "end": 256,
+        "rejoin": 64 + n * 3,
+        "obs": 320 + _state_limit(n) + n * 3,
+        "act": 128,
+        "telemetry": 512 + MAX_PLAN * 8 + n * 3,
+        "radio": 64 + MAX_MESSAGE_DIM * 4 + RADIO_MIN_PAYLOAD,
+        "link_stats": 2048 + n * 7 * 9,
+        "radio_control": 2048,
+    }
+
+
+LIMITS = limits()
+
+
 def sensing_payload_bound(n: int) -> int:
-    """The largest payload any sensing-plane message of an N-agent run may have (the byte
-    limits below, for N agents instead of MAX_AGENTS): world state, observation (with the
-    privileged state), meta, outcome, link counters, telemetry."""
-    return max(512 + n * (14 * _F8 + 8) + 320 + 3 * n,  # obs, the largest with its state
-               4096 + n * (6 * _F8 + 32),  # meta
-               1024 + n * 16,  # outcome
-               2048 + n * 7 * 9,  # link_stats
-               512 + MAX_PLAN * 8 + 3 * n)  # telemetry
-
-
-LIMITS = {
-    "meta": 4096 + MAX_AGENTS * (6 * _F8 + 32),
-    "state": _state_limit(),
-    "event": 256,
-    "outcome": 1024 + MAX_AGENTS * 16,
-    "end": 256,
-    "rejoin": 64 + MAX_AGENTS * 3,
-    "obs": 320 + _state_limit() + MAX_AGENTS * 3,
-    "act": 128,
-    "telemetry": 512 + MAX_PLAN * 8 + MAX_AGENTS * 3,
-    "radio": 64 + MAX_MESSAGE_DIM * 4 + RADIO_MIN_PAYLOAD,
-    "link_stats": 2048 + MAX_AGENTS * 7 * 9,
-    "radio_control": 2048,
-}
+    """The largest payload any sensing-plane message (every type but the radio's) of an N-agent
+    run may have: :func:`limits` for N agents."""
+    return max(v for k, v in limits(n).items() if k != "radio")
 
 
 class WireError(ValueError):

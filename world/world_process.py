@@ -97,7 +97,7 @@ class WorldProcess:
     # ------------------------------------------------------------------ callbacks
     def _on_act(self, sample) -> None:
         try:
-            t_cb = time.monotonic()
+            t_cb = time.monotonic() if _DEBUG else 0.0
             m = wire.decode_act(sample.payload.to_bytes(), self.n,
                                 key_agent=wire.Keys.last_index(sample.key_expr))
             if _DEBUG:  # every action's arrival, on time or not (benchmarks/late_actions.py)
@@ -111,7 +111,7 @@ class WorldProcess:
                     raise
                 self.actions[m.agent] = m.action
                 if _DEBUG:
-                    self._arrived[m.agent] = time.monotonic()
+                    self._arrived[m.agent] = t_cb
                 if len(self.actions) >= self.awaited:  # maybe the last one: wake the tick loop
                     self.cond.notify_all()
         except wire.WireError as e:
