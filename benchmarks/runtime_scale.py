@@ -10,7 +10,8 @@ Realtime mode at 10 Hz (dt 0.1 s, speed 1): the world ticks on the wall clock an
 misses its tick's deadline is late (the last command is held). ``echo`` agents exchange a 16-number
 message every tick through the lossy relay (loss 0 unless ``--loss``): all-to-all, or with
 ``--radio-range-m`` only within that range (agents stand on lanes 2 m apart, so a 10 m range
-hears up to 10 peers). ``noncooperative`` agents send none. ``delivered`` is the fraction of the
+hears up to 10 peers). ``commgen`` agents run the learned policy (``--checkpoint``, default the
+shipped one) on the same messages' path; ``noncooperative`` agents send none. ``delivered`` is the fraction of the
 expected (receiver, sender) messages heard within their tick's comm window. Memory: RSS and PSS
 (proportional set size: shared pages split between the processes that map them -- the
 fork-shared imports count once) of the agent processes, sampled mid-run. ``load`` is the
@@ -30,9 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
 
 from _runtime_helpers import lanes, make_spec  # noqa: E402
+from commgen_swarm.scenario import DEFAULT_CHECKPOINT  # noqa: E402
 from world.launcher import Launcher  # noqa: E402
 
 
@@ -85,9 +88,11 @@ class StallProbe:
         return {"stall_p999_ms": float(g[int(0.999 * (len(g) - 1))]), "stall_max_ms": float(g[-1])}
 
 
-def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None) -> dict:
+def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
+        checkpoint: str | None = None) -> dict:
     spec = make_spec(lanes(n, length=200.0, gap=2.0), [policy] * n, out, network=network,
-                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": steps, "startup_timeout_s": 120})
+                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": steps, "startup_timeout_s": 120},
+                     checkpoint=checkpoint if policy == "commgen" else None)
     load = os.getloadavg()[0]
     samples: list[tuple[int, int]] = []
     last = [0.0]
@@ -168,7 +173,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--agents", default="8,16,32,64")
     ap.add_argument("--steps", type=int, default=30)
-    ap.add_argument("--policy", default="echo", choices=["echo", "noncooperative"])
+    ap.add_argument("--policy", default="echo", choices=["echo", "noncooperative", "commgen"])
+    ap.add_argument("--checkpoint", default=str(ROOT / DEFAULT_CHECKPOINT),
+                    help="commgen policy: the checkpoint folder (default: the shipped one)")
     ap.add_argument("--radio-range-m", type=float, default=None, help="radio range (default: all-to-all)")
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss")
     ap.add_argument("--comm-window-ms", type=float, default=None)
@@ -179,6 +186,8 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", nargs="+", default=None, metavar="JSON",
                     help="no run: plot rows saved by --json (one line per file) to --png")
     ns = ap.parse_args(argv)
+    if ns.policy == "commgen" and not (Path(ns.checkpoint) / "config.json").is_file():
+        ap.error(f"--checkpoint {ns.checkpoint}: no commgen checkpoint there (config.json missing)")
     if ns.plot:
         if not ns.png:
             ap.error("--plot needs --png")
@@ -202,7 +211,7 @@ def main(argv=None) -> int:
         for k, n in enumerate(sizes):
             if k:
                 time.sleep(ns.pause)
-            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}_{k}", network)
+            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}_{k}", network, ns.checkpoint)
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'up s':>6} {'delivered':>9} {'RSS MB':>7} {'PSS MB':>7} "

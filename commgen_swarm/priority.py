@@ -1,7 +1,7 @@
-"""CPU priorities of the runtime's processes and threads (Linux nice values).
+"""CPU priorities of the runtime's processes and threads (Linux nice values, the idle class).
 
-Only ever *lowered* (any user may); on a system without ``/proc`` the thread-level calls do
-nothing. Why each process gets which priority: :mod:`world.launcher`.
+Only ever *lowered* (any user may); on a system without ``/proc`` (or without ``SCHED_IDLE``)
+the thread-level calls do nothing. Why each process gets which priority: :mod:`world.launcher`.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ def lower_own_priority(nice: int) -> None:
             pass
 
 
-def _set_threads_nice(pid: int, nice_of: Callable[[int], int], skip: int | None = None) -> int:
-    """Set each thread of ``pid`` (but ``skip``) to ``nice_of(tid)``, capped at 19. Returns how
-    many were set."""
+def _for_each_thread(pid: int, apply: Callable[[int], None], skip: int | None = None) -> int:
+    """Call ``apply(tid)`` for each thread of ``pid`` but ``skip``. Returns how many calls
+    succeeded (a thread may end meanwhile)."""
     try:
         tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
     except OSError:
@@ -33,11 +33,17 @@ def _set_threads_nice(pid: int, nice_of: Callable[[int], int], skip: int | None 
         if tid == skip:
             continue
         try:
-            os.setpriority(os.PRIO_PROCESS, tid, min(nice_of(tid), 19))
+            apply(tid)
             done += 1
-        except OSError:  # the thread ended meanwhile
+        except OSError:
             pass
     return done
+
+
+def _set_threads_nice(pid: int, nice_of: Callable[[int], int], skip: int | None = None) -> int:
+    """Set each thread of ``pid`` (but ``skip``) to ``nice_of(tid)``, capped at 19."""
+    return _for_each_thread(
+        pid, lambda tid: os.setpriority(os.PRIO_PROCESS, tid, min(nice_of(tid), 19)), skip)
 
 
 def lower_process(pid: int, nice: int) -> int:
@@ -54,3 +60,14 @@ def lower_other_threads(nice: int) -> int:
     me = threading.get_native_id()
     target = os.getpriority(os.PRIO_PROCESS, me) + nice
     return _set_threads_nice(os.getpid(), lambda tid: target, skip=me)
+
+
+def idle_process(pid: int) -> int:
+    """Move every thread of process ``pid`` to Linux's ``SCHED_IDLE`` class: it runs on the CPU
+    time that no normal thread wants (a weight of 3, against nice 19's 15) and its nice value no
+    longer counts; threads it starts later inherit the class. Any user may lower a thread to it.
+    Returns how many threads were moved (0 where the class does not exist)."""
+    policy = getattr(os, "SCHED_IDLE", None)
+    if policy is None:
+        return 0
+    return _for_each_thread(pid, lambda tid: os.sched_setscheduler(tid, policy, os.sched_param(0)))

@@ -170,6 +170,13 @@ class RuntimeSection(BaseModel):
         "oversubscribed the emulated radio loses capacity (messages come late or not at all) before "
         "the agents lose the time to act",
     )
+    radio_idle: bool = Field(
+        True,
+        description="once every process is up, the radio plane also moves to Linux's SCHED_IDLE "
+        "class (where it exists): it runs only on CPU time the world and the agents leave, instead "
+        "of a share weighted by radio_nice. Measured at 64 agents all-to-all on 2 cores: fewer late "
+        "actions and a higher delivered fraction (benchmarks/runtime_scale.py, README)",
+    )
     settle_s: float = Field(
         0.3, ge=0.0, le=30.0,
         description="pause after every agent is up, so subscriptions reach the router",

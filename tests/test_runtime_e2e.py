@@ -135,19 +135,23 @@ def test_radio_range_follows_agents_that_pass_each_other(tmp_path):
 
 def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp_path):
     """When CPUs are short, the world and sensing router come first, agents next (agent_nice), the
-    emulated radio last (radio_nice): late messages, not late actions."""
+    emulated radio last (radio_nice, and the idle class once everyone is up): late messages, not
+    late actions."""
     import os
 
     spec = make_spec(lanes(3), ["echo"] * 3, tmp_path / "run",
                      runtime={"max_steps": 5, "agent_nice": 3, "agent_io_nice": 2, "radio_nice": 7})
+    assert spec.runtime.radio_idle  # the default
     seen: dict[str, int] = {}
     io_threads: dict[str, set[int]] = {}
+    classes: dict[str, set[int]] = {}
 
     def poll(children):
         for c in children:
             if c.rc is None:  # the latest reading: a child lowers its priority once it runs
                 try:
                     seen[c.name] = os.getpriority(os.PRIO_PROCESS, c.pid)
+                    classes[c.name] = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{c.pid}/task")}
                     if c.role == "agent":
                         io_threads[c.name] = {os.getpriority(os.PRIO_PROCESS, int(t))
                                               for t in os.listdir(f"/proc/{c.pid}/task") if int(t) != c.pid}
@@ -161,6 +165,8 @@ def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp
     assert [seen[f"agent{i}"] for i in range(3)] == [min(base + 3, 19)] * 3
     assert [io_threads[f"agent{i}"] for i in range(3)] == [{min(base + 5, 19)}] * 3  # Zenoh's threads
     assert seen["relay"] == seen["radio_router"] == min(base + 7, 19)
+    assert classes["relay"] == classes["radio_router"] == {os.SCHED_IDLE}  # every thread
+    assert classes["world"] == classes["router"] == classes["agent0"] == {os.SCHED_OTHER}
 
 
 def test_a_remote_viewer_receives_the_served_recording(tmp_path):

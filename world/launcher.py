@@ -21,7 +21,8 @@ recorder run at the launcher's; agents ``runtime.agent_nice`` steps below it (si
 infrastructure would otherwise get one agent thread's share and fall behind everyone), their
 network threads ``runtime.agent_io_nice`` lower still (the decision first); the radio plane (radio
 router and relay) ``runtime.radio_nice`` below the launcher, under the agents' deciding threads,
-once every process is up (the start-up handshakes go at full priority): the emulated radio then
+and in Linux's idle class (``runtime.radio_idle``: only CPU time nobody else wants), once every
+process is up (the start-up handshakes go at full priority): the emulated radio then
 loses capacity (late or missing messages, which the agents are built to act without) before an
 agent loses the time to act (a late action changes the physics). The relay also drops messages
 past their lifetime (``network.lifetime_ms``), so an overloaded radio sheds load early.
@@ -51,7 +52,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from commgen_swarm.priority import lower_own_priority, lower_process
+from commgen_swarm.priority import idle_process, lower_own_priority, lower_process
 from commgen_swarm.runtime_config import STARTED_FILE, NetworkSection, RunSpec, RuntimeSection
 from commgen_swarm.zenoh_config import free_ports
 
@@ -355,18 +356,21 @@ class Launcher:
 
     def _lower_radio_plane(self) -> None:
         """Once every process is up, the radio router and relay drop to ``runtime.radio_nice``
-        (not before: at start-up they carry every radio session's handshake and declarations,
-        which Zenoh's UDP links do not resend if a socket buffer overflows)."""
+        and, with ``runtime.radio_idle``, to the idle class (not before: at start-up they carry
+        every radio session's handshake and declarations, which Zenoh's UDP links do not resend
+        if a socket buffer overflows)."""
         for c in self.children:
             if c.rc is None and c.name in ("radio_router", "relay"):
                 lower_process(c.pid, self.spec.runtime.radio_nice)
+                if self.spec.runtime.radio_idle:
+                    idle_process(c.pid)
 
     def _supervise(self, t0: float) -> LaunchResult:
         world = next(c for c in self.children if c.role == "world")
         deadline = None if self.wall_timeout_s is None else t0 + self.wall_timeout_s
         outcome_path = Path(self.spec.out_dir) / "outcome.json"
         started = Path(self.spec.out_dir) / STARTED_FILE
-        radio_lowered = self.spec.runtime.radio_nice == 0
+        radio_lowered = self.spec.runtime.radio_nice == 0 and not self.spec.runtime.radio_idle
         while world.rc is None:
             self._reap(0.05)
             if not radio_lowered and started.exists():

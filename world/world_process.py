@@ -7,9 +7,11 @@ Each tick ``t``:
 2. collect actions (``act/<i>``) until every live, active agent's tick-``t`` action is in, or the
    tick's deadline passed:
    * **lockstep**: ``runtime.action_deadline_s`` after the tick's start;
-   * **realtime**: ticks start on a fixed wall-clock grid of period ``dt / runtime.speed``; the
-     deadline is the end of the tick's period less the time the world needs to step and publish
-     (a running estimate, at most a tenth of the period), so the next tick starts on time. Each
+   * **realtime**: ticks follow a fixed wall-clock grid of period ``dt / runtime.speed``; the
+     deadline is the end of the tick's period and the world steps right after it, at the start of
+     the next period (whose observations go out a step's time late: ~2.5 ms at 64 agents, instead
+     of every tick's deadline coming that much early); a world more than a tenth of a period
+     behind its grid (a stall) restarts the grid rather than rush (:func:`next_grid_start`). Each
      observation carries its ``budget`` (seconds left until the deadline) and the deadline on
      the world's wall clock, so agents close their comm window in time. The first tick waits for
      every action as in lockstep (first routes and code paths are slow in every process): the
@@ -50,6 +52,15 @@ _DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines i
 RADIO_REJOIN_S = 3.0  # start-up: a radio session unseen this long after the last arrival is reopened
 PRIVILEGED_POLICIES = ("cadrl", "ga3c", "orca")
 COMMUNICATING_POLICIES = ("commgen", "echo")
+GRID_SLACK = 0.1  # realtime: how far (in periods) the world may run behind its grid before it restarts it
+
+
+def next_grid_start(start: float, now: float, period: float, slack: float = GRID_SLACK) -> float:
+    """Realtime mode: when the tick after the one that started (on the grid) at ``start`` starts:
+    one period later, or ``now`` if that is over ``slack`` periods past (the world stalled: the
+    grid restarts from now, so the next ticks are not rushed to catch up). Times in seconds."""
+    nxt = start + period
+    return now if now - nxt > slack * period else nxt
 
 
 class WorldProcess:
@@ -326,7 +337,6 @@ class WorldProcess:
         held = np.zeros((self.n, 2))
         next_start = time.monotonic()
         lost_reported = np.zeros(self.n, dtype=bool)
-        step_s = 0.002  # running estimate of the time to step and start the next tick
         first_tick = sim.state.step
         while not sim.done and sim.state.step < max_steps:
             if self.stop.is_set():
@@ -343,8 +353,8 @@ class WorldProcess:
             priv = wire.Privileged.from_world_state(sim.state) if self.expert.any() else None
             if lockstep or t == first_tick:  # realtime: the clock starts once everyone acted once
                 deadline = tick_start + spec.runtime.action_deadline_s
-            else:
-                deadline = max(next_start, tick_start) + period - min(0.1 * period, 1.5 * step_s)
+            else:  # the end of this tick's period on the grid: the world steps after it
+                deadline = next_start + period
             hears = self._radio_pairs(sim.state.position[0])  # [i, j]: i is expected to hear j
             self.expected_by_tick[t] = int(hears.sum())
             self.heard_expected += self.expected_by_tick[t]
@@ -375,7 +385,6 @@ class WorldProcess:
                     self.cond.wait(left)
                 got = dict(self.actions)
                 self.tick = t + 1  # anything for tick t arriving from now on is stale
-            t_step = time.monotonic()
             late_now = 0
             for i in np.flatnonzero(active):
                 self.actions_expected += 1
@@ -406,17 +415,11 @@ class WorldProcess:
                 traj[key].append(getattr(sim.state, key)[0].copy())
             self._events(before, event_pub)
             self._read_telemetry()
-            took = time.monotonic() - t_step
-            step_s = max(took, 0.9 * step_s + 0.1 * took)
             if not lockstep:
-                if t == first_tick:
-                    next_start = time.monotonic()
-                next_start += period
-                delay = next_start - time.monotonic()
-                if delay > 0:
-                    self.stop.wait(delay)
-                else:
-                    next_start = time.monotonic()
+                now = time.monotonic()
+                next_start = now + period if t == first_tick else next_grid_start(next_start, now, period)
+                if next_start > now:
+                    self.stop.wait(next_start - now)
         return "done" if sim.done else "max_steps"
 
     def _radio_pairs(self, positions) -> np.ndarray:
