@@ -165,6 +165,15 @@ class FastNetwork:
         nw, nb, w, b = self.out
         return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(-1, self.horizon, 2)
 
+    def plan_actions(self, plan: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Standardised plan [K, 2] -> [K, 2] float64 [speed, heading change] (unclipped; as
+        ``Normalizer.denormalize_actions``, heading changes wrapped to [-pi, pi))."""
+        scaled = plan.astype(np.float32) * self.action_std + self.action_mean
+        psi = scaled[:, 1].astype(np.float64)
+        previous = np.concatenate([[obs[1]], psi[:-1]])
+        dtheta = np.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
+        return np.stack([scaled[:, 0].astype(np.float64) * float(obs[2]), dtheta], axis=-1)
+
     def first_action(self, plan: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Standardised plan [K, 2] -> its first command [speed, heading change] (unclipped)."""
         speed_frac, psi = plan[0] * self.action_std + self.action_mean

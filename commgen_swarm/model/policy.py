@@ -291,9 +291,7 @@ class AgentController:
         """Current plan [K, 2] in physical units (before clipping; zeros before the first act)."""
         if not self._has_plan:
             return np.zeros((self.policy.horizon, 2))
-        obs = torch.as_tensor(self._obs, dtype=torch.float32)
-        return self.policy.model.normalizer.denormalize_actions(
-            torch.as_tensor(self._plan)[None], obs[2:3], obs[1:2])[0].double().numpy()
+        return self._net.plan_actions(self._plan, self._obs)
 
 
 def plan_step(model: CommGenModel, inference: InferenceConfig, features: torch.Tensor,
