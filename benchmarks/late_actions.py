@@ -30,22 +30,24 @@ from pathlib import Path
 import numpy as np
 
 _WORLD = re.compile(r"tick (\d+) start ([\d.]+) obs_sent ([\d.]+) got (\d+)/(\d+) at ([\d.]+) "
-                    r"deadline ([-\d.]+) late_start ([-\d.]+) missing (\[[^\]]*\])")
+                    r"deadline ([-\d.]+) late_start ([-\d.]+) (?:grace ([-\d.]+) )?missing (\[[^\]]*\])")
 _ACT = re.compile(r"act (\d+) (\d+) ([\d.]+)$")
 _AGENT = re.compile(r"tick (\d+) obs_at ([\d.]+) budget ([-\d.]+) window ([-\d.]+) "
                     r"deadline_in ([-\d.]+) heard (\d+) .*sent ([-\d.]+)")
 
 
 def parse_world(lines) -> dict[int, dict]:
-    """tick -> {start (monotonic s), deadline (s after start), missing [agent ids], arrived
-    {agent: monotonic s its action reached the world's callback}}."""
+    """tick -> {start (monotonic s), deadline (s after start, moved by the tick's stall grace),
+    grace (s), missing [agent ids], arrived {agent: monotonic s its action reached the world's
+    callback}}."""
     out: dict[int, dict] = {}
     arrived: dict[int, dict[int, float]] = {}
     for line in lines:
         m = _WORLD.match(line)
         if m:
-            out[int(m[1])] = {"start": float(m[2]), "deadline": float(m[7]),
-                              "missing": ast.literal_eval(m[9])}
+            grace = float(m[9] or 0.0)
+            out[int(m[1])] = {"start": float(m[2]), "deadline": float(m[7]) + grace, "grace": grace,
+                              "missing": ast.literal_eval(m[10])}
             continue
         a = _ACT.match(line)
         if a:
@@ -100,6 +102,8 @@ def breakdown(world: dict[int, dict], agents: dict[int, dict[int, dict]]) -> dic
     return {
         "ticks": len(world), "late_actions": int(sum(causes.values())), "causes": dict(causes),
         "ticks_with_late": int(sum(1 for w in world.values() if w["missing"])),
+        "stall_ticks": int(sum(1 for w in world.values() if w.get("grace", 0.0) > 0.0)),
+        "stall_grace_ms": round(1e3 * sum(w.get("grace", 0.0) for w in world.values()), 1),
         "obs_first_ms_p50_p90_p99": pct(first_obs), "obs_last_ms_p50_p90_p99": pct(last_obs),
         "sent_ms_p50_p90_p99": pct(sends), "deadline_ms_p50": pct(deadlines)[0] if deadlines else None,
         "late_margin_ms_p50_p90_p99": pct(late_margin),
@@ -124,7 +128,8 @@ def analyse(run_dir: Path) -> dict:
 
 
 def _print(rep: dict) -> None:
-    print(f"{rep['late_actions']} late actions in {rep['ticks_with_late']} of {rep['ticks']} ticks")
+    print(f"{rep['late_actions']} late actions in {rep['ticks_with_late']} of {rep['ticks']} ticks; "
+          f"{rep['stall_ticks']} ticks' deadlines moved by host stalls ({rep['stall_grace_ms']} ms in all)")
     for cause, k in sorted(rep["causes"].items(), key=lambda x: -x[1]):
         print(f"  {k:6d}  {cause}")
     print("ms after the tick's start (p50 / p90 / p99 over ticks or actions):")

@@ -16,6 +16,9 @@ expected (receiver, sender) messages heard within their tick's comm window. Memo
 (proportional set size: shared pages split between the processes that map them -- the
 fork-shared imports count once) of the agent processes, sampled mid-run. ``load`` is the
 machine's 1-minute load average before the run (the CPUs are shared; read figures beside it).
+``late %`` counts actions that missed their tick's deadline; ``no grace`` adds those taken only
+because a host stall the world saw moved the deadline (``runtime.stall_grace``; ``grace
+ticks/ms``: how many ticks' deadlines moved, by how much in all).
 """
 
 from __future__ import annotations
@@ -124,6 +127,9 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
         "rss_mb_per_agent": (sum(m[0] for m in mem) / len(mem) / 1024) if mem else None,
         "pss_mb_per_agent": (sum(m[1] for m in mem) / len(mem) / 1024) if mem else None,
         "late_per_tick": o.get("late_per_tick"), "radio_rejoins": o.get("radio_rejoins"),
+        "stall_ticks": o.get("stall_ticks"), "stall_grace_s": o.get("stall_grace_s"),
+        "late_without_grace_fraction": (o.get("late_actions", 0) + (o.get("late_without_grace") or 0))
+        / max(o.get("actions_expected", 1), 1),
         "wall_s": time.monotonic() - t0, "reason": o.get("reason"), "load": load,
         "network": network or {}, "error": error, **probe.summary(),
     }
@@ -214,14 +220,17 @@ def main(argv=None) -> int:
             row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}_{k}", network, ns.checkpoint)
             rows.append(row)
             print(json.dumps(row), flush=True)
-    print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'up s':>6} {'delivered':>9} {'RSS MB':>7} {'PSS MB':>7} "
-          f"{'load':>5} {'stall p99.9/max ms':>19}")
+    print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'no grace':>8} {'up s':>6} {'delivered':>9} {'RSS MB':>7} "
+          f"{'PSS MB':>7} {'load':>5} {'stall p99.9/max ms':>19} {'grace ticks/ms':>14}")
     for r in rows:
         f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
+        grace_ms = None if r.get("stall_grace_s") is None else 1e3 * r["stall_grace_s"]
         print(f"{r['agents']:>4} {f(r['tick_rate_hz'], '.2f'):>8} {100 * r['late_fraction']:>7.3f} "
+              f"{100 * r.get('late_without_grace_fraction', r['late_fraction']):>8.3f} "
               f"{f(r['agents_up_s'], '.2f'):>6} {f(r['delivered_fraction'], '.3f'):>9} "
               f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7} {r['load']:>5.1f} "
-              f"{f(r.get('stall_p999_ms'), '.1f'):>9}/{f(r.get('stall_max_ms'), '.1f')}")
+              f"{f(r.get('stall_p999_ms'), '.1f'):>9}/{f(r.get('stall_max_ms'), '.1f'):<9}"
+              f"{f(r.get('stall_ticks'), 'd'):>5}/{f(grace_ms, '.0f')}")
     if ns.json:
         Path(ns.json).write_text(json.dumps(rows, indent=1))
     if ns.png:

@@ -170,6 +170,14 @@ class RuntimeSection(BaseModel):
         "oversubscribed the emulated radio loses capacity (messages come late or not at all) before "
         "the agents lose the time to act",
     )
+    stall_grace: bool = Field(
+        True,
+        description="realtime: a host stall the world sees while collecting a tick's actions (its "
+        "timed wait returned over 3 ms late: a VM pause) moves that tick's deadline by as much, up "
+        "to 0.3 of the period, instead of counting the agents, frozen as well, late; the outcome "
+        "reports stall_ticks, stall_grace_s and late_without_grace (what the unmoved deadlines "
+        "would have added to late_actions)",
+    )
     radio_idle: bool = Field(
         True,
         description="once every process is up, the radio plane also moves to Linux's SCHED_IDLE "

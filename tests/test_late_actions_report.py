@@ -25,8 +25,8 @@ def test_breakdown_tells_a_late_decision_from_a_late_delivery():
     world = la.parse_world([
         "tick 0 start 100.0000 obs_sent 0.0010 got 3/3 at 0.0500 deadline 0.0900 late_start 0.0000 "
         "missing [] arrived [40.0]",
-        "tick 1 start 100.1000 obs_sent 0.0010 got 1/3 at 0.0900 deadline 0.0900 late_start 0.0000 "
-        "missing [1, 2] arrived [50.0]",
+        "tick 1 start 100.1000 obs_sent 0.0010 got 1/3 at 0.0900 deadline 0.0850 late_start 0.0000 "
+        "grace 0.0050 missing [1, 2] arrived [50.0]",  # a host stall moved its deadline by 5 ms
         "act 0 0 100.04700", "act 1 0 100.14800", "act 1 2 100.19500",  # agent 2's came after the deadline
         "something else",
     ])
@@ -48,6 +48,7 @@ def test_breakdown_tells_a_late_decision_from_a_late_delivery():
     assert rep["causes"] == {"sent after the deadline": 1, "sent in time, arrived late": 1}
     assert rep["obs_first_ms_p50_p90_p99"][0] == 5.0
     assert rep["deadline_ms_p50"] == 90.0
+    assert rep["stall_ticks"] == 1 and rep["stall_grace_ms"] == 5.0
     # trips: tick 0 agent 0 sent at 100.046, arrived 100.047; tick 1 agent 0 sent 100.146 ->
     # 100.148, agent 2 sent 100.160 -> 100.195
     assert rep["action_transit_ms_p50_p90_p99"][0] == 2.0 and rep["action_transit_ms_p50_p90_p99"][-1] > 30

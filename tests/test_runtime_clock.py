@@ -30,3 +30,64 @@ def test_a_stall_restarts_the_grid_from_now():
     assert next_grid_start(2.0, late, PERIOD) == late
     just_in = 2.0 + PERIOD + (GRID_SLACK - 0.05) * PERIOD
     assert next_grid_start(2.0, just_in, PERIOD) == pytest.approx(2.0 + PERIOD)
+
+
+class _FakeClock:
+    """Monotonic time the fake condition advances: each wait sleeps its timeout, the first wait
+    that starts after ``stall_at`` returns ``stall_s`` late (the host froze), and an action
+    arrives at ``act_at``."""
+
+    def __init__(self, world, stall_at: float, stall_s: float, act_at: float | None) -> None:
+        self.now, self.world = 0.0, world
+        self.stall_at, self.stall_s, self.act_at = stall_at, stall_s, act_at
+        self.waits: list[float] = []
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def wait(self, timeout: float) -> None:
+        self.waits.append(timeout)
+        end = self.now + timeout
+        if self.stall_s and self.now >= self.stall_at:
+            end += self.stall_s
+            self.stall_s = 0.0
+        if self.act_at is not None and self.now < self.act_at <= end:
+            self.world.actions[0] = (1.0, 0.0)
+            end = max(self.act_at, self.now)
+        self.now = end
+
+
+def _collect(monkeypatch, stall_at, stall_s, act_at, grace_cap=0.03, deadline=0.1):
+    import threading
+
+    import numpy as np
+
+    import world.world_process as wp
+
+    world = wp.WorldProcess.__new__(wp.WorldProcess)  # only what _collect reads
+    world.actions, world.stop = {}, threading.Event()
+    clock = _FakeClock(world, stall_at, stall_s, act_at)
+    world.cond = clock
+    monkeypatch.setattr(wp.time, "monotonic", clock.monotonic)
+    grace = world._collect(np.array([0]), deadline, grace_cap)
+    return grace, clock, world
+
+
+def test_a_host_stall_while_collecting_moves_the_deadline(monkeypatch):
+    from world.world_process import STALL_TOLERANCE_S
+
+    # frozen 20 ms at 60 ms; the action comes at 110 ms, after the deadline but within the grace
+    grace, clock, world = _collect(monkeypatch, stall_at=0.06, stall_s=0.02, act_at=0.11)
+    assert grace == pytest.approx(0.02 - STALL_TOLERANCE_S)
+    assert 0 in world.actions and clock.now == pytest.approx(0.11)
+    assert max(clock.waits) <= 0.01 + 1e-12  # timed waits short enough to see a stall
+
+
+def test_the_grace_is_capped_and_off_without_a_stall(monkeypatch):
+    grace, clock, world = _collect(monkeypatch, stall_at=0.06, stall_s=0.2, act_at=None)
+    assert grace == pytest.approx(0.03)  # the cap; the tick closes as soon as the world runs again
+    assert clock.now == pytest.approx(0.27)
+    grace, clock, world = _collect(monkeypatch, stall_at=1.0, stall_s=0.0, act_at=0.105)
+    assert grace == 0.0 and world.actions == {} and clock.now == pytest.approx(0.1)  # late: not taken
+    grace, clock, world = _collect(monkeypatch, stall_at=0.0, stall_s=0.05, act_at=None, grace_cap=0.0)
+    assert grace == 0.0 and clock.waits == [0.1]  # stall_grace off: one wait until the deadline

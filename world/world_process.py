@@ -11,7 +11,13 @@ Each tick ``t``:
      deadline is the end of the tick's period and the world steps right after it, at the start of
      the next period (whose observations go out a step's time late: ~2.5 ms at 64 agents, instead
      of every tick's deadline coming that much early); a world more than a tenth of a period
-     behind its grid (a stall) restarts the grid rather than rush (:func:`next_grid_start`). Each
+     behind its grid (a stall) restarts the grid rather than rush (:func:`next_grid_start`). A
+     host stall the world sees while it collects (a timed wait that returns over
+     ``STALL_TOLERANCE_S`` late: a VM pause, nothing of this process ran) moves the tick's
+     deadline by as much, up to ``STALL_GRACE_MAX`` of the period (``runtime.stall_grace``): the
+     agents were frozen too, and the simulator's clock pauses with the host's rather than count
+     them late for time in which nothing ran (``stall_grace_s`` and ``late_without_grace`` in
+     the outcome say how much it did). Each
      observation carries its ``budget`` (seconds left until the deadline) and the deadline on
      the world's wall clock, so agents close their comm window in time. The first tick waits for
      every action as in lockstep (first routes and code paths are slow in every process): the
@@ -53,6 +59,9 @@ RADIO_REJOIN_S = 3.0  # start-up: a radio session unseen this long after the las
 PRIVILEGED_POLICIES = ("cadrl", "ga3c", "orca")
 COMMUNICATING_POLICIES = ("commgen", "echo")
 GRID_SLACK = 0.1  # realtime: how far (in periods) the world may run behind its grid before it restarts it
+STALL_PROBE_S = 0.01  # realtime: the longest timed wait while collecting actions (a stall shows within it)
+STALL_TOLERANCE_S = 0.003  # a wait returning later than this past its timeout is a host stall
+STALL_GRACE_MAX = 0.3  # ... which moves the tick's deadline by as much, up to this fraction of the period
 
 
 def next_grid_start(start: float, now: float, period: float, slack: float = GRID_SLACK) -> float:
@@ -87,11 +96,14 @@ class WorldProcess:
         self.stop = threading.Event()
         self.stop_reason = ""
         self.late_actions = 0
+        self.stall_ticks = 0  # realtime ticks whose deadline a host stall moved (stall_grace)
+        self.stall_grace_s = 0.0  # ... by this much in all
+        self.late_without_grace = 0  # actions those ticks took that came after the unmoved deadline
         self.actions_expected = 0
         self.stale_actions = 0
         self.radio_rejoins = 0  # start-up: radio sessions the world asked to reopen
         self.awaited = 0  # how many actions the tick waits for (0: not waiting yet)
-        self._arrived: dict[int, float] = {}  # agent -> when its action came (debug timing only)
+        self._arrived: dict[int, float] = {}  # agent -> when its action for this tick came
         # telemetry samples, decoded by the main thread between ticks (bounded: a flood drops the
         # oldest): off the action path, whose callbacks share the GIL with them
         self._telemetry: collections.deque = collections.deque(maxlen=max(1024, 8 * self.n))
@@ -108,7 +120,7 @@ class WorldProcess:
     # ------------------------------------------------------------------ callbacks
     def _on_act(self, sample) -> None:
         try:
-            t_cb = time.monotonic() if _DEBUG else 0.0
+            t_cb = time.monotonic()
             m = wire.decode_act(sample.payload.to_bytes(), self.n,
                                 key_agent=wire.Keys.last_index(sample.key_expr))
             if _DEBUG:  # every action's arrival, on time or not (benchmarks/late_actions.py)
@@ -121,8 +133,7 @@ class WorldProcess:
                         self.stale_actions += 1
                     raise
                 self.actions[m.agent] = m.action
-                if _DEBUG:
-                    self._arrived[m.agent] = t_cb
+                self._arrived[m.agent] = t_cb
                 if len(self.actions) >= self.awaited:  # maybe the last one: wake the tick loop
                     self.cond.notify_all()
         except wire.WireError as e:
@@ -317,6 +328,25 @@ class WorldProcess:
                 self.cond.wait(min(left, 0.05))
         self._read_telemetry()
 
+    def _collect(self, waiting: np.ndarray, deadline: float, grace_cap: float) -> float:
+        """With ``self.cond`` held: wait until every agent in ``waiting`` has acted or the deadline
+        passed, plus the host stalls seen meanwhile (each wait's lateness past its timeout beyond
+        ``STALL_TOLERANCE_S``), up to ``grace_cap`` seconds. Returns the grace used."""
+        grace = 0.0
+        while not self.stop.is_set():
+            if all(self.actions.get(i) is not None for i in waiting):
+                break
+            now = time.monotonic()
+            left = deadline + grace - now
+            if left <= 0:
+                break
+            timeout = min(left, STALL_PROBE_S) if grace_cap > 0.0 else left
+            self.cond.wait(timeout)
+            late = time.monotonic() - (now + timeout) - STALL_TOLERANCE_S
+            if late > 0.0 and grace_cap > 0.0:
+                grace = min(grace + late, grace_cap)
+        return grace
+
     def _publish_state(self, state_pub) -> None:
         self._read_telemetry()  # the reports that came while the world waited for this tick
         s = self.sim.state
@@ -374,17 +404,18 @@ class WorldProcess:
                 obs_pubs[i].put(payload)
             t_obs_done = time.monotonic()
             waiting = np.flatnonzero(active & self.alive)
+            grace_cap = STALL_GRACE_MAX * period if (spec.runtime.stall_grace and not lockstep
+                                                     and t != first_tick) else 0.0
             with self.cond:
                 self.awaited = len(waiting)
-                while not self.stop.is_set():
-                    if all(self.actions.get(i) is not None for i in waiting):
-                        break
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        break
-                    self.cond.wait(left)
-                got = dict(self.actions)
+                grace = self._collect(waiting, deadline, grace_cap)
+                got, arrived = dict(self.actions), self._arrived
+                self._arrived = {}
                 self.tick = t + 1  # anything for tick t arriving from now on is stale
+            if grace > 0.0:
+                self.stall_ticks += 1
+                self.stall_grace_s += grace
+                self.late_without_grace += sum(1 for a in arrived.values() if a > deadline)
             late_now = 0
             for i in np.flatnonzero(active):
                 self.actions_expected += 1
@@ -404,10 +435,9 @@ class WorldProcess:
                 print(f"tick {t} start {tick_start:.4f} obs_sent {t_obs_done - tick_start:.4f} got "
                       f"{len(got)}/{len(waiting)} at {time.monotonic() - tick_start:.4f} deadline "
                       f"{deadline - tick_start:.4f} late_start {tick_start - next_start:.4f} "
-                      f"missing {[int(i) for i in waiting if i not in got]} "
-                      f"arrived {sorted(round((a - tick_start) * 1e3, 1) for a in self._arrived.values())[-5:]}",
+                      f"grace {grace:.4f} missing {[int(i) for i in waiting if i not in got]} "
+                      f"arrived {sorted(round((a - tick_start) * 1e3, 1) for a in arrived.values())[-5:]}",
                       flush=True)
-                self._arrived = {}
             before = sim.state.status[0].copy()
             sim.step(held[None])
             traj["action"].append(sim.state.last_action[0].copy())
@@ -471,6 +501,8 @@ class WorldProcess:
             "collision": outcome.collision, "late_actions": outcome.late_actions,
             "actions_expected": outcome.actions_expected, "stale_actions": self.stale_actions,
             "radio_rejoins": self.radio_rejoins, "telemetry_dropped": self.telemetry_dropped,
+            "stall_ticks": self.stall_ticks, "stall_grace_s": self.stall_grace_s,
+            "late_without_grace": self.late_without_grace,
             "policies": self.spec.policies,
             "heard": self.heard_total, "heard_expected": self.heard_expected,
             "heard_per_tick": [self.heard_by_tick.get(t, 0) for t in range(outcome.steps)],
