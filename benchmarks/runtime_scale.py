@@ -138,7 +138,9 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
 def _label(rows: list[dict]) -> str:
     net = (rows[0].get("network") or {}) if rows else {}
     rng = net.get("radio_range_m")
-    return (f"radio range {rng:g} m" if rng else "all-to-all") + (f", loss {net['loss']:g}" if net.get("loss") else "")
+    policy = rows[0].get("policy", "echo") if rows else "echo"
+    return ((f"radio range {rng:g} m" if rng else "all-to-all") + (f", loss {net['loss']:g}" if net.get("loss") else "")
+            + ("" if policy == "echo" else f", {policy} agents"))
 
 
 def plot(groups: list[tuple[str, list[dict]]], png: str) -> None:
