@@ -91,3 +91,16 @@ def test_the_grace_is_capped_and_off_without_a_stall(monkeypatch):
     assert grace == 0.0 and world.actions == {} and clock.now == pytest.approx(0.1)  # late: not taken
     grace, clock, world = _collect(monkeypatch, stall_at=0.0, stall_s=0.05, act_at=None, grace_cap=0.0)
     assert grace == 0.0 and clock.waits == [0.1]  # stall_grace off: one wait until the deadline
+
+
+def test_the_outcome_table_says_when_stalls_moved_deadlines():
+    from world.launcher import format_outcome
+
+    outcome = {"status": ["arrived"], "policies": ["echo"], "success": [True], "collision": [False],
+               "steps": 50, "time": 5.0, "late_actions": 1, "actions_expected": 50,
+               "delivered_fraction": 1.0, "reason": "done",
+               "metrics": {"time_to_goal": [4.0], "path_length": [3.0], "min_separation": [1.0]}}
+    quiet = format_outcome(outcome)
+    assert "late actions 1/50 (2.00%)" in quiet and "host stalls" not in quiet
+    stalled = format_outcome({**outcome, "stall_ticks": 2, "stall_grace_s": 0.012, "late_without_grace": 3})
+    assert "host stalls moved 2 ticks' deadlines (12 ms in all)" in stalled and "3 more actions" in stalled

@@ -447,6 +447,10 @@ def format_outcome(outcome: dict, timings: dict | None = None) -> str:
         f"{outcome['steps']} steps ({outcome['time']:.1f} s sim), late actions {late}/{exp} "
         f"({100 * late / exp:.2f}%), delivered fraction "
         f"{'-' if df is None else f'{df:.3f}'}, end: {outcome['reason']}")
+    if outcome.get("stall_ticks"):
+        rows.append(f"host stalls moved {outcome['stall_ticks']} ticks' deadlines "
+                    f"({1e3 * outcome.get('stall_grace_s', 0.0):.0f} ms in all); without that "
+                    f"{outcome.get('late_without_grace', 0)} more actions would have been late")
     if timings:
         rows.append("timings: " + ", ".join(f"{k} {v:.2f}" for k, v in timings.items()))
     return "\n".join(rows)
