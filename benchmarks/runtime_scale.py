@@ -110,7 +110,8 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
 
     t0 = time.monotonic()
     with StallProbe() as probe:
-        res = Launcher(spec, record=False, quiet=True, wall_timeout_s=300, on_poll=poll).launch()
+        res = Launcher(spec, record=False, quiet=True, wall_timeout_s=max(300.0, 120.0 + 0.2 * steps),
+                       on_poll=poll).launch()
     o = res.outcome or {}
     mem = [s for s in samples if s[0]]
     error = None
