@@ -200,4 +200,5 @@ def preload(spec) -> None:
         import torch
 
         torch.set_num_threads(1)
-        load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)
+        # the NumPy weights too: built here, every forked agent shares one copy of them
+        load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options).fast_network()

@@ -191,3 +191,19 @@ def test_shipped_checkpoint_loads_and_acts():
     a = policy.act(obs)
     assert a.shape == (6, 2) and np.all(np.isfinite(a))
     assert np.all(a[:, 0] >= 0) and np.all(a[:, 0] <= obs[:, 2] + 1e-9)
+
+
+def test_agent_controllers_share_one_numpy_network_until_the_weights_change():
+    """One copy of the NumPy weights per policy (per process tree, when built before the fork),
+    rebuilt when training or loading changes the torch weights."""
+    policy = make_policy()
+    first, second = policy.agent_controller(0), policy.agent_controller(1)
+    assert first._net is second._net is policy.fast_network()
+    obs = random_observations(np.random.default_rng(0), 1, 1)[0, 0]
+    before = first.message(obs)
+    with torch.no_grad():
+        for p in policy.model.communication.message_encoder.parameters():
+            p.add_(0.5)
+    later = policy.agent_controller(2)
+    assert later._net is not first._net
+    assert not np.allclose(later.message(obs), before)

@@ -28,6 +28,7 @@ Randomness is per agent: agent i of episode b draws from its own ``torch.Generat
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -75,6 +76,7 @@ class SwarmPolicy:
         self._seed = 0
         self._last_speed: np.ndarray | None = None  # [B, N] speed executed last step (the shield's)
         self.shield_interventions = 0  # commands the shield replaced since reset
+        self._fast = None  # (weights' version stamp, FastNetwork) shared by the agent controllers
 
     # ----------------------------------------------------------------- settings
     @property
@@ -196,6 +198,22 @@ class SwarmPolicy:
         plans = self.model.normalizer.denormalize_actions(self._plans, ref[..., 0], ref[..., 1]).double().numpy()
         return np.where(self._has_plan[..., None, None], plans, 0.0)
 
+    def fast_network(self):
+        """The NumPy copy of the execution-time network (:class:`commgen_swarm.model.fast.FastNetwork`,
+        ~1.5 MB of float32 weights), built once and shared by every :class:`AgentController` of
+        this policy; built before a fork (the launcher's preload), by every agent process too: one
+        copy of the weights in memory and in the CPU caches instead of one per process. Rebuilt
+        when the weights changed since (torch's in-place version counters)."""
+        from commgen_swarm.model.fast import FastNetwork
+
+        try:
+            stamp = tuple(t._version for t in itertools.chain(self.model.parameters(), self.model.buffers()))
+        except RuntimeError:  # inference-mode tensors keep no version counter: never cache
+            return FastNetwork(self.model)
+        if self._fast is None or self._fast[0] != stamp:
+            self._fast = (stamp, FastNetwork(self.model))
+        return self._fast[1]
+
     def agent_controller(self, agent_index: int, seed: int = 0, episode: int = 0) -> "AgentController":
         """Per-agent form for the process runtime (same numbers as the swarm form reset with the
         same seed)."""
@@ -210,11 +228,9 @@ class AgentController:
     millisecond on one core."""
 
     def __init__(self, policy: SwarmPolicy, agent_index: int, seed: int = 0, episode: int = 0) -> None:
-        from commgen_swarm.model.fast import FastNetwork
-
         self.policy = policy
         self.agent_index, self.seed, self.episode = int(agent_index), int(seed), int(episode)
-        self._net = FastNetwork(policy.model)
+        self._net = policy.fast_network()
         self.reset()
 
     def reset(self) -> None:
