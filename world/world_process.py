@@ -381,10 +381,9 @@ class WorldProcess:
             obs = sim.observations()[0]
             active = sim.state.active[0]
             priv = wire.Privileged.from_world_state(sim.state) if self.expert.any() else None
-            if lockstep or t == first_tick:  # realtime: the clock starts once everyone acted once
-                deadline = tick_start + spec.runtime.action_deadline_s
-            else:  # the end of this tick's period on the grid: the world steps after it
-                deadline = next_start + period
+            on_grid = not lockstep and t != first_tick  # realtime: the grid starts once everyone acted once
+            # on the grid: the end of this tick's period (the world steps after it)
+            deadline = next_start + period if on_grid else tick_start + spec.runtime.action_deadline_s
             hears = self._radio_pairs(sim.state.position[0])  # [i, j]: i is expected to hear j
             self.expected_by_tick[t] = int(hears.sum())
             self.heard_expected += self.expected_by_tick[t]
@@ -404,8 +403,7 @@ class WorldProcess:
                 obs_pubs[i].put(payload)
             t_obs_done = time.monotonic()
             waiting = np.flatnonzero(active & self.alive)
-            grace_cap = STALL_GRACE_MAX * period if (spec.runtime.stall_grace and not lockstep
-                                                     and t != first_tick) else 0.0
+            grace_cap = STALL_GRACE_MAX * period if (on_grid and spec.runtime.stall_grace) else 0.0
             with self.cond:
                 self.awaited = len(waiting)
                 grace = self._collect(waiting, deadline, grace_cap)
