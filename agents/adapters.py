@@ -174,9 +174,9 @@ def make_adapter(name: str, index: int, spec):
         except ImportError:
             pass
         policy = load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)
-        # the seed CommgenPolicy(seed=spec.seed) uses for its first episode batch, so the runtime
-        # and the batched mask model draw the same noise
-        return CommgenAdapter(policy.agent_controller(index, seed=spec.seed * 1_000_003, episode=0))
+        # CommgenPolicy(seed=spec.seed)'s noise for case 0, so the runtime and the batched mask
+        # model draw the same noise
+        return CommgenAdapter(policy.agent_controller(index, seed=spec.seed, episode=0))
     raise ValueError(f"unknown policy {name!r}")
 
 

@@ -78,6 +78,64 @@ def rollout(
     return steps
 
 
+def run_to_end(
+    sim: Simulator,
+    policies: Mapping[str, Policy],
+    assignment: np.ndarray,
+    max_steps: int | None = None,
+    compact_below: float = 0.5,
+) -> tuple[dict[str, np.ndarray], int]:
+    """Step ``sim`` until every agent is done (or max_steps) and return (per-agent metrics [B, N]
+    of :meth:`Simulator.agent_metrics`, steps run).
+
+    Same outcome as :func:`rollout`, faster: when every policy can follow a smaller batch (has
+    ``select_episodes(index)``), the finished episodes are dropped from the simulator and the
+    policies once fewer than ``compact_below`` of the batch is still running, so the last long
+    episodes run alone. Policies must give each episode's outcome independently of the others
+    in its batch (the learned policy's noise is keyed per episode, the experts are deterministic).
+    """
+    b = sim.state.batch_size
+    assignment = assignment_array(assignment, b, sim.state.num_agents)
+    unknown = set(np.unique(assignment)) - set(policies)
+    if unknown:
+        raise ValueError(f"no policy given for {sorted(unknown)}")
+    masks = {name: assignment == name for name in policies}
+    for name, policy in policies.items():
+        if masks[name].any():
+            policy.reset(sim.state, masks[name], sim.config)
+    can_compact = all(hasattr(p, "select_episodes") for p in policies.values())
+    limit = max_steps if max_steps is not None else sim.max_steps()
+    rows = np.arange(b)              # original episode of each row of the current batch
+    finished: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+    steps = 0
+    while not sim.done and steps < limit:
+        active = sim.state.active
+        actions = np.zeros(sim.state.position.shape)
+        for name, policy in policies.items():
+            mask = masks[name] & active
+            if mask.any():
+                actions = np.where(mask[..., None], policy.act(sim.state, masks[name]), actions)
+        sim.step(actions)
+        steps += 1
+        live = ~sim.episode_done
+        if can_compact and live.sum() < compact_below * len(rows) and live.any():
+            done_rows = np.flatnonzero(~live)
+            metrics = sim.agent_metrics()
+            finished.append((rows[done_rows], {k: v[done_rows] for k, v in metrics.items()}))
+            keep = np.flatnonzero(live)
+            sim = sim.subset(keep)
+            for policy in policies.values():
+                policy.select_episodes(keep)
+            masks = {k: v[keep] for k, v in masks.items()}
+            rows = rows[keep]
+    finished.append((rows, sim.agent_metrics()))
+    out = {k: np.empty((b,) + v.shape[1:], dtype=v.dtype) for k, v in finished[-1][1].items()}
+    for index, metrics in finished:
+        for k, v in metrics.items():
+            out[k][index] = v
+    return out, steps
+
+
 def run_episodes(
     cases: Cases,
     policies: Mapping[str, Policy],
@@ -96,9 +154,9 @@ def run_episodes(
     bar = _progress_bar(b, description) if progress else None
     for lo in range(0, b, chunk):
         sl = slice(lo, min(lo + chunk, b))
-        sim = Simulator(cases.select(sl), sim_config)
-        total_steps += rollout(sim, policies, assign[sl])
-        parts.append(sim.agent_metrics())
+        metrics, steps = run_to_end(Simulator(cases.select(sl), sim_config), policies, assign[sl])
+        total_steps += steps
+        parts.append(metrics)
         if bar is not None:
             bar.update(sl.stop - sl.start)
     if bar is not None:

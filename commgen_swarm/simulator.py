@@ -39,7 +39,10 @@ STATUS_NAMES = {ACTIVE: "active", ARRIVED: "arrived", COLLIDED: "collided", TIME
 class Cases:
     """Initial conditions of B episodes with N agents each.
 
-    start, goal: [B, N, 2]; radius, pref_speed, heading: [B, N] (heading defaults to facing the goal).
+    start, goal: [B, N, 2]; radius, pref_speed, heading: [B, N] (heading defaults to facing the goal);
+    episode_ids: [B] int, each case's number in the set it came from (default 0..B-1). Sub-batches
+    keep their cases' numbers, so a policy that keys its randomness on them
+    (:mod:`commgen_swarm.model.noise`) gives every case the same outcome however the set is split.
     """
 
     start: np.ndarray
@@ -47,6 +50,7 @@ class Cases:
     radius: np.ndarray
     pref_speed: np.ndarray
     heading: np.ndarray | None = None
+    episode_ids: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.start = np.asarray(self.start, dtype=np.float64)
@@ -73,6 +77,8 @@ class Cases:
             d = self.goal - self.start
             self.heading = np.arctan2(d[..., 1], d[..., 0])
         self.heading = np.asarray(self.heading, dtype=np.float64).reshape(b, n)
+        self.episode_ids = (np.arange(b, dtype=np.int64) if self.episode_ids is None
+                            else np.asarray(self.episode_ids, dtype=np.int64).reshape(b))
 
     @property
     def batch_size(self) -> int:
@@ -86,7 +92,7 @@ class Cases:
         """Sub-batch of episodes (index: slice or int array)."""
         return Cases(
             self.start[index], self.goal[index], self.radius[index],
-            self.pref_speed[index], self.heading[index],
+            self.pref_speed[index], self.heading[index], np.atleast_1d(self.episode_ids[index]),
         )
 
     @staticmethod
@@ -97,7 +103,7 @@ class Cases:
             np.concatenate([p.radius for p in parts]),
             np.concatenate([p.pref_speed for p in parts]),
             np.concatenate([p.heading for p in parts]),
-        )
+        )  # a new set: its cases are numbered 0..B-1
 
 
 class SimConfig:
@@ -136,6 +142,13 @@ class WorldState:
     step: int = 0
     time: float = 0.0
     last_action: np.ndarray = field(default=None)  # [B, N, 2] as executed (after clipping)
+    episode_id: np.ndarray = field(default=None)  # [B] int64, Cases.episode_ids (None: 0..B-1)
+
+    def episode_ids(self) -> np.ndarray:
+        """[B] int64: each episode's case number (0..B-1 when the state was built without them)."""
+        if self.episode_id is None:
+            return np.arange(self.batch_size, dtype=np.int64)
+        return np.asarray(self.episode_id, dtype=np.int64)
 
     @property
     def active(self) -> np.ndarray:
@@ -181,6 +194,7 @@ class Simulator:
             pref_speed=cases.pref_speed.copy(),
             status=np.zeros((b, n), dtype=np.int8),
             last_action=zeros2.copy(),
+            episode_id=cases.episode_ids.copy(),
         )
         straight = np.maximum(
             np.linalg.norm(cases.goal - cases.start, axis=-1) - self.config.goal_tolerance, 0.0
@@ -289,9 +303,11 @@ class Simulator:
     # ------------------------------------------------------------------ outcome
     def agent_metrics(self) -> dict[str, np.ndarray]:
         """Per-agent outcome, each [B, N]: success, collision, timeout (bool), time_to_goal (s, nan
-        if not arrived), path_length (m), min_separation (m, surface distance; negative = overlap)."""
+        if not arrived), path_length (m), min_separation (m, surface distance; negative = overlap),
+        steps (int, the steps the agent was active: its decisions)."""
         st = self.state.status
         return {
+            "steps": np.where(self.end_step >= 0, self.end_step, self.state.step),
             "success": st == ARRIVED,
             "collision": st == COLLIDED,
             "timeout": st == TIMED_OUT,
@@ -299,6 +315,21 @@ class Simulator:
             "path_length": self.path_length.copy(),
             "min_separation": self.min_separation.copy(),
         }
+
+    def subset(self, index: np.ndarray) -> "Simulator":
+        """A simulator of the episodes ``index`` [B'] only, continuing from their present state
+        (the same rules, clock and metrics so far): the batched evaluator drops finished
+        episodes with it, so they cost nothing while the last ones run on."""
+        index = np.asarray(index, dtype=np.int64)
+        sub = Simulator.__new__(Simulator)
+        sub.config, sub.cases = self.config, self.cases.select(index)
+        sub.state = dataclasses.replace(
+            self.state, **{f.name: getattr(self.state, f.name)[index] for f in dataclasses.fields(self.state)
+                           if isinstance(getattr(self.state, f.name), np.ndarray)}
+        )
+        for name in ("time_limit", "time_to_goal", "path_length", "min_separation", "end_step"):
+            setattr(sub, name, getattr(self, name)[index].copy())
+        return sub
 
     def max_steps(self) -> int:
         """Steps after which every agent must have timed out."""

@@ -108,6 +108,32 @@ class InteractionEncoder(nn.Module):
         pair = torch.cat(parts, dim=-1)
         return self.interaction(pair), self.compatibility(pair)[..., 0]
 
+    def first_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first layers of I and alpha stacked: weight [2h, width], bias [2h]."""
+        first_i, first_a = self.interaction[0], self.compatibility[0]
+        return torch.cat([first_i.weight, first_a.weight]), torch.cat([first_i.bias, first_a.bias])
+
+    def pooled(self, hidden: torch.Tensor, received: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The rest of I and alpha and the masked softmax pooling (Eqs. 7-8), from the pairs'
+        activated first layers hidden [..., P, 2h] and received [..., P] bool ->
+        (m_bar [..., d_c], has_message [...]); m_bar is 0 where nothing was received."""
+        h = self.interaction[0].out_features
+        z_hidden, a_hidden = hidden[..., :h], hidden[..., h:]
+        for layer in list(self.interaction)[2:-1]:  # past the first layer and its activation
+            z_hidden = layer(z_hidden)
+        alpha = a_hidden
+        for layer in list(self.compatibility)[2:]:
+            alpha = layer(alpha)
+        alpha = alpha[..., 0]
+        any_received = received.any(dim=-1)
+        scores = alpha.masked_fill(~received, float("-inf"))
+        scores = torch.where(any_received[..., None], scores, torch.zeros_like(scores))
+        weights = torch.softmax(scores, dim=-1) * received
+        last = self.interaction[-1]
+        pooled = (weights[..., None] * z_hidden).sum(dim=-2)
+        m_bar = pooled @ last.weight.T + last.bias * any_received[..., None].to(pooled.dtype)
+        return m_bar, any_received
+
 
 def aggregate_messages(
     z: torch.Tensor, alpha: torch.Tensor, received: torch.Tensor
@@ -139,16 +165,44 @@ class CommunicationModule(nn.Module):
         """features [..., N, F], raw obs [..., N, 8] -> [..., N, d_m (+ 8)]."""
         return self.message_encoder(obs_features, obs)
 
-    def aggregate(self, messages: torch.Tensor, comm_mask: torch.Tensor | None = None):
+    def aggregate(self, messages: torch.Tensor, comm_mask: torch.Tensor | None = None,
+                  receivers: tuple[torch.Tensor, torch.Tensor] | None = None):
         """messages: [B, N, d_m]; comm_mask: [B, N, N] bool (i receives j), None = everyone hears
-        everyone. The diagonal is ignored. Returns (m_bar [B, N, d_c], has_message [B, N])."""
+        everyone. The diagonal is ignored. receivers: None (every agent) or index tensors
+        (episode [M], agent [M]) of the receivers to aggregate for. Returns (m_bar [B, N, d_c],
+        has_message [B, N]), or [M, d_c] and [M] for the given receivers.
+
+        Computed in the factored form of I and alpha, which is the same function: their first
+        layers are linear in the concatenation ``[m_i, m_j, geometry_ij]``, so the receiver's and
+        the sender's parts are computed once per agent and only the pair geometry per pair; the
+        last layer of I is linear too, so it is applied once to the attention-weighted sum of its
+        hidden layer (the weights sum to one) instead of to every pair's token."""
         b, n, _ = messages.shape
+        enc = self.interaction_encoder
+        d = enc.message_dim
+        learned = messages[..., :d]
+        w_first, b_first = enc.first_layer()
+        own_part = learned @ w_first[:, :d].T + b_first            # [B, N, 2h]
+        peer_part = learned @ w_first[:, d:2 * d].T                # [B, N, 2h]
         eye = torch.eye(n, dtype=torch.bool, device=messages.device)
-        received = ~eye.expand(b, n, n)
-        if comm_mask is not None:
-            received = received & comm_mask.to(torch.bool)
-        z, alpha = self.interaction_encoder(messages[:, :, None, :], messages[:, None, :, :])
-        return aggregate_messages(z, alpha, received)
+        if receivers is None:
+            received = ~eye.expand(b, n, n)
+            if comm_mask is not None:
+                received = received & comm_mask.to(torch.bool)
+            pre = own_part[:, :, None, :] + peer_part[:, None, :, :]   # [B, N, N, 2h]
+            if enc.pair_geometry:
+                raw = messages[..., d:]
+                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[:, :, None, :], raw[:, None, :, :])) @ w_first[:, 2 * d:].T
+        else:
+            bi, ni = receivers
+            received = ~eye[ni]                                         # [M, N]
+            if comm_mask is not None:
+                received = received & comm_mask[bi, ni].to(torch.bool)
+            pre = own_part[bi, ni][:, None, :] + peer_part[bi]           # [M, N, 2h]
+            if enc.pair_geometry:
+                raw = messages[..., d:]
+                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[bi, ni][:, None, :], raw[bi])) @ w_first[:, 2 * d:].T
+        return enc.pooled(torch.nn.functional.silu(pre), received)
 
     def aggregate_received(self, own_message: torch.Tensor, received: torch.Tensor):
         """Per-agent form: own_message [d_m], received [k, d_m] (k >= 0) ->

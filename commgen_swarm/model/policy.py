@@ -21,9 +21,13 @@ Receding horizon, per agent:
   :mod:`commgen_swarm.shield` (each agent's own observation and last speed only), which replaces it
   when it would bring the agent into its nearest neighbour; the plan itself is kept.
 
-Randomness is per agent: agent i of episode b draws from its own ``torch.Generator`` seeded from
-``(seed, b, i)``, so the swarm form, the batched form and the per-agent form
+Randomness is per agent and counter-based (:mod:`commgen_swarm.model.noise`): agent i of
+episode e draws its d-th decision's noise as a function of ``(seed, e, i, d)`` alone, so the swarm
+form, the batched form (any batching of episodes) and the per-agent form
 (:meth:`SwarmPolicy.agent_controller`) give the same numbers on the same inputs.
+
+The batched form computes only what acts: episodes whose agents are all done cost nothing, and
+the pairwise part of the aggregation runs for the receivers that act this step.
 """
 
 from __future__ import annotations
@@ -47,19 +51,12 @@ from commgen_swarm.model.flow import (
     warm_start_alpha,
 )
 from commgen_swarm.model.network import CommGenModel
+from commgen_swarm.model.noise import NoiseStream, agent_keys, plan_noise
 from commgen_swarm.shield import command_is_safe, shield_commands, shield_setting
 
 CHECKPOINT_FORMAT = "commgen-swarm/commgen-policy/v1"
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
-
-
-def agent_generator(seed: int, agent_index: int, episode: int = 0) -> torch.Generator:
-    """The per-agent noise source: seeded from (seed, episode, agent_index)."""
-    state = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(episode), int(agent_index)]).generate_state(2)
-    g = torch.Generator()
-    g.manual_seed(int(state[0]) << 32 | int(state[1]))
-    return g
 
 
 class SwarmPolicy:
@@ -72,7 +69,8 @@ class SwarmPolicy:
         self.limits = limits or AgentLimits()
         self._plans: torch.Tensor | None = None      # [B, N, K, 2] standardised
         self._has_plan: np.ndarray | None = None     # [B, N] bool
-        self._generators: list[list[torch.Generator]] = []
+        self._noise_keys: np.ndarray | None = None   # [B, N] uint64 (noise.agent_keys)
+        self._noise_count: np.ndarray | None = None  # [B, N] int64 draws so far
         self._seed = 0
         self._last_speed: np.ndarray | None = None  # [B, N] speed executed last step (the shield's)
         self.shield_interventions = 0  # commands the shield replaced since reset
@@ -129,17 +127,30 @@ class SwarmPolicy:
         save_checkpoint(self.model, path, self.inference, extra)
 
     # ----------------------------------------------------------------- episodes
-    def reset(self, num_agents: int, seed: int = 0, batch_size: int | None = None) -> None:
-        """Forget all plans; re-seed the per-agent noise. batch_size None = the swarm form (B=1)."""
+    def reset(self, num_agents: int, seed: int = 0, batch_size: int | None = None,
+              episodes=None) -> None:
+        """Forget all plans; re-key the per-agent noise. batch_size None = the swarm form (B=1);
+        episodes [B] int: the episodes' numbers the noise is keyed on (default 0..B-1)."""
         b = 1 if batch_size is None else int(batch_size)
         n = int(num_agents)
         self._seed = int(seed)
         self._plans = torch.zeros(b, n, self.horizon, 2)
         self._has_plan = np.zeros((b, n), dtype=bool)
         self._plan_reference = torch.ones(b, n, 2)  # (v_pref, phi) of the observation behind each plan
-        self._generators = [[agent_generator(seed, i, e) for i in range(n)] for e in range(b)]
+        ids = np.arange(b) if episodes is None else np.asarray(episodes, dtype=np.int64).reshape(b)
+        self._noise_keys = agent_keys(seed, ids, np.arange(n))
+        self._noise_count = np.zeros((b, n), dtype=np.int64)
         self._last_speed = np.zeros((b, n))  # agents start at rest
         self.shield_interventions = 0
+
+    def select_episodes(self, index) -> None:
+        """Batched form: keep the episodes ``index`` [B'] (plans, noise counters, last speeds) and
+        forget the others."""
+        index = np.asarray(index, dtype=np.int64)
+        t = torch.as_tensor(index)
+        self._plans, self._plan_reference = self._plans[t], self._plan_reference[t]
+        self._has_plan, self._last_speed = self._has_plan[index], self._last_speed[index]
+        self._noise_keys, self._noise_count = self._noise_keys[index], self._noise_count[index]
 
     def act(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
             active: np.ndarray | None = None) -> np.ndarray:
@@ -155,37 +166,58 @@ class SwarmPolicy:
                   active: np.ndarray | None = None) -> np.ndarray:
         """Batched form. observations [B, N, 8]; comm_mask [B, N, N] bool or None (all links);
         active [B, N] bool or None (all) -> actions [B, N, 2] float64 (zeros where inactive).
-        Every agent, active or not, sends its message (done agents are still obstacles)."""
-        obs = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
-        b, n, _ = obs.shape
+        Every agent, active or not, sends its message (done agents are still obstacles); only the
+        episodes with an active agent are computed, and the aggregation only for active agents."""
+        observations = np.asarray(observations)
+        b, n, _ = observations.shape
         if self._plans is None or self._plans.shape[:2] != (b, n):
             self.reset(n, self._seed, b)
         act = np.ones((b, n), dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        mask = None if comm_mask is None else torch.as_tensor(np.asarray(comm_mask, dtype=bool))
-        features, m_bar, has_message = self.model.encode(obs, mask)
-        rows = np.argwhere(act)
         out = np.zeros((b, n, 2))
+        rows = np.argwhere(act)
         if len(rows) == 0:
             return out
-        bi, ni = torch.as_tensor(rows[:, 0]), torch.as_tensor(rows[:, 1])
-        gens = [self._generators[e][i] for e, i in rows]
-        plans = plan_step(
-            self.model, self.inference, features[bi, ni], m_bar[bi, ni], has_message[bi, ni],
-            self._plans[bi, ni], torch.as_tensor(self._has_plan[rows[:, 0], rows[:, 1]]), gens,
-        )
-        self._plans[bi, ni] = plans
-        self._has_plan[rows[:, 0], rows[:, 1]] = True
-        self._plan_reference[bi, ni] = obs[bi, ni][:, [2, 1]]
-        first = self.model.normalizer.denormalize_actions(plans[:, :1], obs[bi, ni, 2], obs[bi, ni, 1])[:, 0]
-        own = np.asarray(observations, dtype=np.float64)[rows[:, 0], rows[:, 1]]  # clip in float64
+        live = np.flatnonzero(act.any(axis=1))                     # episodes computed this step
+        local = np.searchsorted(live, rows[:, 0])                  # row -> its episode among `live`
+        obs = torch.as_tensor(observations[live], dtype=torch.float32)
+        mask = None if comm_mask is None else torch.as_tensor(np.asarray(comm_mask, dtype=bool)[live])
+        model = self.model
+        features_all = model.normalizer.observations(obs)          # [L, N, F]
+        messages = model.communication.messages(features_all, obs)
+        li, ni = torch.as_tensor(local), torch.as_tensor(rows[:, 1])
+        m_bar, has_message = model.communication.aggregate(messages, mask, receivers=(li, ni))
+        features = features_all[li, ni]
+        bi, ri = rows[:, 0], rows[:, 1]
+        has_plan = torch.as_tensor(self._has_plan[bi, ri])
+        keep = keeps_plan(self.inference, has_plan, has_message)
+        noise = self._draw_noise(bi, ri, ~keep.numpy())
+        tb, tn = torch.as_tensor(bi), torch.as_tensor(ri)
+        plans = plan_step(model, self.inference, features, m_bar, has_message, self._plans[tb, tn],
+                          has_plan, noise, keep)
+        self._plans[tb, tn] = plans
+        self._has_plan[bi, ri] = True
+        own_obs = obs[li, ni]
+        self._plan_reference[tb, tn] = own_obs[:, [2, 1]]
+        first = model.normalizer.denormalize_actions(plans[:, :1], own_obs[:, 2], own_obs[:, 1])[:, 0]
+        own = np.asarray(observations, dtype=np.float64)[bi, ri]  # clip in float64
         commands = self.limits.clip(first.double().numpy(), own[:, 2])
         if self.inference.shield is not None:
-            commands, replaced = shield_commands(own, commands, self._last_speed[rows[:, 0], rows[:, 1]],
+            commands, replaced = shield_commands(own, commands, self._last_speed[bi, ri],
                                                  self.limits, self.inference.shield)
             self.shield_interventions += int(replaced.sum())
-        out[rows[:, 0], rows[:, 1]] = commands
+        out[bi, ri] = commands
         self._last_speed = out[..., 0].copy()  # inactive agents stand still
         return out
+
+    def _draw_noise(self, bi: np.ndarray, ri: np.ndarray, draw: np.ndarray) -> torch.Tensor:
+        """Starting noise [M, K, 2] of the rows (episode bi, agent ri) that draw (zeros elsewhere),
+        scaled by the inference's noise_scale; advances those agents' counters."""
+        noise = np.zeros((len(bi), self.horizon, 2), dtype=np.float32)
+        if draw.any():
+            eb, ea = bi[draw], ri[draw]
+            noise[draw] = plan_noise(self._noise_keys[eb, ea], self._noise_count[eb, ea], self.horizon)
+            self._noise_count[eb, ea] += 1
+        return torch.from_numpy(noise) * self.inference.noise_scale
 
     def current_plans(self, pref_speed: np.ndarray | None = None) -> np.ndarray:
         """Current plans [B, N, K, 2] ``[speed, heading change]`` in physical units (not clipped),
@@ -236,7 +268,7 @@ class AgentController:
     def reset(self) -> None:
         self._plan = np.zeros((self.policy.horizon, 2), dtype=np.float32)
         self._has_plan = False
-        self._generator = agent_generator(self.seed, self.agent_index, self.episode)
+        self._noise = NoiseStream(self.seed, self.episode, self.agent_index, self.policy.horizon)
         self._obs = np.zeros(8)
         self._last_speed = 0.0  # the speed executed last step (the shield's own velocity)
         self.shield_interventions = 0
@@ -265,8 +297,7 @@ class AgentController:
         has_message = m_bar is not None
         w, steps = inference.guidance_weight, inference.euler_steps
         keep = self._has_plan and not has_message and not inference.refine_without_messages
-        noise = None if keep else \
-            torch.randn(self.policy.horizon, 2, generator=self._generator).numpy() * np.float32(inference.noise_scale)
+        noise = None if keep else self._noise.next() * np.float32(inference.noise_scale)
 
         def u(a: np.ndarray, tau: float) -> np.ndarray:
             if not has_message or w == 0.0:
@@ -310,50 +341,67 @@ class AgentController:
         return self._net.plan_actions(self._plan, self._obs)
 
 
+def keeps_plan(inference: InferenceConfig, has_plan: torch.Tensor, has_message: torch.Tensor) -> torch.Tensor:
+    """[M] bool: the agents that execute their shifted plan unrefined this step (they have a plan,
+    heard nothing, and ``refine_without_messages`` is off); they draw no noise."""
+    return has_plan & ~has_message & (not inference.refine_without_messages)
+
+
+def guided_field(model: CommGenModel, inference: InferenceConfig, features: torch.Tensor,
+                 m_bar: torch.Tensor, has_message: torch.Tensor):
+    """The guided velocity field of M agents as a closure (A [M, K, 2], tau [M]) -> [M, K, 2]:
+    ``(1 - w) u_uncond + w u_cond`` where a message was received, ``u_uncond`` elsewhere. The
+    conditioned and unconditioned evaluations that a step needs run as one batch."""
+    w = inference.guidance_weight
+    field = model.velocity_field
+    m = features.shape[0]
+    cond_rows = torch.nonzero(has_message)[:, 0] if w != 0.0 else torch.zeros(0, dtype=torch.long)
+    if w == 1.0:  # u_cond alone where a message was received
+        uncond_rows = torch.nonzero(~has_message)[:, 0]
+    else:
+        uncond_rows = torch.arange(m)
+    rows = torch.cat([cond_rows, uncond_rows])
+    null = field.null_embedding.expand(len(uncond_rows), -1)
+    conditions = torch.cat([m_bar[cond_rows], null])
+    f = features[rows]
+    nc = len(cond_rows)
+
+    def u(a: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        v = field(a[rows], f, tau[rows], conditions)
+        out = torch.empty_like(a)
+        out[uncond_rows] = v[nc:]
+        if nc:
+            u_c = v[:nc]
+            out[cond_rows] = u_c if w == 1.0 else guided_velocity(out[cond_rows], u_c, w)
+        return out
+    return u
+
+
 def plan_step(model: CommGenModel, inference: InferenceConfig, features: torch.Tensor,
               m_bar: torch.Tensor, has_message: torch.Tensor, previous: torch.Tensor,
-              has_plan: torch.Tensor, generators: list[torch.Generator]) -> torch.Tensor:
+              has_plan: torch.Tensor, noise: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
     """One receding-horizon decision for M agents (any mix of first and later steps).
 
     features [M, F]; m_bar [M, d_c]; has_message [M] bool; previous [M, K, 2] standardised plans;
-    has_plan [M] bool; generators: M per-agent noise sources. Returns new plans [M, K, 2].
-    Noise is drawn per agent, in the same order in every form: one [K, 2] draw per decision, none
-    when a plan is kept unrefined.
+    has_plan [M] bool; noise [M, K, 2] the decision's starting noise (already scaled; ignored
+    where the plan is kept); keep [M] bool (:func:`keeps_plan`, computed when None). Returns new
+    plans [M, K, 2].
     """
-    k = model.config.horizon
-    w, steps = inference.guidance_weight, inference.euler_steps
-    keep = has_plan & ~has_message & (not inference.refine_without_messages)
-    noise = torch.zeros(len(generators), k, 2)
-    for r, g in enumerate(generators):
-        if not bool(keep[r]):
-            noise[r] = torch.randn(k, 2, generator=g)
-    noise = noise * inference.noise_scale
+    steps = inference.euler_steps
+    if keep is None:
+        keep = keeps_plan(inference, has_plan, has_message)
     out = previous.clone()
-    field = model.velocity_field
-
-    def guided(rows: torch.Tensor):
-        f, c, hm = features[rows], m_bar[rows], has_message[rows]
-        need_cond = bool(hm.any()) and w != 0.0
-        need_uncond = bool((~hm).any()) or w != 1.0
-
-        def u(a: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-            u_c = field(a, f, tau, c) if need_cond else None
-            u_u = field(a, f, tau, None) if need_uncond else None
-            if u_c is None:
-                return u_u
-            mixed = u_c if u_u is None else (u_c if w == 1.0 else guided_velocity(u_u, u_c, w))
-            return mixed if u_u is None else torch.where(hm[:, None, None], mixed, u_u)
-        return u
-
     cold = torch.nonzero(~has_plan)[:, 0]
-    if len(cold):
-        out[cold] = euler_integrate(guided(cold), noise[cold], steps)
     warm = torch.nonzero(has_plan & ~keep)[:, 0]
+    kept = torch.nonzero(keep)[:, 0]
+    if len(cold):
+        u = guided_field(model, inference, features[cold], m_bar[cold], has_message[cold])
+        out[cold] = euler_integrate(u, noise[cold], steps)
     if len(warm):
+        u = guided_field(model, inference, features[warm], m_bar[warm], has_message[warm])
         alpha = warm_start_alpha(steps)
         start = corrupt(warm_start(previous[warm]), noise[warm], alpha)
-        out[warm] = refine_step(guided(warm), start, alpha)
-    kept = torch.nonzero(keep)[:, 0]
+        out[warm] = refine_step(u, start, alpha)
     if len(kept):
         out[kept] = warm_start(previous[kept])
     return out

@@ -25,3 +25,7 @@ class Policy(Protocol):
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
         """Commands [B, N, 2] (speed, heading change); only rows where ``controlled & active``
         are used."""
+
+    # Optional: ``select_episodes(index)`` keeps the episodes ``index`` [B'] of the batch and
+    # forgets the rest (the batched evaluator's compaction, evaluation.run_to_end); a policy
+    # without it is stepped on the whole batch to the end.

@@ -4,12 +4,14 @@ Wraps :class:`commgen_swarm.SwarmPolicy`: each step it computes the agents' loca
 from the world state (nothing privileged), builds who-hears-whom, and asks the swarm policy for
 one decision per controlled, active agent.
 
-Communication model (both per episode, seeded):
+Communication model (both per episode, keyed on the policy's seed and the episode's case number,
+so an episode's outcome does not depend on which other episodes share its batch):
 
 * ``dropout`` d: a fraction d of the episode's timesteps (chosen at random per episode, up to the
-  episode's time limit) has no messages for anyone (paper Sec. IV-B); agents are not told;
+  episode's time limit, :func:`commgen_swarm.runtime_config.blackout_steps`) has no messages for
+  anyone (paper Sec. IV-B); agents are not told;
 * ``link_loss`` p: every remaining (receiver, sender) message is lost independently with
-  probability p.
+  probability p (:func:`commgen_swarm.model.noise.link_uniforms`).
 
 Only agents driven by this policy send messages (non-cooperative agents run no network); agents
 that are done still send (they are obstacles that can say so).
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from commgen_swarm.model.noise import link_uniforms
 from commgen_swarm.model.policy import SwarmPolicy
 from commgen_swarm.observation import local_observations
 from commgen_swarm.simulator import SimConfig, WorldState
@@ -40,9 +43,8 @@ class CommgenPolicy:
         self.dropout = float(dropout)
         self.link_loss = float(link_loss)
         self.seed = int(seed)
-        self._episode_batch = 0
         self._silent: np.ndarray | None = None  # [B, T] bool: no messages at step t
-        self._rng = np.random.default_rng(self.seed)
+        self._episodes: np.ndarray | None = None  # [B] the episodes' case numbers
 
     @classmethod
     def from_options(cls, checkpoint: str | Path | None = None, guidance_weight: float | None = None,
@@ -62,23 +64,28 @@ class CommgenPolicy:
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 
     def reset(self, state: WorldState, controlled: np.ndarray, config: SimConfig) -> None:
+        from commgen_swarm.runtime_config import blackout_steps, episode_horizon
+
         b, n = state.batch_size, state.num_agents
         self.swarm.limits = config.limits
-        # each reset is a new batch of episodes: a fresh, reproducible stream per batch
-        self._rng = np.random.default_rng([self.seed, self._episode_batch])
-        self.swarm.reset(n, seed=self.seed * 1_000_003 + self._episode_batch, batch_size=b)
-        self._episode_batch += 1
-        straight = np.maximum(np.linalg.norm(state.goal - state.position, axis=-1) - config.goal_tolerance, 0.0)
-        limit_steps = np.ceil(np.max(config.timeout_ratio * straight / state.pref_speed, axis=1) / config.dt) + 1
-        horizon = int(limit_steps.max()) + 1
-        self._silent = np.zeros((b, horizon), dtype=bool)
-        self._episode_steps = limit_steps.astype(int)
+        self._episodes = state.episode_ids()
+        self.swarm.reset(n, seed=self.seed, batch_size=b, episodes=self._episodes)
+        limit_steps = np.array([episode_horizon(state.position[e], state.goal[e], state.pref_speed[e],
+                                                config.goal_tolerance, config.timeout_ratio, config.dt)
+                                for e in range(b)])
+        self._episode_steps = limit_steps  # [B] each episode's time limit in steps
+        self._silent = np.zeros((b, int(limit_steps.max()) + 1), dtype=bool)
         if self.dropout > 0:
             for e in range(b):
-                t_e = int(limit_steps[e])
-                k = int(round(self.dropout * t_e))
-                self._silent[e, self._rng.choice(t_e, size=k, replace=False)] = True
+                rng = np.random.default_rng([self.seed, int(self._episodes[e])])
+                self._silent[e, blackout_steps(rng, self.dropout, int(limit_steps[e]))] = True
         self._start_step = state.step
+
+    def select_episodes(self, index: np.ndarray) -> None:
+        """Keep the episodes ``index`` [B'] of the batch (the rest have ended)."""
+        self._silent = self._silent[index]
+        self._episodes, self._episode_steps = self._episodes[index], self._episode_steps[index]
+        self.swarm.select_episodes(index)
 
     def comm_mask(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
         """[B, N, N] bool: i receives j's message this step."""
@@ -88,7 +95,7 @@ class CommgenPolicy:
         if self._silent is not None and t < self._silent.shape[1]:
             mask &= ~self._silent[:, t][:, None, None]
         if self.link_loss > 0:
-            mask &= self._rng.uniform(size=(b, n, n)) >= self.link_loss
+            mask &= link_uniforms(self.seed, self._episodes, t, n) >= self.link_loss
         return mask
 
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:

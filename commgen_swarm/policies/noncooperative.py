@@ -15,6 +15,9 @@ class NonCooperativePolicy:
     def reset(self, state: WorldState, controlled: np.ndarray, config: SimConfig) -> None:
         pass
 
+    def select_episodes(self, index: np.ndarray) -> None:
+        """Stateless: nothing to drop."""
+
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
         to_goal = state.goal - state.position
         turn = wrap_angle(np.arctan2(to_goal[..., 1], to_goal[..., 0]) - state.heading)

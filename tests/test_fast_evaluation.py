@@ -1,0 +1,88 @@
+"""The batched evaluator's fast path gives each episode the outcome it has when run alone.
+
+``run_to_end`` drops finished episodes from the batch and the learned policy computes only the
+episodes and receivers that act; its randomness is keyed per (episode, agent), so neither the
+batch an episode shares nor the moment its neighbours end may change its outcome."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from commgen_swarm.evaluation import assignment_array, rollout, run_episodes, run_to_end
+from commgen_swarm.generators import generate
+from commgen_swarm.model.noise import NoiseStream, agent_keys, link_uniforms, plan_noise
+from commgen_swarm.policies.commgen import CommgenPolicy
+from commgen_swarm.policies.noncooperative import NonCooperativePolicy
+from commgen_swarm.simulator import Simulator
+
+KEYS = ("success", "collision", "timeout", "steps")
+
+
+def _policies(dropout=0.3, link_loss=0.2):
+    return {"commgen": CommgenPolicy.from_options(shield=False, dropout=dropout, link_loss=link_loss, seed=7),
+            "noncooperative": NonCooperativePolicy()}
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    """Outcomes exactly; distances to float32 rounding (a matrix product's last bits depend on
+    how many rows it has, so a batch of 1 and of 6 differ by ~1e-6 m after a few hundred steps)."""
+    for k in KEYS:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    np.testing.assert_allclose(a["path_length"], b["path_length"], atol=1e-4)
+    np.testing.assert_allclose(a["min_separation"], b["min_separation"], atol=1e-4)
+
+
+def test_fast_path_matches_each_episode_alone_and_the_plain_rollout():
+    cases = generate("random", 4, 6, seed=11)
+    names = assignment_array(["commgen", "commgen", "commgen", "noncooperative"], 6, 4)
+    fast, _ = run_to_end(Simulator(cases), _policies(), names)
+    # the plain rollout (no compaction) over the whole batch
+    sim = Simulator(cases)
+    rollout(sim, _policies(), names)
+    _assert_same(fast, sim.agent_metrics())
+    # every episode on its own
+    for e in range(6):
+        alone, _ = run_to_end(Simulator(cases.select(np.array([e]))), _policies(), names[e:e + 1])
+        _assert_same({k: v[e:e + 1] for k, v in fast.items()}, alone)
+    # episodes end at different steps, so the batch was compacted on the way
+    assert len(np.unique(fast["steps"].max(axis=1))) > 1
+
+
+def test_chunking_does_not_change_outcomes():
+    cases = generate("random", 4, 6, seed=3)
+    whole = run_episodes(cases, _policies(0.5, 0.0), "commgen").metrics
+    chunked = run_episodes(cases, _policies(0.5, 0.0), "commgen", chunk_size=4).metrics
+    _assert_same(whole, chunked)
+
+
+def test_noise_is_a_function_of_its_key_and_counter():
+    keys = agent_keys(5, [0, 1, 2], [0, 1])
+    assert len(np.unique(keys)) == 6
+    a = plan_noise(keys.reshape(-1), np.array([0, 0, 3, 1, 0, 2]), 8)
+    assert a.shape == (6, 8, 2) and a.dtype == np.float32
+    # row by row alone gives the same numbers
+    for r, (k, c) in enumerate(zip(keys.reshape(-1), [0, 0, 3, 1, 0, 2])):
+        np.testing.assert_array_equal(plan_noise(np.array([k]), np.array([c]), 8)[0], a[r])
+    # the per-agent stream draws counter 0, 1, 2, ... of the same function
+    stream = NoiseStream(5, 2, 1, 8)
+    for c in range(70):  # across a block boundary
+        np.testing.assert_array_equal(stream.next(), plan_noise(np.array([keys[2, 1]]), np.array([c]), 8)[0])
+    # standard normal to the eye of a few thousand draws
+    many = plan_noise(np.repeat(keys[0, :1], 4000), np.arange(4000), 8)
+    assert abs(many.mean()) < 0.02 and abs(many.std() - 1.0) < 0.02
+
+
+def test_link_uniforms_depend_on_the_episode_not_the_batch():
+    both = link_uniforms(3, [4, 9], 12, 5)
+    np.testing.assert_array_equal(link_uniforms(3, [9], 12, 5)[0], both[1])
+    assert not np.array_equal(link_uniforms(3, [9], 13, 5), both[1:])
+    assert 0.0 < both.min() and both.max() < 1.0
+
+
+@pytest.mark.parametrize("compact_below", [0.0, 0.5, 1.0])
+def test_compaction_threshold_does_not_change_outcomes(compact_below):
+    cases = generate("random", 3, 5, seed=2)
+    ref, _ = run_to_end(Simulator(cases), _policies(0.0, 0.3), "commgen", compact_below=0.0)
+    got, _ = run_to_end(Simulator(cases), _policies(0.0, 0.3), "commgen", compact_below=compact_below)
+    _assert_same(ref, got)
