@@ -267,7 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout-ratio", type=float, default=8.0)
     p.add_argument("--max-heading-change", type=float, default=math.pi, help="agent model turn limit (rad/step)")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--chunk", type=int, default=8, help="episodes stepped together per worker task")
+    p.add_argument("--chunk", type=int, default=None,
+                   help="episodes stepped together per worker task (default: the episodes split evenly over the workers)")
     p.add_argument("--json", help="write the figures as JSON")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_eval)

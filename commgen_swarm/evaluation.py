@@ -223,15 +223,11 @@ def _progress_bar(total: int, description: str):
 
 
 def _one_thread_per_worker() -> None:
-    """Worker processes share the cores: one torch thread each (two 2-thread torch processes on two
-    cores slow each other down many times over, their OpenMP threads spin)."""
-    import os
-    import sys
+    """Worker processes share the cores: one thread each for torch and for NumPy's BLAS (two
+    2-thread processes on two cores slow each other down many times over, their threads spin)."""
+    from commgen_swarm.compute import set_compute_threads
 
-    os.environ["OMP_NUM_THREADS"] = "1"  # torch imported later in the worker reads it
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.set_num_threads(1)
+    set_compute_threads(1)
 
 
 def _run_chunk(args):
@@ -245,17 +241,19 @@ def run_episodes_parallel(
     assignment,
     sim_config: SimConfig | None = None,
     workers: int = 2,
-    chunk_size: int = 8,
+    chunk_size: int | None = None,
     progress: bool = False,
     description: str = "episodes",
 ) -> EpisodeResult:
     """Like :func:`run_episodes`, with chunks of episodes spread over ``workers`` processes.
     ``make_policies`` (picklable, e.g. a functools.partial) builds the policies in each worker.
-    Results are in case order and independent of ``workers``."""
+    Results are in case order and independent of ``workers`` and ``chunk_size`` (default: one
+    chunk per worker, the batch stepped together being what makes evaluation fast)."""
     import multiprocessing as mp
 
     b, n = cases.batch_size, cases.num_agents
     assign = assignment_array(assignment, b, n)
+    chunk_size = chunk_size or max(1, -(-b // max(1, workers)))
     bounds = [(lo, min(lo + chunk_size, b)) for lo in range(0, b, chunk_size)]
     tasks = [(make_policies, cases.select(slice(lo, hi)), assign[lo:hi], sim_config) for lo, hi in bounds]
     bar = _progress_bar(b, description) if progress else None

@@ -97,7 +97,8 @@ class Budget(BaseModel):
     executor_swap_episodes: int = Field(gt=0, description="diagonal-swap repetitions (policy + noise seeds)")
     executor_random_episodes: int = Field(gt=0)
     noise_levels: dict[str, NoiseConfig]
-    chunk_size: int = Field(8, gt=0, description="episodes per worker task")
+    chunk_size: int | None = Field(None, gt=0, description="episodes per worker task (default: the "
+                                   "episodes split evenly over the workers; outcomes do not depend on it)")
 
 
 MODERATE_NOISE = NoiseConfig(position=0.03, heading=0.05, velocity=0.05, speed_noise=0.05, turn_noise=0.03)
@@ -349,9 +350,10 @@ def evaluate(cases: Cases, learner: dict, noncooperative: int, sim_config: SimCo
     from commgen_swarm.evaluation import run_episodes_parallel
 
     names = assignment_for(cases.num_agents, noncooperative)
-    chunks = math.ceil(cases.batch_size / ctx.budget.chunk_size)
+    chunk = ctx.budget.chunk_size or max(1, math.ceil(cases.batch_size / max(1, ctx.workers)))
+    chunks = math.ceil(cases.batch_size / chunk)
     return run_episodes_parallel(cases, functools.partial(build_policies, learner), names, sim_config,
-                                 workers=min(ctx.workers, chunks), chunk_size=ctx.budget.chunk_size,
+                                 workers=min(ctx.workers, chunks), chunk_size=chunk,
                                  progress=ctx.progress, description=description)
 
 

@@ -1,9 +1,15 @@
-"""A NumPy copy of the execution-time network for one agent's decision (no torch dispatch).
+"""The execution-time network in NumPy, for one agent's decision and for a batch of thousands.
 
-One decision of the per-agent form (message, aggregation over k received messages, one guided
-flow step) is a few dozen small matrix products; torch's per-op overhead dominates at that size,
-so :class:`AgentController` runs them here. The arithmetic is the same as the torch modules
-(float32), so the per-agent form matches the swarm form to float rounding; the tests check it.
+Inference runs here, not in torch: one decision of the per-agent form (message, aggregation over
+k received messages, one guided flow step) is a few dozen small matrix products, and torch's
+per-op overhead (5-20 us a call on this machine against NumPy's 2-5) dominates at that size; a
+batch of a thousand agents is faster here too (NumPy's matrix product ran 1.3-1.7x torch's on
+[64-2048, 256] x [256, 256] float32, one thread). The weights are copied out of the torch
+modules (:class:`FastNetwork`), never written beside them; the arithmetic is the modules'
+(float32), in the factored form of :meth:`CommunicationModule.aggregate`, so every form matches
+the torch modules to float rounding; the tests check it.
+
+Batched shapes: L episodes, N agents, M acting agents (receivers), R rows of the field.
 """
 
 from __future__ import annotations
@@ -16,7 +22,15 @@ import torch
 from commgen_swarm.model.network import CommGenModel
 
 
+# Element-wise steps on large arrays run in torch's fused kernels (one pass over memory, on the
+# NumPy buffer itself: torch.from_numpy copies nothing); NumPy's take 3-5 passes and were 2-7x
+# slower on [512-4096, 256] float32 here. Small arrays stay in NumPy (torch's call overhead).
+_FUSED_FROM = 2048  # elements
+
+
 def _silu(x: np.ndarray) -> np.ndarray:
+    if x.size >= _FUSED_FROM:
+        return torch.nn.functional.silu(torch.from_numpy(x)).numpy()
     return x / (1.0 + np.exp(-x))
 
 
@@ -34,29 +48,35 @@ def _run_mlp(layers, x: np.ndarray) -> np.ndarray:
 
 
 def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) -> np.ndarray:
+    n = x.shape[-1]
+    if x.size >= _FUSED_FROM:
+        return torch.nn.functional.layer_norm(torch.from_numpy(x), (n,), torch.from_numpy(w),
+                                              torch.from_numpy(b), eps).numpy()
     # add.reduce / n is what ndarray.mean computes, without its Python-level wrapper (a third of
     # this function's time at these sizes); the centred values are computed once
-    n = x.shape[-1]
     centred = x - np.add.reduce(x, axis=-1, keepdims=True) / n
     var = np.add.reduce(centred * centred, axis=-1, keepdims=True) / n
     return centred / np.sqrt(var + eps) * w + b
 
 
 def pair_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
-    """NumPy twin of :func:`commgen_swarm.model.communication.pair_geometry`: [k, 8] x2 -> [k, 13]."""
-    p_i, v_i, p_j, v_j = o_i[:, 4:6], o_i[:, 6:8], o_j[:, 4:6], o_j[:, 6:8]
-    dist_i, dist_j = np.sqrt((p_i ** 2).sum(-1)), np.sqrt((p_j ** 2).sum(-1))
-    t = np.arctan2(p_i[:, 1], p_i[:, 0]) - np.arctan2(-p_j[:, 1], -p_j[:, 0])
+    """NumPy twin of :func:`commgen_swarm.model.communication.pair_geometry`: [..., 8] x2
+    (broadcastable) -> [..., 13] float32."""
+    o_i, o_j = np.broadcast_arrays(o_i, o_j)
+    p_ix, p_iy, v_ix, v_iy = o_i[..., 4], o_i[..., 5], o_i[..., 6], o_i[..., 7]
+    p_jx, p_jy, v_jx, v_jy = o_j[..., 4], o_j[..., 5], o_j[..., 6], o_j[..., 7]
+    dist_i, dist_j = np.sqrt(p_ix * p_ix + p_iy * p_iy), np.sqrt(p_jx * p_jx + p_jy * p_jy)
+    t = np.arctan2(p_iy, p_ix) - np.arctan2(-p_jy, -p_jx)
     c, s = np.cos(t), np.sin(t)
-    rv_x = c * v_j[:, 0] - s * v_j[:, 1]
-    rv_y = s * v_j[:, 0] + c * v_j[:, 1]
-    v_res = np.sqrt((v_i[:, 0] + rv_x) ** 2 + (v_i[:, 1] + rv_y) ** 2)
-    heading_j = t + o_j[:, 1]
-    d_j = o_j[:, 0]
+    rv_x = c * v_jx - s * v_jy
+    rv_y = s * v_jx + c * v_jy
+    v_res = np.sqrt((v_ix + rv_x) ** 2 + (v_iy + rv_y) ** 2)
+    heading_j = t + o_j[..., 1]
+    d_j = o_j[..., 0]
     return np.stack([
-        dist_i - dist_j, np.sqrt((v_i ** 2).sum(-1)) - np.sqrt((v_j ** 2).sum(-1)), v_res,
-        c, s, np.cos(heading_j), np.sin(heading_j), (p_i[:, 0] + d_j * c) / 5.0, (p_i[:, 1] + d_j * s) / 5.0,
-        o_j[:, 3], o_j[:, 2], d_j / 5.0, dist_i / 5.0,
+        dist_i - dist_j, np.sqrt(v_ix * v_ix + v_iy * v_iy) - np.sqrt(v_jx * v_jx + v_jy * v_jy), v_res,
+        c, s, np.cos(heading_j), np.sin(heading_j), (p_ix + d_j * c) / 5.0, (p_iy + d_j * s) / 5.0,
+        o_j[..., 3], o_j[..., 2], d_j / 5.0, dist_i / 5.0,
     ], axis=-1).astype(np.float32)
 
 
@@ -179,3 +199,142 @@ class FastNetwork:
         speed_frac, psi = plan[0] * self.action_std + self.action_mean
         dtheta = (psi - obs[1] + math.pi) % (2 * math.pi) - math.pi
         return np.array([speed_frac * obs[2], dtheta])
+
+    # ------------------------------------------------------------------ batched form
+    def features_many(self, obs: np.ndarray) -> np.ndarray:
+        """[..., 8] raw -> standardised [..., F] float32 (as normalization.featurize_observation)."""
+        o = np.asarray(obs, dtype=np.float32)
+        d, phi = o[..., 0], o[..., 1]
+        dist = np.sqrt(o[..., 4] * o[..., 4] + o[..., 5] * o[..., 5])
+        raw = np.stack([d, np.minimum(d, np.float32(2.0)), np.cos(phi), np.sin(phi), o[..., 2], o[..., 3],
+                        o[..., 4], o[..., 5], dist, o[..., 6], o[..., 7]], axis=-1)
+        return (raw - self.feature_mean) / self.feature_std
+
+    def messages_many(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """features [..., F], raw obs [..., 8] -> messages [..., d_m (+ 8)] float32."""
+        learned = _run_mlp(self.message, features).astype(np.float32)
+        if not self.pair:
+            return learned
+        return np.concatenate([learned, np.asarray(obs, dtype=np.float32)], axis=-1)
+
+    def aggregate_many(self, messages: np.ndarray, li: np.ndarray, ni: np.ndarray,
+                       received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Receivers (episode li [M], agent ni [M]) of messages [L, N, d_m]; received [M, N] bool
+        (who each receiver heard, itself excluded) -> (m_bar [M, d_c], has_message [M] bool).
+        The factored form of :meth:`CommunicationModule.aggregate` (the same function)."""
+        d = self.message_dim
+        w_first, b_first, split = self._pair_first_stacked()
+        learned = messages[..., :d]
+        own = learned[li, ni] @ w_first[:d] + b_first                    # [M, 2h]
+        pre = (learned @ w_first[d:2 * d])[li] + own[:, None, :]           # [M, N, 2h]
+        if self.pair:
+            raw = messages[..., d:]
+            pre += pair_geometry(raw[li, ni][:, None, :], raw[li]) @ w_first[2 * d:]
+        hidden = _silu(pre)
+        z_hidden = hidden[..., :split]
+        for w, b in self.interaction[1:-1]:
+            z_hidden = _silu(z_hidden @ w + b)
+        alpha = _run_mlp(self.compatibility[1:], hidden[..., split:])[..., 0]   # [M, N]
+        has = received.any(axis=-1)
+        scores = np.where(received, alpha, -np.inf)
+        scores = scores - np.where(has, scores.max(axis=-1), 0.0)[:, None]
+        weights = np.where(received, np.exp(scores), 0.0)
+        weights /= np.where(has, weights.sum(axis=-1), 1.0)[:, None]
+        pooled = np.einsum("mn,mnh->mh", weights.astype(np.float32), z_hidden)
+        w_last, b_last = self.interaction[-1]
+        return (pooled @ w_last + b_last * has[:, None].astype(np.float32)).astype(np.float32), has
+
+    def _pair_first_stacked(self):
+        if self.pair_first is None:
+            raise ValueError("the interaction encoder needs two layers or more for the batched form")
+        return self.pair_first
+
+    def velocities_many(self, plans: np.ndarray, features: np.ndarray, tau: np.ndarray,
+                        conditions: np.ndarray) -> np.ndarray:
+        """plans [R, K, 2], features [R, F], tau [R], conditions [R, d_c] -> u [R, K, 2]."""
+        r = plans.shape[0]
+        angles = np.float32(100.0) * np.asarray(tau, dtype=np.float32).reshape(r, 1) * self.freqs
+        x = np.concatenate([plans.reshape(r, -1), features, np.sin(angles), np.cos(angles), conditions],
+                           axis=1).astype(np.float32)
+        w_in, b_in = self.inp
+        h = x @ w_in + b_in
+        for nw, nb, w1, b1, w2, b2 in self.blocks:
+            h = h + (_silu(_silu(_layer_norm(h, nw, nb)) @ w1 + b1) @ w2 + b2)
+        nw, nb, w, b = self.out
+        return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(r, self.horizon, 2)
+
+    def first_actions(self, plans: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Standardised plans [M, K, 2], raw obs [M, 8] -> first commands [M, 2] float64
+        [speed, heading change] (unclipped; as :meth:`first_action`)."""
+        scaled = plans[:, 0] * self.action_std + self.action_mean
+        o = np.asarray(obs, dtype=np.float64)
+        dtheta = np.remainder(scaled[:, 1].astype(np.float64) - o[:, 1] + math.pi, 2 * math.pi) - math.pi
+        return np.stack([scaled[:, 0].astype(np.float64) * o[:, 2], dtheta], axis=-1)
+
+    def plans_in_units(self, plans: np.ndarray, obs_ref: np.ndarray) -> np.ndarray:
+        """Standardised plans [..., K, 2] and their observations' (v_pref, phi) [..., 2] ->
+        [..., K, 2] float64 [speed, heading change] (unclipped; as :meth:`plan_actions`)."""
+        scaled = plans.astype(np.float32) * self.action_std + self.action_mean
+        psi = scaled[..., 1].astype(np.float64)
+        ref = np.asarray(obs_ref, dtype=np.float64)
+        previous = np.concatenate([ref[..., 1:2], psi[..., :-1]], axis=-1)
+        dtheta = np.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
+        return np.stack([scaled[..., 0].astype(np.float64) * ref[..., :1], dtheta], axis=-1)
+
+
+def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.ndarray, m_bar: np.ndarray,
+                      has_message: np.ndarray):
+    """The guided field of R agents as a closure (A [R, K, 2], tau float) -> [R, K, 2]:
+    ``(1 - w) u_uncond + w u_cond`` where a message was received, ``u_uncond`` elsewhere; the
+    conditioned and unconditioned evaluations of a step run as one batch."""
+    w = float(guidance_weight)
+    r = features.shape[0]
+    cond_rows = np.flatnonzero(has_message) if w != 0.0 else np.zeros(0, dtype=np.int64)
+    uncond_rows = np.flatnonzero(~has_message) if w == 1.0 else np.arange(r)
+    rows = np.concatenate([cond_rows, uncond_rows])
+    conditions = np.concatenate([m_bar[cond_rows], np.broadcast_to(net.null, (len(uncond_rows), net.null.shape[0]))])
+    f = features[rows]
+    nc = len(cond_rows)
+
+    def u(a: np.ndarray, tau: float) -> np.ndarray:
+        v = net.velocities_many(a[rows], f, np.full(len(rows), tau, np.float32), conditions)
+        out = np.empty_like(a)
+        out[uncond_rows] = v[nc:]
+        if nc:
+            out[cond_rows] = v[:nc] if w == 1.0 else (1.0 - w) * out[cond_rows] + w * v[:nc]
+        return out
+    return u
+
+
+def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarray, has_message: np.ndarray,
+              previous: np.ndarray, has_plan: np.ndarray, noise: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """One receding-horizon decision of M agents (paper Eqs. 16-18; any mix of first and later
+    steps). features [M, F]; m_bar [M, d_c]; has_message, has_plan, keep [M] bool (keep: execute
+    the shifted plan unrefined); previous [M, K, 2] standardised plans; noise [M, K, 2] the
+    decisions' starting noise, already scaled. Returns the new plans [M, K, 2] float32.
+
+    * first decision: S Euler steps of the guided field from tau = 0 (the noise) to 1;
+    * later: the previous plan shifted by the executed action ``[a2..aK, aK]``, corrupted to
+      ``tau = alpha = 1 - 1/S`` with the noise, one Euler step back to tau = 1;
+    * kept: the shifted plan as it is."""
+    steps = int(inference.euler_steps)
+    alpha = 1.0 - 1.0 / steps
+    out = np.array(previous, dtype=np.float32, copy=True)
+    shifted = np.concatenate([previous[:, 1:], previous[:, -1:]], axis=1)
+    cold = np.flatnonzero(~has_plan)
+    warm = np.flatnonzero(has_plan & ~keep)
+    kept = np.flatnonzero(keep)
+    w = inference.guidance_weight
+    if len(cold):
+        u = guided_velocities(net, w, features[cold], m_bar[cold], has_message[cold])
+        a, dt = noise[cold], 1.0 / steps
+        for k in range(steps):
+            a = a + np.float32(dt) * u(a, k * dt)
+        out[cold] = a
+    if len(warm):
+        u = guided_velocities(net, w, features[warm], m_bar[warm], has_message[warm])
+        start = np.float32(alpha) * shifted[warm] + np.float32(1.0 - alpha) * noise[warm]
+        out[warm] = start + np.float32(1.0 - alpha) * u(start, alpha)
+    if len(kept):
+        out[kept] = shifted[kept]
+    return out

@@ -42,14 +42,8 @@ from safetensors.torch import load_file, save_file
 
 from commgen_swarm.agent_model import AgentLimits
 from commgen_swarm.model.config import InferenceConfig, ModelConfig
-from commgen_swarm.model.flow import (
-    corrupt,
-    euler_integrate,
-    guided_velocity,
-    refine_step,
-    warm_start,
-    warm_start_alpha,
-)
+from commgen_swarm.model.fast import plan_step as fast_plan_step
+from commgen_swarm.model.flow import warm_start_alpha
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.noise import NoiseStream, agent_keys, plan_noise
 from commgen_swarm.shield import command_is_safe, shield_commands, shield_setting
@@ -67,7 +61,7 @@ class SwarmPolicy:
         self.model = model.eval()
         self.inference = inference or InferenceConfig()
         self.limits = limits or AgentLimits()
-        self._plans: torch.Tensor | None = None      # [B, N, K, 2] standardised
+        self._plans: np.ndarray | None = None        # [B, N, K, 2] float32 standardised
         self._has_plan: np.ndarray | None = None     # [B, N] bool
         self._noise_keys: np.ndarray | None = None   # [B, N] uint64 (noise.agent_keys)
         self._noise_count: np.ndarray | None = None  # [B, N] int64 draws so far
@@ -75,6 +69,7 @@ class SwarmPolicy:
         self._last_speed: np.ndarray | None = None  # [B, N] speed executed last step (the shield's)
         self.shield_interventions = 0  # commands the shield replaced since reset
         self._fast = None  # (weights' version stamp, FastNetwork) shared by the agent controllers
+        self._weights: list[torch.Tensor] | None = None  # the model's parameters and buffers
 
     # ----------------------------------------------------------------- settings
     @property
@@ -134,9 +129,9 @@ class SwarmPolicy:
         b = 1 if batch_size is None else int(batch_size)
         n = int(num_agents)
         self._seed = int(seed)
-        self._plans = torch.zeros(b, n, self.horizon, 2)
+        self._plans = np.zeros((b, n, self.horizon, 2), dtype=np.float32)
         self._has_plan = np.zeros((b, n), dtype=bool)
-        self._plan_reference = torch.ones(b, n, 2)  # (v_pref, phi) of the observation behind each plan
+        self._plan_reference = np.ones((b, n, 2))  # (v_pref, phi) of the observation behind each plan
         ids = np.arange(b) if episodes is None else np.asarray(episodes, dtype=np.int64).reshape(b)
         self._noise_keys = agent_keys(seed, ids, np.arange(n))
         self._noise_count = np.zeros((b, n), dtype=np.int64)
@@ -147,8 +142,7 @@ class SwarmPolicy:
         """Batched form: keep the episodes ``index`` [B'] (plans, noise counters, last speeds) and
         forget the others."""
         index = np.asarray(index, dtype=np.int64)
-        t = torch.as_tensor(index)
-        self._plans, self._plan_reference = self._plans[t], self._plan_reference[t]
+        self._plans, self._plan_reference = self._plans[index], self._plan_reference[index]
         self._has_plan, self._last_speed = self._has_plan[index], self._last_speed[index]
         self._noise_keys, self._noise_count = self._noise_keys[index], self._noise_count[index]
 
@@ -161,14 +155,14 @@ class SwarmPolicy:
         act = None if active is None else np.asarray(active, dtype=bool)[None]
         return self.act_batch(obs, mask, act)[0]
 
-    @torch.no_grad()
     def act_batch(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
                   active: np.ndarray | None = None) -> np.ndarray:
         """Batched form. observations [B, N, 8]; comm_mask [B, N, N] bool or None (all links);
         active [B, N] bool or None (all) -> actions [B, N, 2] float64 (zeros where inactive).
         Every agent, active or not, sends its message (done agents are still obstacles); only the
-        episodes with an active agent are computed, and the aggregation only for active agents."""
-        observations = np.asarray(observations)
+        episodes with an active agent are computed, and the aggregation only for active agents.
+        Runs on the NumPy network (:meth:`fast_network`), the per-agent form's."""
+        observations = np.asarray(observations, dtype=np.float64)
         b, n, _ = observations.shape
         if self._plans is None or self._plans.shape[:2] != (b, n):
             self.reset(n, self._seed, b)
@@ -177,30 +171,27 @@ class SwarmPolicy:
         rows = np.argwhere(act)
         if len(rows) == 0:
             return out
-        live = np.flatnonzero(act.any(axis=1))                     # episodes computed this step
-        local = np.searchsorted(live, rows[:, 0])                  # row -> its episode among `live`
-        obs = torch.as_tensor(observations[live], dtype=torch.float32)
-        mask = None if comm_mask is None else torch.as_tensor(np.asarray(comm_mask, dtype=bool)[live])
-        model = self.model
-        features_all = model.normalizer.observations(obs)          # [L, N, F]
-        messages = model.communication.messages(features_all, obs)
-        li, ni = torch.as_tensor(local), torch.as_tensor(rows[:, 1])
-        m_bar, has_message = model.communication.aggregate(messages, mask, receivers=(li, ni))
-        features = features_all[li, ni]
         bi, ri = rows[:, 0], rows[:, 1]
-        has_plan = torch.as_tensor(self._has_plan[bi, ri])
-        keep = keeps_plan(self.inference, has_plan, has_message)
-        noise = self._draw_noise(bi, ri, ~keep.numpy())
-        tb, tn = torch.as_tensor(bi), torch.as_tensor(ri)
-        plans = plan_step(model, self.inference, features, m_bar, has_message, self._plans[tb, tn],
-                          has_plan, noise, keep)
-        self._plans[tb, tn] = plans
+        live = np.flatnonzero(act.any(axis=1))                      # episodes computed this step
+        li = np.searchsorted(live, bi)                              # row -> its episode among `live`
+        net = self.fast_network()
+        obs = observations[live]
+        features_all = net.features_many(obs)                       # [L, N, F]
+        messages = net.messages_many(features_all, obs)             # [L, N, d_m]
+        received = ~np.eye(n, dtype=bool)[ri]                       # [M, N]
+        if comm_mask is not None:
+            received &= np.asarray(comm_mask, dtype=bool)[bi, ri]
+        m_bar, has_message = net.aggregate_many(messages, li, ri, received)
+        has_plan = self._has_plan[bi, ri]
+        keep = has_plan & ~has_message & (not self.inference.refine_without_messages)
+        noise = self._draw_noise(bi, ri, ~keep)
+        plans = fast_plan_step(net, self.inference, features_all[li, ri], m_bar, has_message,
+                               self._plans[bi, ri], has_plan, noise, keep)
+        self._plans[bi, ri] = plans
         self._has_plan[bi, ri] = True
-        own_obs = obs[li, ni]
-        self._plan_reference[tb, tn] = own_obs[:, [2, 1]]
-        first = model.normalizer.denormalize_actions(plans[:, :1], own_obs[:, 2], own_obs[:, 1])[:, 0]
-        own = np.asarray(observations, dtype=np.float64)[bi, ri]  # clip in float64
-        commands = self.limits.clip(first.double().numpy(), own[:, 2])
+        own = observations[bi, ri]
+        self._plan_reference[bi, ri] = own[:, [2, 1]]
+        commands = self.limits.clip(net.first_actions(plans, own), own[:, 2])
         if self.inference.shield is not None:
             commands, replaced = shield_commands(own, commands, self._last_speed[bi, ri],
                                                  self.limits, self.inference.shield)
@@ -209,15 +200,15 @@ class SwarmPolicy:
         self._last_speed = out[..., 0].copy()  # inactive agents stand still
         return out
 
-    def _draw_noise(self, bi: np.ndarray, ri: np.ndarray, draw: np.ndarray) -> torch.Tensor:
-        """Starting noise [M, K, 2] of the rows (episode bi, agent ri) that draw (zeros elsewhere),
-        scaled by the inference's noise_scale; advances those agents' counters."""
+    def _draw_noise(self, bi: np.ndarray, ri: np.ndarray, draw: np.ndarray) -> np.ndarray:
+        """Starting noise [M, K, 2] float32 of the rows (episode bi, agent ri) that draw (zeros
+        elsewhere), scaled by the inference's noise_scale; advances those agents' counters."""
         noise = np.zeros((len(bi), self.horizon, 2), dtype=np.float32)
         if draw.any():
             eb, ea = bi[draw], ri[draw]
             noise[draw] = plan_noise(self._noise_keys[eb, ea], self._noise_count[eb, ea], self.horizon)
             self._noise_count[eb, ea] += 1
-        return torch.from_numpy(noise) * self.inference.noise_scale
+        return noise * np.float32(self.inference.noise_scale)
 
     def current_plans(self, pref_speed: np.ndarray | None = None) -> np.ndarray:
         """Current plans [B, N, K, 2] ``[speed, heading change]`` in physical units (not clipped),
@@ -226,8 +217,7 @@ class SwarmPolicy:
         read against the observation they were made from (its v_pref and phi), so ``pref_speed``
         is accepted for compatibility and not needed."""
         assert self._plans is not None, "call reset/act first"
-        ref = self._plan_reference
-        plans = self.model.normalizer.denormalize_actions(self._plans, ref[..., 0], ref[..., 1]).double().numpy()
+        plans = self.fast_network().plans_in_units(self._plans, self._plan_reference)
         return np.where(self._has_plan[..., None, None], plans, 0.0)
 
     def fast_network(self):
@@ -238,8 +228,10 @@ class SwarmPolicy:
         when the weights changed since (torch's in-place version counters)."""
         from commgen_swarm.model.fast import FastNetwork
 
+        if self._weights is None:  # the tensors themselves never change, only their contents
+            self._weights = list(itertools.chain(self.model.parameters(), self.model.buffers()))
         try:
-            stamp = tuple(t._version for t in itertools.chain(self.model.parameters(), self.model.buffers()))
+            stamp = tuple(t._version for t in self._weights)
         except RuntimeError:  # inference-mode tensors keep no version counter: never cache
             return FastNetwork(self.model)
         if self._fast is None or self._fast[0] != stamp:
@@ -339,72 +331,6 @@ class AgentController:
         if not self._has_plan:
             return np.zeros((self.policy.horizon, 2))
         return self._net.plan_actions(self._plan, self._obs)
-
-
-def keeps_plan(inference: InferenceConfig, has_plan: torch.Tensor, has_message: torch.Tensor) -> torch.Tensor:
-    """[M] bool: the agents that execute their shifted plan unrefined this step (they have a plan,
-    heard nothing, and ``refine_without_messages`` is off); they draw no noise."""
-    return has_plan & ~has_message & (not inference.refine_without_messages)
-
-
-def guided_field(model: CommGenModel, inference: InferenceConfig, features: torch.Tensor,
-                 m_bar: torch.Tensor, has_message: torch.Tensor):
-    """The guided velocity field of M agents as a closure (A [M, K, 2], tau [M]) -> [M, K, 2]:
-    ``(1 - w) u_uncond + w u_cond`` where a message was received, ``u_uncond`` elsewhere. The
-    conditioned and unconditioned evaluations that a step needs run as one batch."""
-    w = inference.guidance_weight
-    field = model.velocity_field
-    m = features.shape[0]
-    cond_rows = torch.nonzero(has_message)[:, 0] if w != 0.0 else torch.zeros(0, dtype=torch.long)
-    if w == 1.0:  # u_cond alone where a message was received
-        uncond_rows = torch.nonzero(~has_message)[:, 0]
-    else:
-        uncond_rows = torch.arange(m)
-    rows = torch.cat([cond_rows, uncond_rows])
-    null = field.null_embedding.expand(len(uncond_rows), -1)
-    conditions = torch.cat([m_bar[cond_rows], null])
-    f = features[rows]
-    nc = len(cond_rows)
-
-    def u(a: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        v = field(a[rows], f, tau[rows], conditions)
-        out = torch.empty_like(a)
-        out[uncond_rows] = v[nc:]
-        if nc:
-            u_c = v[:nc]
-            out[cond_rows] = u_c if w == 1.0 else guided_velocity(out[cond_rows], u_c, w)
-        return out
-    return u
-
-
-def plan_step(model: CommGenModel, inference: InferenceConfig, features: torch.Tensor,
-              m_bar: torch.Tensor, has_message: torch.Tensor, previous: torch.Tensor,
-              has_plan: torch.Tensor, noise: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
-    """One receding-horizon decision for M agents (any mix of first and later steps).
-
-    features [M, F]; m_bar [M, d_c]; has_message [M] bool; previous [M, K, 2] standardised plans;
-    has_plan [M] bool; noise [M, K, 2] the decision's starting noise (already scaled; ignored
-    where the plan is kept); keep [M] bool (:func:`keeps_plan`, computed when None). Returns new
-    plans [M, K, 2].
-    """
-    steps = inference.euler_steps
-    if keep is None:
-        keep = keeps_plan(inference, has_plan, has_message)
-    out = previous.clone()
-    cold = torch.nonzero(~has_plan)[:, 0]
-    warm = torch.nonzero(has_plan & ~keep)[:, 0]
-    kept = torch.nonzero(keep)[:, 0]
-    if len(cold):
-        u = guided_field(model, inference, features[cold], m_bar[cold], has_message[cold])
-        out[cold] = euler_integrate(u, noise[cold], steps)
-    if len(warm):
-        u = guided_field(model, inference, features[warm], m_bar[warm], has_message[warm])
-        alpha = warm_start_alpha(steps)
-        start = corrupt(warm_start(previous[warm]), noise[warm], alpha)
-        out[warm] = refine_step(u, start, alpha)
-    if len(kept):
-        out[kept] = warm_start(previous[kept])
-    return out
 
 
 def save_checkpoint(model: CommGenModel, path: str | Path, inference: InferenceConfig | None = None,
