@@ -122,7 +122,8 @@ def _eval_settings(args):
 
 
 def _shield_options(args) -> bool | dict | None:
-    """The eval flags' shield setting: None (the checkpoint's), False (off), or ShieldConfig fields."""
+    """The eval flags' shield setting: None (not given: the scenario's, else off), False (off), True
+    (the defaults) or ShieldConfig fields."""
     fields = {"horizon_s": args.shield_horizon, "margin": args.shield_margin,
               "neighbour_radius": args.shield_radius}
     given = {k: v for k, v in fields.items() if v is not None}
@@ -252,8 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-scale", type=float, default=None,
                    help="commgen starting-noise std, the sampling temperature (default: the checkpoint's)")
     p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
-                   help="commgen: the local safety filter on (defaults, or the --shield-* values) or off "
-                   "(commgen_swarm/shield.py; default: the checkpoint's setting)")
+                   help="commgen: the local safety filter (commgen_swarm/shield.py, not learned) on (defaults, or "
+                   "the --shield-* values) or off (default: the scenario's setting, else off: the network alone)")
     p.add_argument("--shield-horizon", type=float, default=None, help="shield look-ahead time (s)")
     p.add_argument("--shield-margin", type=float, default=None, help="shield clearance beyond the radii (m)")
     p.add_argument("--shield-radius", type=float, default=None,

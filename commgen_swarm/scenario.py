@@ -102,9 +102,9 @@ class Scenario(BaseModel):
     checkpoint: str = Field(DEFAULT_CHECKPOINT, description="commgen checkpoint folder (relative to the repo or absolute)")
     guidance_weight: float | None = Field(
         None, description="commgen guidance w (0 independent, 1 conditioned, >1 extrapolated); default: the checkpoint's")
-    shield: bool | ShieldConfig | None = Field(
-        None, description="commgen local safety filter: true (defaults), false (off), its settings, or "
-        "unset (the checkpoint's)")
+    shield: bool | ShieldConfig = Field(
+        False, description="commgen: the local safety filter (not learned, beyond the paper) on the network's "
+        "commands: true (defaults), its settings, or false (default: the network alone)")
     network: NetworkSection = Field(default_factory=NetworkSection, description="radio degradation (runtime)")
     runtime: RuntimeSection = Field(default_factory=RuntimeSection, description="tick protocol (runtime)")
 
@@ -133,9 +133,8 @@ class Scenario(BaseModel):
         options: dict[str, Any] = {}
         if self.guidance_weight is not None:
             options["guidance_weight"] = self.guidance_weight
-        if self.shield is not None:  # False (off) or the filter's fields
-            shield = shield_setting(self.shield)
-            options["shield"] = False if shield is None else shield.model_dump(mode="json")
+        shield = shield_setting(self.shield)
+        options["shield"] = False if shield is None else shield.model_dump(mode="json")
         return options
 
     @property

@@ -8,3 +8,4 @@ generator:
   num_agents: 8
   params: {radius: 0.4, pref_speed: 1.0}
 policy: commgen
+shield: true   # the local safety filter on the network's commands (not learned; false: the network alone)

@@ -6,6 +6,7 @@ description: four robots swapping diagonal positions (paper Fig. 7)
 seed: 0
 episodes: 1
 policy: commgen
+shield: true   # the local safety filter on the network's commands (not learned; false: the network alone)
 agents:
   - {start: [2.0, 2.0], goal: [-2.0, -2.0], radius: 0.3, pref_speed: 1.0}
   - {start: [-2.0, 2.0], goal: [2.0, -2.0], radius: 0.3, pref_speed: 1.0}

@@ -5,4 +5,5 @@ seed: 1000   # disjoint from the demonstration cases (collect uses seed 0)
 episodes: 100
 generator: {name: random, num_agents: 8}
 policy: commgen
+shield: true   # the local safety filter on the network's commands (not learned; false: the network alone)
 policy_overrides: {6: noncooperative, 7: noncooperative}

@@ -161,6 +161,8 @@ def test_scenario_shield_reaches_the_policy_in_every_form(tmp_path, value, on):
     assert runtime == harness and (runtime is not None) == on
     if isinstance(value, dict):
         assert runtime.horizon_s == 2.0
+    # unset: the network alone, whatever the checkpoint stored (the filter is never implied)
     unset = Scenario(generator={"name": "random", "num_agents": 4}).commgen_options()
-    assert "shield" not in unset
-    assert SwarmPolicy.from_pretrained(tmp_path / "c", **unset).inference.shield.margin == 0.3
+    assert unset["shield"] is False
+    assert SwarmPolicy.from_pretrained(tmp_path / "c", **unset).inference.shield is None
+    assert CommgenPolicy.from_options(str(tmp_path / "c")).swarm.inference.shield is None

@@ -121,17 +121,26 @@ def test_training_without_communication_never_touches_the_messages(tmp_path, dat
     assert policy.inference.guidance_weight == 0.0
 
 
-def test_ship_checkpoint_copies_weights_and_sets_the_filter(tmp_path):
+def test_ship_checkpoint_copies_weights_and_the_filter_stays_outside(tmp_path):
+    import json
+
     from _commgen_fixtures import tiny_model
     from commgen_swarm.model.config import InferenceConfig
+    from commgen_swarm.shield import ShieldConfig
     from training.ship_checkpoint import main as ship_main
 
-    SwarmPolicy(tiny_model(), InferenceConfig(guidance_weight=1.5)).save_pretrained(tmp_path / "run")
-    assert ship_main([str(tmp_path / "run"), str(tmp_path / "ship"), "--shield"]) == 0
+    # a run saved with a filter setting (as checkpoints of older versions were)
+    SwarmPolicy(tiny_model(), InferenceConfig(guidance_weight=1.5, shield=ShieldConfig())).save_pretrained(tmp_path / "run")
+    assert ship_main([str(tmp_path / "run"), str(tmp_path / "ship")]) == 0
+    assert json.loads((tmp_path / "ship" / "config.json").read_text())["inference"].get("shield") is None
     shipped = SwarmPolicy.from_pretrained(tmp_path / "ship")
-    assert shipped.inference.shield is not None and shipped.guidance_weight == 1.5
+    assert shipped.inference.shield is None and shipped.guidance_weight == 1.5
     assert (tmp_path / "run" / "model.safetensors").read_bytes() == (tmp_path / "ship" / "model.safetensors").read_bytes()
-    ship_main([str(tmp_path / "ship"), str(tmp_path / "off"), "--no-shield", "--no-refine-without-messages"])
+    # from_pretrained is the network alone even where a filter was stored; the filter on request
+    assert SwarmPolicy.from_pretrained(tmp_path / "run").inference.shield is None
+    assert SwarmPolicy.from_pretrained(tmp_path / "run", shield=True).inference.shield == ShieldConfig()
+    assert SwarmPolicy.from_pretrained(tmp_path / "run", shield={"margin": 0.2}).inference.shield.margin == 0.2
+    ship_main([str(tmp_path / "ship"), str(tmp_path / "off"), "--no-refine-without-messages"])
     off = SwarmPolicy.from_pretrained(tmp_path / "off").inference
     assert off.shield is None and off.refine_without_messages is False
     with pytest.raises(SystemExit, match="not a checkpoint folder"):

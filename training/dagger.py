@@ -5,7 +5,9 @@ Behaviour cloning only sees states on the expert's own paths; small errors carry
 them and it has never seen how to recover. Here the current checkpoint drives the agents (random
 4-agent cases, some episodes with non-cooperative agents, as in the demonstrations) while
 SA-CADRL runs in shadow mode on the same world state and labels every learner agent's step with
-its command. The result is a scene dataset in the usual format whose action chunks hold only the
+its command. The learner is the network alone (no safety filter), with the agent count and the
+share of silent timesteps (``--dropout``, the evaluation's blackout model) given, so the states it
+visits with more agents or without messages get labels too. The result is a scene dataset in the usual format whose action chunks hold only the
 first action (``action_mask[..., 0]``; the rest is unknown, not "stand still"), marked
 ``meta["labels"] = "first_action"`` so training does not read the padding as a stop.
 
@@ -29,8 +31,9 @@ from commgen_swarm.simulator import Cases, Simulator
 
 def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: int = 50,
             radius_margin: float = 0.0, max_steps: int | None = None, noncooperative_fraction: float = 0.25,
-            progress: bool = True) -> SceneDataset:
-    spec = CollectSpec(episodes=episodes, seed=seed, horizon=horizon, noncooperative_fraction=noncooperative_fraction)
+            progress: bool = True, num_agents: int = 4, dropout: float = 0.0) -> SceneDataset:
+    spec = CollectSpec(episodes=episodes, seed=seed, horizon=horizon, noncooperative_fraction=noncooperative_fraction,
+                       num_agents=num_agents)
     out = {k: [] for k in FIELDS}
     expert = CADRLPolicy(radius_margin)
     t0 = time.time()
@@ -41,7 +44,7 @@ def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: i
         names = np.stack([a for _, a in setups])
         learner_mask = names == "cadrl"  # the learner takes the expert's seats
         sim = Simulator(cases, spec.sim_config())
-        learner = CommgenPolicy(swarm, seed=seed * 7919 + lo)
+        learner = CommgenPolicy(swarm, seed=seed * 7919 + lo, dropout=dropout)
         noncoop = NonCooperativePolicy()
         learner.reset(sim.state, learner_mask, sim.config)
         expert.reset(sim.state, learner_mask, sim.config)
@@ -81,7 +84,8 @@ def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: i
     return SceneDataset(**cat, meta={"labels": "first_action", "generator": "random", "seed": seed,
                                      "episodes": episodes, "relabel_expert": "SA-CADRL",
                                      "expert_radius_margin": radius_margin,
-                                     "noncooperative_fraction": noncooperative_fraction, "seconds": round(time.time() - t0, 1)})
+                                     "noncooperative_fraction": noncooperative_fraction, "num_agents": num_agents,
+                                     "dropout": dropout, "seconds": round(time.time() - t0, 1)})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,12 +101,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, default=50, help="episodes stepped together")
     parser.add_argument("--noncooperative-fraction", type=float, default=0.25,
                         help="share of episodes with 1-2 non-cooperative agents (as in the demonstrations)")
+    parser.add_argument("--agents", type=int, default=4, help="agents per case")
+    parser.add_argument("--dropout", type=float, default=0.0,
+                        help="fraction of each episode's timesteps without messages while the learner drives")
     args = parser.parse_args(argv)
+    if args.agents < 2 or not 0.0 <= args.dropout <= 1.0:
+        parser.error("--agents must be >= 2 and --dropout in [0, 1]")
     overrides = {k: v for k, v in (("euler_steps", args.euler_steps), ("guidance_weight", args.guidance)) if v is not None}
-    swarm = SwarmPolicy.from_pretrained(args.checkpoint, **overrides)
+    swarm = SwarmPolicy.from_pretrained(args.checkpoint, shield=False, **overrides)
     data = relabel(swarm, args.episodes, args.seed, swarm.horizon, batch=args.batch,
                    radius_margin=args.expert_radius_margin, max_steps=args.max_steps,
-                   noncooperative_fraction=args.noncooperative_fraction)
+                   noncooperative_fraction=args.noncooperative_fraction, num_agents=args.agents,
+                   dropout=args.dropout)
     save_dataset(data, args.out)
     print(f"wrote {args.out}: {len(data)} scenes")
     return 0

@@ -1,10 +1,12 @@
 """Copy a trained checkpoint folder to where it ships, setting its default inference options.
 
-    python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default --shield \
+    python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default \
         --refine-without-messages
 
 Only ``config.json`` and ``model.safetensors`` are copied (weights byte for byte); the inference
-options given here replace the trained run's, and the result is loaded once to check it.
+options given here replace the trained run's, and the result is loaded once to check it. A
+checkpoint is the learned network only: the local safety filter is not stored in it (scenarios,
+``eval --shield`` and ``SwarmPolicy.from_pretrained(path, shield=True)`` compose it).
 """
 
 from __future__ import annotations
@@ -16,20 +18,16 @@ from pathlib import Path
 
 from commgen_swarm.model.config import InferenceConfig
 from commgen_swarm.model.policy import CONFIG_FILE, WEIGHTS_FILE, SwarmPolicy
-from commgen_swarm.shield import ShieldConfig
 
 
-def ship(source: Path, target: Path, shield: bool | None, refine_without_messages: bool | None = None) -> dict:
-    """Copy source -> target; shield True/False sets the local safety filter on/off, and
-    refine_without_messages the no-message fallback (None: as trained). Returns the shipped
-    inference settings."""
+def ship(source: Path, target: Path, refine_without_messages: bool | None = None) -> dict:
+    """Copy source -> target; refine_without_messages sets the no-message fallback (None: as
+    trained). Returns the shipped inference settings."""
     for name in (CONFIG_FILE, WEIGHTS_FILE):
         if not (source / name).is_file():
             raise SystemExit(f"{source} is not a checkpoint folder: no {name}")
     meta = json.loads((source / CONFIG_FILE).read_text())
-    inference = InferenceConfig(**meta.get("inference", {}))
-    if shield is not None:
-        inference = inference.model_copy(update={"shield": ShieldConfig() if shield else None})
+    inference = InferenceConfig(**{k: v for k, v in meta.get("inference", {}).items() if k != "shield"})
     if refine_without_messages is not None:
         inference = inference.model_copy(update={"refine_without_messages": refine_without_messages})
     meta["inference"] = inference.model_dump(mode="json")
@@ -44,15 +42,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.ship_checkpoint", description=__doc__.split("\n\n")[0])
     ap.add_argument("source", type=Path, help="trained checkpoint folder (e.g. runs/m1-dagger5/final)")
     ap.add_argument("target", type=Path, help="where it ships (e.g. checkpoints/commgen-default)")
-    ap.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
-                    help="local safety filter on (default settings) or off (default: as trained)")
     ap.add_argument("--refine-without-messages", action=argparse.BooleanOptionalAction, default=None,
                     help="no message received: refine the plan with the unconditioned field, or execute it "
                     "as is (default: as trained)")
     args = ap.parse_args(argv)
     if args.source.resolve() == args.target.resolve():
         raise SystemExit("source and target are the same folder")
-    print(json.dumps(ship(args.source, args.target, args.shield, args.refine_without_messages)))
+    print(json.dumps(ship(args.source, args.target, args.refine_without_messages)))
     return 0
 
 

@@ -51,15 +51,28 @@ SCENE_FIELDS = ("obs", "next_obs", "actions", "action_mask", "global_ref", "acti
 class SceneTensors:
     """The datasets' arrays as torch tensors on the training device; [S, N, ...] each.
 
+    Datasets may have different agent counts N (demonstrations with 4 agents, DAgger relabelling
+    with 8 or 16): scenes are grouped by N and a batch is drawn from one group (a scene's agents
+    exchange messages, so a batch is [B, N, ...] with one N). ``tensors`` are the first group's
+    (the only one when every dataset has the same N).
+
     ``full_plan`` [S] is False for scenes whose chunks hold only the first action (DAgger
     relabelling, ``meta["labels"] == "first_action"``): their padding is unknown, not a stop."""
 
     def __init__(self, data, device: str = "cpu") -> None:
         parts = data if isinstance(data, (list, tuple)) else [data]
+        self.part_sizes = [part.obs.shape[0] for part in parts]
+        self.part_agents = [part.obs.shape[1] for part in parts]
+        self.agent_counts = sorted(set(self.part_agents))
+        self.groups = [self._stack([p for p in parts if p.obs.shape[1] == n], device) for n in self.agent_counts]
+        self.tensors = self.groups[0]
+        self.size = sum(self.part_sizes)
+
+    @staticmethod
+    def _stack(parts, device: str) -> dict[str, torch.Tensor]:
         arrays: dict[str, list[np.ndarray]] = {key: [] for key in SCENE_FIELDS}
-        full_plan, self.part_sizes = [], []
+        full_plan = []
         for part in parts:
-            self.part_sizes.append(part.obs.shape[0])
             for key in SCENE_FIELDS:
                 arr = getattr(part, key, None)
                 if arr is None and key == "expert":  # datasets without non-cooperative agents
@@ -67,33 +80,59 @@ class SceneTensors:
                 arrays[key].append(np.asarray(arr))
             first_only = (getattr(part, "meta", None) or {}).get("labels") == "first_action"
             full_plan.append(np.full(part.obs.shape[0], not first_only))
-        self.tensors = {}
+        tensors = {}
         for key, chunks in arrays.items():
             arr = np.concatenate(chunks)
             dtype = torch.bool if arr.dtype == bool else torch.float32
-            self.tensors[key] = torch.as_tensor(arr, dtype=dtype, device=device)
-        self.tensors["full_plan"] = torch.as_tensor(np.concatenate(full_plan), device=device)
-        self.size = self.tensors["obs"].shape[0]
+            tensors[key] = torch.as_tensor(arr, dtype=dtype, device=device)
+        tensors["full_plan"] = torch.as_tensor(np.concatenate(full_plan), device=device)
+        return tensors
 
-    def sampling_weights(self, shares: list[float] | None) -> torch.Tensor | None:
-        """Per-scene sampling weights [S] giving dataset k the share shares[k] of a batch."""
+    def sampling_weights(self, shares: list[float] | None) -> list[torch.Tensor] | None:
+        """Per-scene sampling weights of each group ([S_g] each) giving dataset k the share
+        shares[k] of the batches."""
         if shares is None:
             return None
-        per_scene = [torch.full((n,), w / max(n, 1)) for n, w in zip(self.part_sizes, shares)]
-        return torch.cat(per_scene).to(self.tensors["obs"].device)
+        if len(shares) != len(self.part_sizes):
+            raise ValueError(f"data_weights has {len(shares)} entries for {len(self.part_sizes)} datasets")
+        device = self.tensors["obs"].device
+        out = []
+        for n in self.agent_counts:
+            per_scene = [torch.full((size,), w / max(size, 1)) for size, w, k in
+                         zip(self.part_sizes, shares, self.part_agents) if k == n]
+            out.append(torch.cat(per_scene).to(device))
+        return out
+
+    def sample(self, batch_scenes: int, generator: torch.Generator,
+               weights: list[torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+        """A batch of ``batch_scenes`` scenes of one agent count: the group is drawn in proportion
+        to its scenes (or its weights' total), then scenes within it."""
+        device = self.tensors["obs"].device
+        g = 0
+        if len(self.groups) > 1:
+            mass = torch.tensor([float(w.sum()) for w in weights] if weights is not None
+                                else [float(t["obs"].shape[0]) for t in self.groups], device=device)
+            g = int(torch.multinomial(mass, 1, generator=generator))
+        group = self.groups[g]
+        if weights is None:
+            index = torch.randint(0, group["obs"].shape[0], (batch_scenes,), generator=generator, device=device)
+        else:
+            index = torch.multinomial(weights[g], batch_scenes, replacement=True, generator=generator)
+        return {k: v[index] for k, v in group.items()}
 
     def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Scenes ``index`` of the first group."""
         return {k: v[index] for k, v in self.tensors.items()}
 
-    def learner_rows(self) -> torch.Tensor:
-        """[S, N] bool: agents whose actions are imitated (active expert agents)."""
-        return self.tensors["active"] & self.tensors["expert"]
+    def learner_rows(self) -> list[tuple[dict[str, torch.Tensor], torch.Tensor]]:
+        """[(group tensors, [S_g, N_g] bool)]: agents whose actions are imitated (active expert agents)."""
+        return [(t, t["active"] & t["expert"]) for t in self.groups]
 
 
 def fit_normalizer(model: CommGenModel, scenes: SceneTensors) -> None:
-    t = scenes.tensors
     rows = scenes.learner_rows()
-    model.normalizer.fit(t["obs"][rows], t["global_ref"][rows], t["actions"][rows], t["action_mask"][rows])
+    pick = lambda key: torch.cat([t[key][r] for t, r in rows])
+    model.normalizer.fit(pick("obs"), pick("global_ref"), pick("actions"), pick("action_mask"))
 
 
 # --------------------------------------------------------------------------- losses
@@ -267,16 +306,13 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
     last: dict = {}
     running: dict[str, float] = {}
     t0 = time.time()
+    window_start, window_steps = time.perf_counter(), 0
     bar = tqdm(range(start, config.steps), initial=start, total=config.steps, desc="train",
                disable=not progress, dynamic_ncols=True)
     for step in bar:
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step)
-        if weights is None:
-            index = torch.randint(0, scenes.size, (config.batch_scenes,), generator=generator, device=device)
-        else:
-            index = torch.multinomial(weights, config.batch_scenes, replacement=True, generator=generator)
-        losses = compute_losses(model, scenes.batch(index), config, generator)
+        losses = compute_losses(model, scenes.sample(config.batch_scenes, generator, weights), config, generator)
         optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
@@ -284,14 +320,19 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
         for k, v in losses.items():
             running[k] = running.get(k, 0.0) + float(v.detach())
         done = step + 1
+        window_steps += 1
         if done % config.log_every == 0 or done == config.steps:
             count = (done - start) % config.log_every or config.log_every
+            seconds = time.perf_counter() - window_start  # the optimiser's own time, evaluations excluded
             last = {"kind": "train", "step": done, "lr": optimizer.param_groups[0]["lr"],
                     "elapsed_s": round(time.time() - t0, 1),
+                    "steps_per_s": round(window_steps / seconds, 2),
+                    "scenes_per_s": round(window_steps * config.batch_scenes / seconds, 1),
                     **{f"loss_{k}": v / count for k, v in running.items()}}
             running = {}
             log(last)
-            bar.set_postfix(loss=f"{last['loss_total']:.4f}", cfm=f"{last['loss_cfm']:.4f}")
+            bar.set_postfix(loss=f"{last['loss_total']:.4f}", cfm=f"{last['loss_cfm']:.4f}",
+                            steps_s=f"{last['steps_per_s']:.1f}")
         if config.eval_every and (done % config.eval_every == 0 or done == config.steps):
             record = closed_loop_eval(model, config, done)
             log(record)
@@ -301,6 +342,8 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
             folder = out / "checkpoints" / f"step_{done:07d}"
             save_training_state(folder, model, optimizer, done, generator, config)
             publish_latest(folder, latest)
+        if done % config.log_every == 0 or done == config.steps:
+            window_start, window_steps = time.perf_counter(), 0
     bar.close()
     save_checkpoint(model.to("cpu"), out / "final", config.inference,
                     extra={"training": {"step": config.steps, "data": config.data}})

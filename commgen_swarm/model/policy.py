@@ -17,9 +17,10 @@ Receding horizon, per agent:
 * no message received: the field is conditioned on the null embedding (independent behaviour) or,
   with ``refine_without_messages=False``, the shifted plan is executed unchanged;
 * only the first action of the plan is executed;
-* with ``inference.shield`` set, that action passes the local safety filter of
-  :mod:`commgen_swarm.shield` (each agent's own observation and last speed only), which replaces it
-  when it would bring the agent into its nearest neighbour; the plan itself is kept.
+* with ``inference.shield`` set (only when asked for: ``from_pretrained(path, shield=True)``),
+  that action passes the local safety filter of :mod:`commgen_swarm.shield` (each agent's own
+  observation and last speed only; not learned, beyond the paper), which replaces it when it
+  would bring the agent into its nearest neighbour; the plan itself is kept.
 
 Randomness is per agent and counter-based (:mod:`commgen_swarm.model.noise`): agent i of
 episode e draws its d-th decision's noise as a function of ``(seed, e, i, d)`` alone, so the swarm
@@ -101,21 +102,20 @@ class SwarmPolicy:
     # ----------------------------------------------------------------- checkpoints
     @classmethod
     def from_pretrained(cls, path: str | Path, inference: InferenceConfig | None = None,
-                        limits: AgentLimits | None = None, **inference_overrides) -> "SwarmPolicy":
-        """Load a checkpoint folder (``config.json`` + ``model.safetensors``); no network, no pickle.
-        ``inference_overrides`` (e.g. ``guidance_weight=0.5``) update the stored inference config;
-        ``shield`` may be True (default filter), False (off), the filter's fields, or None (as stored)."""
+                        limits: AgentLimits | None = None, shield=False, **inference_overrides) -> "SwarmPolicy":
+        """Load a checkpoint folder (``config.json`` + ``model.safetensors``; no network, no
+        pickle): the learned network with the checkpoint's inference settings, and nothing else.
+        ``inference_overrides`` (e.g. ``guidance_weight=0.5``) update those settings. The local
+        safety filter (:mod:`commgen_swarm.shield`, not learned) is composed only when asked for:
+        ``shield=True`` (its defaults) or its fields; False or None leave it out. A filter
+        setting stored by an older checkpoint is ignored."""
         path = Path(path)
         meta = json.loads((path / CONFIG_FILE).read_text())
         model = CommGenModel(ModelConfig(**meta["model"]))
         model.load_state_dict(load_file(str(path / WEIGHTS_FILE)))
-        inf = inference or InferenceConfig(**meta.get("inference", {}))
-        if "shield" in inference_overrides:  # True / False / fields as scenarios and flags give it;
-            shield = inference_overrides.pop("shield")  # None keeps the checkpoint's, as everywhere
-            if shield is not None:
-                inference_overrides = {**inference_overrides, "shield": shield_setting(shield)}
-        if inference_overrides:
-            inf = InferenceConfig(**{**inf.model_dump(), **inference_overrides})
+        stored = {k: v for k, v in meta.get("inference", {}).items() if k != "shield"}
+        inf = inference or InferenceConfig(**stored)
+        inf = InferenceConfig(**{**inf.model_dump(), **inference_overrides, "shield": shield_setting(shield or None)})
         return cls(model, inf, limits)
 
     def save_pretrained(self, path: str | Path, extra: dict | None = None) -> None:

@@ -53,14 +53,13 @@ class CommgenPolicy:
                      noise_scale: float | None = None, shield: bool | dict | None = None,
                      **_ignored) -> "CommgenPolicy":
         """Build from a checkpoint folder (default: the shipped ``checkpoints/commgen-default``).
-        Options left None keep the checkpoint's inference settings; ``shield``: False off, True the
-        default :class:`~commgen_swarm.shield.ShieldConfig`, a dict its fields."""
+        Options left None keep the checkpoint's inference settings; ``shield``: None/False the
+        network alone, True the local safety filter with its defaults
+        (:class:`~commgen_swarm.shield.ShieldConfig`), a dict its fields."""
         overrides = {k: v for k, v in (("guidance_weight", guidance_weight), ("euler_steps", euler_steps),
                                        ("refine_without_messages", refine_without_messages),
                                        ("noise_scale", noise_scale)) if v is not None}
-        if shield is not None:  # True / False / fields: from_pretrained reads them (shield_setting)
-            overrides["shield"] = shield
-        swarm = SwarmPolicy.from_pretrained(checkpoint or DEFAULT_CHECKPOINT, **overrides)
+        swarm = SwarmPolicy.from_pretrained(checkpoint or DEFAULT_CHECKPOINT, shield=shield, **overrides)
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 
     def reset(self, state: WorldState, controlled: np.ndarray, config: SimConfig) -> None:
