@@ -4,8 +4,15 @@
   aggregate the k received messages, one warm-started flow step), CPU, 1 thread: median and p99
   over many decisions, next to SA-CADRL's per-decision time measured in the same run on the same
   kind of scene.
-* **throughput**: batched closed-loop evaluation (CommgenPolicy over B episodes at once) in
-  agent-steps per second with the given torch threads.
+* **batched evaluation**: closed-loop episodes of the learned policy (network, guidance and the
+  simulator's step; with and without the safety filter) at N = 4 and N = 8, B episodes at once,
+  in agent-steps per second: one process with 1 and with 2 threads, and the evaluator's two
+  worker processes (``run_episodes_parallel``, what ``eval`` and ``reproduce`` use);
+* **training**: optimiser steps per second of the training loop (batch of 128 scenes of 4 agents,
+  the default model), 2 threads.
+
+Every time is also given as a ratio to SA-CADRL's decision time measured in the same run, since
+this machine's speed drifts through the day.
 
     commgen-swarm bench [--checkpoint checkpoints/commgen-default] [--decisions 2000] [--json out.json]
 
@@ -82,29 +89,88 @@ def time_cadrl_decision(num_agents: int, decisions: int, seed: int = 0) -> np.nd
     return out
 
 
-def batched_throughput(checkpoint: str | None, num_agents: int, episodes: int, threads: int, seed: int = 0):
-    """Agent-steps per second of closed-loop batched evaluation."""
-    import torch
+def batched_throughput(checkpoint: str | None, num_agents: int, episodes: int, threads: int, seed: int = 0,
+                       shield: bool = False, workers: int = 0) -> dict:
+    """Agent-steps (decisions of active agents) per second of closed-loop batched evaluation:
+    ``episodes`` random cases of ``num_agents`` run to the end in one process with ``threads``
+    threads (workers 0), or spread over ``workers`` processes of one thread each."""
+    import functools
 
-    from commgen_swarm.evaluation import rollout
+    from commgen_swarm.compute import set_compute_threads
+    from commgen_swarm.evaluation import run_episodes_parallel, run_to_end
     from commgen_swarm.generators import generate
-    from commgen_swarm.policies.commgen import CommgenPolicy
     from commgen_swarm.simulator import Simulator
 
-    torch.set_num_threads(threads)
-    policy, _ = _load_policy(checkpoint)
-    harness = CommgenPolicy(policy, seed=seed)
-    sim = Simulator(generate("random", num_agents, episodes, seed))
-    count = [0]
-
-    def on_step(state, actions):
-        count[0] += int(state.active.sum())
-
+    cases = generate("random", num_agents, episodes, seed)
+    names = np.full((episodes, num_agents), "commgen", dtype=object)
+    set_compute_threads(threads if not workers else 1)
     t0 = time.perf_counter()
-    rollout(sim, {"commgen": harness}, np.full((episodes, num_agents), "commgen", dtype=object), on_step=on_step)
+    if workers:
+        metrics = run_episodes_parallel(cases, functools.partial(_commgen_policies, checkpoint, shield, seed),
+                                        names, workers=workers).metrics
+    else:
+        metrics, _ = run_to_end(Simulator(cases), _commgen_policies(checkpoint, shield, seed), names)
     seconds = time.perf_counter() - t0
-    return {"agent_steps": count[0], "seconds": seconds, "agent_steps_per_s": count[0] / seconds,
-            "episodes": episodes, "agents": num_agents, "threads": threads}
+    steps = int(metrics["steps"].sum())
+    return {"agent_steps": steps, "seconds": seconds, "agent_steps_per_s": steps / seconds,
+            "episodes": episodes, "agents": num_agents, "threads": threads if not workers else 1,
+            "workers": workers or 1, "shield": shield, "success": float(metrics["success"].mean())}
+
+
+def _commgen_policies(checkpoint: str | None, shield: bool, seed: int) -> dict:
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.policies.commgen import CommgenPolicy
+
+    policy, _ = _load_policy(checkpoint)
+    if shield:
+        from commgen_swarm.shield import ShieldConfig
+
+        policy = SwarmPolicy(policy.model, policy.inference.model_copy(update={"shield": ShieldConfig()}), policy.limits)
+    return {"commgen": CommgenPolicy(policy, seed=seed)}
+
+
+def training_throughput(steps: int = 30, threads: int = 2, batch_scenes: int = 128, seed: int = 0) -> dict:
+    """Optimiser steps per second of the training loop on synthetic scenes (the step's cost does
+    not depend on the values): the default model, a batch of ``batch_scenes`` 4-agent scenes."""
+    import torch
+
+    from commgen_swarm.compute import set_compute_threads
+    from commgen_swarm.dataset import SceneDataset
+    from commgen_swarm.model.network import CommGenModel
+    from training.config import TrainConfig
+    from training.train import SceneTensors, compute_losses, fit_normalizer
+
+    set_compute_threads(threads)
+    rng = np.random.default_rng(seed)
+    s, n, k = 4096, 4, 8
+    f32 = lambda *shape: rng.normal(size=shape).astype(np.float32)
+    obs = f32(s, n, 8)
+    obs[..., 2:4] = np.abs(obs[..., 2:4]) + 0.2  # positive preferred speed and radius
+    data = SceneDataset(obs=obs, next_obs=obs + 0.01 * f32(s, n, 8), actions=f32(s, n, k, 2),
+                        action_mask=np.ones((s, n, k), bool), global_ref=f32(s, n, 4), state=f32(s, n, 7),
+                        active=np.ones((s, n), bool), expert=np.ones((s, n), bool),
+                        episode=np.zeros(s, np.int32), step=np.zeros(s, np.int32), meta={})
+    config = TrainConfig(batch_scenes=batch_scenes, eval_every=0)
+    scenes = SceneTensors([data])
+    model = CommGenModel(config.model)
+    fit_normalizer(model, scenes)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    generator = torch.Generator().manual_seed(seed)
+
+    def one_step() -> None:
+        losses = compute_losses(model, scenes.sample(batch_scenes, generator), config, generator)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        optimizer.step()
+
+    for _ in range(3):
+        one_step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        one_step()
+    seconds = time.perf_counter() - t0
+    return {"steps_per_s": steps / seconds, "scenes_per_s": steps * batch_scenes / seconds,
+            "batch_scenes": batch_scenes, "agents": n, "threads": threads, "steps": steps}
 
 
 def _stats(samples: np.ndarray | None) -> dict | None:
@@ -132,49 +198,74 @@ def time_shield_replacement(decisions: int) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import torch
+    from commgen_swarm.compute import set_compute_threads
 
     p = argparse.ArgumentParser(prog="commgen-swarm bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default="checkpoints/commgen-default")
     p.add_argument("--agents", type=int, default=4, help="agents in the timed scene (k = agents - 1 messages)")
     p.add_argument("--decisions", type=int, default=2000)
     p.add_argument("--cadrl-decisions", type=int, default=300)
-    p.add_argument("--episodes", type=int, default=64, help="episodes in the throughput run")
-    p.add_argument("--threads", type=int, default=2, help="torch threads for the throughput run")
+    p.add_argument("--episodes", type=int, default=128, help="episodes of each batched-evaluation run")
+    p.add_argument("--eval-agents", default="4,8", help="agent counts of the batched-evaluation runs")
+    p.add_argument("--train-steps", type=int, default=30, help="optimiser steps timed (0: skip)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json")
     args = p.parse_args(argv)
 
-    torch.set_num_threads(1)
+    set_compute_threads(1)
     policy, source = _load_policy(args.checkpoint)
-    commgen = _stats(time_commgen_decision(policy, args.agents, args.decisions, args.seed))
-    shield_on = policy.inference.shield is not None
-    if shield_on:
-        from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.shield import ShieldConfig
 
-        bare = SwarmPolicy(policy.model, policy.inference.model_copy(update={"shield": None}), policy.limits)
-        unshielded = _stats(time_commgen_decision(bare, args.agents, args.decisions, args.seed))
-    else:
-        unshielded = commgen
+    bare = SwarmPolicy(policy.model, policy.inference.model_copy(update={"shield": None}), policy.limits)
+    shielded = SwarmPolicy(policy.model, policy.inference.model_copy(update={"shield": ShieldConfig()}), policy.limits)
+    unshielded = _stats(time_commgen_decision(bare, args.agents, args.decisions, args.seed))
+    commgen = _stats(time_commgen_decision(shielded, args.agents, args.decisions, args.seed))
     replacement = _stats(time_shield_replacement(max(200, args.decisions // 4)))
     cadrl = _stats(time_cadrl_decision(args.agents, args.cadrl_decisions, args.seed))
-    thr = batched_throughput(args.checkpoint, args.agents, args.episodes, args.threads, args.seed)
+    ref = cadrl["median_ms"] if cadrl else None
+    ratio = lambda ms: f" ({ms / ref:.2f} x SA-CADRL's decision)" if ref else ""
     print(f"model: {source}")
     print(f"decision, 1 thread, {args.agents} agents ({args.agents - 1} messages received):")
-    print(f"  commgen  median {commgen['median_ms']:.3f} ms   p99 {commgen['p99_ms']:.3f} ms   (n={commgen['n']}; "
-          f"safety filter {'on: its check of the command included' if shield_on else 'off'})")
-    if shield_on:
-        print(f"  commgen without the filter  median {unshielded['median_ms']:.3f} ms   p99 {unshielded['p99_ms']:.3f} ms")
+    print(f"  commgen (network alone)  median {unshielded['median_ms']:.3f} ms   p99 {unshielded['p99_ms']:.3f} ms"
+          f"   (n={unshielded['n']}){ratio(unshielded['median_ms'])}")
+    print(f"  commgen + the safety filter's check  median {commgen['median_ms']:.3f} ms   p99 {commgen['p99_ms']:.3f} ms")
     print(f"  filter replacing a command (full candidate search, added when it intervenes)  median "
           f"{replacement['median_ms']:.3f} ms   p99 {replacement['p99_ms']:.3f} ms")
     if cadrl:
         print(f"  SA-CADRL median {cadrl['median_ms']:.3f} ms   p99 {cadrl['p99_ms']:.3f} ms   (n={cadrl['n']})")
-    print(f"batched evaluation: {thr['agent_steps_per_s']:.0f} agent-steps/s "
-          f"({thr['episodes']} episodes x {thr['agents']} agents, {thr['threads']} threads, {thr['seconds']:.1f} s)")
+    runs = []
+    print(f"batched evaluation ({args.episodes} random episodes each, run to the end; agent-steps/s):")
+    for n in _int_list(args.eval_agents):
+        for shield in (False, True):
+            for threads, workers in ((1, 0), (2, 0), (1, 2)):
+                r = batched_throughput(args.checkpoint, n, args.episodes, threads, args.seed, shield, workers)
+                runs.append(r)
+                how = f"{workers} worker processes" if workers else f"1 process, {threads} thread{'s' * (threads > 1)}"
+                per_step_ms = 1e3 / r["agent_steps_per_s"]
+                print(f"  N={n} {'filter on ' if shield else 'filter off'}  {how:<22} {r['agent_steps_per_s']:>8.0f}"
+                      f"   ({r['agent_steps']} agent-steps in {r['seconds']:.1f} s; success {r['success']:.3f};"
+                      f" {1e3 * per_step_ms:.0f} us per agent-step{ratio(per_step_ms)})")
+    train = None
+    if args.train_steps:
+        train = training_throughput(args.train_steps)
+        print(f"training: {train['steps_per_s']:.1f} steps/s, {train['scenes_per_s']:.0f} scenes/s "
+              f"(batch {train['batch_scenes']} scenes x {train['agents']} agents, default model, {train['threads']} threads;"
+              f" {1e3 / train['steps_per_s']:.1f} ms a step{ratio(1e3 / train['steps_per_s'])})")
+    set_compute_threads(1)
     if args.json:
+        import platform
+        import datetime
+
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"model": source, "commgen_decision": commgen,
-                                               "shield": shield_on, "commgen_decision_unshielded": unshielded,
-                                               "shield_replacement": replacement,
-                                               "cadrl_decision": cadrl, "throughput": thr}, indent=2))
+        Path(args.json).write_text(json.dumps({
+            "model": source, "date": datetime.datetime.now().isoformat(timespec="seconds"),
+            "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} CPUs",
+            "commgen_decision_unshielded": unshielded, "commgen_decision": commgen,
+            "shield_replacement": replacement, "cadrl_decision": cadrl, "batched_evaluation": runs,
+            "training": train}, indent=2))
     return 0
+
+
+def _int_list(text: str) -> list[int]:
+    return [int(x) for x in str(text).split(",") if x.strip()]

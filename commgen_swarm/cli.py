@@ -87,13 +87,16 @@ def cmd_collect(args) -> int:
 
 # ---------------------------------------------------------------------------------- eval
 def _eval_settings(args):
-    """[(label, cases, assignment names [N], sim_config, seed)] for the requested grid."""
+    """[(label, cases, assignment names [N], sim_config, seed, scenario, dropout)] for the
+    requested grid (agent counts x non-cooperative counts x dropout levels x seeds)."""
     from commgen_swarm.agent_model import AgentLimits
     from commgen_swarm.generators import generate
     from commgen_swarm.scenario import load_scenario
     from commgen_swarm.simulator import SimConfig
 
     seeds = args.seeds or [args.seed]
+    if any(not 0.0 <= d <= 1.0 for d in args.dropout):
+        raise SystemExit(f"--dropout: fractions must lie in [0, 1], got {args.dropout}")
     settings = []
     if args.scenario:
         sc = load_scenario(args.scenario)
@@ -102,9 +105,10 @@ def _eval_settings(args):
             names = [args.policy if (n == sc.policy and i not in sc.policy_overrides) else n
                      for i, n in enumerate(names)]
         episodes = args.episodes or sc.episodes
-        for seed in seeds:
-            settings.append((sc.name, sc.build_cases(seed=seed, episodes=episodes), names,
-                             sc.sim_config(), seed, sc))
+        for d in args.dropout:
+            for seed in seeds:
+                settings.append((sc.name + (f" dropout {d:g}" if len(args.dropout) > 1 or d else ""),
+                                 sc.build_cases(seed=seed, episodes=episodes), names, sc.sim_config(), seed, sc, d))
         return settings
     policy = args.policy or "cadrl"
     limits = AgentLimits(max_heading_change=args.max_heading_change)
@@ -114,10 +118,11 @@ def _eval_settings(args):
             if k >= n:
                 raise SystemExit(f"--noncooperative {k} must be smaller than --agents {n}")
             names = [policy] * (n - k) + ["noncooperative"] * k
-            label = f"{args.generator} N={n}" + (f" ({k} non-coop)" if k else "")
-            for seed in seeds:
-                settings.append((label, generate(args.generator, n, args.episodes or 100, seed),
-                                 names, cfg, seed, None))
+            for d in args.dropout:
+                label = f"{args.generator} N={n}" + (f" ({k} non-coop)" if k else "") + (f" dropout {d:g}" if d else "")
+                for seed in seeds:
+                    settings.append((label, generate(args.generator, n, args.episodes or 100, seed),
+                                     names, cfg, seed, None, d))
     return settings
 
 
@@ -141,7 +146,7 @@ def cmd_eval(args) -> int:
     settings = _eval_settings(args)
     rows, records = [], []
     by_label: dict[str, list[dict]] = {}
-    for label, cases, names, cfg, seed, sc in settings:
+    for label, cases, names, cfg, seed, sc, dropout in settings:
         options = {}
         if "bc" in names:
             if not args.checkpoint:
@@ -151,7 +156,8 @@ def cmd_eval(args) -> int:
             ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
             options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
                        "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
-                       "dropout": args.dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
+                       "dropout": dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
+                       "euler_steps": args.euler_steps,
                        "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages}
             if options["shield"] is None and sc is not None:  # the flags win over the scenario file
                 options["shield"] = sc.commgen_options().get("shield")
@@ -162,7 +168,7 @@ def cmd_eval(args) -> int:
         )
         learners = [n for n in names if n != "noncooperative"] or names
         stats = summarize(result, agents=np.isin(result.assignment, learners))
-        stats.update(label=label, seed=seed, policy=learners[0], agents_per_episode=len(names))
+        stats.update(label=label, seed=seed, policy=learners[0], agents_per_episode=len(names), dropout=dropout)
         records.append(stats)
         by_label.setdefault(label, []).append(stats)
     for label, group in by_label.items():
@@ -250,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_int_list, default=None, help="several seeds: mean ± std over seeds")
     p.add_argument("--checkpoint", help="commgen checkpoint folder (default checkpoints/commgen-default)")
     p.add_argument("--guidance", type=float, default=None, help="commgen guidance weight w (default: the checkpoint's)")
+    p.add_argument("--euler-steps", type=int, default=None,
+                   help="commgen S: Euler steps from noise, warm start alpha = 1 - 1/S (default: the checkpoint's)")
     p.add_argument("--noise-scale", type=float, default=None,
                    help="commgen starting-noise std, the sampling temperature (default: the checkpoint's)")
     p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
@@ -262,7 +270,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refine-without-messages", action=argparse.BooleanOptionalAction, default=None,
                    help="commgen, no message received: refine the warm-started plan with the unconditioned "
                    "field, or execute it as is (default: the checkpoint's setting)")
-    p.add_argument("--dropout", type=float, default=0.0, help="fraction of timesteps without messages")
+    p.add_argument("--dropout", type=_float_list, default=[0.0],
+                   help="fractions of timesteps without messages, e.g. 0,0.75,0.95 (commgen)")
     p.add_argument("--link-loss", type=float, default=0.0, help="per-link message loss probability")
     p.add_argument("--dt", type=float, default=0.1)
     p.add_argument("--timeout-ratio", type=float, default=8.0)

@@ -63,8 +63,16 @@ def test_bench_prints_decision_times_with_and_without_the_filter(tmp_path, capsy
     from commgen_swarm.bench import main
 
     out = tmp_path / "bench.json"
-    assert main(["--decisions", "20", "--cadrl-decisions", "2", "--episodes", "2", "--json", str(out)]) == 0
+    assert main(["--decisions", "20", "--cadrl-decisions", "2", "--episodes", "2", "--eval-agents", "3",
+                 "--train-steps", "2", "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "commgen  median" in text and "filter replacing a command" in text
+    assert "commgen (network alone)  median" in text and "filter replacing a command" in text
+    assert "N=3 filter on" in text and "training:" in text
     report = json.loads(out.read_text())
     assert report["commgen_decision"]["n"] == 20 and report["shield_replacement"]["median_ms"] > 0
+    runs = report["batched_evaluation"]
+    assert len(runs) == 6 and {r["shield"] for r in runs} == {False, True}
+    assert all(r["agent_steps"] > 0 and r["agent_steps_per_s"] > 0 for r in runs)
+    # the same episodes give the same outcome in one process and over two workers
+    assert len({(r["shield"], r["success"]) for r in runs}) == 2
+    assert report["training"]["steps_per_s"] > 0
