@@ -5,7 +5,7 @@ An adapter is the small interface between the tick protocol and a policy::
     adapter.communicates             # True: it publishes a radio message every tick
     adapter.privileged               # True: it needs the world's privileged state (experts)
     adapter.message(obs [8]) -> np.ndarray [d] float32 | None
-    adapter.act(obs [8], received [k, d] float32, state: WorldState | None) -> np.ndarray [2]
+    adapter.act(obs [8], received [k, d] float32, state: WorldState | None, senders [k] ints = ()) -> np.ndarray [2]
     adapter.plan -> np.ndarray [K, 2] | None   # the action plan behind the last act (telemetry)
 
 ``received`` holds the k peers' messages of *this* tick that arrived within the comm window,
@@ -33,7 +33,7 @@ class NonCooperativeAdapter:
     def message(self, obs):
         return None
 
-    def act(self, obs, received, state):
+    def act(self, obs, received, state, senders=()):
         action = np.array([obs[2], float(wrap_angle(-obs[1]))])
         self.plan = action[None]
         return action
@@ -58,7 +58,7 @@ class BatchedPolicyAdapter:
     def message(self, obs):
         return None
 
-    def act(self, obs, received, state):
+    def act(self, obs, received, state, senders=()):
         if state is None:
             raise ValueError(f"{self.policy.name} needs the privileged state")
         controlled = np.zeros(state.status.shape, dtype=bool)
@@ -92,9 +92,9 @@ class EchoAdapter(NonCooperativeAdapter):
         self.counter += 1
         return m
 
-    def act(self, obs, received, state):
+    def act(self, obs, received, state, senders=()):
         self.heard_log.append(len(received))
-        return super().act(obs, received, state)
+        return super().act(obs, received, state, senders)
 
 
 class CommgenAdapter:
@@ -123,9 +123,10 @@ class CommgenAdapter:
     def message(self, obs):
         return np.asarray(self.ctrl.message(np.asarray(obs, dtype=np.float32)), dtype=np.float32)
 
-    def act(self, obs, received, state):
+    def act(self, obs, received, state, senders=()):
         return np.asarray(self.ctrl.act(np.asarray(obs, dtype=np.float32),
-                                        np.asarray(received, dtype=np.float32)), dtype=np.float64)
+                                        np.asarray(received, dtype=np.float32), senders=list(senders)),
+                          dtype=np.float64)
 
 
 _SWARM_CACHE: dict[str, object] = {}

@@ -372,7 +372,7 @@ class AgentProcess:
         t_act = time.monotonic()
         if m.active:
             state = m.state.to_world_state() if (a.privileged and m.state is not None) else None
-            action = np.asarray(a.act(m.obs, received, state), dtype=np.float64).reshape(2)
+            action = np.asarray(a.act(m.obs, received, state, heard), dtype=np.float64).reshape(2)
             act_pub.put(wire.encode_act(wire.Act(m.tick, self.index, action)))
             took = time.monotonic() - t_act
             self._act_s = took if self.ticks == 0 else max(took, 0.8 * self._act_s + 0.2 * took)

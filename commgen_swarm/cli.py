@@ -157,7 +157,8 @@ def cmd_eval(args) -> int:
             options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
                        "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
                        "dropout": dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
-                       "euler_steps": args.euler_steps,
+                       "euler_steps": args.euler_steps, "warm_start": args.warm_start,
+                       "warm_start_tau": args.warm_start_tau, "message_hold": args.message_hold,
                        "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages}
             if options["shield"] is None and sc is not None:  # the flags win over the scenario file
                 options["shield"] = sc.commgen_options().get("shield")
@@ -256,6 +257,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_int_list, default=None, help="several seeds: mean ± std over seeds")
     p.add_argument("--checkpoint", help="commgen checkpoint folder (default checkpoints/commgen-default)")
     p.add_argument("--guidance", type=float, default=None, help="commgen guidance weight w (default: the checkpoint's)")
+    p.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=None,
+                   help="commgen: later decisions start from the previous plan (the paper's scheme) or from "
+                   "fresh noise with S Euler steps (default: the checkpoint's)")
+    p.add_argument("--message-hold", type=int, default=None,
+                   help="commgen: steps a peer's last message stands in for it when no newer one arrives "
+                   "(0: only this step's, the paper; default: the checkpoint's)")
+    p.add_argument("--warm-start-tau", type=float, default=None,
+                   help="commgen: tau the warm start refines from (default: the checkpoint's, else alpha = 1 - 1/S)")
     p.add_argument("--euler-steps", type=int, default=None,
                    help="commgen S: Euler steps from noise, warm start alpha = 1 - 1/S (default: the checkpoint's)")
     p.add_argument("--noise-scale", type=float, default=None,

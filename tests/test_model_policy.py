@@ -50,26 +50,31 @@ def test_seeded_and_save_load_round_trip(tmp_path):
     assert other.guidance_weight == 0.0
 
 
-@pytest.mark.parametrize("w, noise_scale, shield", [(1.0, 1.0, None), (0.5, 1.0, None), (1.0, 0.5, None),
-                                                    (1.0, 1.0, {"horizon_s": 4.0, "margin": 0.5})])
-def test_per_agent_form_equals_swarm_form(w, noise_scale, shield):
-    policy = make_policy(guidance_weight=w, euler_steps=5, noise_scale=noise_scale, shield=shield)
+@pytest.mark.parametrize("w, noise_scale, shield, extra", [
+    (1.0, 1.0, None, {}), (0.5, 1.0, None, {}), (1.0, 0.5, None, {}),
+    (1.0, 1.0, {"horizon_s": 4.0, "margin": 0.5}, {}),
+    (2.0, 1.0, None, {"message_hold": 2}),                      # held messages stand in for lost ones
+    (2.0, 1.0, None, {"warm_start_tau": 0.5}), (1.0, 1.0, None, {"warm_start": False}),
+])
+def test_per_agent_form_equals_swarm_form(w, noise_scale, shield, extra):
+    policy = make_policy(guidance_weight=w, euler_steps=5, noise_scale=noise_scale, shield=shield, **extra)
     n, seed = 4, 11
     rng = np.random.default_rng(1)
     policy.reset(n, seed=seed)
     controllers = [policy.agent_controller(i, seed) for i in range(n)]
-    for t in range(5):
+    for t in range(7):
         obs = random_observations(rng, 1, n)[0]
         mask = rng.uniform(size=(n, n)) > 0.4
-        if t == 2:
-            mask[:] = False  # a dropout step: nobody hears anybody
+        if t in (2, 3):
+            mask[:] = False  # dropout steps: nobody hears anybody
         swarm = policy.act(obs, mask)
         messages = np.stack([c.message(o) for c, o in zip(controllers, obs)])
         assert messages.dtype == np.float32 and messages.shape == (n, policy.message_dim)
-        per_agent = np.stack([
-            c.act(obs[i], messages[[j for j in range(n) if j != i and mask[i, j]]])
-            for i, c in enumerate(controllers)
-        ])
+        per_agent = []
+        for i, c in enumerate(controllers):
+            senders = [j for j in range(n) if j != i and mask[i, j]]
+            per_agent.append(c.act(obs[i], messages[senders], senders=senders))
+        per_agent = np.stack(per_agent)
         np.testing.assert_allclose(per_agent, swarm, atol=1e-5, rtol=1e-5)
         np.testing.assert_allclose(controllers[0].plan, policy.current_plans()[0, 0], atol=1e-5)
     if shield is not None:  # the comparison covered replaced commands, in both forms alike

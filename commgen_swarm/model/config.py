@@ -55,6 +55,19 @@ class InferenceConfig(BaseModel):
         None, description="local safety filter on the executed command (commgen_swarm.shield; beyond the "
         "paper); None: the policy's command as is"
     )
+    warm_start: bool = Field(
+        True, description="later decisions start from the previous plan (Eqs. 17-18, one field evaluation); "
+        "False: every decision integrates S Euler steps from fresh noise (S evaluations; a diagnostic, not "
+        "the paper's scheme)"
+    )
+    warm_start_tau: float | None = Field(
+        None, ge=0.0, lt=1.0, description="the tau the warm-started plan is corrupted to and refined from "
+        "(None: the paper's alpha = 1 - 1/S; smaller commits less to the previous plan; beyond the paper)"
+    )
+    message_hold: int = Field(
+        0, ge=0, description="a peer's last message stands in for it for up to this many steps when no newer "
+        "one arrives (0: the paper, only this step's messages; beyond the paper)"
+    )
     refine_without_messages: bool = Field(
         True, description="no message received: refine the warm-started plan with the unconditioned field "
         "(False: execute the shifted plan as is)"

@@ -19,6 +19,7 @@ import math
 import numpy as np
 import torch
 
+from commgen_swarm.model.flow import warm_start_alpha
 from commgen_swarm.model.network import CommGenModel
 
 
@@ -223,13 +224,24 @@ class FastNetwork:
         (who each receiver heard, itself excluded) -> (m_bar [M, d_c], has_message [M] bool).
         The factored form of :meth:`CommunicationModule.aggregate` (the same function)."""
         d = self.message_dim
+        w_first, _, _ = self._pair_first_stacked()
+        peer = (messages[..., :d] @ w_first[d:2 * d])[li]                   # [M, N, 2h]
+        return self._aggregate(messages[li, ni], peer, messages[li], received)
+
+    def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray,
+                        received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`aggregate_many` with a message per (receiver, sender) pair: own [M, d_m],
+        peers [M, N, d_m] (what each receiver holds from each sender), received [M, N] bool."""
+        d = self.message_dim
+        w_first, _, _ = self._pair_first_stacked()
+        return self._aggregate(own, peers[..., :d] @ w_first[d:2 * d], peers, received)
+
+    def _aggregate(self, own_msg, peer_part, peer_msg, received):
+        d = self.message_dim
         w_first, b_first, split = self._pair_first_stacked()
-        learned = messages[..., :d]
-        own = learned[li, ni] @ w_first[:d] + b_first                    # [M, 2h]
-        pre = (learned @ w_first[d:2 * d])[li] + own[:, None, :]           # [M, N, 2h]
+        pre = peer_part + (own_msg[:, :d] @ w_first[:d] + b_first)[:, None, :]   # [M, N, 2h]
         if self.pair:
-            raw = messages[..., d:]
-            pre += pair_geometry(raw[li, ni][:, None, :], raw[li]) @ w_first[2 * d:]
+            pre += pair_geometry(own_msg[:, None, d:], peer_msg[..., d:]) @ w_first[2 * d:]
         hidden = _silu(pre)
         z_hidden = hidden[..., :split]
         for w, b in self.interaction[1:-1]:
@@ -318,7 +330,9 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
       ``tau = alpha = 1 - 1/S`` with the noise, one Euler step back to tau = 1;
     * kept: the shifted plan as it is."""
     steps = int(inference.euler_steps)
-    alpha = 1.0 - 1.0 / steps
+    alpha = warm_start_alpha(steps, inference.warm_start_tau)
+    if not inference.warm_start:  # every refined decision starts from noise
+        has_plan = has_plan & keep
     out = np.array(previous, dtype=np.float32, copy=True)
     shifted = np.concatenate([previous[:, 1:], previous[:, -1:]], axis=1)
     cold = np.flatnonzero(~has_plan)

@@ -108,9 +108,9 @@ def warm_start(previous_plan: torch.Tensor) -> torch.Tensor:
     return torch.cat([previous_plan[..., 1:, :], previous_plan[..., -1:, :]], dim=-2)
 
 
-def warm_start_alpha(euler_steps: int) -> float:
-    """alpha = 1 - 1/S (Eq. 17)."""
-    return 1.0 - 1.0 / euler_steps
+def warm_start_alpha(euler_steps: int, override: float | None = None) -> float:
+    """alpha = 1 - 1/S (Eq. 17), or ``override`` (InferenceConfig.warm_start_tau, beyond the paper)."""
+    return float(override) if override is not None else 1.0 - 1.0 / euler_steps
 
 
 def corrupt(plan: torch.Tensor, noise: torch.Tensor, alpha: float) -> torch.Tensor:

@@ -135,6 +135,8 @@ class SwarmPolicy:
         ids = np.arange(b) if episodes is None else np.asarray(episodes, dtype=np.int64).reshape(b)
         self._noise_keys = agent_keys(seed, ids, np.arange(n))
         self._noise_count = np.zeros((b, n), dtype=np.int64)
+        self._held: np.ndarray | None = None                      # [B, N, N, d_m] i's last message from j
+        self._held_age = np.full((b, n, n), np.iinfo(np.int32).max // 2, dtype=np.int64)  # steps since
         self._last_speed = np.zeros((b, n))  # agents start at rest
         self.shield_interventions = 0
 
@@ -145,6 +147,9 @@ class SwarmPolicy:
         self._plans, self._plan_reference = self._plans[index], self._plan_reference[index]
         self._has_plan, self._last_speed = self._has_plan[index], self._last_speed[index]
         self._noise_keys, self._noise_count = self._noise_keys[index], self._noise_count[index]
+        self._held_age = self._held_age[index]
+        if self._held is not None:
+            self._held = self._held[index]
 
     def act(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
             active: np.ndarray | None = None) -> np.ndarray:
@@ -181,7 +186,10 @@ class SwarmPolicy:
         received = ~np.eye(n, dtype=bool)[ri]                       # [M, N]
         if comm_mask is not None:
             received &= np.asarray(comm_mask, dtype=bool)[bi, ri]
-        m_bar, has_message = net.aggregate_many(messages, li, ri, received)
+        if self.inference.message_hold > 0:
+            m_bar, has_message = self._aggregate_held(net, messages, live, li, bi, ri, received)
+        else:
+            m_bar, has_message = net.aggregate_many(messages, li, ri, received)
         has_plan = self._has_plan[bi, ri]
         keep = has_plan & ~has_message & (not self.inference.refine_without_messages)
         noise = self._draw_noise(bi, ri, ~keep)
@@ -199,6 +207,22 @@ class SwarmPolicy:
         out[bi, ri] = commands
         self._last_speed = out[..., 0].copy()  # inactive agents stand still
         return out
+
+    def _aggregate_held(self, net, messages, live, li, bi, ri, received):
+        """Aggregation with held messages (``inference.message_hold``): what each acting receiver
+        heard this step replaces what it held from that sender; a sender not heard for more than
+        ``message_hold`` steps drops out."""
+        b, n = self._held_age.shape[:2]
+        if self._held is None:
+            self._held = np.zeros((b, n, n, messages.shape[-1]), dtype=np.float32)
+        self._held_age[bi, ri] += 1
+        fresh = np.argwhere(received)                               # (row, sender)
+        rows, senders = fresh[:, 0], fresh[:, 1]
+        self._held[bi[rows], ri[rows], senders] = messages[li[rows], senders]
+        self._held_age[bi[rows], ri[rows], senders] = 0
+        usable = self._held_age[bi, ri] <= self.inference.message_hold
+        usable[np.arange(len(ri)), ri] = False
+        return net.aggregate_pairs(messages[li, ri], self._held[bi, ri], usable)
 
     def _draw_noise(self, bi: np.ndarray, ri: np.ndarray, draw: np.ndarray) -> np.ndarray:
         """Starting noise [M, K, 2] float32 of the rows (episode bi, agent ri) that draw (zeros
@@ -265,6 +289,24 @@ class AgentController:
         self._last_speed = 0.0  # the speed executed last step (the shield's own velocity)
         self.shield_interventions = 0
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (obs, features, message)
+        self._held: dict[int, list] = {}  # sender -> [message, steps since it arrived] (message_hold)
+
+    def _with_held(self, received: np.ndarray, senders) -> np.ndarray:
+        """``inference.message_hold``: this step's messages replace what was held from their
+        senders; every sender heard within the last message_hold steps counts -> [k', d_m]."""
+        hold = self.policy.inference.message_hold
+        if senders is None:
+            raise ValueError("message_hold needs the senders of the received messages (act(..., senders=...))")
+        if len(senders) != received.shape[0]:
+            raise ValueError(f"{received.shape[0]} messages but {len(senders)} senders")
+        for entry in self._held.values():
+            entry[1] += 1
+        for j, m in zip(senders, received):
+            self._held[int(j)] = [m, 0]
+        self._held = {j: e for j, e in self._held.items() if e[1] <= hold and j != self.agent_index}
+        if not self._held:
+            return received[:0]
+        return np.stack([self._held[j][0] for j in sorted(self._held)])
 
     def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         obs = np.asarray(observation, dtype=np.float64).reshape(8)
@@ -278,13 +320,16 @@ class AgentController:
         """obs [8] -> message m_i [d_m] float32."""
         return self._encode(observation)[2].copy()
 
-    def act(self, observation: np.ndarray, received: np.ndarray | None = None) -> np.ndarray:
-        """obs [8], received [k, d_m] messages of the peers heard this step (k may be 0, or None)
-        -> action [2] float64 within the agent model's limits."""
+    def act(self, observation: np.ndarray, received: np.ndarray | None = None, senders=None) -> np.ndarray:
+        """obs [8], received [k, d_m] messages of the peers heard this step (k may be 0, or None),
+        senders [k] their agent indices (needed with ``message_hold``) -> action [2] float64 within
+        the agent model's limits."""
         net, inference = self._net, self.policy.inference
         obs, features, own = self._encode(observation)
         rec = np.zeros((0, own.shape[0]), np.float32) if received is None else \
             np.asarray(received, dtype=np.float32).reshape(-1, own.shape[0])
+        if inference.message_hold > 0:
+            rec = self._with_held(rec, [] if received is None and senders is None else senders)
         m_bar = net.aggregate(own, rec)
         has_message = m_bar is not None
         w, steps = inference.guidance_weight, inference.euler_steps
@@ -299,7 +344,7 @@ class AgentController:
             u_c, u_u = net.velocities(a, features, tau, np.stack([m_bar, net.null]))  # one pass for both
             return (1.0 - w) * u_u + w * u_c
 
-        if not self._has_plan:
+        if not self._has_plan or (not keep and not inference.warm_start):
             plan, dt = noise, 1.0 / steps
             for s in range(steps):
                 plan = plan + dt * u(plan, np.float32(0.0 + s * dt))
@@ -308,7 +353,7 @@ class AgentController:
             if keep:
                 plan = shifted
             else:
-                alpha = warm_start_alpha(steps)
+                alpha = warm_start_alpha(steps, inference.warm_start_tau)
                 start = alpha * shifted + (1.0 - alpha) * noise
                 plan = start + (1.0 - alpha) * u(start, np.float32(alpha))
         self._plan = plan.astype(np.float32)
