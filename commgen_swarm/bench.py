@@ -61,12 +61,13 @@ def time_commgen_decision(policy, num_agents: int, decisions: int, seed: int = 0
     ctrl = policy.agent_controller(0, seed)
     peers = [policy.agent_controller(j, seed) for j in range(1, num_agents)]
     received = np.stack([p.message(obs[j + 1]) for j, p in enumerate(peers)])
-    ctrl.act(obs[0], received)  # the first decision integrates S steps from noise; time the rest
+    senders = list(range(1, num_agents))
+    ctrl.act(obs[0], received, senders)  # the first decision integrates S steps from noise; time the rest
     out = np.empty(decisions)
     for k in range(decisions):
         t0 = time.perf_counter()
         ctrl.message(obs[0])
-        ctrl.act(obs[0], received)
+        ctrl.act(obs[0], received, senders)
         out[k] = time.perf_counter() - t0
     return out
 

@@ -44,4 +44,4 @@ train training/configs/dagger4.yaml runs/m1-dagger4
 relabel runs/m1-dagger4/final 92 300 0.25 50 data/dagger_m8
 relabel runs/m1-dagger4/final 91 400 0.8 50 data/dagger_m9
 train training/configs/dagger5.yaml runs/m1-dagger5
-echo "done: runs/m1-dagger5/final (ship it: python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default --shield --refine-without-messages)"
+echo "done: runs/m1-dagger5/final (ship it: python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"

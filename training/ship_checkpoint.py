@@ -1,7 +1,7 @@
 """Copy a trained checkpoint folder to where it ships, setting its default inference options.
 
     python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default \
-        --refine-without-messages
+        --refine-without-messages --message-hold 20
 
 Only ``config.json`` and ``model.safetensors`` are copied (weights byte for byte); the inference
 options given here replace the trained run's, and the result is loaded once to check it. A
@@ -20,9 +20,11 @@ from commgen_swarm.model.config import InferenceConfig
 from commgen_swarm.model.policy import CONFIG_FILE, WEIGHTS_FILE, SwarmPolicy
 
 
-def ship(source: Path, target: Path, refine_without_messages: bool | None = None) -> dict:
-    """Copy source -> target; refine_without_messages sets the no-message fallback (None: as
-    trained). Returns the shipped inference settings."""
+def ship(source: Path, target: Path, refine_without_messages: bool | None = None,
+         message_hold: int | None = None) -> dict:
+    """Copy source -> target; refine_without_messages sets the no-message fallback and
+    message_hold how long a peer's last message stands in for it (None: as trained). Returns the
+    shipped inference settings."""
     for name in (CONFIG_FILE, WEIGHTS_FILE):
         if not (source / name).is_file():
             raise SystemExit(f"{source} is not a checkpoint folder: no {name}")
@@ -30,6 +32,8 @@ def ship(source: Path, target: Path, refine_without_messages: bool | None = None
     inference = InferenceConfig(**{k: v for k, v in meta.get("inference", {}).items() if k != "shield"})
     if refine_without_messages is not None:
         inference = inference.model_copy(update={"refine_without_messages": refine_without_messages})
+    if message_hold is not None:
+        inference = InferenceConfig(**{**inference.model_dump(), "message_hold": message_hold})
     meta["inference"] = inference.model_dump(mode="json")
     target.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(source / WEIGHTS_FILE, target / WEIGHTS_FILE)
@@ -45,10 +49,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refine-without-messages", action=argparse.BooleanOptionalAction, default=None,
                     help="no message received: refine the plan with the unconditioned field, or execute it "
                     "as is (default: as trained)")
+    ap.add_argument("--message-hold", type=int, default=None,
+                    help="steps a peer's last message stands in for it when no newer one arrives (default: as trained)")
     args = ap.parse_args(argv)
     if args.source.resolve() == args.target.resolve():
         raise SystemExit("source and target are the same folder")
-    print(json.dumps(ship(args.source, args.target, args.refine_without_messages)))
+    print(json.dumps(ship(args.source, args.target, args.refine_without_messages, args.message_hold)))
     return 0
 
 
