@@ -76,6 +76,7 @@ class AgentProcess:
         self.ticks = 0
         self.t_obs = 0.0  # when the latest observation arrived (monotonic)
         self._t_recv = 0.0  # ... and when the one being handled did
+        self._t_last_obs = time.monotonic()  # when the main thread last took one (or start-up)
         # radio samples not yet decoded (bounded: a flood drops the oldest, never grows memory)
         self._rx: collections.deque = collections.deque(maxlen=max(4096, 16 * self.n))
         self._want = 1 << 30  # wake the main thread once this many samples are queued
@@ -86,20 +87,30 @@ class AgentProcess:
         self._radio = None  # the radio session, and what is declared on it
         self._radio_pub = self._radio_token = self._radio_all = None
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
+        self._radio_cb = self.rejected.guard("radio", self._on_radio)
         self._rejoin = threading.Event()  # start-up: the world asks for a new radio session
         self._reopened_at = -1e9
         self.rejoins = 0
         self._away: dict[int, int] = {}  # peer -> ticks it has been out of the listen range
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
+    def obs_ahead(self, now: float) -> int:
+        """How many ticks past the one after its current tick an observation may be: 1, plus the
+        ticks the world could have started since the last observation taken (wall time over
+        the realtime period, rounded up, plus one). A forged observation far in the future
+        is rejected (``future``) instead of making every later real one look stale."""
+        period = self.spec.dt / self.spec.runtime.speed
+        return 2 + int((now - self._t_last_obs) / period)
+
     def _on_obs(self, sample) -> None:
         try:
             m = wire.decode_obs(sample.payload.to_bytes(), self.n, key_agent=self.index)
             with self.cond:
-                wire.check_tick(m.tick, self.current_tick + 1, ahead=1 << 30)
+                now = time.monotonic()
+                wire.check_tick(m.tick, self.current_tick + 1, ahead=self.obs_ahead(now))
                 if self.latest is None or m.tick > self.latest.tick:
                     self.latest = m
-                    self.t_obs = time.monotonic()
+                    self.t_obs = now
                 self.cond.notify_all()
         except wire.WireError as e:
             self.rejected.add("obs", e)
@@ -137,6 +148,8 @@ class AgentProcess:
                 self.inbox.setdefault(h.tick, {})[h.sender] = (h, raw)
             except wire.WireError as e:
                 self.rejected.add("radio", e)
+            except Exception as e:  # never let one sample end the agent
+                self.rejected.add("radio", wire.WireError("internal", type(e).__name__))
 
     def _gather(self, tick: int, expected: set[int], deadline: float) -> dict[int, tuple]:
         """This tick's checked headers and payloads (sender -> (header, payload)): until every
@@ -217,7 +230,7 @@ class AgentProcess:
         radio = self._radio = zenoh.open(session_config(radio=True, **self.radio_kw))
         if self.spec.network.radio_range_m is None:
             self._radio_all = radio.declare_subscriber(
-                k.radio_all, zenoh.handlers.Callback(self._on_radio, indirect=False),
+                k.radio_all, zenoh.handlers.Callback(self._radio_cb, indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE)
         else:
             s0 = np.asarray(self.spec.start, dtype=np.float64)
@@ -277,11 +290,11 @@ class AgentProcess:
         lower_other_threads(self.spec.runtime.agent_io_nice)
 
     def _loop(self, ses) -> int:
-        k = self.keys
-        subs = [ses.declare_subscriber(k.obs(self.index), self._on_obs),
-                ses.declare_subscriber(k.end, self._on_end),
-                ses.declare_subscriber(k.rejoin, self._on_rejoin),
-                ses.liveliness().declare_subscriber(k.alive("world", 0), self._on_world_alive)]
+        k, guard = self.keys, self.rejected.guard
+        subs = [ses.declare_subscriber(k.obs(self.index), guard("obs", self._on_obs)),
+                ses.declare_subscriber(k.end, guard("end", self._on_end)),
+                ses.declare_subscriber(k.rejoin, guard("rejoin", self._on_rejoin)),
+                ses.liveliness().declare_subscriber(k.alive("world", 0), guard("alive", self._on_world_alive))]
         act_pub = ses.declare_publisher(k.act(self.index), reliability=zenoh.Reliability.RELIABLE,
                                         congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         tel_pub = ses.declare_publisher(k.telemetry(self.index),
@@ -312,7 +325,7 @@ class AgentProcess:
         want = set(near) & self.peers
         for j in want - self._radio_subs.keys():
             self._radio_subs[j] = self._radio.declare_subscriber(
-                self._radio_keys[j], zenoh.handlers.Callback(self._on_radio, indirect=False),
+                self._radio_keys[j], zenoh.handlers.Callback(self._radio_cb, indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE)
         for j in list(self._radio_subs):
             if j in want:
@@ -333,7 +346,7 @@ class AgentProcess:
                 return None
             obs, self.latest = self.latest, None
             self.current_tick = obs.tick
-            self._t_recv = self.t_obs
+            self._t_recv = self._t_last_obs = self.t_obs
         for t in [t for t in self.inbox if t < obs.tick]:
             del self.inbox[t]  # a past tick's messages are never mixed into this one
         return obs

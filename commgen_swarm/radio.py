@@ -72,6 +72,14 @@ KEEPALIVE_S = RADIO_LEASE_MS / RADIO_KEEP_ALIVE / 1000.0  # Zenoh's own keep-ali
 _ZENOH_KEEPALIVE_ID = 0x04  # Zenoh transport message id of KeepAlive (a 1-byte datagram on UDP)
 STATE_WAIT_S = 0.02  # radio range: how long a datagram may wait for its tick's positions
 _ZENOH_FRAME_ID = 0x05  # ... of Frame (a Fragment, 0x06, runs to the datagram's end: never merged)
+# upstream sockets: one per client (source address) of a link, at most CLIENTS_PER_LINK per link;
+# a client the router never answered is forgotten after PENDING_IDLE_S, one quiet both ways for
+# IDLE_S (two and a half leases: a live radio session sends a keep-alive every second)
+CLIENTS_PER_LINK = 4
+PENDING_IDLE_S = 3.0
+IDLE_S = 2.5 * RADIO_LEASE_MS / 1000.0
+REAP_EVERY_S = 0.5
+STATE_AHEAD = 4  # a world state more than this many ticks past the latest is rejected (future)
 
 
 class LinkModel:
@@ -112,6 +120,23 @@ class _Counters:
             setattr(self, k, 0)
 
 
+class _Client:
+    """One client (source address) of a link: its upstream socket, and when it was last heard
+    from either side (``last_reply`` None until the router first answers it)."""
+
+    __slots__ = ("sock", "created", "last_in", "last_reply")
+
+    def __init__(self, sock: socket.socket, now: float) -> None:
+        self.sock = sock
+        self.created = self.last_in = now
+        self.last_reply: float | None = None
+
+    def expired(self, now: float) -> bool:
+        if self.last_reply is None:
+            return now - self.created > PENDING_IDLE_S
+        return now - max(self.last_in, self.last_reply) > IDLE_S
+
+
 class Relay:
     """Lossy UDP relay with one listening port per agent link.
 
@@ -121,8 +146,10 @@ class Relay:
 
     def __init__(self, upstream: tuple[str, int], ports: list[int], settings: NetworkSection | None = None,
                  seed: int = 0, host: str = "127.0.0.1", arm_after_s: float | None = None,
-                 horizon: int | None = None, merge_bytes: int = RADIO_RX_BUFFER_BYTES) -> None:
+                 horizon: int | None = None, merge_bytes: int = RADIO_RX_BUFFER_BYTES,
+                 max_tick: int | None = None) -> None:
         self.upstream = upstream
+        self.max_tick = max_tick  # the run's last tick: a state past it is not the world's
         self.merge_bytes = int(merge_bytes)  # largest merged datagram (0: never merge)
         self.horizon = horizon  # T of the blackout schedule (the episode's time limit in ticks)
         self.settings = settings or NetworkSection()
@@ -143,7 +170,9 @@ class Relay:
         self.links = [LinkModel(self.seed * 1_000_003 + i) for i in range(len(ports))]
         self.uplinks = [LinkModel(self.seed * 1_000_003 + 500_000 + i) for i in range(len(ports))]
         self.counters = [_Counters() for _ in ports]
-        self.clients: dict[tuple[int, tuple], socket.socket] = {}
+        self.clients: dict[tuple[int, tuple], _Client] = {}  # (link, client address) -> its upstream
+        self.clients_per_link = CLIENTS_PER_LINK
+        self._next_reap = 0.0
         self.queue: list = []  # (due, seq, link, data, addr, radio): datagrams held for latency / jitter
         self.out: dict[int, list] = {}  # link -> datagrams to deliver in the link's next burst
         self.out_since: dict[int, float] = {}  # link -> when its oldest waiting datagram came
@@ -158,6 +187,7 @@ class Relay:
         self._t0 = time.monotonic()
         self.arm_after_s = arm_after_s
         self.rejected = wire.RejectCounter()
+        self.reaped = 0  # upstream sockets closed because their client went quiet
         self._stop = threading.Event()
         # radio range: link -> [(key, data, give up at)] held, in order, until the world's state
         # of their tick says who is in range; set_tick wakes the datapath through this pair
@@ -254,20 +284,56 @@ class Relay:
             return None
         return self.keepalive
 
-    def _client_socket(self, link: int, addr) -> socket.socket:
+    def check_state_tick(self, tick: int) -> None:
+        """Reject (WireError) a world state far past the latest: the world publishes every tick,
+        in order, so a jump of more than ``STATE_AHEAD`` is not the world's (a forged state with
+        tick 10^6 would otherwise make every real message look stale)."""
+        if self.max_tick is not None and tick > self.max_tick:
+            raise wire.WireError("future", f"state tick {tick} > the run's last tick {self.max_tick}")
+        if self.tick >= 0 and tick > self.tick + STATE_AHEAD:
+            raise wire.WireError("future", f"state tick {tick} > latest {self.tick} + {STATE_AHEAD}")
+
+    def _client_socket(self, link: int, addr, now: float) -> socket.socket | None:
+        """The upstream socket of this client of ``link``: a new one while the link has fewer
+        than ``clients_per_link``; None (the datagram is dropped, counted) when it is full."""
         key = (link, addr)
-        up = self.clients.get(key)
-        if up is None:
+        client = self.clients.get(key)
+        if client is None:
+            if sum(1 for (lk, _) in self.clients if lk == link) >= self.clients_per_link:
+                self._reap(now, force=True)
+                if sum(1 for (lk, _) in self.clients if lk == link) >= self.clients_per_link:
+                    self.rejected.add("datagram", wire.WireError("full", f"link {link}: {self.clients_per_link} clients"))
+                    return None
             up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             up.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
             up.connect(self.upstream)
             up.setblocking(False)
             self.sel.register(up, selectors.EVENT_READ, ("up", key))
-            self.clients[key] = up
-        return up
+            client = self.clients[key] = _Client(up, now)
+        client.last_in = now
+        return client.sock
+
+    def _reap(self, now: float, force: bool = False) -> int:
+        """Close the upstream sockets of clients gone quiet (:meth:`_Client.expired`); at most
+        every ``REAP_EVERY_S`` unless ``force``. Returns how many were closed."""
+        if not force and now < self._next_reap:
+            return 0
+        self._next_reap = now + REAP_EVERY_S
+        gone = [key for key, c in self.clients.items() if c.expired(now)]
+        for key in gone:
+            c = self.clients.pop(key)
+            try:
+                self.sel.unregister(c.sock)
+            except (KeyError, ValueError):
+                pass
+            c.sock.close()
+        self.reaped += len(gone)
+        return len(gone)
 
     def _uplink(self, link: int, data: bytes, addr, now: float) -> None:
-        up = self._client_socket(link, addr)
+        up = self._client_socket(link, addr, now)
+        if up is None:
+            return
         net, c = self.settings, self.counters[link]
         radio = wire.radio_trailer(data) is not None
         if not radio and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
@@ -427,11 +493,9 @@ class Relay:
                     except OSError:
                         break
                     now = time.monotonic()
-                    if kind == "listen":
-                        self._uplink(ident, data, addr, now)
-                    else:
-                        self._downlink(ident, data, now)
+                    self._handle(kind, ident, data, addr if kind == "listen" else None, now)
             now = time.monotonic()
+            self._reap(now)
             held_due = self._release_held(now) if self.held else None
             while self.queue and self.queue[0][0] <= now:
                 _, _, link, data, addr, radio = heapq.heappop(self.queue)
@@ -442,8 +506,23 @@ class Relay:
                 if on_tick is not None:
                     on_tick(self)
 
+    def _handle(self, kind: str, ident, data: bytes, addr, now: float) -> None:
+        """One datagram: from an agent (``listen``) or from the router for a client (``up``).
+        Whatever it holds, it never stops the relay: an error is counted and the datagram dropped."""
+        try:
+            if kind == "listen":
+                self._uplink(ident, data, addr, now)
+            else:
+                client = self.clients.get(ident)
+                if client is None:  # reaped while its datagram was on the way
+                    return
+                client.last_reply = now
+                self._downlink(ident, data, now)
+        except Exception as e:
+            self.rejected.add("datagram", wire.WireError("internal", type(e).__name__))
+
     def close(self) -> None:
-        for s in [self._wake_r, self._wake_w] + list(self.listen) + list(self.clients.values()):
+        for s in [self._wake_r, self._wake_w] + list(self.listen) + [c.sock for c in self.clients.values()]:
             try:
                 self.sel.unregister(s)
             except (KeyError, ValueError):
@@ -497,23 +576,21 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
         session = zenoh.open(session_config(**(zenoh_kwargs or {})))
 
         def on_state(sample):
-            try:
-                st = wire.decode_state(sample.payload.to_bytes(), n_agents)
-            except wire.WireError as e:
-                relay.rejected.add("state", e)
-                return
+            st = wire.decode_state(sample.payload.to_bytes(), n_agents)
+            relay.check_state_tick(st.tick)
             relay.set_tick(st.tick, st.position)
 
         def on_control(sample):
             try:
                 relay.update(wire.decode_radio_control(sample.payload.to_bytes()))
-            except wire.WireError as e:
-                relay.rejected.add("radio_control", e)
+            except wire.WireError:
+                raise
             except ValueError as e:  # pydantic.ValidationError
-                relay.rejected.add("radio_control", wire.WireError("field", str(e)[:200]))
+                raise wire.WireError("field", str(e)[:200]) from None
 
-        subs = [session.declare_subscriber(keys.state, on_state),
-                session.declare_subscriber(keys.radio_control, on_control)]
+        guard = relay.rejected.guard
+        subs = [session.declare_subscriber(keys.state, guard("state", on_state)),
+                session.declare_subscriber(keys.radio_control, guard("radio_control", on_control))]
         pub = session.declare_publisher(keys.radio_stats)
         token = session.liveliness().declare_token(keys.alive("relay", 0))
 

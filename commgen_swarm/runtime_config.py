@@ -285,6 +285,14 @@ class RunSpec(BaseModel):
         return episode_horizon(self.start, self.goal, self.pref_speed, self.goal_tolerance,
                                self.timeout_ratio, self.dt)
 
+    def max_tick(self) -> int:
+        """The last tick a state of this run can carry: the world stops after ``runtime.max_steps``
+        or the simulator's time-out horizon (+1: the final state's tick)."""
+        from commgen_swarm.simulator import Simulator
+
+        steps = self.runtime.max_steps or Simulator(self.cases(), self.sim_config()).max_steps()
+        return int(steps) + 1
+
     def sensing_low_latency(self) -> bool:
         """Whether this run's sensing sessions ask for Zenoh's low-latency transport: asked for
         (``runtime.low_latency``) and every message fits (the largest for N agents,

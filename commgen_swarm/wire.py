@@ -30,7 +30,9 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
                goal:f8[N,2] radius:f8[N] pref_speed:f8[N] max_steps:int
     State      tick:int time:float position:f8[N,2] heading:f8[N] velocity:f8[N,2] goal:f8[N,2]
                radius:f8[N] pref_speed:f8[N] status:i1[N] action:f8[N,2] alive:[bool]*N
-               late_actions:int (cumulative) delivered_fraction:float (this tick; -1 if no radio)
+               late_actions:int (cumulative) delivered_fraction:float (of tick delivered_tick;
+               -1 if no radio or no tick's reports are all in yet) [delivered_tick:int] (a past
+               tick: the fraction is published only once every live agent's report of it is in)
     Event      tick:int time:float kind:str agent:int other:int (-1 if none)
     Outcome    steps:int time:float status:[str]*N success:[bool]*N collision:[bool]*N
                late_actions:int actions_expected:int reason:str
@@ -90,6 +92,7 @@ MAX_PLAN = 128
 OBS_DIM = 8
 RADIO_MIN_PAYLOAD = 72
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_INDEX = re.compile(r"[0-9]{1,6}")  # ASCII digits only: str.isdigit() also takes "²", which int() refuses
 ROLES = ("agent", "radio", "recorder", "relay", "world")  # radio: agent i's radio session
 EVENT_KINDS = ("arrival", "collision", "timeout", "late_action", "agent_lost")
 STATUS_NAMES = ("active", "arrived", "collided", "timed_out")
@@ -131,7 +134,8 @@ def sensing_payload_bound(n: int) -> int:
 
 class WireError(ValueError):
     """A message that failed validation. ``reason`` is one of: malformed, oversized, version,
-    type, field, shape, nonfinite, agent, stale, future."""
+    type, field, shape, nonfinite, agent, stale, future, duplicate, internal (a receiver's own
+    error while handling it: counted, never raised out of a callback)."""
 
     def __init__(self, reason: str, detail: str = "") -> None:
         super().__init__(f"{reason}: {detail}" if detail else reason)
@@ -158,6 +162,23 @@ class RejectCounter:
     def as_dict(self) -> dict[str, int]:
         with self._lock:
             return {f"{k}:{r}": c for (k, r), c in sorted(self.counts.items())}
+
+    def guard(self, kind: str, handler):
+        """``handler`` wrapped for use as a Zenoh callback: a :class:`WireError` it raises is
+        counted under (``kind``, its reason), any other exception under (``kind``, "internal");
+        nothing escapes into Zenoh's thread (where an exception would end the callback's
+        delivery or the process)."""
+
+        def guarded(*args):
+            try:
+                return handler(*args)
+            except WireError as e:
+                self.add(kind, e)
+            except Exception as e:  # a receiver bug or a value no decoder foresaw
+                self.add(kind, WireError("internal", type(e).__name__))
+            return None
+
+        return guarded
 
 
 # ---------------------------------------------------------------------------------------- keys
@@ -205,7 +226,7 @@ class Keys:
     def last_index(key_expr) -> int:
         """The trailing integer of a key (``.../act/3`` -> 3); WireError('agent') otherwise."""
         tail = str(key_expr).rsplit("/", 1)[-1]
-        if not tail.isdigit() or len(tail) > 6:
+        if not _INDEX.fullmatch(tail):
             raise WireError("agent", f"key {str(key_expr)[:80]!r} has no agent index")
         return int(tail)
 
@@ -213,7 +234,7 @@ class Keys:
     def alive_role(key_expr) -> tuple[str, int]:
         """(role, index) of a liveliness key; WireError otherwise."""
         parts = str(key_expr).split("/")
-        if len(parts) < 2 or parts[-2] not in ROLES or not parts[-1].isdigit():
+        if len(parts) < 2 or parts[-2] not in ROLES or not _INDEX.fullmatch(parts[-1]):
             raise WireError("field", f"bad liveliness key {str(key_expr)[:80]!r}")
         return parts[-2], int(parts[-1])
 
@@ -411,6 +432,7 @@ class State:
     alive: list[bool]
     late_actions: int = 0
     delivered_fraction: float = -1.0
+    delivered_tick: int | None = None  # the tick delivered_fraction tells of (its reports all in)
 
 
 _STATE_F8 = {"position": 2, "heading": 0, "velocity": 2, "goal": 2, "radius": 0, "pref_speed": 0,
@@ -422,20 +444,25 @@ def encode_state(s: State) -> bytes:
     body.update(tick=int(s.tick), time=float(s.time), status=_bin(s.status, "i1"),
                 alive=[bool(a) for a in s.alive], late_actions=int(s.late_actions),
                 delivered_fraction=float(s.delivered_fraction))
+    if s.delivered_tick is not None:
+        body["delivered_tick"] = int(s.delivered_tick)
     return _pack("state", body)
 
 
 def decode_state(payload, n: int) -> State:
     n = _n(n)
     o = _unpack(payload, "state", set(_STATE_F8) | {"tick", "time", "status", "alive",
-                                                     "late_actions", "delivered_fraction"})
+                                                     "late_actions", "delivered_fraction"},
+                {"delivered_tick"})
     arrays = {k: _arr(o, k, "f8", (n, 2) if d else (n,)) for k, d in _STATE_F8.items()}
     status = _arr(o, "status", "i1", (n,))
     if np.any((status < 0) | (status > 3)):
         raise WireError("field", "status outside 0..3")
     return State(tick=_int(o, "tick", 0, MAX_TICK), time=_float(o, "time", 0.0), status=status,
                  alive=_bool_list(o, "alive", n), late_actions=_int(o, "late_actions", 0, MAX_TICK),
-                 delivered_fraction=_float(o, "delivered_fraction", -1.0, 1.0), **arrays)
+                 delivered_fraction=_float(o, "delivered_fraction", -1.0, 1.0),
+                 delivered_tick=_int(o, "delivered_tick", 0, MAX_TICK) if "delivered_tick" in o else None,
+                 **arrays)
 
 
 @dataclass

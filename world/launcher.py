@@ -145,13 +145,34 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
     return 0
 
 
+REJECTS_DIR = "rejects"  # in the run folder: one JSON file of rejected-message counts per process
+
+
+def rejects_path(spec: RunSpec, name: str) -> Path:
+    return Path(spec.out_dir) / REJECTS_DIR / f"{name}.json"
+
+
+def write_rejects(spec: RunSpec, name: str, counts: dict[str, int]) -> None:
+    """Process ``name``'s rejected-message counts (``kind:reason`` -> count), for the outcome."""
+    try:
+        path = rejects_path(spec, name)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(counts, sort_keys=True))
+    except OSError:
+        pass
+
+
 def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str]) -> int:
     from commgen_swarm.radio import Relay, serve
 
-    relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon())
+    relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon(),
+                  max_tick=spec.max_tick())
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
-    serve(relay, spec.run_id, spec.n, {"connect": sensing, "low_latency": spec.sensing_low_latency()})
+    try:
+        serve(relay, spec.run_id, spec.n, {"connect": sensing, "low_latency": spec.sensing_low_latency()})
+    finally:
+        write_rejects(spec, "relay", {**relay.rejected.as_dict(), "sockets_reaped": relay.reaped})
     return 0
 
 
@@ -172,7 +193,44 @@ def run_agent(spec: RunSpec, index: int) -> int:
     proc = AgentProcess(spec, index)
     signal.signal(signal.SIGTERM, lambda *_: proc.shutdown())
     signal.signal(signal.SIGINT, lambda *_: proc.shutdown())
-    return proc.run()
+    try:
+        return proc.run()
+    finally:
+        write_rejects(spec, f"agent{index}", proc.rejected.as_dict())
+
+
+def merge_rejects(spec: RunSpec) -> dict | None:
+    """Add every process's rejected-message counts to outcome.json (``rejected_by``: world,
+    agents (per agent), recorder, relay); the merged outcome, or None without one."""
+    path = Path(spec.out_dir) / "outcome.json"
+    try:
+        outcome = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    by: dict = {"world": outcome.get("rejected", {}), "agents": {}, "recorder": None, "relay": None}
+    for i in range(spec.n):
+        by["agents"][str(i)] = _read_rejects(rejects_path(spec, f"agent{i}"))
+    for name in ("recorder", "relay"):
+        by[name] = _read_rejects(rejects_path(spec, name))
+    outcome["rejected_by"] = by
+    outcome["rejected_total"] = {
+        "world": sum(by["world"].values()),
+        "agents": sum(sum(v.values()) for v in by["agents"].values() if v),
+        "recorder": sum(by["recorder"].values()) if by["recorder"] else 0,
+        "relay": sum(v for k, v in by["relay"].items() if k != "sockets_reaped") if by["relay"] else 0,
+    }
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(outcome, indent=1))
+    os.replace(tmp, path)
+    return outcome
+
+
+def _read_rejects(path: Path) -> dict | None:
+    try:
+        counts = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return counts if isinstance(counts, dict) else None
 
 
 def run_recorder(argv: list[str]) -> int:
@@ -281,6 +339,8 @@ class Launcher:
         (out / "logs").mkdir(parents=True, exist_ok=True)
         for stale in (STARTED_FILE, "outcome.json"):  # a previous run in this folder must not be read as this one's
             (out / stale).unlink(missing_ok=True)
+        for stale in (out / REJECTS_DIR).glob("*.json"):
+            stale.unlink(missing_ok=True)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.monotonic()
         failure = None
@@ -325,7 +385,8 @@ class Launcher:
                                             str(logs / "relay.log")))
             if self.record:
                 argv = ["--run-id", spec.run_id, "--out", self.rrd_path or str(out / "recording.rrd"),
-                        "--connect", sensing[0]] + (["--low-latency"] if low_latency else [])
+                        "--connect", sensing[0], "--rejects", str(rejects_path(spec, "recorder"))]
+                argv += ["--low-latency"] if low_latency else []
                 if self.view:
                     argv.append("--rr-view")
                 if self.serve_port is not None:
@@ -414,6 +475,11 @@ class Launcher:
         return self._finish(0 if all(outcome["success"]) else 1, None, outcome)
 
     def _finish(self, code: int, failure: str | None, outcome: dict | None = None) -> LaunchResult:
+        if self._running():  # every process's reject counts are written when it exits
+            self._stop(["world", "agent", "recorder", "extra", "relay", "router"], 2.0)
+        merged = merge_rejects(self.spec)
+        if merged is not None:
+            outcome = merged
         if outcome is None:
             p = Path(self.spec.out_dir) / "outcome.json"
             if p.exists():

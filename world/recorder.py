@@ -795,17 +795,23 @@ class RecorderNode:
         st = self.wire.decode_state(payload, self.meta.n)
         if st.tick < self._latest_tick - self.KEEP_TICKS:
             raise self.wire.WireError("stale", f"state tick {st.tick} < newest {self._latest_tick}")
+        # the world publishes every tick in order: a far jump (a forged tick 10^6) is not its
+        # own, and taken it would make every real state after it look stale
+        if st.tick > self.meta.max_steps + 1:
+            raise self.wire.WireError("future", f"state tick {st.tick} > the run's last {self.meta.max_steps + 1}")
+        self._check_tick(st.tick)
         self._states[st.tick] = (st.position, st.heading)
         self._latest_tick = max(self._latest_tick, st.tick)
         self.flush_links(before=st.tick)
         self._trim(self._states)
         self.recorder.log_tick(st.tick, st.time, st.position, st.heading, st.velocity, st.radius, st.status)
         self.recorder.log_scalars(
-            st.tick,
-            delivered_fraction=st.delivered_fraction if st.delivered_fraction >= 0 else None,
-            agents_done=int(np.count_nonzero(st.status != ACTIVE)),
-            late_actions=st.late_actions,
-        )
+            st.tick, agents_done=int(np.count_nonzero(st.status != ACTIVE)), late_actions=st.late_actions,
+            delivered_fraction=(st.delivered_fraction if st.delivered_fraction >= 0 and st.delivered_tick is None
+                                else None))
+        if st.delivered_fraction >= 0 and st.delivered_tick is not None:
+            # the fraction of a past tick whose reports are all in: drawn at that tick
+            self.recorder.log_scalars(st.delivered_tick, delivered_fraction=st.delivered_fraction)
         return self._count("state")
 
     def _on_telemetry(self, key, payload) -> bool:
@@ -893,6 +899,15 @@ class RecorderNode:
 
 
 # -- process entry point -----------------------------------------------------------------------------
+def write_rejects(path: str | Path, counts: dict[str, int]) -> None:
+    """A process's rejected-message counts (``kind:reason`` -> count) as JSON, for the launcher."""
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(counts, sort_keys=True))
+    except OSError as err:
+        log.warning("recorder: could not write %s: %s", path, err)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from commgen_swarm.zenoh_config import add_zenoh_args
 
@@ -917,6 +932,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ask for Zenoh's low-latency transport (as the run's sensing router does)")
     p.add_argument("--linger", type=float, default=0.5,
                    help="seconds to keep recording after the world's End message (late telemetry)")
+    p.add_argument("--rejects", default=None, metavar="FILE",
+                   help="write the rejected messages' counts (kind:reason -> count) to this JSON file at exit")
     p.add_argument("--meta-timeout", type=float, default=0.0,
                    help="exit with an error if no Meta arrives within this many seconds (0: wait forever)")
     add_zenoh_args(p)
@@ -949,8 +966,12 @@ def main(argv: list[str] | None = None) -> int:
     install_signal_handlers(stop)
     samples: queue.Queue = queue.Queue()
 
-    def enqueue(sample) -> None:  # zenoh thread: copy out and hand over, nothing else
+    node_rejected = wire.RejectCounter()
+
+    def _enqueue(sample) -> None:  # zenoh thread: copy out and hand over, nothing else
         samples.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    enqueue = node_rejected.guard("sample", _enqueue)
 
     def on_reply(reply) -> None:
         ok = reply.ok
@@ -983,7 +1004,8 @@ def main(argv: list[str] | None = None) -> int:
                 if key is not None:
                     try:
                         node.handle_sample(key, payload)
-                    except Exception:  # a bug here must not lose the recording
+                    except Exception as err:  # a bug here must not lose the recording
+                        node.rejected.add(node.kind_of(key) or "unknown", wire.WireError("internal", type(err).__name__))
                         log.exception("recorder: could not record a sample on %s", key)
                 now = time.monotonic()
                 if node.ended is not None and end_seen_at is None:
@@ -1003,8 +1025,11 @@ def main(argv: list[str] | None = None) -> int:
             node.close()
         finally:
             recorder.close()
-        if node.rejected.total:
-            log.info("recorder: rejected messages %s", node.rejected.as_dict())
+        rejected = {**node.rejected.as_dict(), **node_rejected.as_dict()}
+        if rejected:
+            log.info("recorder: rejected messages %s", rejected)
+        if args.rejects:
+            write_rejects(args.rejects, rejected)
         log.info("recorder: recorded %s", node.counts)
     return 0
 

@@ -62,6 +62,7 @@ GRID_SLACK = 0.1  # realtime: how far (in periods) the world may run behind its 
 STALL_PROBE_S = 0.01  # realtime: the longest timed wait while collecting actions (a stall shows within it)
 STALL_TOLERANCE_S = 0.003  # a wait returning later than this past its timeout is a host stall
 STALL_GRACE_MAX = 0.3  # ... which moves the tick's deadline by as much, up to this fraction of the period
+TELEMETRY_KEEP_TICKS = 32  # a telemetry report of a tick older than this is rejected as stale
 
 
 def next_grid_start(start: float, now: float, period: float, slack: float = GRID_SLACK) -> float:
@@ -112,6 +113,11 @@ class WorldProcess:
         self.heard_by_tick: dict[int, int] = {}
         self.expected_by_tick: dict[int, int] = {}
         self.reports_by_tick: dict[int, int] = {}
+        self.reporters_by_tick: dict[int, set[int]] = {}  # recent ticks: who reported (duplicates rejected)
+        self._hears_by_tick: dict[int, np.ndarray] = {}  # recent ticks: [N, N] pairs expected
+        self._talkers_at: dict[int, set[int]] = {}  # recent ticks: communicating agents live then
+        self._live_pending: set[int] = set()  # ticks whose delivered fraction is not published yet
+        self.delivered_live: list[tuple[int, float]] = []  # (tick, fraction) as the states carried them
         self.t_started = self.t_agents_up = None
         self.loop_wall_s = None
         self.heard_total = 0
@@ -150,23 +156,66 @@ class WorldProcess:
 
     def _read_telemetry(self) -> None:
         """Main thread, between ticks: check the queued telemetry reports and count the radio
-        messages each agent heard (the delivered fraction). A report tells of a tick the world
-        has started (its ``tick`` at most the current one)."""
+        messages each agent heard (the delivered fraction). A report is taken once per (tick,
+        agent), for a tick the world has started and not left more than
+        ``TELEMETRY_KEEP_TICKS`` ago, and counts only the peers that agent was expected to hear
+        that tick: so the delivered fraction never exceeds 1, whatever a report says."""
         q = self._telemetry
         while q:
-            sample = q.popleft()
             try:
-                m = wire.decode_telemetry(sample.payload.to_bytes(), self.n,
-                                          key_agent=wire.Keys.last_index(sample.key_expr))
-                if m.tick > self.tick:
-                    raise wire.WireError("future", f"telemetry tick {m.tick} > {self.tick}")
-                if not self.talker[m.agent] and m.heard:
-                    raise wire.WireError("agent", "a silent agent reports messages")
-                self.heard_by_tick[m.tick] = self.heard_by_tick.get(m.tick, 0) + len(m.heard)
-                self.reports_by_tick[m.tick] = self.reports_by_tick.get(m.tick, 0) + 1
-                self.heard_total += len(m.heard)
+                self._take_report(q.popleft())
             except wire.WireError as e:
                 self.rejected.add("telemetry", e)
+            except Exception as e:  # never let one report end the run
+                self.rejected.add("telemetry", wire.WireError("internal", type(e).__name__))
+
+    def _take_report(self, sample) -> None:
+        m = wire.decode_telemetry(sample.payload.to_bytes(), self.n,
+                                  key_agent=wire.Keys.last_index(sample.key_expr))
+        if m.tick > self.tick:
+            raise wire.WireError("future", f"telemetry tick {m.tick} > {self.tick}")
+        hears = self._hears_by_tick.get(m.tick)
+        if hears is None:
+            raise wire.WireError("stale", f"telemetry tick {m.tick}: not a recent tick")
+        if not self.talker[m.agent] and m.heard:
+            raise wire.WireError("agent", "a silent agent reports messages")
+        reporters = self.reporters_by_tick.setdefault(m.tick, set())
+        if m.agent in reporters:
+            raise wire.WireError("duplicate", f"agent {m.agent} already reported tick {m.tick}")
+        reporters.add(m.agent)
+        heard = len(set(m.heard) & set(np.flatnonzero(hears[m.agent]).tolist()))
+        self.heard_by_tick[m.tick] = self.heard_by_tick.get(m.tick, 0) + heard
+        self.reports_by_tick[m.tick] = self.reports_by_tick.get(m.tick, 0) + 1
+        self.heard_total += heard
+
+    def _live_delivered(self) -> tuple[float, int | None]:
+        """The delivered fraction for the live series: of the oldest tick not yet published
+        whose reports are all in (every communicating agent live then and now reported), or
+        (-1, None). Ticks older than ``TELEMETRY_KEEP_TICKS`` are given up on (the outcome still
+        counts what came of them)."""
+        for t in sorted(self._live_pending):
+            hears = self._hears_by_tick.get(t)
+            if hears is None or t < self.tick - TELEMETRY_KEEP_TICKS:
+                self._live_pending.discard(t)
+                continue
+            owed = self._talkers_at[t] & set(np.flatnonzero(self.talker & self.alive).tolist())
+            if owed <= self.reporters_by_tick.get(t, set()):
+                self._live_pending.discard(t)
+                expected = self.expected_by_tick.get(t, 0)
+                if expected > 0:
+                    return min(self.heard_by_tick.get(t, 0) / expected, 1.0), t
+        return -1.0, None
+
+    def _remember_tick(self, t: int, hears: np.ndarray) -> None:
+        """Keep tick ``t``'s expected (receiver, sender) pairs for its reports; forget old ticks."""
+        self._hears_by_tick[t] = hears
+        self._talkers_at[t] = set(np.flatnonzero(self.talker & self.alive).tolist())
+        if hears.any():
+            self._live_pending.add(t)
+        for old in [k for k in self._hears_by_tick if k < t - TELEMETRY_KEEP_TICKS]:
+            del self._hears_by_tick[old]
+            self._talkers_at.pop(old, None)
+            self.reporters_by_tick.pop(old, None)
 
     def _on_alive(self, sample) -> None:
         try:
@@ -206,9 +255,11 @@ class WorldProcess:
     def _run(self, ses) -> wire.Outcome:
         k, spec, sim = self.keys, self.spec, self.sim
         # actions and telemetry: called on Zenoh's thread (no hop to a Python thread per message)
-        subs = [ses.declare_subscriber(k.act_all, zenoh.handlers.Callback(self._on_act, indirect=False)),
-                ses.declare_subscriber(k.telemetry_all, zenoh.handlers.Callback(self._on_telemetry, indirect=False)),
-                ses.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True)]
+        guard = self.rejected.guard
+        subs = [ses.declare_subscriber(k.act_all, zenoh.handlers.Callback(guard("act", self._on_act), indirect=False)),
+                ses.declare_subscriber(k.telemetry_all, zenoh.handlers.Callback(
+                    guard("telemetry", self._on_telemetry), indirect=False)),
+                ses.liveliness().declare_subscriber(k.alive_all, guard("alive", self._on_alive), history=True)]
         # observations go out as one burst that the session may pack into few TCP writes (not
         # express); each wakes its agent, so they are encoded first and put back to back
         obs_pubs = [self._publisher(ses, k.obs(i), express=False) for i in range(self.n)]
@@ -219,7 +270,7 @@ class WorldProcess:
             run_id=spec.run_id, n=self.n, dt=sim.config.dt, seed=spec.seed, mode=spec.runtime.mode,
             policies=spec.policies, start=sim.cases.start[0], goal=sim.cases.goal[0],
             radius=sim.cases.radius[0], pref_speed=sim.cases.pref_speed[0], max_steps=max_steps))
-        queryable = ses.declare_queryable(k.meta, lambda q: q.reply(k.meta, meta))
+        queryable = ses.declare_queryable(k.meta, self.rejected.guard("meta_query", lambda q: q.reply(k.meta, meta)))
         token = ses.liveliness().declare_token(k.alive("world", 0))
         traj = {"position": [sim.state.position[0].copy()], "heading": [sim.state.heading[0].copy()],
                 "velocity": [sim.state.velocity[0].copy()], "status": [sim.state.status[0].copy()],
@@ -351,14 +402,14 @@ class WorldProcess:
         self._read_telemetry()  # the reports that came while the world waited for this tick
         s = self.sim.state
         t = s.step
-        heard = self.heard_by_tick.get(t - 1)
-        expected = self.expected_by_tick.get(t - 1, 0)
-        frac = heard / expected if (heard is not None and expected > 0) else -1.0
+        frac, frac_tick = self._live_delivered()
+        if frac_tick is not None:
+            self.delivered_live.append((frac_tick, frac))
         state_pub.put(wire.encode_state(wire.State(
             tick=t, time=s.time, position=s.position[0], heading=s.heading[0],
             velocity=s.velocity[0], goal=s.goal[0], radius=s.radius[0], pref_speed=s.pref_speed[0],
             status=s.status[0], action=s.last_action[0], alive=self.alive.tolist(),
-            late_actions=self.late_actions, delivered_fraction=min(frac, 1.0))))
+            late_actions=self.late_actions, delivered_fraction=frac, delivered_tick=frac_tick)))
 
     def _loop(self, obs_pubs, state_pub, event_pub, max_steps: int, traj) -> str:
         spec, sim = self.spec, self.sim
@@ -386,6 +437,7 @@ class WorldProcess:
             deadline = next_start + period if on_grid else tick_start + spec.runtime.action_deadline_s
             hears = self._radio_pairs(sim.state.position[0])  # [i, j]: i is expected to hear j
             self.expected_by_tick[t] = int(hears.sum())
+            self._remember_tick(t, hears)
             self.heard_expected += self.expected_by_tick[t]
             near = self._near(sim.state.position[0])
             budget = deadline - time.monotonic()  # at the put, less the encoding time (small)
@@ -507,6 +559,7 @@ class WorldProcess:
             "expected_per_tick": [self.expected_by_tick.get(t, 0) for t in range(outcome.steps)],
             "late_per_agent": self.late_per_agent.tolist(), "late_per_tick": self.late_per_tick,
             "radio_sessions_lost": self.radio_lost.tolist(),
+            "delivered_live": [[t, f] for t, f in self.delivered_live],
             "delivered_fraction": (self.heard_total / self.heard_expected) if self.heard_expected else None,
             "communicating_agents": talkers, "rejected": self.rejected.as_dict(),
             "agents_up_at": self.t_agents_up, "loop_wall_s": self.loop_wall_s,
