@@ -129,11 +129,17 @@ class CommgenAdapter:
 
 
 _SWARM_CACHE: dict[str, object] = {}
+CHECKPOINT_FILES = ("config.json", "model.safetensors")
+
+
+class CheckpointError(ValueError):
+    """A commgen checkpoint folder that cannot be loaded; the message names it and what is wrong."""
 
 
 def load_swarm_policy(checkpoint: str, limits=None, **options):
     """The learned policy, loaded once per process (the launcher preloads it before forking).
-    limits: the run's AgentLimits (the policy clips, and its safety filter searches, within them)."""
+    limits: the run's AgentLimits (the policy clips, and its safety filter searches, within them).
+    Raises :class:`CheckpointError` (one line) for a folder that is missing, incomplete or corrupt."""
     key = f"{checkpoint}|{limits!r}|{sorted(options.items())}"
     if key not in _SWARM_CACHE:
         try:
@@ -141,8 +147,25 @@ def load_swarm_policy(checkpoint: str, limits=None, **options):
         except ImportError as exc:
             raise ImportError("commgen agents need commgen_swarm.SwarmPolicy (the learned policy), "
                               "which is not available in this checkout") from exc
-        _SWARM_CACHE[key] = SwarmPolicy.from_pretrained(checkpoint, limits=limits, **options)
+        _check_checkpoint_folder(checkpoint)
+        try:
+            _SWARM_CACHE[key] = SwarmPolicy.from_pretrained(checkpoint, limits=limits, **options)
+        except Exception as exc:  # json, pydantic, safetensors and torch each raise their own
+            detail = " ".join(str(exc).split())[:200]
+            raise CheckpointError(f"checkpoint {checkpoint}: cannot be loaded ({type(exc).__name__}: {detail})") from None
     return _SWARM_CACHE[key]
+
+
+def _check_checkpoint_folder(checkpoint) -> None:
+    from pathlib import Path
+
+    path = Path(checkpoint)
+    if not path.is_dir():
+        raise CheckpointError(f"checkpoint {checkpoint}: no such folder (a checkpoint is a folder "
+                              f"with {' and '.join(CHECKPOINT_FILES)})")
+    for name in CHECKPOINT_FILES:
+        if not (path / name).is_file():
+            raise CheckpointError(f"checkpoint {checkpoint}: {name} is missing")
 
 
 def make_adapter(name: str, index: int, spec):

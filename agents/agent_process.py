@@ -57,9 +57,8 @@ class AgentProcess:
         self.n = spec.n
         self.keys = wire.Keys(spec.run_id)
         self.adapter = adapter if adapter is not None else make_adapter(spec.policies[index], index, spec)
-        self.sensing_kw = sensing or {"connect": spec.sensing_connect}
-        radio_ep = spec.radio_connect[index] if spec.radio_connect else spec.sensing_connect
-        self.radio_kw = radio or {"connect": radio_ep}
+        self.sensing_kw = sensing or spec.session_kwargs(f"agent{index}")
+        self.radio_kw = radio or spec.session_kwargs(f"agent{index}", radio_agent=index)
         self.peers = {j for j, p in enumerate(spec.policies)
                       if j != index and p in ("commgen", "echo")}
         self.window = spec.network.comm_window_ms * 1e-3

@@ -53,6 +53,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
+MAX_POSITION_M = 1e6  # a run's start and goal positions stay within this (finite, and the horizon finite)
 STARTED_FILE = "started"  # the world writes it in the run folder once every process is up
 LIFETIME_GRACE_MS = 25.0  # default radio message lifetime: the comm window plus this (50 was measured worse)
 
@@ -275,6 +276,9 @@ class RunSpec(BaseModel):
     radio_connect: list[list[str]] = Field(default_factory=list, description="[N] radio endpoints (relay ports) per agent")
     out_dir: str = Field(".", description="folder for outcome.json, trajectory.npz and logs")
     expect_recorder: bool = Field(False, description="the world waits for a recorder before tick 0")
+    zenoh_config: str | None = Field(
+        None, description="a Zenoh JSON5 config file every router and session of the run starts from "
+        "(the runtime's own settings override it: see docs/SECURITY.md)")
 
     @property
     def n(self) -> int:
@@ -284,6 +288,14 @@ class RunSpec(BaseModel):
         """T of :func:`episode_horizon` for this run's case (what the blackout schedule spans)."""
         return episode_horizon(self.start, self.goal, self.pref_speed, self.goal_tolerance,
                                self.timeout_ratio, self.dt)
+
+    def session_kwargs(self, name: str, radio_agent: int | None = None) -> dict:
+        """The :func:`~commgen_swarm.zenoh_config.session_config` keywords of process ``name``
+        (world, agent<i>, recorder, relay, operator): the sensing router, or with ``radio_agent``
+        agent i's radio endpoint (its relay port); the run's Zenoh config file."""
+        connect = self.radio_connect[radio_agent] if (radio_agent is not None and self.radio_connect) \
+            else self.sensing_connect
+        return {"connect": list(connect), "config_file": self.zenoh_config}
 
     def max_tick(self) -> int:
         """The last tick a state of this run can carry: the world stops after ``runtime.max_steps``
@@ -321,6 +333,16 @@ class RunSpec(BaseModel):
             raise ValueError("commgen agents need a checkpoint")
         if self.radio_connect and len(self.radio_connect) != n:
             raise ValueError(f"radio_connect must list {n} agents, got {len(self.radio_connect)}")
+        for name in ("start", "goal"):
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            if a.shape != (n, 2) or not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_POSITION_M):
+                raise ValueError(f"{name} must be [N, 2] finite positions within {MAX_POSITION_M:g} m")
+        for name in ("radius", "pref_speed"):
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            if not np.all(np.isfinite(a)) or np.any(a <= 0):
+                raise ValueError(f"{name} must be finite and positive")
+        if not np.all(np.isfinite(np.asarray(self.heading, dtype=np.float64))):
+            raise ValueError("heading must be finite")
         return self
 
     def cases(self):

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
@@ -45,7 +45,9 @@ class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message says which field and how to fix it."""
 
 
-Point = tuple[float, float]
+MAX_COORDINATE_M = 1e6  # positions beyond this are a typo or an attack, never a scene (and overflow the horizon)
+Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+Point = tuple[Coordinate, Coordinate]
 
 
 class AgentSpec(BaseModel):
@@ -57,7 +59,8 @@ class AgentSpec(BaseModel):
     goal: Point = Field(description="goal position [x, y] in m")
     radius: float = Field(0.5, gt=0.0, le=5.0, description="disc radius in m")
     pref_speed: float = Field(1.0, gt=0.0, le=10.0, description="preferred (= maximum) speed in m/s")
-    heading: float | None = Field(None, description="initial heading in rad; default: facing the goal")
+    heading: float | None = Field(None, allow_inf_nan=False,
+                                  description="initial heading in rad; default: facing the goal")
     policy: PolicyName | None = Field(None, description="policy of this agent; default: the scenario's `policy`")
 
 

@@ -63,6 +63,16 @@ def add_zenoh_args(parser: argparse.ArgumentParser, prefix: str = "") -> argpars
     return parser
 
 
+def add_zenoh_config_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Only Zenoh's ``--config/-c`` (for ``launch``, which makes its own routers and endpoints):
+    the file every router and session of the run starts from (docs/SECURITY.md says what the
+    runtime overrides)."""
+    parser.add_argument("-c", "--config", default=None, metavar="FILE",
+                        help="a Zenoh JSON5 config file every router and session of the run starts from "
+                        "(the runtime overrides mode, endpoints, scouting, authentication and access control)")
+    return parser
+
+
 def zenoh_args_from(ns: argparse.Namespace, prefix: str = "") -> dict:
     """The keyword arguments of :func:`session_config` from parsed flags."""
     dest = prefix.replace("-", "_")

@@ -124,7 +124,7 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 
 # ------------------------------------------------------------------------ child bodies
 def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True,
-               low_latency: bool = False) -> int:
+               low_latency: bool = False, config_file: str | None = None) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (not the
     radio plane's small buffers: it carries whole-swarm observations and states); ``low_latency``:
     Zenoh's low-latency transport with 32 KiB batches, see
@@ -139,7 +139,7 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with zenoh.open(router_config(listen, connect=list(connect), radio_buffers=radio_plane,
-                                  low_latency=low_latency)):
+                                  low_latency=low_latency, config_file=config_file)):
         print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else ""), flush=True)
         stop.wait()
     return 0
@@ -170,7 +170,7 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
     try:
-        serve(relay, spec.run_id, spec.n, {"connect": sensing, "low_latency": spec.sensing_low_latency()})
+        serve(relay, spec.run_id, spec.n, {**spec.session_kwargs("relay"), "low_latency": spec.sensing_low_latency()})
     finally:
         write_rejects(spec, "relay", {**relay.rejected.as_dict(), "sockets_reaped": relay.reaped})
     return 0
@@ -367,14 +367,16 @@ class Launcher:
             logs = out / "logs"
             low_latency = spec.sensing_low_latency()
             self.children.append(fork_child(
-                "router", "router", lambda: run_router(sensing, radio_plane=False, low_latency=low_latency),
+                "router", "router", lambda: run_router(sensing, radio_plane=False, low_latency=low_latency,
+                                                       config_file=spec.zenoh_config),
                 str(logs / "router.log")))
             if not _wait_port(tcp, 15.0):
                 failure = "the router did not come up"
                 return self._finish(2, failure)
             self.children.append(fork_child(
                 "radio_router", "router",
-                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing),
+                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing,
+                                   config_file=spec.zenoh_config),
                 str(logs / "radio_router.log")))
             if not _wait_port(radio_tcp, 15.0):
                 failure = "the radio router did not come up"
@@ -387,6 +389,7 @@ class Launcher:
                 argv = ["--run-id", spec.run_id, "--out", self.rrd_path or str(out / "recording.rrd"),
                         "--connect", sensing[0], "--rejects", str(rejects_path(spec, "recorder"))]
                 argv += ["--low-latency"] if low_latency else []
+                argv += ["--config", spec.zenoh_config] if spec.zenoh_config else []
                 if self.view:
                     argv.append("--rr-view")
                 if self.serve_port is not None:
@@ -577,10 +580,117 @@ def overrides_from(ns) -> tuple[dict, dict]:
     return net, rt
 
 
+class LaunchError(ValueError):
+    """Bad input to ``launch`` (a file, a flag): one line that names it; exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose errors are one line and exit 2, as every other bad input of ``launch``."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (see --help)\n")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return v
+
+
+VIEWER_SCHEMES = ("rerun", "rerun+http", "rerun+https", "http", "https")
+
+
+def check_viewer_url(url: str) -> str:
+    """A viewer URL as Rerun takes it (``rerun+http://HOST:PORT/proxy``); LaunchError otherwise.
+    Only its form is checked: an unreachable viewer does not stop a run."""
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError as e:
+        raise LaunchError(f"--connect-viewer {url!r}: not a URL ({e})") from None
+    if parts.scheme not in VIEWER_SCHEMES or not parts.hostname:
+        raise LaunchError(f"--connect-viewer {url!r}: not a viewer URL (expected e.g. "
+                          f"rerun+http://127.0.0.1:9876/proxy; schemes {', '.join(VIEWER_SCHEMES)})")
+    if port is None and parts.scheme.startswith("rerun"):
+        raise LaunchError(f"--connect-viewer {url!r}: give the viewer's port (e.g. :9876)")
+    return url
+
+
+def check_zenoh_config(path: str) -> str:
+    """A Zenoh JSON5 config file Zenoh can read; LaunchError otherwise (absolute path returned:
+    the children read it again)."""
+    import zenoh
+
+    p = Path(path)
+    if not p.is_file():
+        raise LaunchError(f"--config {path}: no such file")
+    try:
+        zenoh.Config.from_file(str(p))
+    except Exception as e:  # zenoh.ZError, with Zenoh's own message
+        raise LaunchError(f"--config {path}: not a Zenoh config ({_one_line(str(e))[:200]})") from None
+    return str(p.resolve())
+
+
+def check_writable_folder(path: str | Path, flag: str) -> None:
+    """Create ``path`` (and parents) and write a probe file in it; LaunchError naming ``flag``
+    otherwise. A folder this check created is removed again if the probe fails."""
+    p = Path(path)
+    missing = [q for q in [p, *p.parents] if not q.exists()]
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / f".write-probe-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        for q in missing:  # deepest first: only what this check made
+            try:
+                q.rmdir()
+            except OSError:
+                pass
+        raise LaunchError(f"{flag} {path}: not a writable folder ({e.strerror or e})") from None
+
+
+def _one_line(text: str) -> str:
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+def build_spec(ns) -> RunSpec:
+    """The RunSpec of ``launch``'s flags, every input checked first (LaunchError: one line)."""
+    try:
+        net, rt = overrides_from(ns)
+        spec = spec_from_scenario(ns.scenario, out_dir=ns.out, seed=ns.seed, network=net, runtime=rt)
+    except OSError as e:  # a folder given as the scenario, an unreadable file
+        raise LaunchError(f"{ns.scenario}: cannot read the scenario ({e.strerror or e})") from None
+    except ValueError as e:  # ScenarioError and pydantic ValidationError both are ValueErrors
+        raise LaunchError(_one_line(str(e))) from None
+    if ns.connect_viewer:
+        check_viewer_url(ns.connect_viewer)
+    if ns.config:
+        spec = spec.model_copy(update={"zenoh_config": check_zenoh_config(ns.config)})
+    if "commgen" in spec.policies:
+        from agents.adapters import CheckpointError, load_swarm_policy
+
+        try:  # loaded now, before any folder is made; cached for the launcher's preload
+            load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)
+        except CheckpointError as e:
+            raise LaunchError(str(e)) from None
+    check_writable_folder(spec.out_dir, "--out")
+    if ns.rrd:
+        check_writable_folder(Path(ns.rrd).resolve().parent, "--rrd")
+    return spec
+
+
 def main(argv: list[str] | None = None) -> int:
     """``commgen-swarm launch SCENARIO.yaml [--view] [--loss P] [--blackout D] ...``"""
-    ap = argparse.ArgumentParser(prog="commgen-swarm launch",
-                                 description="run a scenario through the Zenoh swarm runtime")
+    from commgen_swarm.zenoh_config import add_zenoh_config_arg
+
+    ap = _Parser(prog="commgen-swarm launch", description="run a scenario through the Zenoh swarm runtime")
     ap.add_argument("scenario", help="scenario YAML file")
     ap.add_argument("--view", action="store_true", help="spawn a live Rerun viewer")
     ap.add_argument("--serve", nargs="?", type=int, const=9876, default=None, metavar="PORT",
@@ -592,23 +702,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rrd", default=None, help="recording path (default <out>/recording.rrd)")
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss probability")
     ap.add_argument("--blackout", type=float, default=None, help="fraction of ticks with no messages")
-    ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit of the run (s)")
+    ap.add_argument("--timeout", type=_positive_float, default=None, help="wall-clock limit of the run (s)")
+    add_zenoh_config_arg(ap)
     add_run_args(ap)
     ns = ap.parse_args(argv)
     try:
-        net, rt = overrides_from(ns)
-        spec = spec_from_scenario(ns.scenario, out_dir=ns.out, seed=ns.seed, network=net, runtime=rt)
-    except FileNotFoundError as e:
-        print(f"launch: {e}", file=sys.stderr)
-        return 2
-    except ValueError as e:  # ScenarioError and pydantic ValidationError both are ValueErrors
-        print(f"launch: {e}", file=sys.stderr)
-        return 2
-    try:
+        spec = build_spec(ns)
         launcher = Launcher(spec, record=not ns.no_record, view=ns.view, rrd_path=ns.rrd, quiet=ns.quiet,
                             wall_timeout_s=ns.timeout, serve_port=ns.serve, viewer_url=ns.connect_viewer)
-    except ValueError as e:
-        print(f"launch: {e}", file=sys.stderr)
+    except (LaunchError, ValueError) as e:
+        print(f"launch: {_one_line(str(e))}", file=sys.stderr)
         return 2
     if not ns.quiet and ns.serve is not None:
         print(f"serving the recording: rerun rerun+http://{socket.gethostname()}:{ns.serve}/proxy")

@@ -78,7 +78,7 @@ class WorldProcess:
         self.spec = spec
         self.n = spec.n
         self.keys = wire.Keys(spec.run_id)
-        self.zenoh_kwargs = zenoh_kwargs or {"connect": spec.sensing_connect}
+        self.zenoh_kwargs = zenoh_kwargs or spec.session_kwargs("world")
         self.sim = Simulator(spec.cases(), spec.sim_config())
         self.expert = np.array([p in PRIVILEGED_POLICIES for p in spec.policies])
         self.talker = np.array([p in COMMUNICATING_POLICIES for p in spec.policies])
