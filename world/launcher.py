@@ -29,12 +29,18 @@ past their lifetime (``network.lifetime_ms``), so an overloaded radio sheds load
 
 Supervision: the launcher waits for the world to finish, then for the agents and the recorder to
 exit on their own (they see ``world/end``), then stops the relay and the router. A crashed relay
-or router ends the run. SIGINT/SIGTERM (Ctrl-C) stops the world first (so it writes its outcome),
-then the rest; anything still running after a grace period is killed. Every child also has
-``PR_SET_PDEATHSIG`` = SIGKILL, so even a killed launcher leaves no orphan.
+or router ends the run; an agent or recorder that dies before every process is up fails the
+launch at once; an agent that dies mid-run is printed (which, and how) and the world, which
+notices its liveliness token leave, stops its body where it is (an obstacle) and stops waiting
+for it. Every child runs in its own process group, so a terminal's Ctrl-C reaches only the
+launcher, which stops the run in order: the world first (it records the outcome; the recorder
+gets it), then the agents, the recorder, the relay and the routers; anything still running after
+a grace period is killed. Every child also has ``PR_SET_PDEATHSIG`` = SIGKILL, so even a killed
+launcher leaves no orphan.
 
 Exit code: 0 every agent reached its goal; 1 the run completed but some agent did not; 2 the run
-itself failed (start-up, a crashed process); 130 interrupted.
+itself failed (bad input, start-up, a process that died: the launcher prints which and how, and
+outcome.json's ``failed_processes`` names it); 130 interrupted (SIGINT), 143 terminated (SIGTERM).
 """
 
 from __future__ import annotations
@@ -74,6 +80,18 @@ class LaunchResult:
     out_dir: str
     timings: dict = field(default_factory=dict)
     children: dict = field(default_factory=dict)
+    failures: list = field(default_factory=list)  # [{name, role, rc, how}] processes that died mid-run
+
+
+def describe_exit(rc: int) -> str:
+    """How a child ended, from its exit code (negative: the signal that killed it)."""
+    if rc < 0:
+        try:
+            name = signal.Signals(-rc).name
+        except ValueError:
+            name = "?"
+        return f"killed by signal {-rc} ({name})"
+    return f"exited with code {rc}"
 
 
 def _child_setup(log_path: str | None) -> None:
@@ -81,6 +99,9 @@ def _child_setup(log_path: str | None) -> None:
     # garbage: freeze it, so a full collection never scans it (measured ~130 ms with torch, a
     # whole tick) and never touches its pages (they stay shared copy-on-write with the parent)
     gc.freeze()
+    # its own process group: a terminal's Ctrl-C (SIGINT to the foreground group) reaches the
+    # launcher only, which then stops the run in order (the world first, so it records the outcome)
+    os.setpgid(0, 0)
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     except OSError:
@@ -199,9 +220,10 @@ def run_agent(spec: RunSpec, index: int) -> int:
         write_rejects(spec, f"agent{index}", proc.rejected.as_dict())
 
 
-def merge_rejects(spec: RunSpec) -> dict | None:
+def merge_rejects(spec: RunSpec, failures=()) -> dict | None:
     """Add every process's rejected-message counts to outcome.json (``rejected_by``: world,
-    agents (per agent), recorder, relay); the merged outcome, or None without one."""
+    agents (per agent), recorder, relay) and the processes that died mid-run
+    (``failed_processes``); the merged outcome, or None without one."""
     path = Path(spec.out_dir) / "outcome.json"
     try:
         outcome = json.loads(path.read_text())
@@ -213,6 +235,7 @@ def merge_rejects(spec: RunSpec) -> dict | None:
     for name in ("recorder", "relay"):
         by[name] = _read_rejects(rejects_path(spec, name))
     outcome["rejected_by"] = by
+    outcome["failed_processes"] = list(failures)
     outcome["rejected_total"] = {
         "world": sum(by["world"].values()),
         "agents": sum(sum(v.values()) for v in by["agents"].values() if v),
@@ -282,6 +305,7 @@ class Launcher:
         self.grace_s = grace_s
         self.wall_timeout_s = wall_timeout_s
         self.children: list[Child] = []
+        self.failures: list[dict] = []  # processes that died while the run needed them
         self.interrupted = 0
         self.timings: dict[str, float] = {}
 
@@ -429,30 +453,64 @@ class Launcher:
                 if self.spec.runtime.radio_idle:
                     idle_process(c.pid)
 
+    def _check_deaths(self, started: bool) -> str | None:
+        """Name every agent or recorder that died while the world runs (once each, printed with
+        how it ended; exit code 0 is not a death: they exit so on the world's end). Returns a
+        reason to fail the launch at once: a death before every process was up (the world would
+        wait for it until its start-up timeout)."""
+        fatal = None
+        for c in self.children:
+            if (c.rc is None or c.rc == 0 or c.role not in ("agent", "recorder")
+                    or any(f["name"] == c.name for f in self.failures)):
+                continue
+            how = describe_exit(c.rc)
+            self.failures.append({"name": c.name, "role": c.role, "rc": c.rc, "how": how,
+                                  "at_startup": not started})
+            log = Path(self.spec.out_dir) / "logs" / f"{c.name}.log"
+            self._log(f"{c.name} died: {how} ({'at start-up; ' if not started else ''}log: {log})")
+            if not started:
+                fatal = f"{c.name} {how} at start-up (log: {log})"
+        return fatal
+
+    def _stop_in_order(self, sig=signal.SIGTERM) -> None:
+        """The world first (it publishes the outcome and the end, and writes outcome.json), then
+        a moment for the agents and the recorder to finish on their own (the recorder records the
+        outcome), then the rest in dependency order."""
+        self._stop(["world"], self.grace_s, sig=sig)
+        end = time.monotonic() + min(self.grace_s, 2.0)
+        while (self._running("agent") or self._running("recorder")) and time.monotonic() < end:
+            self._reap(0.05)
+        self._stop(["agent"], 1.0)
+        self._stop(["recorder"], self.grace_s)
+        self._stop(["extra", "relay", "router"], 1.0)
+
     def _supervise(self, t0: float) -> LaunchResult:
         world = next(c for c in self.children if c.role == "world")
         deadline = None if self.wall_timeout_s is None else t0 + self.wall_timeout_s
         outcome_path = Path(self.spec.out_dir) / "outcome.json"
         started = Path(self.spec.out_dir) / STARTED_FILE
         radio_lowered = self.spec.runtime.radio_nice == 0 and not self.spec.runtime.radio_idle
+        is_up = False
         while world.rc is None:
             self._reap(0.05)
-            if not radio_lowered and started.exists():
+            is_up = is_up or started.exists()
+            if not radio_lowered and is_up:
                 self._lower_radio_plane()
                 radio_lowered = True
             if self.on_poll is not None:
                 self.on_poll(self.children)
             if self.interrupted:
-                self._log("interrupted: stopping the run")
-                self._stop(["world"], self.grace_s, sig=self.interrupted)
-                self._stop(["agent"], 1.0)
-                self._stop(["recorder"], self.grace_s)
-                self._stop(["extra", "relay", "router"], 1.0)
-                return self._finish(130, "interrupted")
+                self._log(f"interrupted ({signal.Signals(self.interrupted).name}): stopping the run")
+                self._stop_in_order(sig=signal.SIGINT)
+                return self._finish(128 + self.interrupted, "interrupted")
+            fatal = self._check_deaths(is_up)
+            if fatal:
+                self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
+                return self._finish(2, fatal)
             dead = [c for c in self.children if c.role in ("router", "relay") and c.rc is not None]
             if dead:
                 self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
-                return self._finish(2, f"{dead[0].name} exited with {dead[0].rc}")
+                return self._finish(2, f"{dead[0].name} {describe_exit(dead[0].rc)}")
             if deadline is not None and time.monotonic() > deadline:
                 self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
                 return self._finish(2, f"wall-clock timeout {self.wall_timeout_s} s")
@@ -471,16 +529,18 @@ class Launcher:
             self._reap(0.05)
         self._stop(["agent", "recorder", "extra", "relay", "router"], 1.0)
         if not outcome_path.exists():
-            return self._finish(2, f"the world exited with {world.rc} and wrote no outcome")
+            return self._finish(2, f"the world {describe_exit(world.rc)} and wrote no outcome")
         outcome = json.loads(outcome_path.read_text())
         if outcome["reason"] not in ("done", "max_steps"):
             return self._finish(2, f"run ended: {outcome['reason']}", outcome)
+        if self.failures:
+            return self._finish(2, "; ".join(f"{f['name']} {f['how']}" for f in self.failures), outcome)
         return self._finish(0 if all(outcome["success"]) else 1, None, outcome)
 
     def _finish(self, code: int, failure: str | None, outcome: dict | None = None) -> LaunchResult:
         if self._running():  # every process's reject counts are written when it exits
             self._stop(["world", "agent", "recorder", "extra", "relay", "router"], 2.0)
-        merged = merge_rejects(self.spec)
+        merged = merge_rejects(self.spec, self.failures)
         if merged is not None:
             outcome = merged
         if outcome is None:
@@ -495,7 +555,7 @@ class Launcher:
         if outcome is not None and not self.quiet:
             print(format_outcome(outcome, self.timings), flush=True)
         return LaunchResult(code, outcome, self.spec.out_dir, dict(self.timings),
-                            {c.name: c.rc for c in self.children})
+                            {c.name: c.rc for c in self.children}, list(self.failures))
 
 
 def format_outcome(outcome: dict, timings: dict | None = None) -> str:

@@ -90,6 +90,8 @@ class WorldProcess:
         self.ever_alive = np.zeros(self.n, dtype=bool)
         self.radio_alive = np.zeros(self.n, dtype=bool)  # agent i's radio session's token
         self.radio_lost = np.zeros(self.n, dtype=np.int64)  # ... disappeared while running
+        self.lost_at: dict[int, float] = {}  # agent -> when its liveliness token left, mid-run (time.time())
+        self.lost_tick: dict[int, int] = {}  # agent -> the tick the world retired its body
         self.running = False
         self.late_per_agent = np.zeros(self.n, dtype=np.int64)
         self.late_per_tick: list[int] = []
@@ -226,6 +228,8 @@ class WorldProcess:
         up = sample.kind == zenoh.SampleKind.PUT
         with self.cond:
             if role == "agent" and 0 <= i < self.n:
+                if self.alive[i] and not up and self.running:
+                    self.lost_at[i] = time.time()  # its process (or session) is gone: see _retire_lost
                 self.alive[i] = up
                 self.ever_alive[i] |= up
             elif role == "radio" and 0 <= i < self.n:
@@ -384,8 +388,9 @@ class WorldProcess:
         passed, plus the host stalls seen meanwhile (each wait's lateness past its timeout beyond
         ``STALL_TOLERANCE_S``), up to ``grace_cap`` seconds. Returns the grace used."""
         grace = 0.0
-        while not self.stop.is_set():
-            if all(self.actions.get(i) is not None for i in waiting):
+        while True:  # an interrupted run still finishes its tick (no action is cut off)
+            # an agent whose liveliness token left is not waited for: dead processes do not act
+            if all(self.actions.get(i) is not None or not self.alive[i] for i in waiting):
                 break
             now = time.monotonic()
             left = deadline + grace - now
@@ -424,6 +429,9 @@ class WorldProcess:
                 return self.stop_reason
             t = sim.state.step
             tick_start = time.monotonic()
+            self._retire_lost(event_pub)
+            if sim.done:
+                break
             with self.cond:
                 self.tick = t
                 self.actions = {}
@@ -443,14 +451,17 @@ class WorldProcess:
             budget = deadline - time.monotonic()  # at the put, less the encoding time (small)
             wall_deadline = time.time() + budget
             msgs = []
+            # with a radio range, or once a communicating agent is gone, each observation lists
+            # the peers to wait for (so no agent waits out its comm window for a dead one)
+            listed = near is not None or bool(np.any(self.talker & self.ever_alive & ~self.alive))
             for i in range(self.n):
                 if self.alive[i]:
-                    ranged = near is not None and self.talker[i]
+                    ranged = listed and self.talker[i]
                     msgs.append((i, wire.encode_obs(wire.Obs(
                         t, i, obs[i], bool(active[i]), priv if (self.expert[i] and active[i]) else None,
                         budget=budget, deadline=wall_deadline,
                         peers=np.flatnonzero(hears[i]).tolist() if ranged else None,
-                        near=np.flatnonzero(near[i]).tolist() if ranged else None))))
+                        near=np.flatnonzero(near[i]).tolist() if (ranged and near is not None) else None))))
             for i, payload in msgs:
                 obs_pubs[i].put(payload)
             t_obs_done = time.monotonic()
@@ -501,6 +512,22 @@ class WorldProcess:
                 if next_start > now:
                     self.stop.wait(next_start - now)
         return "done" if sim.done else "max_steps"
+
+    def _retire_lost(self, event_pub) -> None:
+        """An active agent whose liveliness token left mid-run (its process died) is done: its
+        body stops where it is and stays there, an obstacle to the others, and it is no longer
+        waited for (outcome: status timed_out, ``lost_agents``); the run goes on without it."""
+        with self.cond:
+            lost = [i for i in self.lost_at if i not in self.lost_tick and not self.alive[i]]
+        s = self.sim.state
+        for i in lost:
+            self.lost_tick[i] = int(s.step)
+            if s.status[0, i] == ACTIVE:
+                s.status[0, i] = TIMED_OUT
+                s.velocity[0, i] = 0.0
+                self.sim.end_step[0, i] = s.step
+            print(f"world: agent {i}'s process is gone (liveliness token left); its body stops at "
+                  f"tick {s.step} and stays an obstacle", file=sys.stderr, flush=True)
 
     def _radio_pairs(self, positions) -> np.ndarray:
         """[N, N] bool: the (receiver, sender) messages expected this tick: both communicate and
@@ -559,6 +586,8 @@ class WorldProcess:
             "expected_per_tick": [self.expected_by_tick.get(t, 0) for t in range(outcome.steps)],
             "late_per_agent": self.late_per_agent.tolist(), "late_per_tick": self.late_per_tick,
             "radio_sessions_lost": self.radio_lost.tolist(),
+            "lost_agents": {str(i): {"tick": self.lost_tick.get(i), "token_left_at": at}
+                            for i, at in sorted(self.lost_at.items())},
             "delivered_live": [[t, f] for t, f in self.delivered_live],
             "delivered_fraction": (self.heard_total / self.heard_expected) if self.heard_expected else None,
             "communicating_agents": talkers, "rejected": self.rejected.as_dict(),
