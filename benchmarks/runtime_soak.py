@@ -88,7 +88,7 @@ def _monitor(spec) -> int:
 
     ended, stop = [], threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())  # the launcher stops extras at the end
-    ses = zenoh.open(session_config(connect=spec.sensing_connect))
+    ses = zenoh.open(session_config(**spec.session_kwargs("operator")))  # the run's observer credential
     ses.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)
     ses.declare_subscriber(keys.radio_stats, on_stats)
     ses.declare_subscriber(keys.end, lambda s: ended.append(time.monotonic() - state["t0"]))

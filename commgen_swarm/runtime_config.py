@@ -276,6 +276,11 @@ class RunSpec(BaseModel):
     radio_connect: list[list[str]] = Field(default_factory=list, description="[N] radio endpoints (relay ports) per agent")
     out_dir: str = Field(".", description="folder for outcome.json, trajectory.npz and logs")
     expect_recorder: bool = Field(False, description="the world waits for a recorder before tick 0")
+    security: bool = Field(
+        True, description="per-run credentials and role-based access control on both routers "
+        "(docs/SECURITY.md); False only for a debugging session (launch --insecure)")
+    credentials_dir: str | None = Field(
+        None, description="the run's credentials folder (written by the launcher when security is on)")
     zenoh_config: str | None = Field(
         None, description="a Zenoh JSON5 config file every router and session of the run starts from "
         "(the runtime's own settings override it: see docs/SECURITY.md)")
@@ -292,10 +297,20 @@ class RunSpec(BaseModel):
     def session_kwargs(self, name: str, radio_agent: int | None = None) -> dict:
         """The :func:`~commgen_swarm.zenoh_config.session_config` keywords of process ``name``
         (world, agent<i>, recorder, relay, operator): the sensing router, or with ``radio_agent``
-        agent i's radio endpoint (its relay port); the run's Zenoh config file."""
+        agent i's radio endpoint (its relay port); the run's Zenoh config file; the process's
+        credential (security on)."""
         connect = self.radio_connect[radio_agent] if (radio_agent is not None and self.radio_connect) \
             else self.sensing_connect
-        return {"connect": list(connect), "config_file": self.zenoh_config}
+        return {"connect": list(connect), "config_file": self.zenoh_config, "credential": self.credential(name)}
+
+    def credential(self, name: str) -> tuple[str, str] | None:
+        """(user, password) of process ``name`` from the run's credentials folder (None when the
+        run's security is off)."""
+        if not self.security or self.credentials_dir is None:
+            return None
+        from commgen_swarm.security import load_credential
+
+        return load_credential(self.credentials_dir, name)
 
     def max_tick(self) -> int:
         """The last tick a state of this run can carry: the world stops after ``runtime.max_steps``

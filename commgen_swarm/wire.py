@@ -14,7 +14,8 @@ below, all under one per-run prefix, so two runs on one host never cross-talk::
     commgen/<run_id>/telemetry/<i>       Telemetry   agent i -> recorder every tick (plan, peers heard)
     commgen/<run_id>/radio/<i>           Radio       agent i -> agents   every tick (RADIO PLANE: lossy UDP relay)
     commgen/<run_id>/radio_stats         LinkStats   relay -> recorder   ~5 Hz, cumulative per-link counters
-    commgen/<run_id>/ctrl/radio          RadioControl anyone -> relay    change the loss model while running
+    commgen/<run_id>/ctrl/radio          RadioControl operator -> relay  change the loss model while running
+                                         (access control: only the run's operator credential)
     commgen/<run_id>/alive/<role>/<i>    (liveliness token, no payload)  role in agent|radio|recorder|relay|world
                                          (radio/<i>: declared on agent i's radio session, through the
                                          lossy relay: it disappears if loss ever kills that session)

@@ -103,8 +103,11 @@ def session_config(
     config_file: str | None = None,
     radio: bool = False,
     low_latency: bool = False,
+    credential: tuple[str, str] | None = None,
 ) -> zenoh.Config:
     """A Zenoh config: loopback-friendly, no scouting, no shared memory, no timestamps.
+    ``credential``: (user, password) this session authenticates with (a run's, see
+    :mod:`commgen_swarm.security`).
 
     radio=True adds the radio-plane transport settings (batching off, lease 10 s, 10 keep-alives
     per lease); low_latency=True (sensing sessions only) Zenoh's low-latency transport
@@ -136,6 +139,9 @@ def session_config(
         radio_transport(conf)
     if low_latency:
         sensing_transport(conf)
+    if credential is not None:
+        _set(conf, "transport/auth/usrpwd/user", credential[0])
+        _set(conf, "transport/auth/usrpwd/password", credential[1])
     return conf
 
 
@@ -170,16 +176,24 @@ def radio_transport(conf: zenoh.Config, buffers: bool = True) -> zenoh.Config:
 
 
 def router_config(listen, radio: bool = True, config_file: str | None = None, connect=(),
-                  radio_buffers: bool = True, low_latency: bool = False) -> zenoh.Config:
+                  radio_buffers: bool = True, low_latency: bool = False, dictionary_file: str | None = None,
+                  access_control: dict | None = None, credential: tuple[str, str] | None = None) -> zenoh.Config:
     """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane), optionally
     joined to other routers (``connect``); ``radio_buffers=False`` keeps Zenoh's own buffer and
     batch sizes (the sensing router); ``low_latency`` (the sensing router only): the low-latency
     transport's 32 KiB batches instead, and larger messages dropped on arrival
-    (:func:`sensing_transport`)."""
+    (:func:`sensing_transport`); ``dictionary_file``, ``access_control``: the run's user/password
+    table and role rules; ``credential``: what this router presents to the routers it connects to."""
     if low_latency and radio_buffers:
         raise ValueError("only the sensing router (radio_buffers=False) may use the low-latency transport")
     conf = session_config("router", listen=listen, connect=connect, config_file=config_file,
-                          low_latency=low_latency)
+                          low_latency=low_latency, credential=credential)
+    # authentication and access control (a run's: commgen_swarm.security); a session without a
+    # credential in the dictionary is refused, every message filtered by its sender's role
+    if dictionary_file is not None:
+        _set(conf, "transport/auth/usrpwd/dictionary_file", str(dictionary_file))
+    if access_control is not None:
+        _set(conf, "access_control", access_control)
     if low_latency:  # what could not be forwarded on a low-latency link is dropped on arrival
         _set(conf, "transport/link/rx/max_message_size", LOW_LATENCY_BATCH_BYTES)
     if radio:

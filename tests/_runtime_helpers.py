@@ -21,10 +21,12 @@ def lanes(n: int, length: float = 30.0, gap: float = 3.0) -> Cases:
 
 
 def make_spec(cases: Cases, policies, out_dir, network=None, runtime=None, seed: int = 0,
-              checkpoint=None) -> RunSpec:
+              checkpoint=None, security: bool = True) -> RunSpec:
+    """security=False: a run without credentials and access control (launch --insecure), for
+    the tests that attack its input paths with a plain Zenoh client."""
     return RunSpec.from_parts(
         cases, SimConfig(), policies, run_id=new_run_id("test"), out_dir=str(out_dir), seed=seed,
-        checkpoint=None if checkpoint is None else str(checkpoint),
+        checkpoint=None if checkpoint is None else str(checkpoint), security=security,
         network=NetworkSection(**(network or {})), runtime=RuntimeSection(**(runtime or {})),
     )
 

@@ -66,6 +66,7 @@ def _collect(monkeypatch, stall_at, stall_s, act_at, grace_cap=0.03, deadline=0.
 
     world = wp.WorldProcess.__new__(wp.WorldProcess)  # only what _collect reads
     world.actions, world.stop = {}, threading.Event()
+    world.alive = np.ones(1, dtype=bool)  # the agent lives: waited for
     clock = _FakeClock(world, stall_at, stall_s, act_at)
     world.cond = clock
     monkeypatch.setattr(wp.time, "monotonic", clock.monotonic)

@@ -93,8 +93,10 @@ def _inject(spec) -> int:
 
 
 def test_hostile_messages_are_rejected_and_the_run_completes(tmp_path):
+    # access control off: the decoders themselves are under test (test_runtime_access_control.py
+    # shows the same injector refused when it is on)
     spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run", network={"loss": 0.2},
-                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": 40})
+                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": 40}, security=False)
     result = Launcher(spec, record=True, quiet=True, wall_timeout_s=60,
                       extra_children=[("injector", _inject)]).launch()
     assert all(rc == 0 for rc in result.children.values()), result.children

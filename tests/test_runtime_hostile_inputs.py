@@ -205,8 +205,9 @@ def _attacker(spec) -> int:
 
 def test_live_attacks_on_input_paths_change_nothing(tmp_path):
     # loss 0 and a comm window no scheduling hiccup closes early: every message of every tick arrives
+    # access control off (launch --insecure): the receivers' own checks are under test
     spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run", network={"comm_window_ms": 3000.0},
-                     runtime={"mode": "lockstep", "max_steps": 120})
+                     runtime={"mode": "lockstep", "max_steps": 120}, security=False)
     result = Launcher(spec, record=True, quiet=True, wall_timeout_s=90,
                       extra_children=[("attacker", _attacker)]).launch()
     assert all(rc == 0 for name, rc in result.children.items() if name != "attacker"), result.children

@@ -1,16 +1,20 @@
 """The launcher: one command starts a whole run and leaves nothing behind.
 
 ``commgen-swarm launch SCENARIO.yaml [--view] [--serve [PORT]] [--connect-viewer URL] [--loss P]
-[--mode lockstep|realtime] ...``
+[--mode lockstep|realtime] [--config ZENOH.json5] [--insecure] ...``
 
 Processes, each a forked child of the launcher (a forkserver: heavy imports -- numpy, zenoh, the
 simulator, the expert's network, torch and the learned policy's weights -- are loaded *once*
 here, then every child is forked; Zenoh sessions are opened only after the fork)::
 
     router   Zenoh router of the sensing plane: tcp/127.0.0.1:<P>
-    radio    Zenoh router of the radio plane: udp/127.0.0.1:<U> (and tcp/127.0.0.1:<Q>), joined to
-             the sensing router; a separate process, so the radio fan-out (N (N - 1) datagrams a
-             tick) never delays observations and actions
+    radio    Zenoh router of the radio plane: udp/127.0.0.1:<U> only, joined to the sensing
+             router; a separate process, so the radio fan-out (N (N - 1) datagrams a tick) never
+             delays observations and actions
+
+Security (on unless ``--insecure``; docs/SECURITY.md): fresh credentials per run in
+``<out>/credentials/`` (0600), user/password authentication on both routers and access-control
+rules by role (:mod:`commgen_swarm.security`).
     relay    lossy UDP relay: one port per agent -> radio router UDP
     recorder world/recorder.py (Rerun .rrd + trajectory log)            [unless --no-record]
     world    world/world_process.py
@@ -145,11 +149,14 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 
 # ------------------------------------------------------------------------ child bodies
 def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True,
-               low_latency: bool = False, config_file: str | None = None) -> int:
+               low_latency: bool = False, config_file: str | None = None, ready: str | None = None,
+               security: dict | None = None) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (not the
     radio plane's small buffers: it carries whole-swarm observations and states); ``low_latency``:
     Zenoh's low-latency transport with 32 KiB batches, see
-    :func:`commgen_swarm.zenoh_config.sensing_transport`."""
+    :func:`commgen_swarm.zenoh_config.sensing_transport`; ``ready``: a file written once it
+    listens; ``security``: :func:`~commgen_swarm.zenoh_config.router_config`'s
+    ``dictionary_file``, ``access_control`` and ``credential``."""
     import threading
 
     import zenoh
@@ -160,10 +167,29 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with zenoh.open(router_config(listen, connect=list(connect), radio_buffers=radio_plane,
-                                  low_latency=low_latency, config_file=config_file)):
-        print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else ""), flush=True)
+                                  low_latency=low_latency, config_file=config_file, **(security or {}))):
+        print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else "")
+              + (" (authentication and access control on)" if security else ""), flush=True)
+        if ready:
+            Path(ready).write_text("")
         stop.wait()
     return 0
+
+
+def router_security(spec: RunSpec, plane: str) -> dict | None:
+    """The ``security`` of :func:`run_router` for the ``sensing`` or ``radio`` router of a run
+    (None with security off)."""
+    if not spec.security:
+        return None
+    from commgen_swarm import security
+
+    folder = Path(spec.credentials_dir)
+    if plane == "sensing":
+        return {"dictionary_file": str(folder / security.DICTIONARY_FILE),
+                "access_control": security.sensing_acl(spec.run_id, spec.n)}
+    return {"dictionary_file": str(folder / security.DICTIONARY_FILE),
+            "access_control": security.radio_acl(spec.run_id, spec.n),
+            "credential": spec.credential(security.ROUTER_LINK)}
 
 
 REJECTS_DIR = "rejects"  # in the run folder: one JSON file of rejected-message counts per process
@@ -263,6 +289,15 @@ def run_recorder(argv: list[str]) -> int:
 
 
 # ------------------------------------------------------------------------ the launcher
+def _wait_file(path: Path, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists():
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def _wait_port(port: int, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -379,30 +414,39 @@ class Launcher:
             if self.record:
                 import world.recorder  # noqa: F401
             self.timings["preload_s"] = time.monotonic() - t0
-            tcp, radio_tcp, udp, *relay_ports = free_ports(3 + spec.n)
+            tcp, udp, *relay_ports = free_ports(2 + spec.n)
             sensing = [f"tcp/127.0.0.1:{tcp}"]
             spec = spec.model_copy(update={
                 "sensing_connect": sensing,
                 "radio_connect": [[f"udp/127.0.0.1:{p}"] for p in relay_ports],
                 "expect_recorder": self.record,
             })
+            if spec.security:  # fresh credentials per run (0600 files in the run folder)
+                from commgen_swarm.security import make_credentials
+
+                spec = spec.model_copy(update={"credentials_dir": str(make_credentials(out, spec.n))})
             self.spec = spec
             (out / "run.json").write_text(spec.model_dump_json(indent=1))
             logs = out / "logs"
             low_latency = spec.sensing_low_latency()
             self.children.append(fork_child(
                 "router", "router", lambda: run_router(sensing, radio_plane=False, low_latency=low_latency,
-                                                       config_file=spec.zenoh_config),
+                                                       config_file=spec.zenoh_config,
+                                                       security=router_security(spec, "sensing")),
                 str(logs / "router.log")))
             if not _wait_port(tcp, 15.0):
                 failure = "the router did not come up"
                 return self._finish(2, failure)
+            # the radio router listens on UDP only (its agents come through the relay), so its one
+            # TCP link is the one it opens to the sensing router (the access rules rely on that)
+            radio_ready = out / "logs" / ".radio_router.ready"
+            radio_ready.unlink(missing_ok=True)
             self.children.append(fork_child(
                 "radio_router", "router",
-                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing,
-                                   config_file=spec.zenoh_config),
+                lambda: run_router([f"udp/127.0.0.1:{udp}"], sensing, config_file=spec.zenoh_config,
+                                   ready=str(radio_ready), security=router_security(spec, "radio")),
                 str(logs / "radio_router.log")))
-            if not _wait_port(radio_tcp, 15.0):
+            if not _wait_file(radio_ready, 15.0):
                 failure = "the radio router did not come up"
                 return self._finish(2, failure)
             self.timings["router_up_s"] = time.monotonic() - t0
@@ -414,6 +458,8 @@ class Launcher:
                         "--connect", sensing[0], "--rejects", str(rejects_path(spec, "recorder"))]
                 argv += ["--low-latency"] if low_latency else []
                 argv += ["--config", spec.zenoh_config] if spec.zenoh_config else []
+                if spec.security:
+                    argv += ["--credential", str(Path(spec.credentials_dir) / "recorder.json5")]
                 if self.view:
                     argv.append("--rr-view")
                 if self.serve_port is not None:
@@ -729,6 +775,8 @@ def build_spec(ns) -> RunSpec:
         raise LaunchError(f"{ns.scenario}: cannot read the scenario ({e.strerror or e})") from None
     except ValueError as e:  # ScenarioError and pydantic ValidationError both are ValueErrors
         raise LaunchError(_one_line(str(e))) from None
+    if ns.insecure:
+        spec = spec.model_copy(update={"security": False})
     if ns.connect_viewer:
         check_viewer_url(ns.connect_viewer)
     if ns.config:
@@ -763,6 +811,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss probability")
     ap.add_argument("--blackout", type=float, default=None, help="fraction of ticks with no messages")
     ap.add_argument("--timeout", type=_positive_float, default=None, help="wall-clock limit of the run (s)")
+    ap.add_argument("--insecure", action="store_true",
+                    help="no credentials and no access control (a debugging session: any local process "
+                    "may then read and write every key of the run; docs/SECURITY.md)")
     add_zenoh_config_arg(ap)
     add_run_args(ap)
     ns = ap.parse_args(argv)

@@ -932,6 +932,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ask for Zenoh's low-latency transport (as the run's sensing router does)")
     p.add_argument("--linger", type=float, default=0.5,
                    help="seconds to keep recording after the world's End message (late telemetry)")
+    p.add_argument("--credential", default=None, metavar="FILE",
+                   help="the run's credential of the recorder (credentials/recorder.json5 in the run folder)")
     p.add_argument("--rejects", default=None, metavar="FILE",
                    help="write the rejected messages' counts (kind:reason -> count) to this JSON file at exit")
     p.add_argument("--meta-timeout", type=float, default=0.0,
@@ -985,7 +987,16 @@ def main(argv: list[str] | None = None) -> int:
         connect_url=args.rr_connect, trajectory_path=args.trajectory,
     )
     node = RecorderNode(recorder, keys)
-    conf = session_config(**zenoh_args_from(args), low_latency=args.low_latency)
+    credential = None
+    if args.credential:
+        from commgen_swarm.security import load_credential
+
+        try:
+            credential = load_credential(Path(args.credential).parent, Path(args.credential).stem)
+        except ValueError as err:
+            print(f"recorder: --credential: {err}", file=sys.stderr)
+            return 2
+    conf = session_config(**zenoh_args_from(args), low_latency=args.low_latency, credential=credential)
     t_start = time.monotonic()
     end_seen_at = None
     try:
