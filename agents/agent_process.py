@@ -4,12 +4,14 @@ Each tick ``t`` (driven by the world's observation on ``obs/<i>``):
 
 1. a communicating agent encodes its message m_i(t) from its observation and publishes it on the
    radio plane (``radio/<i>``, best effort, through the lossy relay);
-2. it gathers its peers' tick-``t`` messages until all have arrived (all peers, or with a radio
-   range the peers the world says are in range) or its comm window closes: after
-   ``network.comm_window_ms``, and never later than the world's action deadline for the tick
-   (the observation's ``budget``) less the time the agent needs to act; a message of an earlier
-   tick is discarded (counted as late), one more than a tick ahead is rejected, and messages are
-   never carried over;
+2. it gathers its peers' tick-``t`` messages until all have arrived (all peers, or the peers the
+   world lists: in radio range, alive) or its comm window closes: realtime, after
+   ``network.comm_window_ms``; lockstep, once every peer's message or its tombstone (the relay's
+   notice that the loss model dropped it) is in, so the window is counted in messages and a
+   loaded machine changes nothing; both never later than the world's action deadline for the
+   tick (the observation's ``budget``) less the time the agent needs to act; a message of an
+   earlier tick is discarded (counted as late), one more than a tick ahead is rejected, and
+   messages are never carried over;
 3. it acts on its observation and what it heard (``act/<i>``, reliable) and publishes telemetry
    (``telemetry/<i>``: plan, peers heard).
 
@@ -141,6 +143,9 @@ class AgentProcess:
                 h = wire.radio_header(raw, n, key_agent=key_agent)
                 if h.sender == self.index:
                     continue
+                if h.lost and h.tick <= self.closed_tick:  # a tombstone has no trailer radio_trailer reads
+                    self.late_radio += 1
+                    raise wire.WireError("stale", f"tick {h.tick} after its window closed")
                 if h.sender not in self.peers:
                     raise wire.WireError("agent", f"{h.sender} is not a communicating peer")
                 wire.check_tick(h.tick, tick, ahead=1)
@@ -178,6 +183,8 @@ class AgentProcess:
         by_code: dict[int, list[int]] = {}
         for j in sorted(box):
             h = box[j][0]
+            if h.lost:  # lockstep: the relay's tombstone of a dropped message: decided, not heard
+                continue
             if h.dim != dim:
                 self.rejected.add("radio", wire.WireError("shape", f"msg has {h.dim} numbers, expected {dim}"))
             else:
@@ -358,7 +365,9 @@ class AgentProcess:
         time in transit), never later than the budget from arrival (a skewed clock only shortens
         the window). Also subtracting how late timed waits wake up on a loaded machine was tried:
         it cost delivered messages and did not reduce late actions."""
-        end = t_recv + self.window
+        # lockstep: the window is counted in messages (every peer's message or its tombstone,
+        # see commgen_swarm.radio), so only the world's deadline bounds it, never the wall clock
+        end = t_recv + self.window if self.spec.runtime.mode != "lockstep" else float("inf")
         if m.budget is not None:
             left = m.budget
             if m.deadline is not None:

@@ -147,8 +147,12 @@ class Relay:
     def __init__(self, upstream: tuple[str, int], ports: list[int], settings: NetworkSection | None = None,
                  seed: int = 0, host: str = "127.0.0.1", arm_after_s: float | None = None,
                  horizon: int | None = None, merge_bytes: int = RADIO_RX_BUFFER_BYTES,
-                 max_tick: int | None = None) -> None:
+                 max_tick: int | None = None, tombstones: bool = False) -> None:
         self.upstream = upstream
+        # lockstep: a dropped radio message is passed as a tombstone (wire.mark_lost), so each
+        # receiver knows every message's fate and waits for all of them instead of a wall-clock
+        # window; no lifetime expiry then (a lockstep tick takes as long as it takes)
+        self.tombstones = bool(tombstones)
         self.max_tick = max_tick  # the run's last tick: a state past it is not the world's
         self.merge_bytes = int(merge_bytes)  # largest merged datagram (0: never merge)
         self.horizon = horizon  # T of the blackout schedule (the episode's time limit in ticks)
@@ -343,7 +347,8 @@ class Relay:
             c.up_sent += 1
             if net.uplink_loss > 0 and self.uplinks[link].rng.random() < net.uplink_loss:
                 c.up_dropped += 1
-                data = self._stand_in(self.last_up[link], now)
+                lost = wire.mark_lost(data) if (self.tombstones and radio) else None
+                data = lost if lost is not None else self._stand_in(self.last_up[link], now)
                 if data is None:
                     return
                 c.exempt += 1
@@ -391,6 +396,11 @@ class Relay:
             if self._awaits_state(hdr):
                 self.held[link] = [(key, data, now + STATE_WAIT_S)]
                 return
+        frame = bool(data) and data[0] & 0x1F == _ZENOH_FRAME_ID
+        if hdr is None and wire.is_tombstone(data):  # an uplink drop's tombstone: decided already
+            c.exempt += 1
+            self._send_in_order(link, data, addr, now, net.latency_ms * 1e-3, frame)
+            return
         if hdr is None and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
             c.exempt += 1
             self._adopt_keepalive(data)
@@ -400,8 +410,8 @@ class Relay:
                 if tick < self.tick:  # the world has moved on: no receiver can use it any more
                     c.stale += 1
                     return
-                if now - self.tick_seen.get(tick, now) > net.lifetime_s():  # every window closed
-                    c.expired += 1
+                if not self.tombstones and now - self.tick_seen.get(tick, now) > net.lifetime_s():
+                    c.expired += 1  # every window closed
                     return
                 if net.radio_range_m is not None and not self.in_range(tick, link, sender):
                     c.out_of_range += 1
@@ -412,6 +422,12 @@ class Relay:
             c.down_sent += 1
             if blacked or self.links[link].drop(net):
                 c.down_dropped += 1
+                lost = wire.mark_lost(data) if (self.tombstones and hdr is not None) else None
+                if lost is not None:  # the receiver learns the message is lost, not what it said,
+                    # when it would have come (in its link's order: Zenoh drops a frame older than
+                    # the last; no jitter draw, so the loss draws stay the realtime mode's)
+                    self._send_in_order(link, lost, addr, now, net.latency_ms * 1e-3, frame)
+                    return
                 stand_in = self._stand_in(self.last_down[link], now)
                 if stand_in is not None:
                     c.exempt += 1
@@ -421,7 +437,10 @@ class Relay:
             delay = net.latency_ms * 1e-3
             if net.jitter_ms > 0:
                 delay += max(0.0, self.links[link].rng.gauss(0.0, net.jitter_ms * 1e-3))
-        radio = hdr is not None and data[0] & 0x1F == _ZENOH_FRAME_ID  # a whole message: mergeable
+        self._send_in_order(link, data, addr, now, delay, hdr is not None and frame)  # radio: mergeable
+
+    def _send_in_order(self, link: int, data: bytes, addr, now: float, delay: float, radio: bool) -> None:
+        """Deliver now, or after ``delay`` behind the link's earlier datagrams (order preserved)."""
         if delay <= 0.0 and not self.queue:
             self._deliver(link, data, addr, now, radio)
             return

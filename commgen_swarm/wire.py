@@ -54,7 +54,8 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
     Radio      NOT msgpack: a fixed little-endian binary layout (it is N^2 per tick, and the relay
                reads its tick and sender from the datagram without decoding anything else):
                msg: d x f4 (or f2) | zero pad (to RADIO_MIN_PAYLOAD bytes in all) |
-               trailer (20 bytes): tick:u64 sender:u32 d:u16 dtype:u8 (0 f4, 1 f2)
+               trailer (20 bytes): tick:u64 sender:u32 d:u16 dtype:u8 (0 f4, 1 f2; 255: a
+               tombstone: lockstep's relay passes a dropped message so, its numbers zeroed)
                version:u8 magic:b"CGrd". The trailer ends the payload, and the payload ends the
                Zenoh datagram, so ``radio_trailer(datagram)`` finds it at the datagram's end.
     LinkStats  time:float tick:int agents:[int] up_sent up_dropped down_sent down_dropped
@@ -720,6 +721,8 @@ RADIO_DTYPES = {"f4": 0, "f2": 1}
 _RADIO_CODES = {0: np.dtype("<f4"), 1: np.dtype("<f2")}
 _TRAILER = struct.Struct("<QIHBB4s")  # tick, sender, d, dtype code, version, magic
 RADIO_TRAILER_BYTES = _TRAILER.size  # 20
+RADIO_LOST = 0xFF  # dtype code of a tombstone: the relay's loss model dropped this message
+_CODE_OFFSET = 6  # the dtype code's byte, counted from the end of the payload (or datagram)
 
 
 def encode_radio(m: Radio, dtype: str = "f4") -> bytes:
@@ -739,7 +742,8 @@ def encode_radio(m: Radio, dtype: str = "f4") -> bytes:
 
 def radio_trailer(data) -> tuple[int, int] | None:
     """(tick, sender) from the trailer at the end of ``data`` -- a radio payload, or a whole
-    Zenoh datagram carrying one (the payload is its last bytes) -- or None if there is none."""
+    Zenoh datagram carrying one (the payload is its last bytes) -- or None if there is none
+    (a tombstone, :func:`mark_lost`, has none: it is never judged again)."""
     if len(data) < RADIO_TRAILER_BYTES or data[-4:] != RADIO_MAGIC:
         return None
     tick, sender, _, code, version, _ = _TRAILER.unpack_from(data, len(data) - RADIO_TRAILER_BYTES)
@@ -748,12 +752,43 @@ def radio_trailer(data) -> tuple[int, int] | None:
     return tick, sender
 
 
+def is_tombstone(data) -> bool:
+    """Whether ``data`` (a payload or a datagram) ends in a tombstone's trailer (:func:`mark_lost`)."""
+    return (len(data) >= RADIO_TRAILER_BYTES and data[-4:] == RADIO_MAGIC
+            and data[-_CODE_OFFSET] == RADIO_LOST and data[-_CODE_OFFSET + 1] == RADIO_VERSION)
+
+
+def mark_lost(datagram: bytes) -> bytes | None:
+    """The tombstone of a radio datagram the loss model dropped (lockstep: the receiver then
+    knows the message's fate instead of waiting for it): the same datagram, its message numbers
+    zeroed and its dtype code :data:`RADIO_LOST`; None if ``datagram`` carries no radio payload.
+    The payload ends the datagram and is ``max(d x itemsize + 20, RADIO_MIN_PAYLOAD)`` bytes."""
+    if len(datagram) < RADIO_MIN_PAYLOAD or datagram[-4:] != RADIO_MAGIC:
+        return None
+    _, _, d, code, version, _ = _TRAILER.unpack_from(datagram, len(datagram) - RADIO_TRAILER_BYTES)
+    dt = _RADIO_CODES.get(code)
+    if version != RADIO_VERSION or dt is None:
+        return None
+    width = d * dt.itemsize
+    start = len(datagram) - max(width + RADIO_TRAILER_BYTES, RADIO_MIN_PAYLOAD)
+    if start < 0:
+        return None
+    out = bytearray(datagram)
+    out[start:start + width] = bytes(width)
+    out[-_CODE_OFFSET] = RADIO_LOST
+    return bytes(out)
+
+
 class RadioHeader(NamedTuple):
     """A radio payload's checked trailer: its numbers are ``payload[:dim * itemsize]``."""
     tick: int
     sender: int
     dim: int
-    code: int  # dtype code (see RADIO_DTYPES)
+    code: int  # dtype code (see RADIO_DTYPES), or RADIO_LOST: a tombstone (no numbers)
+
+    @property
+    def lost(self) -> bool:
+        return self.code == RADIO_LOST
 
 
 def radio_header(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> RadioHeader:
@@ -769,9 +804,10 @@ def radio_header(payload, n: int, key_agent: int | None = None, dim: int | None 
     if version != RADIO_VERSION:
         raise WireError("version", f"radio: version {version}")
     dt = _RADIO_CODES.get(code)
-    if dt is None:
+    if dt is None and code != RADIO_LOST:
         raise WireError("field", f"radio: dtype code {code}")
-    if not 1 <= d <= MAX_MESSAGE_DIM or d * dt.itemsize + RADIO_TRAILER_BYTES > size:
+    width = 0 if dt is None else d * dt.itemsize  # a tombstone's numbers are not read
+    if not 1 <= d <= MAX_MESSAGE_DIM or width + RADIO_TRAILER_BYTES > size:
         raise WireError("shape", f"radio: {d} numbers do not fit {size} bytes")
     if dim is not None and d != dim:
         raise WireError("shape", f"msg has {d} numbers, expected {dim}")
@@ -800,6 +836,8 @@ def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None 
     """One radio payload, fully checked (numbers finite too)."""
     payload = _as_bytes(payload)
     h = radio_header(payload, n, key_agent=key_agent, dim=dim)
+    if h.lost:
+        raise WireError("field", "radio: a tombstone carries no message")
     msgs, finite = radio_numbers([payload], h.dim, h.code)
     if not finite[0]:
         raise WireError("nonfinite", "msg")

@@ -67,6 +67,7 @@ from commgen_swarm.runtime_config import STARTED_FILE, NetworkSection, RunSpec, 
 from commgen_swarm.zenoh_config import free_ports
 
 _PR_SET_PDEATHSIG = 1
+ROUTER_GRACE_S = 3.0  # a router closing its sessions (UDP links through the relay linger) may take a moment
 
 
 @dataclass
@@ -213,7 +214,7 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
     from commgen_swarm.radio import Relay, serve
 
     relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon(),
-                  max_tick=spec.max_tick())
+                  max_tick=spec.max_tick(), tombstones=spec.runtime.mode == "lockstep")
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
     try:
@@ -528,7 +529,8 @@ class Launcher:
             self._reap(0.05)
         self._stop(["agent"], 1.0)
         self._stop(["recorder"], self.grace_s)
-        self._stop(["extra", "relay", "router"], 1.0)
+        self._stop(["extra", "relay"], 1.0)
+        self._stop(["router"], ROUTER_GRACE_S)
 
     def _supervise(self, t0: float) -> LaunchResult:
         world = next(c for c in self.children if c.role == "world")
@@ -573,7 +575,8 @@ class Launcher:
             if time.monotonic() > end or self.interrupted:
                 break
             self._reap(0.05)
-        self._stop(["agent", "recorder", "extra", "relay", "router"], 1.0)
+        self._stop(["agent", "recorder", "extra", "relay"], 1.0)
+        self._stop(["router"], ROUTER_GRACE_S)
         if not outcome_path.exists():
             return self._finish(2, f"the world {describe_exit(world.rc)} and wrote no outcome")
         outcome = json.loads(outcome_path.read_text())

@@ -451,9 +451,9 @@ class WorldProcess:
             budget = deadline - time.monotonic()  # at the put, less the encoding time (small)
             wall_deadline = time.time() + budget
             msgs = []
-            # with a radio range, or once a communicating agent is gone, each observation lists
-            # the peers to wait for (so no agent waits out its comm window for a dead one)
-            listed = near is not None or bool(np.any(self.talker & self.ever_alive & ~self.alive))
+            # with a radio range, or once a communicating agent (or its radio session) is gone, each
+            # observation lists the peers to wait for (nobody waits out its window for a dead one)
+            listed = near is not None or bool(np.any(self.talker & self.ever_alive & ~(self.alive & self.radio_alive)))
             for i in range(self.n):
                 if self.alive[i]:
                     ranged = listed and self.talker[i]
@@ -532,7 +532,7 @@ class WorldProcess:
     def _radio_pairs(self, positions) -> np.ndarray:
         """[N, N] bool: the (receiver, sender) messages expected this tick: both communicate and
         are alive, i != j, and (with a radio range) within range -- the relay's own test."""
-        talk = self.talker & self.alive
+        talk = self.talker & self.alive & self.radio_alive  # a lost radio session neither sends nor hears
         pairs = talk[:, None] & talk[None, :]
         np.fill_diagonal(pairs, False)
         if self.spec.network.radio_range_m is not None:
