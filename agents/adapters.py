@@ -152,7 +152,8 @@ def load_swarm_policy(checkpoint: str, limits=None, **options):
             _SWARM_CACHE[key] = SwarmPolicy.from_pretrained(checkpoint, limits=limits, **options)
         except Exception as exc:  # json, pydantic, safetensors and torch each raise their own
             detail = " ".join(str(exc).split())[:200]
-            raise CheckpointError(f"checkpoint {checkpoint}: cannot be loaded ({type(exc).__name__}: {detail})") from None
+            raise CheckpointError(
+                f"checkpoint {checkpoint}: cannot be loaded ({type(exc).__name__}: {detail})") from None
     return _SWARM_CACHE[key]
 
 

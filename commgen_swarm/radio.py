@@ -306,7 +306,8 @@ class Relay:
             if sum(1 for (lk, _) in self.clients if lk == link) >= self.clients_per_link:
                 self._reap(now, force=True)
                 if sum(1 for (lk, _) in self.clients if lk == link) >= self.clients_per_link:
-                    self.rejected.add("datagram", wire.WireError("full", f"link {link}: {self.clients_per_link} clients"))
+                    full = wire.WireError("full", f"link {link}: {self.clients_per_link} clients")
+                    self.rejected.add("datagram", full)
                     return None
             up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             up.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)

@@ -429,7 +429,7 @@ class WorldProcess:
                 return self.stop_reason
             t = sim.state.step
             tick_start = time.monotonic()
-            self._retire_lost(event_pub)
+            self._retire_lost()
             if sim.done:
                 break
             with self.cond:
@@ -453,7 +453,8 @@ class WorldProcess:
             msgs = []
             # with a radio range, or once a communicating agent (or its radio session) is gone, each
             # observation lists the peers to wait for (nobody waits out its window for a dead one)
-            listed = near is not None or bool(np.any(self.talker & self.ever_alive & ~(self.alive & self.radio_alive)))
+            gone = self.talker & self.ever_alive & ~(self.alive & self.radio_alive)
+            listed = near is not None or bool(gone.any())
             for i in range(self.n):
                 if self.alive[i]:
                     ranged = listed and self.talker[i]
@@ -513,7 +514,7 @@ class WorldProcess:
                     self.stop.wait(next_start - now)
         return "done" if sim.done else "max_steps"
 
-    def _retire_lost(self, event_pub) -> None:
+    def _retire_lost(self) -> None:
         """An active agent whose liveliness token left mid-run (its process died) is done: its
         body stops where it is and stays there, an obstacle to the others, and it is no longer
         waited for (outcome: status timed_out, ``lost_agents``); the run goes on without it."""
