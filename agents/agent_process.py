@@ -243,10 +243,13 @@ class AgentProcess:
             near = in_radio_range(s0, radio_listen_range(
                 self.spec.network.radio_range_m, float(np.max(self.spec.pref_speed)), self.spec.dt))
             self._sync_radio_subs(np.flatnonzero(near[self.index]).tolist())
+        # lockstep: a full queue blocks rather than drops (only the loss model may lose a message
+        # there: every receiver waits for it or its tombstone); realtime: a late message is useless
+        lockstep = self.spec.runtime.mode == "lockstep"
         self._radio_pub = radio.declare_publisher(
             k.radio(self.index), reliability=zenoh.Reliability.BEST_EFFORT,
-            congestion_control=zenoh.CongestionControl.DROP, express=True,
-            allowed_destination=zenoh.Locality.REMOTE)
+            congestion_control=zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP,
+            express=True, allowed_destination=zenoh.Locality.REMOTE)
         self._radio_token = radio.liveliness().declare_token(k.alive("radio", self.index))
 
     def _close_radio(self) -> None:

@@ -29,6 +29,10 @@ import zenoh
 RADIO_LEASE_MS = 10_000
 RADIO_KEEP_ALIVE = 10
 RADIO_WAIT_BEFORE_DROP_US = 5_000
+# lockstep: every receiver waits for every message (or its tombstone), so the radio router's tx
+# queue holds a message this long rather than drop it (measured: 3 CPU hogs, 6 agents, 1 in 4,500
+# copies dropped there at 5 ms)
+LOCKSTEP_WAIT_BEFORE_DROP_US = 1_000_000
 # radio receive buffer and batch size (Zenoh's default 65535 is cleared for every datagram read:
 # measured at 32 agents, a fifth of the agents' CPU went to it); the relay merges a receiver's
 # waiting radio frames into datagrams of at most this size
@@ -159,7 +163,7 @@ def sensing_transport(conf: zenoh.Config) -> zenoh.Config:
     return conf
 
 
-def radio_transport(conf: zenoh.Config, buffers: bool = True) -> zenoh.Config:
+def radio_transport(conf: zenoh.Config, buffers: bool = True, lockstep: bool = False) -> zenoh.Config:
     """Transport settings for the lossy radio plane (also needed on the router that serves it);
     ``buffers``: also its small receive buffer and batch size (not for the sensing router,
     which carries whole-swarm observations and states)."""
@@ -171,19 +175,22 @@ def radio_transport(conf: zenoh.Config, buffers: bool = True) -> zenoh.Config:
         _set(conf, "transport/link/tx/batch_size", RADIO_RX_BUFFER_BYTES)
     # a best-effort message is dropped when the tx queue has no room for this long (default 1 ms:
     # on two busy cores a scheduling hiccup, not a congested radio, then lost a message)
-    _set(conf, "transport/link/tx/queue/congestion_control/drop/wait_before_drop", RADIO_WAIT_BEFORE_DROP_US)
+    _set(conf, "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+         LOCKSTEP_WAIT_BEFORE_DROP_US if lockstep else RADIO_WAIT_BEFORE_DROP_US)
     return conf
 
 
 def router_config(listen, radio: bool = True, config_file: str | None = None, connect=(),
                   radio_buffers: bool = True, low_latency: bool = False, dictionary_file: str | None = None,
-                  access_control: dict | None = None, credential: tuple[str, str] | None = None) -> zenoh.Config:
+                  access_control: dict | None = None, credential: tuple[str, str] | None = None,
+                  lockstep: bool = False) -> zenoh.Config:
     """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane), optionally
     joined to other routers (``connect``); ``radio_buffers=False`` keeps Zenoh's own buffer and
     batch sizes (the sensing router); ``low_latency`` (the sensing router only): the low-latency
     transport's 32 KiB batches instead, and larger messages dropped on arrival
     (:func:`sensing_transport`); ``dictionary_file``, ``access_control``: the run's user/password
-    table and role rules; ``credential``: what this router presents to the routers it connects to."""
+    table and role rules; ``credential``: what this router presents to the routers it connects to;
+    ``lockstep``: the radio plane holds a message in a full queue rather than drop it."""
     if low_latency and radio_buffers:
         raise ValueError("only the sensing router (radio_buffers=False) may use the low-latency transport")
     conf = session_config("router", listen=listen, connect=connect, config_file=config_file,
@@ -197,7 +204,7 @@ def router_config(listen, radio: bool = True, config_file: str | None = None, co
     if low_latency:  # what could not be forwarded on a low-latency link is dropped on arrival
         _set(conf, "transport/link/rx/max_message_size", LOW_LATENCY_BATCH_BYTES)
     if radio:
-        radio_transport(conf, buffers=radio_buffers)
+        radio_transport(conf, buffers=radio_buffers, lockstep=lockstep)
     return conf
 
 

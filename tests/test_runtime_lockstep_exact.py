@@ -117,3 +117,27 @@ def test_commgen_lockstep_reproduces_the_batched_simulator_when_messages_come_la
             after_step=lambda s: positions.append(s.position[0].copy()))
     got = np.load(tmp_path / "run" / "trajectory.npz")["position"]
     np.testing.assert_allclose(got, np.asarray(positions), atol=1e-5)
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_lockstep_is_exact_with_the_cpus_busy(tmp_path, loss):
+    """Three busy processes at the launcher's priority on this 2-core machine: lockstep still hears
+    exactly the messages the relay's loss model kept (the radio plane keeps its priority and its
+    queues hold messages rather than drop them), and no tick waits out its action deadline."""
+    import subprocess
+    import sys
+
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(3)]
+    try:
+        spec = make_spec(lanes(6), ["echo"] * 6, tmp_path / "run", runtime={"mode": "lockstep", "max_steps": 100},
+                         network={"loss": loss, "seed": 1})
+        o = Launcher(spec, record=False, quiet=True, wall_timeout_s=120).launch().outcome
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    assert o["reason"] == "max_steps" and o["late_actions"] == 0
+    assert o["heard"] == o["relay_counters"]["down_delivered"] and o["heard_expected"] == 3000
+    if loss == 0.0:
+        assert o["heard_per_tick"] == o["expected_per_tick"]
+    assert o["loop_wall_s"] < 4.0  # a tick that waited for a lost message would take 5 s alone

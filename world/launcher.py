@@ -26,9 +26,10 @@ infrastructure would otherwise get one agent thread's share and fall behind ever
 network threads ``runtime.agent_io_nice`` lower still (the decision first); the radio plane (radio
 router and relay) ``runtime.radio_nice`` below the launcher, under the agents' deciding threads,
 and in Linux's idle class (``runtime.radio_idle``: only CPU time nobody else wants), once every
-process is up (the start-up handshakes go at full priority): the emulated radio then
-loses capacity (late or missing messages, which the agents are built to act without) before an
-agent loses the time to act (a late action changes the physics). The relay also drops messages
+process is up (the start-up handshakes go at full priority), in realtime runs: the emulated radio
+then loses capacity (late or missing messages, which the agents are built to act without) before
+an agent loses the time to act (a late action changes the physics). Lockstep runs keep the radio
+plane at the launcher's priority: they wait for every message anyway. The relay also drops messages
 past their lifetime (``network.lifetime_ms``), so an overloaded radio sheds load early.
 
 Supervision: the launcher waits for the world to finish, then for the agents and the recorder to
@@ -151,13 +152,14 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 # ------------------------------------------------------------------------ child bodies
 def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True,
                low_latency: bool = False, config_file: str | None = None, ready: str | None = None,
-               security: dict | None = None) -> int:
+               security: dict | None = None, lockstep: bool = False) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (not the
     radio plane's small buffers: it carries whole-swarm observations and states); ``low_latency``:
     Zenoh's low-latency transport with 32 KiB batches, see
     :func:`commgen_swarm.zenoh_config.sensing_transport`; ``ready``: a file written once it
     listens; ``security``: :func:`~commgen_swarm.zenoh_config.router_config`'s
-    ``dictionary_file``, ``access_control`` and ``credential``."""
+    ``dictionary_file``, ``access_control`` and ``credential``; ``lockstep``: the radio plane's
+    queues hold messages rather than drop them."""
     import threading
 
     import zenoh
@@ -168,7 +170,8 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with zenoh.open(router_config(listen, connect=list(connect), radio_buffers=radio_plane,
-                                  low_latency=low_latency, config_file=config_file, **(security or {}))):
+                                  low_latency=low_latency, config_file=config_file, lockstep=lockstep,
+                                  **(security or {}))):
         print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else "")
               + (" (authentication and access control on)" if security else ""), flush=True)
         if ready:
@@ -194,6 +197,8 @@ def router_security(spec: RunSpec, plane: str) -> dict | None:
 
 
 REJECTS_DIR = "rejects"  # in the run folder: one JSON file of rejected-message counts per process
+RELAY_COUNTERS = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt",
+                  "out_of_range", "stale", "expired")
 
 
 def rejects_path(spec: RunSpec, name: str) -> Path:
@@ -221,6 +226,8 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
         serve(relay, spec.run_id, spec.n, {**spec.session_kwargs("relay"), "low_latency": spec.sensing_low_latency()})
     finally:
         write_rejects(spec, "relay", {**relay.rejected.as_dict(), "sockets_reaped": relay.reaped})
+        st = relay.stats()  # the run's datagram totals, for the outcome (relay_counters)
+        write_rejects(spec, "relay_counters", {f: sum(getattr(st, f) or [0]) for f in RELAY_COUNTERS})
     return 0
 
 
@@ -262,6 +269,7 @@ def merge_rejects(spec: RunSpec, failures=()) -> dict | None:
     for name in ("recorder", "relay"):
         by[name] = _read_rejects(rejects_path(spec, name))
     outcome["rejected_by"] = by
+    outcome["relay_counters"] = _read_rejects(rejects_path(spec, "relay_counters"))
     outcome["failed_processes"] = list(failures)
     outcome["rejected_total"] = {
         "world": sum(by["world"].values()),
@@ -445,7 +453,8 @@ class Launcher:
             self.children.append(fork_child(
                 "radio_router", "router",
                 lambda: run_router([f"udp/127.0.0.1:{udp}"], sensing, config_file=spec.zenoh_config,
-                                   ready=str(radio_ready), security=router_security(spec, "radio")),
+                                   ready=str(radio_ready), security=router_security(spec, "radio"),
+                                   lockstep=spec.runtime.mode == "lockstep"),
                 str(logs / "radio_router.log")))
             if not _wait_file(radio_ready, 15.0):
                 failure = "the radio router did not come up"
@@ -537,7 +546,11 @@ class Launcher:
         deadline = None if self.wall_timeout_s is None else t0 + self.wall_timeout_s
         outcome_path = Path(self.spec.out_dir) / "outcome.json"
         started = Path(self.spec.out_dir) / STARTED_FILE
-        radio_lowered = self.spec.runtime.radio_nice == 0 and not self.spec.runtime.radio_idle
+        rt = self.spec.runtime
+        # lockstep waits for every radio message (or its tombstone): a starved radio plane would
+        # only slow every tick and, its queues full, drop messages the loss model kept (measured:
+        # 3 CPU hogs, 6 agents, 150 ticks: 0.998 delivered in 40 s lowered, exact in 3 s not)
+        radio_lowered = rt.mode == "lockstep" or (rt.radio_nice == 0 and not rt.radio_idle)
         is_up = False
         while world.rc is None:
             self._reap(0.05)
