@@ -112,7 +112,9 @@ class NetworkSection(BaseModel):
     )
     comm_window_ms: float = Field(
         40.0, gt=0.0, le=10000.0,
-        description="how long an agent waits for its peers' messages of a tick (ms, wall clock)",
+        description="realtime: how long an agent waits for its peers' messages of a tick (ms, wall "
+        "clock); lockstep counts the window in messages (every peer's message or the relay's "
+        "tombstone of it) and ignores this",
     )
     lifetime_ms: float | None = Field(
         None, gt=0.0, le=600000.0,
@@ -166,8 +168,9 @@ class RuntimeSection(BaseModel):
     )
     radio_nice: int = Field(
         11, ge=0, le=19,
-        description="once every process is up, the radio plane (relay and radio router) runs this "
-        "many nice steps below the launcher, below the agents' deciding threads: when the CPUs are "
+        description="realtime: once every process is up, the radio plane (relay and radio router) runs "
+        "this many nice steps below the launcher, below the agents' deciding threads (lockstep, which "
+        "waits for every message, keeps it at the launcher's priority): when the CPUs are "
         "oversubscribed the emulated radio loses capacity (messages come late or not at all) before "
         "the agents lose the time to act",
     )
@@ -181,7 +184,7 @@ class RuntimeSection(BaseModel):
     )
     radio_idle: bool = Field(
         True,
-        description="once every process is up, the radio plane also moves to Linux's SCHED_IDLE "
+        description="realtime: once every process is up, the radio plane also moves to Linux's SCHED_IDLE "
         "class (where it exists): it runs only on CPU time the world and the agents leave, instead "
         "of a share weighted by radio_nice. Measured at 64 agents all-to-all on 2 cores: fewer late "
         "actions and a higher delivered fraction (benchmarks/runtime_scale.py, README)",

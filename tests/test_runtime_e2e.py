@@ -133,14 +133,16 @@ def test_radio_range_follows_agents_that_pass_each_other(tmp_path):
     assert out["heard_per_tick"] == expected
 
 
-def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp_path):
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp_path, mode):
     """When CPUs are short, the world and sensing router come first, agents next (agent_nice), the
-    emulated radio last (radio_nice, and the idle class once everyone is up): late messages, not
-    late actions."""
+    emulated radio last in realtime (radio_nice, and the idle class once everyone is up): late
+    messages, not late actions. Lockstep waits for every message: its radio plane keeps the
+    launcher's priority."""
     import os
 
     spec = make_spec(lanes(3), ["echo"] * 3, tmp_path / "run",
-                     runtime={"max_steps": 5, "agent_nice": 3, "agent_io_nice": 2, "radio_nice": 7})
+                     runtime={"mode": mode, "max_steps": 20, "agent_nice": 3, "agent_io_nice": 2, "radio_nice": 7})
     assert spec.runtime.radio_idle  # the default
     seen: dict[str, int] = {}
     io_threads: dict[str, set[int]] = {}
@@ -164,8 +166,12 @@ def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp
     assert seen["world"] == seen["router"] == base
     assert [seen[f"agent{i}"] for i in range(3)] == [min(base + 3, 19)] * 3
     assert [io_threads[f"agent{i}"] for i in range(3)] == [{min(base + 5, 19)}] * 3  # Zenoh's threads
-    assert seen["relay"] == seen["radio_router"] == min(base + 7, 19)
-    assert classes["relay"] == classes["radio_router"] == {os.SCHED_IDLE}  # every thread
+    if mode == "realtime":
+        assert seen["relay"] == seen["radio_router"] == min(base + 7, 19)
+        assert classes["relay"] == classes["radio_router"] == {os.SCHED_IDLE}  # every thread
+    else:
+        assert seen["relay"] == seen["radio_router"] == base
+        assert classes["relay"] == classes["radio_router"] == {os.SCHED_OTHER}
     assert classes["world"] == classes["router"] == classes["agent0"] == {os.SCHED_OTHER}
 
 
