@@ -118,7 +118,7 @@ class NetworkSection(BaseModel):
     )
     lifetime_ms: float | None = Field(
         None, gt=0.0, le=600000.0,
-        description="the relay drops a radio message (counted `expired`) once this long has passed "
+        description="realtime: the relay drops a radio message (counted `expired`) once this long has passed "
         "since its tick began, as the relay saw the world's state of that tick; None: "
         "comm_window_ms + 25 ms. Only a receiver whose observation came over 25 ms after that "
         "could still take such a message; dropping it at the relay spares every receiver reading it",

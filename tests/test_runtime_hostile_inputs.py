@@ -228,3 +228,27 @@ def test_live_attacks_on_input_paths_change_nothing(tmp_path):
     traj = np.load(tmp_path / "run" / "trajectory.npz")
     np.testing.assert_allclose(traj["position"][-1, :, 0], 12.0, atol=1e-6)  # everyone drove on, 1 m/s
     assert child_pids() == []
+
+
+def test_recorder_draws_the_delivered_fraction_at_its_tick_and_survives_a_forged_state():
+    from unittest import mock
+
+    from world.recorder import RecorderNode
+
+    n, keys = 2, wire.Keys("r")
+    rec = mock.MagicMock()
+    node = RecorderNode(rec, keys)
+    z2, z = np.zeros((n, 2)), np.zeros(n)
+    meta = wire.Meta("r", n, 0.1, 0, "lockstep", ["echo"] * n, z2, z2 + 1, z + 0.3, z + 1, 50)
+    state = lambda tick, frac=-1.0, of=None: wire.encode_state(wire.State(  # noqa: E731
+        tick, 0.1 * tick, z2, z, z2, z2, z + 0.3, z + 1, np.zeros(n, np.int8), z2, [True] * n,
+        delivered_fraction=frac, delivered_tick=of))
+    assert node.handle_sample(keys.meta, wire.encode_meta(meta))
+    assert node.handle_sample(keys.state, state(0))
+    assert not node.handle_sample(keys.state, state(10**6))  # forged: past the run's last tick
+    assert not node.handle_sample(keys.state, state(40))  # forged: far past the newest state
+    assert node.handle_sample(keys.state, state(1))
+    assert node.handle_sample(keys.state, state(2, 1.0, of=1))  # tick 1's reports all in
+    drawn = [(c.args[0], c.kwargs.get("delivered_fraction")) for c in rec.log_scalars.call_args_list]
+    assert (1, 1.0) in drawn and all(f is None for t, f in drawn if t != 1)
+    assert node.rejected.as_dict() == {"state:future": 2}
