@@ -4,12 +4,14 @@ Each tick ``t`` (driven by the world's observation on ``obs/<i>``):
 
 1. a communicating agent encodes its message m_i(t) from its observation and publishes it on the
    radio plane (``radio/<i>``, best effort, through the lossy relay);
-2. it gathers its peers' tick-``t`` messages until all have arrived (all peers, or with a radio
-   range the peers the world says are in range) or its comm window closes: after
-   ``network.comm_window_ms``, and never later than the world's action deadline for the tick
-   (the observation's ``budget``) less the time the agent needs to act; a message of an earlier
-   tick is discarded (counted as late), one more than a tick ahead is rejected, and messages are
-   never carried over;
+2. it gathers its peers' tick-``t`` messages until all have arrived (all peers, or the peers the
+   world lists: in radio range, alive) or its comm window closes: realtime, after
+   ``network.comm_window_ms``; lockstep, once every peer's message or its tombstone (the relay's
+   notice that the loss model dropped it) is in, so the window is counted in messages and a
+   loaded machine changes nothing; both never later than the world's action deadline for the
+   tick (the observation's ``budget``) less the time the agent needs to act; a message of an
+   earlier tick is discarded (counted as late), one more than a tick ahead is rejected, and
+   messages are never carried over;
 3. it acts on its observation and what it heard (``act/<i>``, reliable) and publishes telemetry
    (``telemetry/<i>``: plan, peers heard).
 
@@ -57,9 +59,8 @@ class AgentProcess:
         self.n = spec.n
         self.keys = wire.Keys(spec.run_id)
         self.adapter = adapter if adapter is not None else make_adapter(spec.policies[index], index, spec)
-        self.sensing_kw = sensing or {"connect": spec.sensing_connect}
-        radio_ep = spec.radio_connect[index] if spec.radio_connect else spec.sensing_connect
-        self.radio_kw = radio or {"connect": radio_ep}
+        self.sensing_kw = sensing or spec.session_kwargs(f"agent{index}")
+        self.radio_kw = radio or spec.session_kwargs(f"agent{index}", radio_agent=index)
         self.peers = {j for j, p in enumerate(spec.policies)
                       if j != index and p in ("commgen", "echo")}
         self.window = spec.network.comm_window_ms * 1e-3
@@ -76,6 +77,7 @@ class AgentProcess:
         self.ticks = 0
         self.t_obs = 0.0  # when the latest observation arrived (monotonic)
         self._t_recv = 0.0  # ... and when the one being handled did
+        self._t_last_obs = time.monotonic()  # when the main thread last took one (or start-up)
         # radio samples not yet decoded (bounded: a flood drops the oldest, never grows memory)
         self._rx: collections.deque = collections.deque(maxlen=max(4096, 16 * self.n))
         self._want = 1 << 30  # wake the main thread once this many samples are queued
@@ -86,20 +88,30 @@ class AgentProcess:
         self._radio = None  # the radio session, and what is declared on it
         self._radio_pub = self._radio_token = self._radio_all = None
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
+        self._radio_cb = self.rejected.guard("radio", self._on_radio)
         self._rejoin = threading.Event()  # start-up: the world asks for a new radio session
         self._reopened_at = -1e9
         self.rejoins = 0
         self._away: dict[int, int] = {}  # peer -> ticks it has been out of the listen range
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
+    def obs_ahead(self, now: float) -> int:
+        """How many ticks past the one after its current tick an observation may be: 1, plus the
+        ticks the world could have started since the last observation taken (wall time over
+        the realtime period, rounded up, plus one). A forged observation far in the future
+        is rejected (``future``) instead of making every later real one look stale."""
+        period = self.spec.dt / self.spec.runtime.speed
+        return 2 + int((now - self._t_last_obs) / period)
+
     def _on_obs(self, sample) -> None:
         try:
             m = wire.decode_obs(sample.payload.to_bytes(), self.n, key_agent=self.index)
             with self.cond:
-                wire.check_tick(m.tick, self.current_tick + 1, ahead=1 << 30)
+                now = time.monotonic()
+                wire.check_tick(m.tick, self.current_tick + 1, ahead=self.obs_ahead(now))
                 if self.latest is None or m.tick > self.latest.tick:
                     self.latest = m
-                    self.t_obs = time.monotonic()
+                    self.t_obs = now
                 self.cond.notify_all()
         except wire.WireError as e:
             self.rejected.add("obs", e)
@@ -131,12 +143,17 @@ class AgentProcess:
                 h = wire.radio_header(raw, n, key_agent=key_agent)
                 if h.sender == self.index:
                     continue
+                if h.lost and h.tick <= self.closed_tick:  # a tombstone has no trailer radio_trailer reads
+                    self.late_radio += 1
+                    raise wire.WireError("stale", f"tick {h.tick} after its window closed")
                 if h.sender not in self.peers:
                     raise wire.WireError("agent", f"{h.sender} is not a communicating peer")
                 wire.check_tick(h.tick, tick, ahead=1)
                 self.inbox.setdefault(h.tick, {})[h.sender] = (h, raw)
             except wire.WireError as e:
                 self.rejected.add("radio", e)
+            except Exception as e:  # never let one sample end the agent
+                self.rejected.add("radio", wire.WireError("internal", type(e).__name__))
 
     def _gather(self, tick: int, expected: set[int], deadline: float) -> dict[int, tuple]:
         """This tick's checked headers and payloads (sender -> (header, payload)): until every
@@ -166,6 +183,8 @@ class AgentProcess:
         by_code: dict[int, list[int]] = {}
         for j in sorted(box):
             h = box[j][0]
+            if h.lost:  # lockstep: the relay's tombstone of a dropped message: decided, not heard
+                continue
             if h.dim != dim:
                 self.rejected.add("radio", wire.WireError("shape", f"msg has {h.dim} numbers, expected {dim}"))
             else:
@@ -217,17 +236,20 @@ class AgentProcess:
         radio = self._radio = zenoh.open(session_config(radio=True, **self.radio_kw))
         if self.spec.network.radio_range_m is None:
             self._radio_all = radio.declare_subscriber(
-                k.radio_all, zenoh.handlers.Callback(self._on_radio, indirect=False),
+                k.radio_all, zenoh.handlers.Callback(self._radio_cb, indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE)
         else:
             s0 = np.asarray(self.spec.start, dtype=np.float64)
             near = in_radio_range(s0, radio_listen_range(
                 self.spec.network.radio_range_m, float(np.max(self.spec.pref_speed)), self.spec.dt))
             self._sync_radio_subs(np.flatnonzero(near[self.index]).tolist())
+        # lockstep: a full queue blocks rather than drops (only the loss model may lose a message
+        # there: every receiver waits for it or its tombstone); realtime: a late message is useless
+        lockstep = self.spec.runtime.mode == "lockstep"
         self._radio_pub = radio.declare_publisher(
             k.radio(self.index), reliability=zenoh.Reliability.BEST_EFFORT,
-            congestion_control=zenoh.CongestionControl.DROP, express=True,
-            allowed_destination=zenoh.Locality.REMOTE)
+            congestion_control=zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP,
+            express=True, allowed_destination=zenoh.Locality.REMOTE)
         self._radio_token = radio.liveliness().declare_token(k.alive("radio", self.index))
 
     def _close_radio(self) -> None:
@@ -277,11 +299,11 @@ class AgentProcess:
         lower_other_threads(self.spec.runtime.agent_io_nice)
 
     def _loop(self, ses) -> int:
-        k = self.keys
-        subs = [ses.declare_subscriber(k.obs(self.index), self._on_obs),
-                ses.declare_subscriber(k.end, self._on_end),
-                ses.declare_subscriber(k.rejoin, self._on_rejoin),
-                ses.liveliness().declare_subscriber(k.alive("world", 0), self._on_world_alive)]
+        k, guard = self.keys, self.rejected.guard
+        subs = [ses.declare_subscriber(k.obs(self.index), guard("obs", self._on_obs)),
+                ses.declare_subscriber(k.end, guard("end", self._on_end)),
+                ses.declare_subscriber(k.rejoin, guard("rejoin", self._on_rejoin)),
+                ses.liveliness().declare_subscriber(k.alive("world", 0), guard("alive", self._on_world_alive))]
         act_pub = ses.declare_publisher(k.act(self.index), reliability=zenoh.Reliability.RELIABLE,
                                         congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         tel_pub = ses.declare_publisher(k.telemetry(self.index),
@@ -312,7 +334,7 @@ class AgentProcess:
         want = set(near) & self.peers
         for j in want - self._radio_subs.keys():
             self._radio_subs[j] = self._radio.declare_subscriber(
-                self._radio_keys[j], zenoh.handlers.Callback(self._on_radio, indirect=False),
+                self._radio_keys[j], zenoh.handlers.Callback(self._radio_cb, indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE)
         for j in list(self._radio_subs):
             if j in want:
@@ -333,7 +355,7 @@ class AgentProcess:
                 return None
             obs, self.latest = self.latest, None
             self.current_tick = obs.tick
-            self._t_recv = self.t_obs
+            self._t_recv = self._t_last_obs = self.t_obs
         for t in [t for t in self.inbox if t < obs.tick]:
             del self.inbox[t]  # a past tick's messages are never mixed into this one
         return obs
@@ -346,7 +368,9 @@ class AgentProcess:
         time in transit), never later than the budget from arrival (a skewed clock only shortens
         the window). Also subtracting how late timed waits wake up on a loaded machine was tried:
         it cost delivered messages and did not reduce late actions."""
-        end = t_recv + self.window
+        # lockstep: the window is counted in messages (every peer's message or its tombstone,
+        # see commgen_swarm.radio), so only the world's deadline bounds it, never the wall clock
+        end = t_recv + self.window if self.spec.runtime.mode != "lockstep" else float("inf")
         if m.budget is not None:
             left = m.budget
             if m.deadline is not None:

@@ -53,6 +53,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
+MAX_POSITION_M = 1e6  # a run's start and goal positions stay within this (finite, and the horizon finite)
 STARTED_FILE = "started"  # the world writes it in the run folder once every process is up
 LIFETIME_GRACE_MS = 25.0  # default radio message lifetime: the comm window plus this (50 was measured worse)
 
@@ -111,11 +112,13 @@ class NetworkSection(BaseModel):
     )
     comm_window_ms: float = Field(
         40.0, gt=0.0, le=10000.0,
-        description="how long an agent waits for its peers' messages of a tick (ms, wall clock)",
+        description="realtime: how long an agent waits for its peers' messages of a tick (ms, wall "
+        "clock); lockstep counts the window in messages (every peer's message or the relay's "
+        "tombstone of it) and ignores this",
     )
     lifetime_ms: float | None = Field(
         None, gt=0.0, le=600000.0,
-        description="the relay drops a radio message (counted `expired`) once this long has passed "
+        description="realtime: the relay drops a radio message (counted `expired`) once this long has passed "
         "since its tick began, as the relay saw the world's state of that tick; None: "
         "comm_window_ms + 25 ms. Only a receiver whose observation came over 25 ms after that "
         "could still take such a message; dropping it at the relay spares every receiver reading it",
@@ -165,8 +168,9 @@ class RuntimeSection(BaseModel):
     )
     radio_nice: int = Field(
         11, ge=0, le=19,
-        description="once every process is up, the radio plane (relay and radio router) runs this "
-        "many nice steps below the launcher, below the agents' deciding threads: when the CPUs are "
+        description="realtime: once every process is up, the radio plane (relay and radio router) runs "
+        "this many nice steps below the launcher, below the agents' deciding threads (lockstep, which "
+        "waits for every message, keeps it at the launcher's priority): when the CPUs are "
         "oversubscribed the emulated radio loses capacity (messages come late or not at all) before "
         "the agents lose the time to act",
     )
@@ -180,7 +184,7 @@ class RuntimeSection(BaseModel):
     )
     radio_idle: bool = Field(
         True,
-        description="once every process is up, the radio plane also moves to Linux's SCHED_IDLE "
+        description="realtime: once every process is up, the radio plane also moves to Linux's SCHED_IDLE "
         "class (where it exists): it runs only on CPU time the world and the agents leave, instead "
         "of a share weighted by radio_nice. Measured at 64 agents all-to-all on 2 cores: fewer late "
         "actions and a higher delivered fraction (benchmarks/runtime_scale.py, README)",
@@ -275,6 +279,14 @@ class RunSpec(BaseModel):
     radio_connect: list[list[str]] = Field(default_factory=list, description="[N] radio endpoints (relay ports) per agent")
     out_dir: str = Field(".", description="folder for outcome.json, trajectory.npz and logs")
     expect_recorder: bool = Field(False, description="the world waits for a recorder before tick 0")
+    security: bool = Field(
+        True, description="per-run credentials and role-based access control on both routers "
+        "(docs/SECURITY.md); False only for a debugging session (launch --insecure)")
+    credentials_dir: str | None = Field(
+        None, description="the run's credentials folder (written by the launcher when security is on)")
+    zenoh_config: str | None = Field(
+        None, description="a Zenoh JSON5 config file every router and session of the run starts from "
+        "(the runtime's own settings override it: see docs/SECURITY.md)")
 
     @property
     def n(self) -> int:
@@ -284,6 +296,32 @@ class RunSpec(BaseModel):
         """T of :func:`episode_horizon` for this run's case (what the blackout schedule spans)."""
         return episode_horizon(self.start, self.goal, self.pref_speed, self.goal_tolerance,
                                self.timeout_ratio, self.dt)
+
+    def session_kwargs(self, name: str, radio_agent: int | None = None) -> dict:
+        """The :func:`~commgen_swarm.zenoh_config.session_config` keywords of process ``name``
+        (world, agent<i>, recorder, relay, operator): the sensing router, or with ``radio_agent``
+        agent i's radio endpoint (its relay port); the run's Zenoh config file; the process's
+        credential (security on)."""
+        connect = self.radio_connect[radio_agent] if (radio_agent is not None and self.radio_connect) \
+            else self.sensing_connect
+        return {"connect": list(connect), "config_file": self.zenoh_config, "credential": self.credential(name)}
+
+    def credential(self, name: str) -> tuple[str, str] | None:
+        """(user, password) of process ``name`` from the run's credentials folder (None when the
+        run's security is off)."""
+        if not self.security or self.credentials_dir is None:
+            return None
+        from commgen_swarm.security import load_credential
+
+        return load_credential(self.credentials_dir, name)
+
+    def max_tick(self) -> int:
+        """The last tick a state of this run can carry: the world stops after ``runtime.max_steps``
+        or the simulator's time-out horizon (+1: the final state's tick)."""
+        from commgen_swarm.simulator import Simulator
+
+        steps = self.runtime.max_steps or Simulator(self.cases(), self.sim_config()).max_steps()
+        return int(steps) + 1
 
     def sensing_low_latency(self) -> bool:
         """Whether this run's sensing sessions ask for Zenoh's low-latency transport: asked for
@@ -313,6 +351,16 @@ class RunSpec(BaseModel):
             raise ValueError("commgen agents need a checkpoint")
         if self.radio_connect and len(self.radio_connect) != n:
             raise ValueError(f"radio_connect must list {n} agents, got {len(self.radio_connect)}")
+        for name in ("start", "goal"):
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            if a.shape != (n, 2) or not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_POSITION_M):
+                raise ValueError(f"{name} must be [N, 2] finite positions within {MAX_POSITION_M:g} m")
+        for name in ("radius", "pref_speed"):
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            if not np.all(np.isfinite(a)) or np.any(a <= 0):
+                raise ValueError(f"{name} must be finite and positive")
+        if not np.all(np.isfinite(np.asarray(self.heading, dtype=np.float64))):
+            raise ValueError("heading must be finite")
         return self
 
     def cases(self):

@@ -14,7 +14,8 @@ below, all under one per-run prefix, so two runs on one host never cross-talk::
     commgen/<run_id>/telemetry/<i>       Telemetry   agent i -> recorder every tick (plan, peers heard)
     commgen/<run_id>/radio/<i>           Radio       agent i -> agents   every tick (RADIO PLANE: lossy UDP relay)
     commgen/<run_id>/radio_stats         LinkStats   relay -> recorder   ~5 Hz, cumulative per-link counters
-    commgen/<run_id>/ctrl/radio          RadioControl anyone -> relay    change the loss model while running
+    commgen/<run_id>/ctrl/radio          RadioControl operator -> relay  change the loss model while running
+                                         (access control: only the run's operator credential)
     commgen/<run_id>/alive/<role>/<i>    (liveliness token, no payload)  role in agent|radio|recorder|relay|world
                                          (radio/<i>: declared on agent i's radio session, through the
                                          lossy relay: it disappears if loss ever kills that session)
@@ -30,7 +31,9 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
                goal:f8[N,2] radius:f8[N] pref_speed:f8[N] max_steps:int
     State      tick:int time:float position:f8[N,2] heading:f8[N] velocity:f8[N,2] goal:f8[N,2]
                radius:f8[N] pref_speed:f8[N] status:i1[N] action:f8[N,2] alive:[bool]*N
-               late_actions:int (cumulative) delivered_fraction:float (this tick; -1 if no radio)
+               late_actions:int (cumulative) delivered_fraction:float (of tick delivered_tick;
+               -1 if no radio or no tick's reports are all in yet) [delivered_tick:int] (a past
+               tick: the fraction is published only once every live agent's report of it is in)
     Event      tick:int time:float kind:str agent:int other:int (-1 if none)
     Outcome    steps:int time:float status:[str]*N success:[bool]*N collision:[bool]*N
                late_actions:int actions_expected:int reason:str
@@ -51,7 +54,8 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
     Radio      NOT msgpack: a fixed little-endian binary layout (it is N^2 per tick, and the relay
                reads its tick and sender from the datagram without decoding anything else):
                msg: d x f4 (or f2) | zero pad (to RADIO_MIN_PAYLOAD bytes in all) |
-               trailer (20 bytes): tick:u64 sender:u32 d:u16 dtype:u8 (0 f4, 1 f2)
+               trailer (20 bytes): tick:u64 sender:u32 d:u16 dtype:u8 (0 f4, 1 f2; 255: a
+               tombstone: lockstep's relay passes a dropped message so, its numbers zeroed)
                version:u8 magic:b"CGrd". The trailer ends the payload, and the payload ends the
                Zenoh datagram, so ``radio_trailer(datagram)`` finds it at the datagram's end.
     LinkStats  time:float tick:int agents:[int] up_sent up_dropped down_sent down_dropped
@@ -90,6 +94,7 @@ MAX_PLAN = 128
 OBS_DIM = 8
 RADIO_MIN_PAYLOAD = 72
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_INDEX = re.compile(r"[0-9]{1,6}")  # ASCII digits only: str.isdigit() also takes "²", which int() refuses
 ROLES = ("agent", "radio", "recorder", "relay", "world")  # radio: agent i's radio session
 EVENT_KINDS = ("arrival", "collision", "timeout", "late_action", "agent_lost")
 STATUS_NAMES = ("active", "arrived", "collided", "timed_out")
@@ -131,7 +136,8 @@ def sensing_payload_bound(n: int) -> int:
 
 class WireError(ValueError):
     """A message that failed validation. ``reason`` is one of: malformed, oversized, version,
-    type, field, shape, nonfinite, agent, stale, future."""
+    type, field, shape, nonfinite, agent, stale, future, duplicate, internal (a receiver's own
+    error while handling it: counted, never raised out of a callback)."""
 
     def __init__(self, reason: str, detail: str = "") -> None:
         super().__init__(f"{reason}: {detail}" if detail else reason)
@@ -158,6 +164,23 @@ class RejectCounter:
     def as_dict(self) -> dict[str, int]:
         with self._lock:
             return {f"{k}:{r}": c for (k, r), c in sorted(self.counts.items())}
+
+    def guard(self, kind: str, handler):
+        """``handler`` wrapped for use as a Zenoh callback: a :class:`WireError` it raises is
+        counted under (``kind``, its reason), any other exception under (``kind``, "internal");
+        nothing escapes into Zenoh's thread (where an exception would end the callback's
+        delivery or the process)."""
+
+        def guarded(*args):
+            try:
+                return handler(*args)
+            except WireError as e:
+                self.add(kind, e)
+            except Exception as e:  # a receiver bug or a value no decoder foresaw
+                self.add(kind, WireError("internal", type(e).__name__))
+            return None
+
+        return guarded
 
 
 # ---------------------------------------------------------------------------------------- keys
@@ -205,7 +228,7 @@ class Keys:
     def last_index(key_expr) -> int:
         """The trailing integer of a key (``.../act/3`` -> 3); WireError('agent') otherwise."""
         tail = str(key_expr).rsplit("/", 1)[-1]
-        if not tail.isdigit() or len(tail) > 6:
+        if not _INDEX.fullmatch(tail):
             raise WireError("agent", f"key {str(key_expr)[:80]!r} has no agent index")
         return int(tail)
 
@@ -213,7 +236,7 @@ class Keys:
     def alive_role(key_expr) -> tuple[str, int]:
         """(role, index) of a liveliness key; WireError otherwise."""
         parts = str(key_expr).split("/")
-        if len(parts) < 2 or parts[-2] not in ROLES or not parts[-1].isdigit():
+        if len(parts) < 2 or parts[-2] not in ROLES or not _INDEX.fullmatch(parts[-1]):
             raise WireError("field", f"bad liveliness key {str(key_expr)[:80]!r}")
         return parts[-2], int(parts[-1])
 
@@ -411,6 +434,7 @@ class State:
     alive: list[bool]
     late_actions: int = 0
     delivered_fraction: float = -1.0
+    delivered_tick: int | None = None  # the tick delivered_fraction tells of (its reports all in)
 
 
 _STATE_F8 = {"position": 2, "heading": 0, "velocity": 2, "goal": 2, "radius": 0, "pref_speed": 0,
@@ -422,20 +446,25 @@ def encode_state(s: State) -> bytes:
     body.update(tick=int(s.tick), time=float(s.time), status=_bin(s.status, "i1"),
                 alive=[bool(a) for a in s.alive], late_actions=int(s.late_actions),
                 delivered_fraction=float(s.delivered_fraction))
+    if s.delivered_tick is not None:
+        body["delivered_tick"] = int(s.delivered_tick)
     return _pack("state", body)
 
 
 def decode_state(payload, n: int) -> State:
     n = _n(n)
     o = _unpack(payload, "state", set(_STATE_F8) | {"tick", "time", "status", "alive",
-                                                     "late_actions", "delivered_fraction"})
+                                                     "late_actions", "delivered_fraction"},
+                {"delivered_tick"})
     arrays = {k: _arr(o, k, "f8", (n, 2) if d else (n,)) for k, d in _STATE_F8.items()}
     status = _arr(o, "status", "i1", (n,))
     if np.any((status < 0) | (status > 3)):
         raise WireError("field", "status outside 0..3")
     return State(tick=_int(o, "tick", 0, MAX_TICK), time=_float(o, "time", 0.0), status=status,
                  alive=_bool_list(o, "alive", n), late_actions=_int(o, "late_actions", 0, MAX_TICK),
-                 delivered_fraction=_float(o, "delivered_fraction", -1.0, 1.0), **arrays)
+                 delivered_fraction=_float(o, "delivered_fraction", -1.0, 1.0),
+                 delivered_tick=_int(o, "delivered_tick", 0, MAX_TICK) if "delivered_tick" in o else None,
+                 **arrays)
 
 
 @dataclass
@@ -692,6 +721,8 @@ RADIO_DTYPES = {"f4": 0, "f2": 1}
 _RADIO_CODES = {0: np.dtype("<f4"), 1: np.dtype("<f2")}
 _TRAILER = struct.Struct("<QIHBB4s")  # tick, sender, d, dtype code, version, magic
 RADIO_TRAILER_BYTES = _TRAILER.size  # 20
+RADIO_LOST = 0xFF  # dtype code of a tombstone: the relay's loss model dropped this message
+_CODE_OFFSET = 6  # the dtype code's byte, counted from the end of the payload (or datagram)
 
 
 def encode_radio(m: Radio, dtype: str = "f4") -> bytes:
@@ -711,7 +742,8 @@ def encode_radio(m: Radio, dtype: str = "f4") -> bytes:
 
 def radio_trailer(data) -> tuple[int, int] | None:
     """(tick, sender) from the trailer at the end of ``data`` -- a radio payload, or a whole
-    Zenoh datagram carrying one (the payload is its last bytes) -- or None if there is none."""
+    Zenoh datagram carrying one (the payload is its last bytes) -- or None if there is none
+    (a tombstone, :func:`mark_lost`, has none: it is never judged again)."""
     if len(data) < RADIO_TRAILER_BYTES or data[-4:] != RADIO_MAGIC:
         return None
     tick, sender, _, code, version, _ = _TRAILER.unpack_from(data, len(data) - RADIO_TRAILER_BYTES)
@@ -720,12 +752,43 @@ def radio_trailer(data) -> tuple[int, int] | None:
     return tick, sender
 
 
+def is_tombstone(data) -> bool:
+    """Whether ``data`` (a payload or a datagram) ends in a tombstone's trailer (:func:`mark_lost`)."""
+    return (len(data) >= RADIO_TRAILER_BYTES and data[-4:] == RADIO_MAGIC
+            and data[-_CODE_OFFSET] == RADIO_LOST and data[-_CODE_OFFSET + 1] == RADIO_VERSION)
+
+
+def mark_lost(datagram: bytes) -> bytes | None:
+    """The tombstone of a radio datagram the loss model dropped (lockstep: the receiver then
+    knows the message's fate instead of waiting for it): the same datagram, its message numbers
+    zeroed and its dtype code :data:`RADIO_LOST`; None if ``datagram`` carries no radio payload.
+    The payload ends the datagram and is ``max(d x itemsize + 20, RADIO_MIN_PAYLOAD)`` bytes."""
+    if len(datagram) < RADIO_MIN_PAYLOAD or datagram[-4:] != RADIO_MAGIC:
+        return None
+    _, _, d, code, version, _ = _TRAILER.unpack_from(datagram, len(datagram) - RADIO_TRAILER_BYTES)
+    dt = _RADIO_CODES.get(code)
+    if version != RADIO_VERSION or dt is None:
+        return None
+    width = d * dt.itemsize
+    start = len(datagram) - max(width + RADIO_TRAILER_BYTES, RADIO_MIN_PAYLOAD)
+    if start < 0:
+        return None
+    out = bytearray(datagram)
+    out[start:start + width] = bytes(width)
+    out[-_CODE_OFFSET] = RADIO_LOST
+    return bytes(out)
+
+
 class RadioHeader(NamedTuple):
     """A radio payload's checked trailer: its numbers are ``payload[:dim * itemsize]``."""
     tick: int
     sender: int
     dim: int
-    code: int  # dtype code (see RADIO_DTYPES)
+    code: int  # dtype code (see RADIO_DTYPES), or RADIO_LOST: a tombstone (no numbers)
+
+    @property
+    def lost(self) -> bool:
+        return self.code == RADIO_LOST
 
 
 def radio_header(payload, n: int, key_agent: int | None = None, dim: int | None = None) -> RadioHeader:
@@ -741,9 +804,10 @@ def radio_header(payload, n: int, key_agent: int | None = None, dim: int | None 
     if version != RADIO_VERSION:
         raise WireError("version", f"radio: version {version}")
     dt = _RADIO_CODES.get(code)
-    if dt is None:
+    if dt is None and code != RADIO_LOST:
         raise WireError("field", f"radio: dtype code {code}")
-    if not 1 <= d <= MAX_MESSAGE_DIM or d * dt.itemsize + RADIO_TRAILER_BYTES > size:
+    width = 0 if dt is None else d * dt.itemsize  # a tombstone's numbers are not read
+    if not 1 <= d <= MAX_MESSAGE_DIM or width + RADIO_TRAILER_BYTES > size:
         raise WireError("shape", f"radio: {d} numbers do not fit {size} bytes")
     if dim is not None and d != dim:
         raise WireError("shape", f"msg has {d} numbers, expected {dim}")
@@ -772,6 +836,8 @@ def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None 
     """One radio payload, fully checked (numbers finite too)."""
     payload = _as_bytes(payload)
     h = radio_header(payload, n, key_agent=key_agent, dim=dim)
+    if h.lost:
+        raise WireError("field", "radio: a tombstone carries no message")
     msgs, finite = radio_numbers([payload], h.dim, h.code)
     if not finite[0]:
         raise WireError("nonfinite", "msg")

@@ -29,6 +29,10 @@ import zenoh
 RADIO_LEASE_MS = 10_000
 RADIO_KEEP_ALIVE = 10
 RADIO_WAIT_BEFORE_DROP_US = 5_000
+# lockstep: every receiver waits for every message (or its tombstone), so the radio router's tx
+# queue holds a message this long rather than drop it (measured: 3 CPU hogs, 6 agents, 1 in 4,500
+# copies dropped there at 5 ms)
+LOCKSTEP_WAIT_BEFORE_DROP_US = 1_000_000
 # radio receive buffer and batch size (Zenoh's default 65535 is cleared for every datagram read:
 # measured at 32 agents, a fifth of the agents' CPU went to it); the relay merges a receiver's
 # waiting radio frames into datagrams of at most this size
@@ -63,6 +67,16 @@ def add_zenoh_args(parser: argparse.ArgumentParser, prefix: str = "") -> argpars
     return parser
 
 
+def add_zenoh_config_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Only Zenoh's ``--config/-c`` (for ``launch``, which makes its own routers and endpoints):
+    the file every router and session of the run starts from (docs/SECURITY.md says what the
+    runtime overrides)."""
+    parser.add_argument("-c", "--config", default=None, metavar="FILE",
+                        help="a Zenoh JSON5 config file every router and session of the run starts from "
+                        "(the runtime overrides mode, endpoints, scouting, authentication and access control)")
+    return parser
+
+
 def zenoh_args_from(ns: argparse.Namespace, prefix: str = "") -> dict:
     """The keyword arguments of :func:`session_config` from parsed flags."""
     dest = prefix.replace("-", "_")
@@ -93,8 +107,11 @@ def session_config(
     config_file: str | None = None,
     radio: bool = False,
     low_latency: bool = False,
+    credential: tuple[str, str] | None = None,
 ) -> zenoh.Config:
     """A Zenoh config: loopback-friendly, no scouting, no shared memory, no timestamps.
+    ``credential``: (user, password) this session authenticates with (a run's, see
+    :mod:`commgen_swarm.security`).
 
     radio=True adds the radio-plane transport settings (batching off, lease 10 s, 10 keep-alives
     per lease); low_latency=True (sensing sessions only) Zenoh's low-latency transport
@@ -126,6 +143,9 @@ def session_config(
         radio_transport(conf)
     if low_latency:
         sensing_transport(conf)
+    if credential is not None:
+        _set(conf, "transport/auth/usrpwd/user", credential[0])
+        _set(conf, "transport/auth/usrpwd/password", credential[1])
     return conf
 
 
@@ -143,7 +163,7 @@ def sensing_transport(conf: zenoh.Config) -> zenoh.Config:
     return conf
 
 
-def radio_transport(conf: zenoh.Config, buffers: bool = True) -> zenoh.Config:
+def radio_transport(conf: zenoh.Config, buffers: bool = True, lockstep: bool = False) -> zenoh.Config:
     """Transport settings for the lossy radio plane (also needed on the router that serves it);
     ``buffers``: also its small receive buffer and batch size (not for the sensing router,
     which carries whole-swarm observations and states)."""
@@ -155,25 +175,36 @@ def radio_transport(conf: zenoh.Config, buffers: bool = True) -> zenoh.Config:
         _set(conf, "transport/link/tx/batch_size", RADIO_RX_BUFFER_BYTES)
     # a best-effort message is dropped when the tx queue has no room for this long (default 1 ms:
     # on two busy cores a scheduling hiccup, not a congested radio, then lost a message)
-    _set(conf, "transport/link/tx/queue/congestion_control/drop/wait_before_drop", RADIO_WAIT_BEFORE_DROP_US)
+    _set(conf, "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+         LOCKSTEP_WAIT_BEFORE_DROP_US if lockstep else RADIO_WAIT_BEFORE_DROP_US)
     return conf
 
 
 def router_config(listen, radio: bool = True, config_file: str | None = None, connect=(),
-                  radio_buffers: bool = True, low_latency: bool = False) -> zenoh.Config:
+                  radio_buffers: bool = True, low_latency: bool = False, dictionary_file: str | None = None,
+                  access_control: dict | None = None, credential: tuple[str, str] | None = None,
+                  lockstep: bool = False) -> zenoh.Config:
     """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane), optionally
     joined to other routers (``connect``); ``radio_buffers=False`` keeps Zenoh's own buffer and
     batch sizes (the sensing router); ``low_latency`` (the sensing router only): the low-latency
     transport's 32 KiB batches instead, and larger messages dropped on arrival
-    (:func:`sensing_transport`)."""
+    (:func:`sensing_transport`); ``dictionary_file``, ``access_control``: the run's user/password
+    table and role rules; ``credential``: what this router presents to the routers it connects to;
+    ``lockstep``: the radio plane holds a message in a full queue rather than drop it."""
     if low_latency and radio_buffers:
         raise ValueError("only the sensing router (radio_buffers=False) may use the low-latency transport")
     conf = session_config("router", listen=listen, connect=connect, config_file=config_file,
-                          low_latency=low_latency)
+                          low_latency=low_latency, credential=credential)
+    # authentication and access control (a run's: commgen_swarm.security); a session without a
+    # credential in the dictionary is refused, every message filtered by its sender's role
+    if dictionary_file is not None:
+        _set(conf, "transport/auth/usrpwd/dictionary_file", str(dictionary_file))
+    if access_control is not None:
+        _set(conf, "access_control", access_control)
     if low_latency:  # what could not be forwarded on a low-latency link is dropped on arrival
         _set(conf, "transport/link/rx/max_message_size", LOW_LATENCY_BATCH_BYTES)
     if radio:
-        radio_transport(conf, buffers=radio_buffers)
+        radio_transport(conf, buffers=radio_buffers, lockstep=lockstep)
     return conf
 
 

@@ -1,16 +1,20 @@
 """The launcher: one command starts a whole run and leaves nothing behind.
 
 ``commgen-swarm launch SCENARIO.yaml [--view] [--serve [PORT]] [--connect-viewer URL] [--loss P]
-[--mode lockstep|realtime] ...``
+[--mode lockstep|realtime] [--config ZENOH.json5] [--insecure] ...``
 
 Processes, each a forked child of the launcher (a forkserver: heavy imports -- numpy, zenoh, the
 simulator, the expert's network, torch and the learned policy's weights -- are loaded *once*
 here, then every child is forked; Zenoh sessions are opened only after the fork)::
 
     router   Zenoh router of the sensing plane: tcp/127.0.0.1:<P>
-    radio    Zenoh router of the radio plane: udp/127.0.0.1:<U> (and tcp/127.0.0.1:<Q>), joined to
-             the sensing router; a separate process, so the radio fan-out (N (N - 1) datagrams a
-             tick) never delays observations and actions
+    radio    Zenoh router of the radio plane: udp/127.0.0.1:<U> only, joined to the sensing
+             router; a separate process, so the radio fan-out (N (N - 1) datagrams a tick) never
+             delays observations and actions
+
+Security (on unless ``--insecure``; docs/SECURITY.md): fresh credentials per run in
+``<out>/credentials/`` (0600), user/password authentication on both routers and access-control
+rules by role (:mod:`commgen_swarm.security`).
     relay    lossy UDP relay: one port per agent -> radio router UDP
     recorder world/recorder.py (Rerun .rrd + trajectory log)            [unless --no-record]
     world    world/world_process.py
@@ -22,19 +26,26 @@ infrastructure would otherwise get one agent thread's share and fall behind ever
 network threads ``runtime.agent_io_nice`` lower still (the decision first); the radio plane (radio
 router and relay) ``runtime.radio_nice`` below the launcher, under the agents' deciding threads,
 and in Linux's idle class (``runtime.radio_idle``: only CPU time nobody else wants), once every
-process is up (the start-up handshakes go at full priority): the emulated radio then
-loses capacity (late or missing messages, which the agents are built to act without) before an
-agent loses the time to act (a late action changes the physics). The relay also drops messages
+process is up (the start-up handshakes go at full priority), in realtime runs: the emulated radio
+then loses capacity (late or missing messages, which the agents are built to act without) before
+an agent loses the time to act (a late action changes the physics). Lockstep runs keep the radio
+plane at the launcher's priority: they wait for every message anyway. The relay also drops messages
 past their lifetime (``network.lifetime_ms``), so an overloaded radio sheds load early.
 
 Supervision: the launcher waits for the world to finish, then for the agents and the recorder to
 exit on their own (they see ``world/end``), then stops the relay and the router. A crashed relay
-or router ends the run. SIGINT/SIGTERM (Ctrl-C) stops the world first (so it writes its outcome),
-then the rest; anything still running after a grace period is killed. Every child also has
-``PR_SET_PDEATHSIG`` = SIGKILL, so even a killed launcher leaves no orphan.
+or router ends the run; an agent or recorder that dies before every process is up fails the
+launch at once; an agent that dies mid-run is printed (which, and how) and the world, which
+notices its liveliness token leave, stops its body where it is (an obstacle) and stops waiting
+for it. Every child runs in its own process group, so a terminal's Ctrl-C reaches only the
+launcher, which stops the run in order: the world first (it records the outcome; the recorder
+gets it), then the agents, the recorder, the relay and the routers; anything still running after
+a grace period is killed. Every child also has ``PR_SET_PDEATHSIG`` = SIGKILL, so even a killed
+launcher leaves no orphan.
 
 Exit code: 0 every agent reached its goal; 1 the run completed but some agent did not; 2 the run
-itself failed (start-up, a crashed process); 130 interrupted.
+itself failed (bad input, start-up, a process that died: the launcher prints which and how, and
+outcome.json's ``failed_processes`` names it); 130 interrupted (SIGINT), 143 terminated (SIGTERM).
 """
 
 from __future__ import annotations
@@ -57,6 +68,7 @@ from commgen_swarm.runtime_config import STARTED_FILE, NetworkSection, RunSpec, 
 from commgen_swarm.zenoh_config import free_ports
 
 _PR_SET_PDEATHSIG = 1
+ROUTER_GRACE_S = 3.0  # a router closing its sessions (UDP links through the relay linger) may take a moment
 
 
 @dataclass
@@ -74,6 +86,18 @@ class LaunchResult:
     out_dir: str
     timings: dict = field(default_factory=dict)
     children: dict = field(default_factory=dict)
+    failures: list = field(default_factory=list)  # [{name, role, rc, how}] processes that died mid-run
+
+
+def describe_exit(rc: int) -> str:
+    """How a child ended, from its exit code (negative: the signal that killed it)."""
+    if rc < 0:
+        try:
+            name = signal.Signals(-rc).name
+        except ValueError:
+            name = "?"
+        return f"killed by signal {-rc} ({name})"
+    return f"exited with code {rc}"
 
 
 def _child_setup(log_path: str | None) -> None:
@@ -81,6 +105,9 @@ def _child_setup(log_path: str | None) -> None:
     # garbage: freeze it, so a full collection never scans it (measured ~130 ms with torch, a
     # whole tick) and never touches its pages (they stay shared copy-on-write with the parent)
     gc.freeze()
+    # its own process group: a terminal's Ctrl-C (SIGINT to the foreground group) reaches the
+    # launcher only, which then stops the run in order (the world first, so it records the outcome)
+    os.setpgid(0, 0)
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     except OSError:
@@ -124,11 +151,15 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 
 # ------------------------------------------------------------------------ child bodies
 def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True,
-               low_latency: bool = False) -> int:
+               low_latency: bool = False, config_file: str | None = None, ready: str | None = None,
+               security: dict | None = None, lockstep: bool = False) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (not the
     radio plane's small buffers: it carries whole-swarm observations and states); ``low_latency``:
     Zenoh's low-latency transport with 32 KiB batches, see
-    :func:`commgen_swarm.zenoh_config.sensing_transport`."""
+    :func:`commgen_swarm.zenoh_config.sensing_transport`; ``ready``: a file written once it
+    listens; ``security``: :func:`~commgen_swarm.zenoh_config.router_config`'s
+    ``dictionary_file``, ``access_control`` and ``credential``; ``lockstep``: the radio plane's
+    queues hold messages rather than drop them."""
     import threading
 
     import zenoh
@@ -139,19 +170,64 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with zenoh.open(router_config(listen, connect=list(connect), radio_buffers=radio_plane,
-                                  low_latency=low_latency)):
-        print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else ""), flush=True)
+                                  low_latency=low_latency, config_file=config_file, lockstep=lockstep,
+                                  **(security or {}))):
+        print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else "")
+              + (" (authentication and access control on)" if security else ""), flush=True)
+        if ready:
+            Path(ready).write_text("")
         stop.wait()
     return 0
+
+
+def router_security(spec: RunSpec, plane: str) -> dict | None:
+    """The ``security`` of :func:`run_router` for the ``sensing`` or ``radio`` router of a run
+    (None with security off)."""
+    if not spec.security:
+        return None
+    from commgen_swarm import security
+
+    folder = Path(spec.credentials_dir)
+    if plane == "sensing":
+        return {"dictionary_file": str(folder / security.DICTIONARY_FILE),
+                "access_control": security.sensing_acl(spec.run_id, spec.n)}
+    return {"dictionary_file": str(folder / security.DICTIONARY_FILE),
+            "access_control": security.radio_acl(spec.run_id, spec.n),
+            "credential": spec.credential(security.ROUTER_LINK)}
+
+
+REJECTS_DIR = "rejects"  # in the run folder: one JSON file of rejected-message counts per process
+RELAY_COUNTERS = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt",
+                  "out_of_range", "stale", "expired")
+
+
+def rejects_path(spec: RunSpec, name: str) -> Path:
+    return Path(spec.out_dir) / REJECTS_DIR / f"{name}.json"
+
+
+def write_rejects(spec: RunSpec, name: str, counts: dict[str, int]) -> None:
+    """Process ``name``'s rejected-message counts (``kind:reason`` -> count), for the outcome."""
+    try:
+        path = rejects_path(spec, name)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(counts, sort_keys=True))
+    except OSError:
+        pass
 
 
 def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str]) -> int:
     from commgen_swarm.radio import Relay, serve
 
-    relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon())
+    relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon(),
+                  max_tick=spec.max_tick(), tombstones=spec.runtime.mode == "lockstep")
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
-    serve(relay, spec.run_id, spec.n, {"connect": sensing, "low_latency": spec.sensing_low_latency()})
+    try:
+        serve(relay, spec.run_id, spec.n, {**spec.session_kwargs("relay"), "low_latency": spec.sensing_low_latency()})
+    finally:
+        write_rejects(spec, "relay", {**relay.rejected.as_dict(), "sockets_reaped": relay.reaped})
+        st = relay.stats()  # the run's datagram totals, for the outcome (relay_counters)
+        write_rejects(spec, "relay_counters", {f: sum(getattr(st, f) or [0]) for f in RELAY_COUNTERS})
     return 0
 
 
@@ -172,7 +248,47 @@ def run_agent(spec: RunSpec, index: int) -> int:
     proc = AgentProcess(spec, index)
     signal.signal(signal.SIGTERM, lambda *_: proc.shutdown())
     signal.signal(signal.SIGINT, lambda *_: proc.shutdown())
-    return proc.run()
+    try:
+        return proc.run()
+    finally:
+        write_rejects(spec, f"agent{index}", proc.rejected.as_dict())
+
+
+def merge_rejects(spec: RunSpec, failures=()) -> dict | None:
+    """Add every process's rejected-message counts to outcome.json (``rejected_by``: world,
+    agents (per agent), recorder, relay) and the processes that died mid-run
+    (``failed_processes``); the merged outcome, or None without one."""
+    path = Path(spec.out_dir) / "outcome.json"
+    try:
+        outcome = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    by: dict = {"world": outcome.get("rejected", {}), "agents": {}, "recorder": None, "relay": None}
+    for i in range(spec.n):
+        by["agents"][str(i)] = _read_rejects(rejects_path(spec, f"agent{i}"))
+    for name in ("recorder", "relay"):
+        by[name] = _read_rejects(rejects_path(spec, name))
+    outcome["rejected_by"] = by
+    outcome["relay_counters"] = _read_rejects(rejects_path(spec, "relay_counters"))
+    outcome["failed_processes"] = list(failures)
+    outcome["rejected_total"] = {
+        "world": sum(by["world"].values()),
+        "agents": sum(sum(v.values()) for v in by["agents"].values() if v),
+        "recorder": sum(by["recorder"].values()) if by["recorder"] else 0,
+        "relay": sum(v for k, v in by["relay"].items() if k != "sockets_reaped") if by["relay"] else 0,
+    }
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(outcome, indent=1))
+    os.replace(tmp, path)
+    return outcome
+
+
+def _read_rejects(path: Path) -> dict | None:
+    try:
+        counts = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return counts if isinstance(counts, dict) else None
 
 
 def run_recorder(argv: list[str]) -> int:
@@ -182,6 +298,15 @@ def run_recorder(argv: list[str]) -> int:
 
 
 # ------------------------------------------------------------------------ the launcher
+def _wait_file(path: Path, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists():
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def _wait_port(port: int, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -224,6 +349,7 @@ class Launcher:
         self.grace_s = grace_s
         self.wall_timeout_s = wall_timeout_s
         self.children: list[Child] = []
+        self.failures: list[dict] = []  # processes that died while the run needed them
         self.interrupted = 0
         self.timings: dict[str, float] = {}
 
@@ -281,6 +407,8 @@ class Launcher:
         (out / "logs").mkdir(parents=True, exist_ok=True)
         for stale in (STARTED_FILE, "outcome.json"):  # a previous run in this folder must not be read as this one's
             (out / stale).unlink(missing_ok=True)
+        for stale in (out / REJECTS_DIR).glob("*.json"):
+            stale.unlink(missing_ok=True)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.monotonic()
         failure = None
@@ -295,28 +423,40 @@ class Launcher:
             if self.record:
                 import world.recorder  # noqa: F401
             self.timings["preload_s"] = time.monotonic() - t0
-            tcp, radio_tcp, udp, *relay_ports = free_ports(3 + spec.n)
+            tcp, udp, *relay_ports = free_ports(2 + spec.n)
             sensing = [f"tcp/127.0.0.1:{tcp}"]
             spec = spec.model_copy(update={
                 "sensing_connect": sensing,
                 "radio_connect": [[f"udp/127.0.0.1:{p}"] for p in relay_ports],
                 "expect_recorder": self.record,
             })
+            if spec.security:  # fresh credentials per run (0600 files in the run folder)
+                from commgen_swarm.security import make_credentials
+
+                spec = spec.model_copy(update={"credentials_dir": str(make_credentials(out, spec.n))})
             self.spec = spec
             (out / "run.json").write_text(spec.model_dump_json(indent=1))
             logs = out / "logs"
             low_latency = spec.sensing_low_latency()
             self.children.append(fork_child(
-                "router", "router", lambda: run_router(sensing, radio_plane=False, low_latency=low_latency),
+                "router", "router", lambda: run_router(sensing, radio_plane=False, low_latency=low_latency,
+                                                       config_file=spec.zenoh_config,
+                                                       security=router_security(spec, "sensing")),
                 str(logs / "router.log")))
             if not _wait_port(tcp, 15.0):
                 failure = "the router did not come up"
                 return self._finish(2, failure)
+            # the radio router listens on UDP only (its agents come through the relay), so its one
+            # TCP link is the one it opens to the sensing router (the access rules rely on that)
+            radio_ready = out / "logs" / ".radio_router.ready"
+            radio_ready.unlink(missing_ok=True)
             self.children.append(fork_child(
                 "radio_router", "router",
-                lambda: run_router([f"tcp/127.0.0.1:{radio_tcp}", f"udp/127.0.0.1:{udp}"], sensing),
+                lambda: run_router([f"udp/127.0.0.1:{udp}"], sensing, config_file=spec.zenoh_config,
+                                   ready=str(radio_ready), security=router_security(spec, "radio"),
+                                   lockstep=spec.runtime.mode == "lockstep"),
                 str(logs / "radio_router.log")))
-            if not _wait_port(radio_tcp, 15.0):
+            if not _wait_file(radio_ready, 15.0):
                 failure = "the radio router did not come up"
                 return self._finish(2, failure)
             self.timings["router_up_s"] = time.monotonic() - t0
@@ -325,7 +465,11 @@ class Launcher:
                                             str(logs / "relay.log")))
             if self.record:
                 argv = ["--run-id", spec.run_id, "--out", self.rrd_path or str(out / "recording.rrd"),
-                        "--connect", sensing[0]] + (["--low-latency"] if low_latency else [])
+                        "--connect", sensing[0], "--rejects", str(rejects_path(spec, "recorder"))]
+                argv += ["--low-latency"] if low_latency else []
+                argv += ["--config", spec.zenoh_config] if spec.zenoh_config else []
+                if spec.security:
+                    argv += ["--credential", str(Path(spec.credentials_dir) / "recorder.json5")]
                 if self.view:
                     argv.append("--rr-view")
                 if self.serve_port is not None:
@@ -365,30 +509,69 @@ class Launcher:
                 if self.spec.runtime.radio_idle:
                     idle_process(c.pid)
 
+    def _check_deaths(self, started: bool) -> str | None:
+        """Name every agent or recorder that died while the world runs (once each, printed with
+        how it ended; exit code 0 is not a death: they exit so on the world's end). Returns a
+        reason to fail the launch at once: a death before every process was up (the world would
+        wait for it until its start-up timeout)."""
+        fatal = None
+        for c in self.children:
+            if (c.rc is None or c.rc == 0 or c.role not in ("agent", "recorder")
+                    or any(f["name"] == c.name for f in self.failures)):
+                continue
+            how = describe_exit(c.rc)
+            self.failures.append({"name": c.name, "role": c.role, "rc": c.rc, "how": how,
+                                  "at_startup": not started})
+            log = Path(self.spec.out_dir) / "logs" / f"{c.name}.log"
+            self._log(f"{c.name} died: {how} ({'at start-up; ' if not started else ''}log: {log})")
+            if not started:
+                fatal = f"{c.name} {how} at start-up (log: {log})"
+        return fatal
+
+    def _stop_in_order(self, sig=signal.SIGTERM) -> None:
+        """The world first (it publishes the outcome and the end, and writes outcome.json), then
+        a moment for the agents and the recorder to finish on their own (the recorder records the
+        outcome), then the rest in dependency order."""
+        self._stop(["world"], self.grace_s, sig=sig)
+        end = time.monotonic() + min(self.grace_s, 2.0)
+        while (self._running("agent") or self._running("recorder")) and time.monotonic() < end:
+            self._reap(0.05)
+        self._stop(["agent"], 1.0)
+        self._stop(["recorder"], self.grace_s)
+        self._stop(["extra", "relay"], 1.0)
+        self._stop(["router"], ROUTER_GRACE_S)
+
     def _supervise(self, t0: float) -> LaunchResult:
         world = next(c for c in self.children if c.role == "world")
         deadline = None if self.wall_timeout_s is None else t0 + self.wall_timeout_s
         outcome_path = Path(self.spec.out_dir) / "outcome.json"
         started = Path(self.spec.out_dir) / STARTED_FILE
-        radio_lowered = self.spec.runtime.radio_nice == 0 and not self.spec.runtime.radio_idle
+        rt = self.spec.runtime
+        # lockstep waits for every radio message (or its tombstone): a starved radio plane would
+        # only slow every tick and, its queues full, drop messages the loss model kept (measured:
+        # 3 CPU hogs, 6 agents, 150 ticks: 0.998 delivered in 40 s lowered, exact in 3 s not)
+        radio_lowered = rt.mode == "lockstep" or (rt.radio_nice == 0 and not rt.radio_idle)
+        is_up = False
         while world.rc is None:
             self._reap(0.05)
-            if not radio_lowered and started.exists():
+            is_up = is_up or started.exists()
+            if not radio_lowered and is_up:
                 self._lower_radio_plane()
                 radio_lowered = True
             if self.on_poll is not None:
                 self.on_poll(self.children)
             if self.interrupted:
-                self._log("interrupted: stopping the run")
-                self._stop(["world"], self.grace_s, sig=self.interrupted)
-                self._stop(["agent"], 1.0)
-                self._stop(["recorder"], self.grace_s)
-                self._stop(["extra", "relay", "router"], 1.0)
-                return self._finish(130, "interrupted")
+                self._log(f"interrupted ({signal.Signals(self.interrupted).name}): stopping the run")
+                self._stop_in_order(sig=signal.SIGINT)
+                return self._finish(128 + self.interrupted, "interrupted")
+            fatal = self._check_deaths(is_up)
+            if fatal:
+                self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
+                return self._finish(2, fatal)
             dead = [c for c in self.children if c.role in ("router", "relay") and c.rc is not None]
             if dead:
                 self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
-                return self._finish(2, f"{dead[0].name} exited with {dead[0].rc}")
+                return self._finish(2, f"{dead[0].name} {describe_exit(dead[0].rc)}")
             if deadline is not None and time.monotonic() > deadline:
                 self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
                 return self._finish(2, f"wall-clock timeout {self.wall_timeout_s} s")
@@ -405,15 +588,23 @@ class Launcher:
             if time.monotonic() > end or self.interrupted:
                 break
             self._reap(0.05)
-        self._stop(["agent", "recorder", "extra", "relay", "router"], 1.0)
+        self._stop(["agent", "recorder", "extra", "relay"], 1.0)
+        self._stop(["router"], ROUTER_GRACE_S)
         if not outcome_path.exists():
-            return self._finish(2, f"the world exited with {world.rc} and wrote no outcome")
+            return self._finish(2, f"the world {describe_exit(world.rc)} and wrote no outcome")
         outcome = json.loads(outcome_path.read_text())
         if outcome["reason"] not in ("done", "max_steps"):
             return self._finish(2, f"run ended: {outcome['reason']}", outcome)
+        if self.failures:
+            return self._finish(2, "; ".join(f"{f['name']} {f['how']}" for f in self.failures), outcome)
         return self._finish(0 if all(outcome["success"]) else 1, None, outcome)
 
     def _finish(self, code: int, failure: str | None, outcome: dict | None = None) -> LaunchResult:
+        if self._running():  # every process's reject counts are written when it exits
+            self._stop(["world", "agent", "recorder", "extra", "relay", "router"], 2.0)
+        merged = merge_rejects(self.spec, self.failures)
+        if merged is not None:
+            outcome = merged
         if outcome is None:
             p = Path(self.spec.out_dir) / "outcome.json"
             if p.exists():
@@ -426,7 +617,7 @@ class Launcher:
         if outcome is not None and not self.quiet:
             print(format_outcome(outcome, self.timings), flush=True)
         return LaunchResult(code, outcome, self.spec.out_dir, dict(self.timings),
-                            {c.name: c.rc for c in self.children})
+                            {c.name: c.rc for c in self.children}, list(self.failures))
 
 
 def format_outcome(outcome: dict, timings: dict | None = None) -> str:
@@ -511,10 +702,119 @@ def overrides_from(ns) -> tuple[dict, dict]:
     return net, rt
 
 
+class LaunchError(ValueError):
+    """Bad input to ``launch`` (a file, a flag): one line that names it; exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose errors are one line and exit 2, as every other bad input of ``launch``."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (see --help)\n")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return v
+
+
+VIEWER_SCHEMES = ("rerun", "rerun+http", "rerun+https", "http", "https")
+
+
+def check_viewer_url(url: str) -> str:
+    """A viewer URL as Rerun takes it (``rerun+http://HOST:PORT/proxy``); LaunchError otherwise.
+    Only its form is checked: an unreachable viewer does not stop a run."""
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError as e:
+        raise LaunchError(f"--connect-viewer {url!r}: not a URL ({e})") from None
+    if parts.scheme not in VIEWER_SCHEMES or not parts.hostname:
+        raise LaunchError(f"--connect-viewer {url!r}: not a viewer URL (expected e.g. "
+                          f"rerun+http://127.0.0.1:9876/proxy; schemes {', '.join(VIEWER_SCHEMES)})")
+    if port is None and parts.scheme.startswith("rerun"):
+        raise LaunchError(f"--connect-viewer {url!r}: give the viewer's port (e.g. :9876)")
+    return url
+
+
+def check_zenoh_config(path: str) -> str:
+    """A Zenoh JSON5 config file Zenoh can read; LaunchError otherwise (absolute path returned:
+    the children read it again)."""
+    import zenoh
+
+    p = Path(path)
+    if not p.is_file():
+        raise LaunchError(f"--config {path}: no such file")
+    try:
+        zenoh.Config.from_file(str(p))
+    except Exception as e:  # zenoh.ZError, with Zenoh's own message
+        raise LaunchError(f"--config {path}: not a Zenoh config ({_one_line(str(e))[:200]})") from None
+    return str(p.resolve())
+
+
+def check_writable_folder(path: str | Path, flag: str) -> None:
+    """Create ``path`` (and parents) and write a probe file in it; LaunchError naming ``flag``
+    otherwise. A folder this check created is removed again if the probe fails."""
+    p = Path(path)
+    missing = [q for q in [p, *p.parents] if not q.exists()]
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / f".write-probe-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        for q in missing:  # deepest first: only what this check made
+            try:
+                q.rmdir()
+            except OSError:
+                pass
+        raise LaunchError(f"{flag} {path}: not a writable folder ({e.strerror or e})") from None
+
+
+def _one_line(text: str) -> str:
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+def build_spec(ns) -> RunSpec:
+    """The RunSpec of ``launch``'s flags, every input checked first (LaunchError: one line)."""
+    try:
+        net, rt = overrides_from(ns)
+        spec = spec_from_scenario(ns.scenario, out_dir=ns.out, seed=ns.seed, network=net, runtime=rt)
+    except OSError as e:  # a folder given as the scenario, an unreadable file
+        raise LaunchError(f"{ns.scenario}: cannot read the scenario ({e.strerror or e})") from None
+    except ValueError as e:  # ScenarioError and pydantic ValidationError both are ValueErrors
+        raise LaunchError(_one_line(str(e))) from None
+    if ns.insecure:
+        spec = spec.model_copy(update={"security": False})
+    if ns.connect_viewer:
+        check_viewer_url(ns.connect_viewer)
+    if ns.config:
+        spec = spec.model_copy(update={"zenoh_config": check_zenoh_config(ns.config)})
+    if "commgen" in spec.policies:
+        from agents.adapters import CheckpointError, load_swarm_policy
+
+        try:  # loaded now, before any folder is made; cached for the launcher's preload
+            load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)
+        except CheckpointError as e:
+            raise LaunchError(str(e)) from None
+    check_writable_folder(spec.out_dir, "--out")
+    if ns.rrd:
+        check_writable_folder(Path(ns.rrd).resolve().parent, "--rrd")
+    return spec
+
+
 def main(argv: list[str] | None = None) -> int:
     """``commgen-swarm launch SCENARIO.yaml [--view] [--loss P] [--blackout D] ...``"""
-    ap = argparse.ArgumentParser(prog="commgen-swarm launch",
-                                 description="run a scenario through the Zenoh swarm runtime")
+    from commgen_swarm.zenoh_config import add_zenoh_config_arg
+
+    ap = _Parser(prog="commgen-swarm launch", description="run a scenario through the Zenoh swarm runtime")
     ap.add_argument("scenario", help="scenario YAML file")
     ap.add_argument("--view", action="store_true", help="spawn a live Rerun viewer")
     ap.add_argument("--serve", nargs="?", type=int, const=9876, default=None, metavar="PORT",
@@ -526,23 +826,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rrd", default=None, help="recording path (default <out>/recording.rrd)")
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss probability")
     ap.add_argument("--blackout", type=float, default=None, help="fraction of ticks with no messages")
-    ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit of the run (s)")
+    ap.add_argument("--timeout", type=_positive_float, default=None, help="wall-clock limit of the run (s)")
+    ap.add_argument("--insecure", action="store_true",
+                    help="no credentials and no access control (a debugging session: any local process "
+                    "may then read and write every key of the run; docs/SECURITY.md)")
+    add_zenoh_config_arg(ap)
     add_run_args(ap)
     ns = ap.parse_args(argv)
     try:
-        net, rt = overrides_from(ns)
-        spec = spec_from_scenario(ns.scenario, out_dir=ns.out, seed=ns.seed, network=net, runtime=rt)
-    except FileNotFoundError as e:
-        print(f"launch: {e}", file=sys.stderr)
-        return 2
-    except ValueError as e:  # ScenarioError and pydantic ValidationError both are ValueErrors
-        print(f"launch: {e}", file=sys.stderr)
-        return 2
-    try:
+        spec = build_spec(ns)
         launcher = Launcher(spec, record=not ns.no_record, view=ns.view, rrd_path=ns.rrd, quiet=ns.quiet,
                             wall_timeout_s=ns.timeout, serve_port=ns.serve, viewer_url=ns.connect_viewer)
-    except ValueError as e:
-        print(f"launch: {e}", file=sys.stderr)
+    except (LaunchError, ValueError) as e:
+        print(f"launch: {_one_line(str(e))}", file=sys.stderr)
         return 2
     if not ns.quiet and ns.serve is not None:
         print(f"serving the recording: rerun rerun+http://{socket.gethostname()}:{ns.serve}/proxy")

@@ -62,6 +62,7 @@ GRID_SLACK = 0.1  # realtime: how far (in periods) the world may run behind its 
 STALL_PROBE_S = 0.01  # realtime: the longest timed wait while collecting actions (a stall shows within it)
 STALL_TOLERANCE_S = 0.003  # a wait returning later than this past its timeout is a host stall
 STALL_GRACE_MAX = 0.3  # ... which moves the tick's deadline by as much, up to this fraction of the period
+TELEMETRY_KEEP_TICKS = 32  # a telemetry report of a tick older than this is rejected as stale
 
 
 def next_grid_start(start: float, now: float, period: float, slack: float = GRID_SLACK) -> float:
@@ -77,7 +78,7 @@ class WorldProcess:
         self.spec = spec
         self.n = spec.n
         self.keys = wire.Keys(spec.run_id)
-        self.zenoh_kwargs = zenoh_kwargs or {"connect": spec.sensing_connect}
+        self.zenoh_kwargs = zenoh_kwargs or spec.session_kwargs("world")
         self.sim = Simulator(spec.cases(), spec.sim_config())
         self.expert = np.array([p in PRIVILEGED_POLICIES for p in spec.policies])
         self.talker = np.array([p in COMMUNICATING_POLICIES for p in spec.policies])
@@ -89,6 +90,8 @@ class WorldProcess:
         self.ever_alive = np.zeros(self.n, dtype=bool)
         self.radio_alive = np.zeros(self.n, dtype=bool)  # agent i's radio session's token
         self.radio_lost = np.zeros(self.n, dtype=np.int64)  # ... disappeared while running
+        self.lost_at: dict[int, float] = {}  # agent -> when its liveliness token left, mid-run (time.time())
+        self.lost_tick: dict[int, int] = {}  # agent -> the tick the world retired its body
         self.running = False
         self.late_per_agent = np.zeros(self.n, dtype=np.int64)
         self.late_per_tick: list[int] = []
@@ -112,6 +115,11 @@ class WorldProcess:
         self.heard_by_tick: dict[int, int] = {}
         self.expected_by_tick: dict[int, int] = {}
         self.reports_by_tick: dict[int, int] = {}
+        self.reporters_by_tick: dict[int, set[int]] = {}  # recent ticks: who reported (duplicates rejected)
+        self._hears_by_tick: dict[int, np.ndarray] = {}  # recent ticks: [N, N] pairs expected
+        self._talkers_at: dict[int, set[int]] = {}  # recent ticks: communicating agents live then
+        self._live_pending: set[int] = set()  # ticks whose delivered fraction is not published yet
+        self.delivered_live: list[tuple[int, float]] = []  # (tick, fraction) as the states carried them
         self.t_started = self.t_agents_up = None
         self.loop_wall_s = None
         self.heard_total = 0
@@ -150,23 +158,66 @@ class WorldProcess:
 
     def _read_telemetry(self) -> None:
         """Main thread, between ticks: check the queued telemetry reports and count the radio
-        messages each agent heard (the delivered fraction). A report tells of a tick the world
-        has started (its ``tick`` at most the current one)."""
+        messages each agent heard (the delivered fraction). A report is taken once per (tick,
+        agent), for a tick the world has started and not left more than
+        ``TELEMETRY_KEEP_TICKS`` ago, and counts only the peers that agent was expected to hear
+        that tick: so the delivered fraction never exceeds 1, whatever a report says."""
         q = self._telemetry
         while q:
-            sample = q.popleft()
             try:
-                m = wire.decode_telemetry(sample.payload.to_bytes(), self.n,
-                                          key_agent=wire.Keys.last_index(sample.key_expr))
-                if m.tick > self.tick:
-                    raise wire.WireError("future", f"telemetry tick {m.tick} > {self.tick}")
-                if not self.talker[m.agent] and m.heard:
-                    raise wire.WireError("agent", "a silent agent reports messages")
-                self.heard_by_tick[m.tick] = self.heard_by_tick.get(m.tick, 0) + len(m.heard)
-                self.reports_by_tick[m.tick] = self.reports_by_tick.get(m.tick, 0) + 1
-                self.heard_total += len(m.heard)
+                self._take_report(q.popleft())
             except wire.WireError as e:
                 self.rejected.add("telemetry", e)
+            except Exception as e:  # never let one report end the run
+                self.rejected.add("telemetry", wire.WireError("internal", type(e).__name__))
+
+    def _take_report(self, sample) -> None:
+        m = wire.decode_telemetry(sample.payload.to_bytes(), self.n,
+                                  key_agent=wire.Keys.last_index(sample.key_expr))
+        if m.tick > self.tick:
+            raise wire.WireError("future", f"telemetry tick {m.tick} > {self.tick}")
+        hears = self._hears_by_tick.get(m.tick)
+        if hears is None:
+            raise wire.WireError("stale", f"telemetry tick {m.tick}: not a recent tick")
+        if not self.talker[m.agent] and m.heard:
+            raise wire.WireError("agent", "a silent agent reports messages")
+        reporters = self.reporters_by_tick.setdefault(m.tick, set())
+        if m.agent in reporters:
+            raise wire.WireError("duplicate", f"agent {m.agent} already reported tick {m.tick}")
+        reporters.add(m.agent)
+        heard = len(set(m.heard) & set(np.flatnonzero(hears[m.agent]).tolist()))
+        self.heard_by_tick[m.tick] = self.heard_by_tick.get(m.tick, 0) + heard
+        self.reports_by_tick[m.tick] = self.reports_by_tick.get(m.tick, 0) + 1
+        self.heard_total += heard
+
+    def _live_delivered(self) -> tuple[float, int | None]:
+        """The delivered fraction for the live series: of the oldest tick not yet published
+        whose reports are all in (every communicating agent live then and now reported), or
+        (-1, None). Ticks older than ``TELEMETRY_KEEP_TICKS`` are given up on (the outcome still
+        counts what came of them)."""
+        for t in sorted(self._live_pending):
+            hears = self._hears_by_tick.get(t)
+            if hears is None or t < self.tick - TELEMETRY_KEEP_TICKS:
+                self._live_pending.discard(t)
+                continue
+            owed = self._talkers_at[t] & set(np.flatnonzero(self.talker & self.alive).tolist())
+            if owed <= self.reporters_by_tick.get(t, set()):
+                self._live_pending.discard(t)
+                expected = self.expected_by_tick.get(t, 0)
+                if expected > 0:
+                    return min(self.heard_by_tick.get(t, 0) / expected, 1.0), t
+        return -1.0, None
+
+    def _remember_tick(self, t: int, hears: np.ndarray) -> None:
+        """Keep tick ``t``'s expected (receiver, sender) pairs for its reports; forget old ticks."""
+        self._hears_by_tick[t] = hears
+        self._talkers_at[t] = set(np.flatnonzero(self.talker & self.alive).tolist())
+        if hears.any():
+            self._live_pending.add(t)
+        for old in [k for k in self._hears_by_tick if k < t - TELEMETRY_KEEP_TICKS]:
+            del self._hears_by_tick[old]
+            self._talkers_at.pop(old, None)
+            self.reporters_by_tick.pop(old, None)
 
     def _on_alive(self, sample) -> None:
         try:
@@ -177,6 +228,8 @@ class WorldProcess:
         up = sample.kind == zenoh.SampleKind.PUT
         with self.cond:
             if role == "agent" and 0 <= i < self.n:
+                if self.alive[i] and not up and self.running:
+                    self.lost_at[i] = time.time()  # its process (or session) is gone: see _retire_lost
                 self.alive[i] = up
                 self.ever_alive[i] |= up
             elif role == "radio" and 0 <= i < self.n:
@@ -206,9 +259,11 @@ class WorldProcess:
     def _run(self, ses) -> wire.Outcome:
         k, spec, sim = self.keys, self.spec, self.sim
         # actions and telemetry: called on Zenoh's thread (no hop to a Python thread per message)
-        subs = [ses.declare_subscriber(k.act_all, zenoh.handlers.Callback(self._on_act, indirect=False)),
-                ses.declare_subscriber(k.telemetry_all, zenoh.handlers.Callback(self._on_telemetry, indirect=False)),
-                ses.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True)]
+        guard = self.rejected.guard
+        subs = [ses.declare_subscriber(k.act_all, zenoh.handlers.Callback(guard("act", self._on_act), indirect=False)),
+                ses.declare_subscriber(k.telemetry_all, zenoh.handlers.Callback(
+                    guard("telemetry", self._on_telemetry), indirect=False)),
+                ses.liveliness().declare_subscriber(k.alive_all, guard("alive", self._on_alive), history=True)]
         # observations go out as one burst that the session may pack into few TCP writes (not
         # express); each wakes its agent, so they are encoded first and put back to back
         obs_pubs = [self._publisher(ses, k.obs(i), express=False) for i in range(self.n)]
@@ -219,7 +274,7 @@ class WorldProcess:
             run_id=spec.run_id, n=self.n, dt=sim.config.dt, seed=spec.seed, mode=spec.runtime.mode,
             policies=spec.policies, start=sim.cases.start[0], goal=sim.cases.goal[0],
             radius=sim.cases.radius[0], pref_speed=sim.cases.pref_speed[0], max_steps=max_steps))
-        queryable = ses.declare_queryable(k.meta, lambda q: q.reply(k.meta, meta))
+        queryable = ses.declare_queryable(k.meta, self.rejected.guard("meta_query", lambda q: q.reply(k.meta, meta)))
         token = ses.liveliness().declare_token(k.alive("world", 0))
         traj = {"position": [sim.state.position[0].copy()], "heading": [sim.state.heading[0].copy()],
                 "velocity": [sim.state.velocity[0].copy()], "status": [sim.state.status[0].copy()],
@@ -333,8 +388,9 @@ class WorldProcess:
         passed, plus the host stalls seen meanwhile (each wait's lateness past its timeout beyond
         ``STALL_TOLERANCE_S``), up to ``grace_cap`` seconds. Returns the grace used."""
         grace = 0.0
-        while not self.stop.is_set():
-            if all(self.actions.get(i) is not None for i in waiting):
+        while True:  # an interrupted run still finishes its tick (no action is cut off)
+            # an agent whose liveliness token left is not waited for: dead processes do not act
+            if all(self.actions.get(i) is not None or not self.alive[i] for i in waiting):
                 break
             now = time.monotonic()
             left = deadline + grace - now
@@ -351,14 +407,14 @@ class WorldProcess:
         self._read_telemetry()  # the reports that came while the world waited for this tick
         s = self.sim.state
         t = s.step
-        heard = self.heard_by_tick.get(t - 1)
-        expected = self.expected_by_tick.get(t - 1, 0)
-        frac = heard / expected if (heard is not None and expected > 0) else -1.0
+        frac, frac_tick = self._live_delivered()
+        if frac_tick is not None:
+            self.delivered_live.append((frac_tick, frac))
         state_pub.put(wire.encode_state(wire.State(
             tick=t, time=s.time, position=s.position[0], heading=s.heading[0],
             velocity=s.velocity[0], goal=s.goal[0], radius=s.radius[0], pref_speed=s.pref_speed[0],
             status=s.status[0], action=s.last_action[0], alive=self.alive.tolist(),
-            late_actions=self.late_actions, delivered_fraction=min(frac, 1.0))))
+            late_actions=self.late_actions, delivered_fraction=frac, delivered_tick=frac_tick)))
 
     def _loop(self, obs_pubs, state_pub, event_pub, max_steps: int, traj) -> str:
         spec, sim = self.spec, self.sim
@@ -373,6 +429,9 @@ class WorldProcess:
                 return self.stop_reason
             t = sim.state.step
             tick_start = time.monotonic()
+            self._retire_lost()
+            if sim.done:
+                break
             with self.cond:
                 self.tick = t
                 self.actions = {}
@@ -386,19 +445,24 @@ class WorldProcess:
             deadline = next_start + period if on_grid else tick_start + spec.runtime.action_deadline_s
             hears = self._radio_pairs(sim.state.position[0])  # [i, j]: i is expected to hear j
             self.expected_by_tick[t] = int(hears.sum())
+            self._remember_tick(t, hears)
             self.heard_expected += self.expected_by_tick[t]
             near = self._near(sim.state.position[0])
             budget = deadline - time.monotonic()  # at the put, less the encoding time (small)
             wall_deadline = time.time() + budget
             msgs = []
+            # with a radio range, or once a communicating agent (or its radio session) is gone, each
+            # observation lists the peers to wait for (nobody waits out its window for a dead one)
+            gone = self.talker & self.ever_alive & ~(self.alive & self.radio_alive)
+            listed = near is not None or bool(gone.any())
             for i in range(self.n):
                 if self.alive[i]:
-                    ranged = near is not None and self.talker[i]
+                    ranged = listed and self.talker[i]
                     msgs.append((i, wire.encode_obs(wire.Obs(
                         t, i, obs[i], bool(active[i]), priv if (self.expert[i] and active[i]) else None,
                         budget=budget, deadline=wall_deadline,
                         peers=np.flatnonzero(hears[i]).tolist() if ranged else None,
-                        near=np.flatnonzero(near[i]).tolist() if ranged else None))))
+                        near=np.flatnonzero(near[i]).tolist() if (ranged and near is not None) else None))))
             for i, payload in msgs:
                 obs_pubs[i].put(payload)
             t_obs_done = time.monotonic()
@@ -450,10 +514,26 @@ class WorldProcess:
                     self.stop.wait(next_start - now)
         return "done" if sim.done else "max_steps"
 
+    def _retire_lost(self) -> None:
+        """An active agent whose liveliness token left mid-run (its process died) is done: its
+        body stops where it is and stays there, an obstacle to the others, and it is no longer
+        waited for (outcome: status timed_out, ``lost_agents``); the run goes on without it."""
+        with self.cond:
+            lost = [i for i in self.lost_at if i not in self.lost_tick and not self.alive[i]]
+        s = self.sim.state
+        for i in lost:
+            self.lost_tick[i] = int(s.step)
+            if s.status[0, i] == ACTIVE:
+                s.status[0, i] = TIMED_OUT
+                s.velocity[0, i] = 0.0
+                self.sim.end_step[0, i] = s.step
+            print(f"world: agent {i}'s process is gone (liveliness token left); its body stops at "
+                  f"tick {s.step} and stays an obstacle", file=sys.stderr, flush=True)
+
     def _radio_pairs(self, positions) -> np.ndarray:
         """[N, N] bool: the (receiver, sender) messages expected this tick: both communicate and
         are alive, i != j, and (with a radio range) within range -- the relay's own test."""
-        talk = self.talker & self.alive
+        talk = self.talker & self.alive & self.radio_alive  # a lost radio session neither sends nor hears
         pairs = talk[:, None] & talk[None, :]
         np.fill_diagonal(pairs, False)
         if self.spec.network.radio_range_m is not None:
@@ -507,6 +587,9 @@ class WorldProcess:
             "expected_per_tick": [self.expected_by_tick.get(t, 0) for t in range(outcome.steps)],
             "late_per_agent": self.late_per_agent.tolist(), "late_per_tick": self.late_per_tick,
             "radio_sessions_lost": self.radio_lost.tolist(),
+            "lost_agents": {str(i): {"tick": self.lost_tick.get(i), "token_left_at": at}
+                            for i, at in sorted(self.lost_at.items())},
+            "delivered_live": [[t, f] for t, f in self.delivered_live],
             "delivered_fraction": (self.heard_total / self.heard_expected) if self.heard_expected else None,
             "communicating_agents": talkers, "rejected": self.rejected.as_dict(),
             "agents_up_at": self.t_agents_up, "loop_wall_s": self.loop_wall_s,
