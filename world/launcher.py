@@ -650,8 +650,9 @@ def format_outcome(outcome: dict, timings: dict | None = None) -> str:
 # ------------------------------------------------------------------------ CLI
 def spec_from_scenario(path: str, *, run_id: str | None = None, out_dir: str | None = None,
                        seed: int | None = None, network: dict | None = None,
-                       runtime: dict | None = None) -> RunSpec:
-    """Resolve a scenario file (and flag overrides) into a RunSpec."""
+                       runtime: dict | None = None, policy_options: dict | None = None) -> RunSpec:
+    """Resolve a scenario file (and flag overrides) into a RunSpec. ``policy_options`` override
+    the scenario's commgen options (e.g. ``{"shield": False}``)."""
     from commgen_swarm.scenario import load_scenario
 
     sc = load_scenario(path)
@@ -669,7 +670,7 @@ def spec_from_scenario(path: str, *, run_id: str | None = None, out_dir: str | N
     return RunSpec.from_parts(
         cases, sc.sim_config(), names, run_id=run_id, checkpoint=ckpt, seed=seed, network=net,
         runtime=rt, out_dir=out_dir or str(Path("runs") / run_id),
-        policy_options=sc.commgen_options() if "commgen" in names else {},
+        policy_options={**sc.commgen_options(), **(policy_options or {})} if "commgen" in names else {},
     )
 
 

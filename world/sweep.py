@@ -1,7 +1,10 @@
 """Fault sweeps over the real network, beside the batched simulator's mask model.
 
 ``commgen-swarm sweep SCENARIO.yaml --loss 0,0.25,0.5,0.75,0.9,0.95 --runs K [--blackout 0,0.5]
-[--model gilbert_elliott --burst-length 4]``
+[--model gilbert_elliott --burst-length 4] [--shield both]``
+
+``--shield off|on|both`` runs the learned agents as the network alone, behind the local safety
+filter, or both (one line each on the plot); default: as the scenario says.
 
 For every setting (loss p x blackout d) and run k (seed = scenario seed + k), the scenario is
 launched through the runtime (router, relay, world, agent processes; no recorder) and scored:
@@ -63,45 +66,53 @@ def mask_model(spec, scenario_path: str, loss: float, blackout: float, seed: int
 
 
 def sweep(scenario: str, losses, blackouts, runs: int, out: Path, network: dict, runtime: dict,
-          seed: int | None = None, quiet: bool = False, mask: bool = True) -> list[dict]:
+          seed: int | None = None, quiet: bool = False, mask: bool = True,
+          shields: tuple = (None,)) -> list[dict]:
+    """shields: the filter settings to run (None: the scenario's; False: the network alone; True:
+    behind the filter)."""
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    base_seed = spec_from_scenario(scenario).seed if seed is None else seed
-    for d in blackouts:
-        for p in losses:
-            per_run = []
-            for k in range(runs):
-                s = base_seed + k
-                run_id = new_run_id(f"sweep-p{int(round(p * 100))}-d{int(round(d * 100))}-r{k}")
-                spec = spec_from_scenario(scenario, run_id=run_id, out_dir=str(out / run_id), seed=s,
-                                          network={**network, "loss": p, "blackout": d, "seed": s,
-                                                   "blackout_seed": s}, runtime=runtime)
-                t0 = time.monotonic()
-                res = Launcher(spec, record=False, quiet=True, wall_timeout_s=600).launch()
-                o = res.outcome or {}
-                n = max(len(o.get("success", [])), 1)
-                mm = mask_model(spec, scenario, p, d, s) if mask else "skipped: --no-mask"
-                per_run.append({
-                    "success": sum(o.get("success", [])) / n, "collision": sum(o.get("collision", [])) / n,
-                    "delivered": o.get("delivered_fraction"), "late": o.get("late_actions", 0),
-                    "reason": o.get("reason", "failed"), "wall_s": time.monotonic() - t0,
-                    "mask_success": mm[0] if isinstance(mm, tuple) else None,
-                    "mask_collision": mm[1] if isinstance(mm, tuple) else None,
-                    "mask_note": mm if isinstance(mm, str) else "",
-                })
-                if not quiet:
-                    r = per_run[-1]
-                    print(f"loss {p:.2f} blackout {d:.2f} run {k}: success {r['success']:.2f} "
-                          f"collision {r['collision']:.2f} delivered {r['delivered']} ({r['reason']}, "
-                          f"{r['wall_s']:.1f} s)", flush=True)
-            row = {"loss": p, "blackout": d, "runs": runs}
-            for key in ("success", "collision", "delivered", "mask_success", "mask_collision"):
-                vals = [r[key] for r in per_run if r[key] is not None]
-                row[key] = float(np.mean(vals)) if vals else None
-                row[f"{key}_std"] = float(np.std(vals)) if vals else None
-            row["mask_note"] = per_run[0]["mask_note"]
-            row["late_actions"] = int(sum(r["late"] for r in per_run))
-            rows.append(row)
+    base_spec = spec_from_scenario(scenario)
+    base_seed = base_spec.seed if seed is None else seed
+    for shield in shields:
+        options = {} if shield is None else {"shield": bool(shield)}
+        shield_on = bool(base_spec.policy_options.get("shield")) if shield is None else bool(shield)
+        for d in blackouts:
+            for p in losses:
+                per_run = []
+                for k in range(runs):
+                    s = base_seed + k
+                    run_id = new_run_id(f"sweep-p{int(round(p * 100))}-d{int(round(d * 100))}-f{int(shield_on)}-r{k}")
+                    spec = spec_from_scenario(scenario, run_id=run_id, out_dir=str(out / run_id), seed=s,
+                                              network={**network, "loss": p, "blackout": d, "seed": s,
+                                                       "blackout_seed": s}, runtime=runtime,
+                                              policy_options=options)
+                    t0 = time.monotonic()
+                    res = Launcher(spec, record=False, quiet=True, wall_timeout_s=600).launch()
+                    o = res.outcome or {}
+                    n = max(len(o.get("success", [])), 1)
+                    mm = mask_model(spec, scenario, p, d, s) if mask else "skipped: --no-mask"
+                    per_run.append({
+                        "success": sum(o.get("success", [])) / n, "collision": sum(o.get("collision", [])) / n,
+                        "delivered": o.get("delivered_fraction"), "late": o.get("late_actions", 0),
+                        "reason": o.get("reason", "failed"), "wall_s": time.monotonic() - t0,
+                        "mask_success": mm[0] if isinstance(mm, tuple) else None,
+                        "mask_collision": mm[1] if isinstance(mm, tuple) else None,
+                        "mask_note": mm if isinstance(mm, str) else "",
+                    })
+                    if not quiet:
+                        r = per_run[-1]
+                        print(f"filter {'on' if shield_on else 'off'} loss {p:.2f} blackout {d:.2f} run {k}: success {r['success']:.2f} "
+                              f"collision {r['collision']:.2f} delivered {r['delivered']} ({r['reason']}, "
+                              f"{r['wall_s']:.1f} s)", flush=True)
+                row = {"loss": p, "blackout": d, "shield": shield_on, "runs": runs}
+                for key in ("success", "collision", "delivered", "mask_success", "mask_collision"):
+                    vals = [r[key] for r in per_run if r[key] is not None]
+                    row[key] = float(np.mean(vals)) if vals else None
+                    row[f"{key}_std"] = float(np.std(vals)) if vals else None
+                row["mask_note"] = per_run[0]["mask_note"]
+                row["late_actions"] = int(sum(r["late"] for r in per_run))
+                rows.append(row)
     (out / "sweep.json").write_text(json.dumps(rows, indent=1))
     with open(out / "sweep.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -115,10 +126,11 @@ def format_table(rows: list[dict]) -> str:
     def f(x):
         return "-" if x is None else f"{x:.3f}"
 
-    lines = [f"{'loss':>5} {'blackout':>8} {'success':>8} {'collision':>9} {'delivered':>9} "
+    lines = [f"{'filter':>6} {'loss':>5} {'blackout':>8} {'success':>8} {'collision':>9} {'delivered':>9} "
              f"{'mask_succ':>9} {'mask_coll':>9} {'late':>5}"]
     for r in rows:
-        lines.append(f"{r['loss']:>5.2f} {r['blackout']:>8.2f} {f(r['success']):>8} {f(r['collision']):>9} "
+        lines.append(f"{'on' if r.get('shield') else 'off':>6} {r['loss']:>5.2f} {r['blackout']:>8.2f} "
+                     f"{f(r['success']):>8} {f(r['collision']):>9} "
                      f"{f(r['delivered']):>9} {f(r['mask_success']):>9} {f(r['mask_collision']):>9} "
                      f"{r['late_actions']:>5}")
     notes = {r["mask_note"] for r in rows if r["mask_note"]}
@@ -146,10 +158,14 @@ def plot(rows: list[dict], path: Path) -> None:
     x_key, line_key = plot_axes(rows)
     x_label = {"loss": "per-receiver loss p", "blackout": "fraction d of ticks blacked out"}[x_key]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for level in levels[line_key]:
-        sub = sorted((r for r in rows if r[line_key] == level), key=lambda r: r[x_key])
+    shields = sorted({bool(r.get("shield")) for r in rows})
+    for level, shield in [(lv, sh) for lv in levels[line_key] for sh in shields]:
+        sub = sorted((r for r in rows if r[line_key] == level and bool(r.get("shield")) == shield),
+                     key=lambda r: r[x_key])
         x = [r[x_key] for r in sub]
         tag = f" ({line_key} {level:g})" if len(levels[line_key]) > 1 else ""
+        if len(shields) > 1:
+            tag += " filter on" if shield else " network alone"
         axes[0].errorbar(x, [r["success"] for r in sub], yerr=[r["success_std"] or 0 for r in sub],
                          marker="o", capsize=3, label=f"runtime success{tag}")
         axes[0].plot(x, [r["collision"] for r in sub], "--", marker="x", label=f"runtime collision{tag}")
@@ -177,6 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--blackout", type=_float_list, default=[0.0], help="comma-separated blackout fractions")
     ap.add_argument("--runs", type=int, default=3, help="runs per setting (seeds seed..seed+K-1)")
     ap.add_argument("--no-mask", action="store_true", help="skip the batched mask-model comparison")
+    ap.add_argument("--shield", choices=["scenario", "off", "on", "both"], default="scenario",
+                    help="learned agents: the network alone (off), behind the local safety filter (on), both, "
+                    "or as the scenario says (default)")
     add_run_args(ap)
     ns = ap.parse_args(argv)
     if any(not 0 <= x <= 1 for x in ns.loss + ns.blackout):
@@ -187,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(ns.out or Path("runs") / new_run_id("sweep"))
     try:
         rows = sweep(ns.scenario, ns.loss, ns.blackout, ns.runs, out, net, rt, seed=ns.seed,
-                     quiet=ns.quiet, mask=not ns.no_mask)
+                     quiet=ns.quiet, mask=not ns.no_mask,
+                     shields={"scenario": (None,), "off": (False,), "on": (True,), "both": (False, True)}[ns.shield])
     except (FileNotFoundError, ValueError) as e:
         print(f"sweep: {e}", file=sys.stderr)
         return 2
