@@ -6,7 +6,7 @@
   kind of scene.
 * **batched evaluation**: closed-loop episodes of the learned policy (network, guidance and the
   simulator's step; with and without the safety filter) at N = 4 and N = 8, B episodes at once,
-  in agent-steps per second: one process with 1 and with 2 threads, and the evaluator's two
+  in agent-steps per second: one process with 1 thread and with 2 BLAS threads, and the evaluator's two
   worker processes (``run_episodes_parallel``, what ``eval`` and ``reproduce`` use);
 * **training**: optimiser steps per second of the training loop (batch of 128 scenes of 4 agents,
   the default model), 2 threads.
@@ -104,7 +104,8 @@ def batched_throughput(checkpoint: str | None, num_agents: int, episodes: int, t
 
     cases = generate("random", num_agents, episodes, seed)
     names = np.full((episodes, num_agents), "commgen", dtype=object)
-    set_compute_threads(threads if not workers else 1)
+    # two threads: BLAS's (the matrix products); both pools at 2 spin against each other
+    set_compute_threads(1, blas_threads=threads if not workers else 1)
     t0 = time.perf_counter()
     if workers:
         metrics = run_episodes_parallel(cases, functools.partial(_commgen_policies, checkpoint, shield, seed),
@@ -242,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
             for threads, workers in ((1, 0), (2, 0), (1, 2)):
                 r = batched_throughput(args.checkpoint, n, args.episodes, threads, args.seed, shield, workers)
                 runs.append(r)
-                how = f"{workers} worker processes" if workers else f"1 process, {threads} thread{'s' * (threads > 1)}"
+                how = f"{workers} worker processes" if workers else \
+                    ("1 process, 1 thread" if threads == 1 else f"1 process, {threads} BLAS threads")
                 per_step_ms = 1e3 / r["agent_steps_per_s"]
                 print(f"  N={n} {'filter on ' if shield else 'filter off'}  {how:<22} {r['agent_steps_per_s']:>8.0f}"
                       f"   ({r['agent_steps']} agent-steps in {r['seconds']:.1f} s; success {r['success']:.3f};"

@@ -44,4 +44,17 @@ train training/configs/dagger4.yaml runs/m1-dagger4
 relabel runs/m1-dagger4/final 92 300 0.25 50 data/dagger_m8
 relabel runs/m1-dagger4/final 91 400 0.8 50 data/dagger_m9
 train training/configs/dagger5.yaml runs/m1-dagger5
-echo "done: runs/m1-dagger5/final (ship it: python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"
+# stage 7 (beyond the paper: DAgger beyond 4 agents): the network alone (no filter) drives 4, 8 and
+# 16 agents and 4 agents with 60% of steps silent; the expert labels its states
+relabel_n() {  # relabel_n CHECKPOINT SEED EPISODES NONCOOP_FRACTION BATCH AGENTS DROPOUT OUT
+  have "$8" && return 0
+  OMP_NUM_THREADS=1 "$PY" -m training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
+    --noncooperative-fraction "$4" --batch "$5" --agents "$6" --dropout "$7" --euler-steps 1 --guidance 2.0 \
+    --max-steps 120 --expert-radius-margin 0.1 --out "$8"
+}
+relabel_n runs/m1-dagger5/final 204 300 0.5 50 4 0.0 data/dagger_n4_a
+relabel_n runs/m1-dagger5/final 202 300 0.3 50 4 0.6 data/dagger_n4_drop
+relabel_n runs/m1-dagger5/final 201 300 0.3 50 8 0.0 data/dagger_n8_a
+relabel_n runs/m1-dagger5/final 203 120 0.3 40 16 0.0 data/dagger_n16_a
+train training/configs/multi_n.yaml runs/m1-dagger6n
+echo "done: runs/m1-dagger6n/final (ship it: python -m training.ship_checkpoint runs/m1-dagger6n/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"

@@ -222,26 +222,33 @@ class FastNetwork:
                        received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Receivers (episode li [M], agent ni [M]) of messages [L, N, d_m]; received [M, N] bool
         (who each receiver heard, itself excluded) -> (m_bar [M, d_c], has_message [M] bool).
-        The factored form of :meth:`CommunicationModule.aggregate` (the same function)."""
+        The factored form of :meth:`CommunicationModule.aggregate` (the same function): the
+        senders' part of the first layer once per agent, the pair geometry's per pair."""
         d = self.message_dim
         w_first, _, _ = self._pair_first_stacked()
-        peer = (messages[..., :d] @ w_first[d:2 * d])[li]                   # [M, N, 2h]
-        return self._aggregate(messages[li, ni], peer, messages[li], received)
+        pre = (messages[..., :d] @ w_first[d:2 * d])[li]                    # [M, N, 2h]
+        if self.pair:
+            pre += pair_geometry(messages[li, ni][:, None, d:], messages[li][..., d:]) @ w_first[2 * d:]
+        return self._aggregate(messages[li, ni], pre, received)
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray,
                         received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`aggregate_many` with a message per (receiver, sender) pair: own [M, d_m],
-        peers [M, N, d_m] (what each receiver holds from each sender), received [M, N] bool."""
+        peers [M, N, d_m] (what each receiver holds from each sender), received [M, N] bool.
+        The sender's part and the geometry's go through the first layer as one product."""
         d = self.message_dim
         w_first, _, _ = self._pair_first_stacked()
-        return self._aggregate(own, peers[..., :d] @ w_first[d:2 * d], peers, received)
+        x = peers[..., :d]
+        if self.pair:
+            x = np.concatenate([x, pair_geometry(own[:, None, d:], peers[..., d:])], axis=-1)
+        return self._aggregate(own, x @ w_first[d:], received)
 
-    def _aggregate(self, own_msg, peer_part, peer_msg, received):
+    def _aggregate(self, own_msg, pre, received):
+        """own_msg [M, d_m]; pre [M, N, 2h] the pairs' first layer less the receiver's part
+        (added here, with the bias); received [M, N] -> (m_bar [M, d_c], has_message [M])."""
         d = self.message_dim
         w_first, b_first, split = self._pair_first_stacked()
-        pre = peer_part + (own_msg[:, :d] @ w_first[:d] + b_first)[:, None, :]   # [M, N, 2h]
-        if self.pair:
-            pre += pair_geometry(own_msg[:, None, d:], peer_msg[..., d:]) @ w_first[2 * d:]
+        pre += (own_msg[:, :d] @ w_first[:d] + b_first)[:, None, :]
         hidden = _silu(pre)
         z_hidden = hidden[..., :split]
         for w, b in self.interaction[1:-1]:

@@ -1,12 +1,12 @@
 # The shipped checkpoint, stage 7 (beyond the paper: DAgger beyond 4 agents): fine-tune the stage-6
-# weights on the 4-agent demonstrations plus DAgger relabelling of the network alone driving 8 and
-# 16 agents and 4 agents with 60% of timesteps silent (training/recipe_default.sh, stage 7):
-#   python -m training.dagger --checkpoint checkpoints/commgen-default --agents 8 --seed 201 ...
+# weights on the 4-agent demonstrations plus DAgger relabelling of the network alone (no filter)
+# driving 4 agents, 4 agents with 60% of timesteps silent, 8 and 16 agents
+# (training/recipe_default.sh, stage 7; the relabel commands are there):
 #   commgen-swarm train training/configs/multi_n.yaml
-data: [data/cadrl_4agents_margin010, data/dagger_n4_drop, data/dagger_n8_a, data/dagger_n16_a]
-data_weights: [0.4, 0.2, 0.25, 0.15]
-init_checkpoint: checkpoints/commgen-default
-output_dir: runs/multi_n
+data: [data/cadrl_4agents_margin010, data/dagger_n4_a, data/dagger_n4_drop, data/dagger_n8_a, data/dagger_n16_a]
+data_weights: [0.3, 0.25, 0.1, 0.2, 0.15]
+init_checkpoint: runs/m1-dagger5/final
+output_dir: runs/m1-dagger6n
 model:
   horizon: 8
   message_dim: 32
@@ -21,10 +21,10 @@ inference:
   refine_without_messages: true
 lambda_1: 0.5
 lambda_2: 0.5
-link_dropout: 0.1
+link_dropout: 0.0
 lr: 3.0e-4
 batch_scenes: 128
-steps: 4000
+steps: 3000
 warmup_steps: 100
 eval_every: 2000
 checkpoint_every: 1000
