@@ -157,29 +157,38 @@ def plot(rows: list[dict], path: Path) -> None:
     levels = {k: sorted({r[k] for r in rows}) for k in ("loss", "blackout")}
     x_key, line_key = plot_axes(rows)
     x_label = {"loss": "per-receiver loss p", "blackout": "fraction d of ticks blacked out"}[x_key]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
     shields = sorted({bool(r.get("shield")) for r in rows})
-    for level, shield in [(lv, sh) for lv in levels[line_key] for sh in shields]:
+    groups = [(lv, sh) for lv in levels[line_key] for sh in shields]
+    many = len(groups) > 3  # then success only: runtime solid, mask model dashed, one colour a group
+    for level, shield in groups:
         sub = sorted((r for r in rows if r[line_key] == level and bool(r.get("shield")) == shield),
                      key=lambda r: r[x_key])
         x = [r[x_key] for r in sub]
         tag = f" ({line_key} {level:g})" if len(levels[line_key]) > 1 else ""
         if len(shields) > 1:
             tag += " filter on" if shield else " network alone"
-        axes[0].errorbar(x, [r["success"] for r in sub], yerr=[r["success_std"] or 0 for r in sub],
-                         marker="o", capsize=3, label=f"runtime success{tag}")
-        axes[0].plot(x, [r["collision"] for r in sub], "--", marker="x", label=f"runtime collision{tag}")
+        line = axes[0].errorbar(x, [r["success"] for r in sub], yerr=[r["success_std"] or 0 for r in sub],
+                                marker="o" if not shield else "s", capsize=3, label=f"runtime success{tag}")
+        colour = line[0].get_color()
+        if not many:
+            axes[0].plot(x, [r["collision"] for r in sub], "--", marker="x", color=colour,
+                         label=f"runtime collision{tag}")
         if any(r["mask_success"] is not None for r in sub):
-            axes[0].plot(x, [r["mask_success"] for r in sub], marker="s", label=f"mask model success{tag}")
-            axes[0].plot(x, [r["mask_collision"] for r in sub], ":", marker="+", label=f"mask model collision{tag}")
+            axes[0].plot(x, [r["mask_success"] for r in sub], "--" if many else ":", marker="+", color=colour,
+                         alpha=0.7, label=f"mask model success{tag}")
+            if not many:
+                axes[0].plot(x, [r["mask_collision"] for r in sub], ":", marker="+", color=colour, alpha=0.5,
+                             label=f"mask model collision{tag}")
         axes[1].plot(x, [r["delivered"] if r["delivered"] is not None else np.nan for r in sub], marker="o",
-                     label=f"measured{tag}")
-        axes[1].plot(x, [(1 - r["loss"]) * (1 - r["blackout"]) for r in sub], "k:", label=f"(1-p)(1-d){tag}")
+                     color=colour, label=f"measured{tag}")
+        if not shield or len(shields) == 1:
+            axes[1].plot(x, [(1 - r["loss"]) * (1 - r["blackout"]) for r in sub], "k:", label=f"(1-p)(1-d){tag}")
     axes[0].set(xlabel=x_label, ylabel="fraction of agents", ylim=(-0.02, 1.02), title=f"outcome vs {x_key}")
     axes[1].set(xlabel=x_label, ylabel="delivered fraction", ylim=(-0.02, 1.02), title="radio messages delivered")
     for ax in axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6 if many else 7, ncol=2 if many else 1)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
