@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import importlib.util
 import json
 import os
@@ -54,6 +56,7 @@ def test_breakdown_tells_a_late_decision_from_a_late_delivery():
     assert rep["action_transit_ms_p50_p90_p99"][0] == 2.0 and rep["action_transit_ms_p50_p90_p99"][-1] > 30
 
 
+@pytest.mark.slow
 def test_a_real_run_is_read(tmp_path):
     out = tmp_path / "rep.json"
     r = subprocess.run([sys.executable, str(_SCRIPT), "--agents", "3", "--steps", "8", "--json", str(out)],

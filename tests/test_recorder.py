@@ -279,6 +279,7 @@ def _start_writer(rrd: Path, settle: float = 0.2) -> subprocess.Popen:
     return proc
 
 
+@pytest.mark.slow
 def test_sigkill_still_leaves_readable_files(tmp_path):
     rrd = tmp_path / "kill.rrd"
     proc = _start_writer(rrd, settle=1.0)  # Rerun's batcher writes every 200 ms
@@ -292,6 +293,7 @@ def test_sigkill_still_leaves_readable_files(tmp_path):
 
 
 # ------------------------------------------------------------------------------- through Zenoh
+@pytest.mark.slow
 @pytest.mark.parametrize("ending", ["end", "sigterm"])
 def test_recorder_process_over_zenoh(tmp_path, ending):
     """``python -m world.recorder`` records a run published over a real Zenoh session, and exits 0

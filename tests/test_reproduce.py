@@ -55,6 +55,7 @@ def test_dropout_plot_with_a_real_network_sweep(tmp_path):
     assert (tmp_path / "d.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_quick_pipeline_end_to_end_and_resume(tmp_path):
     """The whole --quick pipeline in a subprocess (tiny budgets; ~30-60 s on 2 busy cores)."""
     save_dataset(demo_dataset(episodes=3, num_agents=4, horizon=4), tmp_path / "data")

@@ -1,0 +1,53 @@
+"""Behaviour of the shipped checkpoint (a regression guard for its weights and settings): the
+paper's diagonal swap is solved, and fixed random cases keep their success, with the network
+alone, with its messages lost, and behind the filter. Seeded: the same numbers every run (the
+floors sit below the figures measured on these cases: N=4 .958, 75% silent .892, held messages
+.95 against .75 without)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from commgen_swarm.evaluation import run_episodes, summarize
+from commgen_swarm.generators import generate
+from commgen_swarm.policies.commgen import CommgenPolicy
+from commgen_swarm.scenario import load_scenario
+
+
+def _success(cases, **options) -> float:
+    policy = CommgenPolicy.from_options(seed=0, **options)
+    return summarize(run_episodes(cases, {"commgen": policy}, "commgen"))["success"]
+
+
+def test_the_diagonal_swap_is_solved_by_the_network_alone():
+    cases = load_scenario("scenarios/diagonal_swap_4.yaml").build_cases(episodes=4)
+    assert _success(cases, shield=False) == 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n, options, floor", [
+    (4, {"shield": False}, 0.90),                    # measured .953 over 150 benchmark cases
+    (8, {"shield": False}, 0.80),                    # .881
+    (4, {"shield": False, "dropout": 0.75}, 0.85),   # .938 with held messages
+    (8, {"shield": True}, 0.93),                     # .978 behind the filter
+])
+def test_fixed_random_cases_keep_their_success(n, options, floor):
+    assert _success(generate("random", n, 30, 4242), **options) >= floor
+
+
+@pytest.mark.slow
+def test_messages_matter():
+    cases = generate("random", 8, 30, 4243)
+    with_messages = _success(cases, shield=False)
+    ignored = _success(cases, shield=False, guidance_weight=0.0)
+    assert with_messages - ignored >= 0.3
+
+
+@pytest.mark.slow
+def test_held_messages_help_when_messages_are_lost():
+    cases = generate("random", 4, 30, 4244)
+    held = _success(cases, shield=False, dropout=0.75)
+    not_held = _success(cases, shield=False, dropout=0.75, message_hold=0)
+    assert held >= not_held + 0.1
+    np.testing.assert_equal(_success(cases, shield=False), _success(cases, shield=False, message_hold=0))
