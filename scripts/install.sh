@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up commgen-swarm on a fresh machine: a virtualenv in .venv with the package (editable),
-# its dependencies, the test tools and the SA-CADRL expert. Safe to run again.
+# its dependencies, the test tools, PettingZoo/Gymnasium (the `env` extra) and the SA-CADRL expert.
+# Safe to run again.
 #
 #   bash scripts/install.sh            # then: .venv/bin/commgen-swarm --help
 #
@@ -19,7 +20,7 @@ if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -e ".[dev]"
+.venv/bin/python -m pip install --quiet -e ".[dev,env]"
 .venv/bin/python -m pip install --quiet --no-deps gym-collision-avoidance==0.0.3
 # The package writes a small pickle into its own folder on first load: do it now, not mid-run.
 .venv/bin/python -c "from commgen_swarm.policies.cadrl import load_value_network; load_value_network()"

@@ -32,3 +32,13 @@ def test_seeded_reset():
     b, _ = env.reset(seed=3)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_pettingzoo_parallel_api():
+    from pettingzoo.test import parallel_api_test
+
+    parallel_api_test(SwarmParallelEnv("random", 4), num_cycles=200)
+    env = SwarmParallelEnv("random", 3)
+    env.reset(seed=1)
+    assert env.observation_space("agent_0").shape == (8,)
+    assert env.action_space("agent_2").contains(np.array([1.0, 0.1], np.float32))
