@@ -48,6 +48,15 @@ def child_pids(parent: int | None = None) -> list[int]:
     return out
 
 
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def descendants(root: int) -> list[int]:
     found, todo = [], [root]
     while todo:

@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from _runtime_helpers import child_pids, descendants, in_child, lanes, make_spec
+from _runtime_helpers import alive, child_pids, descendants, in_child, lanes, make_spec
 from commgen_swarm import wire
 from commgen_swarm.radio import LinkModel, merge_frames
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule
@@ -28,14 +28,6 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.fixture(autouse=True)
 def _xdg(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def test_sigint_leaves_no_orphans(tmp_path):
@@ -58,7 +50,7 @@ def test_sigint_leaves_no_orphans(tmp_path):
             proc.kill()
     assert proc.returncode == 130, out
     time.sleep(0.2)
-    assert [p for p in tree if _alive(p)] == []
+    assert [p for p in tree if alive(p)] == []
     outcome = json.loads((tmp_path / "run" / "outcome.json").read_text())
     assert outcome["reason"] == "interrupted"
     assert (tmp_path / "run" / "recording.rrd").stat().st_size > 0

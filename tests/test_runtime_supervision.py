@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from _runtime_helpers import child_pids, descendants, lanes, make_spec
+from _runtime_helpers import alive, child_pids, descendants, lanes, make_spec
 from world.launcher import Launcher
 
 REPO = Path(__file__).resolve().parent.parent
@@ -23,14 +23,6 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.fixture(autouse=True)
 def _xdg(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 class _Killer:
@@ -122,7 +114,7 @@ def test_ctrl_c_and_sigterm_end_the_run_with_its_outcome_recorded(tmp_path, how)
             proc.kill()
     assert proc.returncode == (130 if how != "sigterm" else 143), text
     time.sleep(0.2)
-    assert [p for p in tree if _alive(p)] == []
+    assert [p for p in tree if alive(p)] == []
     outcome = json.loads((out / "outcome.json").read_text())
     assert outcome["reason"] == "interrupted" and outcome["late_actions"] == 0  # no tick cut short
     traj = np.load(out / "trajectory.npz")
