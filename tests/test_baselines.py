@@ -83,9 +83,10 @@ def test_decentralized_baselines_run_at_any_agent_count(kind):
         assert np.all(actions[..., 0] >= 0) and np.all(actions[..., 0] <= sim.state.pref_speed + 1e-9)
 
 
-def test_attention_is_permutation_equivariant_and_uses_messages():
+@pytest.mark.parametrize("pair_geometry", [False, True])
+def test_attention_is_permutation_equivariant_and_uses_messages(pair_geometry):
     torch.manual_seed(0)
-    model = BCModel(tiny("attention")).eval()
+    model = BCModel(tiny("attention", pair_geometry=pair_geometry)).eval()
     obs = torch.as_tensor(random_observations(np.random.default_rng(0), 2, 5), dtype=torch.float32)
     perm = torch.tensor([3, 0, 4, 1, 2])
     with torch.no_grad():
@@ -96,6 +97,28 @@ def test_attention_is_permutation_equivariant_and_uses_messages():
         assert not torch.allclose(out, silent)
         # a lone agent (nothing received) reads the same as a silent one
         torch.testing.assert_close(model(obs[:, :1]), silent[:, :1], atol=1e-5, rtol=1e-5)
+
+
+def test_attention_pair_geometry_reads_the_pair_features():
+    """Same weights for messages and heads: the pair branch alone changes the output, and a peer's
+    observation changes a receiver's output only through the links it received."""
+    torch.manual_seed(0)
+    with_pair = BCModel(tiny("attention", pair_geometry=True)).eval()
+    plain = BCModel(tiny("attention")).eval()
+    plain.load_state_dict({k: v for k, v in with_pair.state_dict().items() if "pair" not in k})
+    obs = torch.as_tensor(random_observations(np.random.default_rng(3), 2, 4), dtype=torch.float32)
+    received = torch.ones(2, 4, 4, dtype=torch.bool)
+    received[:, 0, 3] = False  # agent 0 does not hear agent 3
+    moved = obs.clone()
+    moved[:, 3, 4:] += 0.5  # agent 3's own neighbour block changes
+    with torch.no_grad():
+        out = with_pair(obs, received)
+        assert not torch.allclose(out, plain(obs, received), atol=1e-4)
+        out_moved = with_pair(moved, received)
+        torch.testing.assert_close(out_moved[:, 0], out[:, 0])
+        assert not torch.allclose(out_moved[:, 1], out[:, 1], atol=1e-4)
+        with pytest.raises(ValueError, match="pair features"):
+            with_pair.attention(torch.zeros(1, 2, 8), torch.ones(1, 2, 2, dtype=torch.bool))
 
 
 def test_decentralized_bc_ignores_peers():

@@ -12,6 +12,10 @@ the next step.
   ``m_j = M(o_j)``, per head ``e_ij = LeakyReLU(a^T [W m_i || W m_j])``, ``w_ij = softmax_j(e_ij)``
   over the peers i received, ``h_i = ELU(sum_j w_ij W m_j)`` (heads concatenated), then
   ``A_i = f(o_i, h_i, has_message_i)``. A deterministic regressor: no flow, no guidance, no teacher.
+  With ``pair_geometry`` (off by default, the paper's baseline) each pair also gets the proposed
+  model's 13 hand-made pair features ``g_ij`` (:func:`commgen_swarm.model.communication.pair_geometry`
+  of the two raw observations): ``e_ij += a_g^T W_g g_ij`` and the value is ``W m_j + W_g g_ij``, so
+  the baseline sees the same inputs as the proposed model with ``pair_geometry: true``.
 * ``centralized`` -- one network reads all four agents' observations concatenated (each in its
   own ego frame, in the scene's agent order; there is no shared global frame) and outputs all four
   agents' chunks: [B, 4, F] -> [B, 4, K, 2]. Defined for exactly ``num_agents`` agents, so it is
@@ -34,7 +38,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from commgen_swarm.agent_model import ACTION_DIM, AgentLimits
-from commgen_swarm.model.communication import aggregate_messages, mlp
+from commgen_swarm.model.communication import PAIR_FEATURE_DIM, aggregate_messages, mlp, pair_geometry
 from commgen_swarm.model.normalization import FEATURE_DIM, Normalizer
 from commgen_swarm.observation import GLOBAL_REF_DIM, local_observations
 from commgen_swarm.simulator import SimConfig, WorldState
@@ -59,6 +63,8 @@ class BCConfig(BaseModel):
     attention_dim: int = Field(32, gt=0, description="attention: per-head width of W m_j")
     attention_heads: int = Field(2, ge=1, description="attention: heads, concatenated")
     comm_hidden: int = Field(128, gt=0, description="attention: hidden width of M")
+    pair_geometry: bool = Field(False, description="attention: scores and values also see the pair's 13 "
+                                "geometry features, as the proposed model's I and alpha do")
     num_agents: int = Field(4, ge=1, description="centralized: the one agent count it is defined for")
 
 
@@ -75,7 +81,8 @@ def check_agent_count(config: BCConfig, n: int) -> None:
 class GraphAttention(nn.Module):
     """Multi-head GAT aggregation over received peers' messages.
 
-    messages [B, N, d_m], received [B, N, N] bool (i received j; diagonal ignored) ->
+    messages [B, N, d_m], received [B, N, N] bool (i received j; diagonal ignored), and with
+    ``pair_geometry`` the pair features pair [B, N, N, 13] (receiver i, sender j) ->
     (h [B, N, heads * d_a], has_message [B, N] bool). Nothing received: h_i = 0.
     """
 
@@ -85,8 +92,11 @@ class GraphAttention(nn.Module):
         self.project = nn.Linear(config.message_dim, self.heads * self.dim, bias=False)
         self.attn_self = nn.Parameter(torch.randn(self.heads, self.dim) * 0.1)
         self.attn_peer = nn.Parameter(torch.randn(self.heads, self.dim) * 0.1)
+        if config.pair_geometry:
+            self.project_pair = nn.Linear(PAIR_FEATURE_DIM, self.heads * self.dim, bias=False)
+            self.attn_pair = nn.Parameter(torch.randn(self.heads, self.dim) * 0.1)
 
-    def forward(self, messages: torch.Tensor, received: torch.Tensor):
+    def forward(self, messages: torch.Tensor, received: torch.Tensor, pair: torch.Tensor | None = None):
         b, n, _ = messages.shape
         wm = self.project(messages).reshape(b, n, self.heads, self.dim)            # [B, N, H, d]
         s_self = (wm * self.attn_self).sum(-1)                                      # [B, N, H]
@@ -95,6 +105,13 @@ class GraphAttention(nn.Module):
         eye = torch.eye(n, dtype=torch.bool, device=messages.device)
         rec = received.to(torch.bool) & ~eye
         values = wm[:, None, :, :, :].expand(b, n, n, self.heads, self.dim)         # [B, i, j, H, d]
+        if hasattr(self, "project_pair"):
+            if pair is None:
+                raise ValueError("this attention was built with pair_geometry: pass the pair features")
+            wp = self.project_pair(pair).reshape(b, n, n, self.heads, self.dim)     # [B, i, j, H, d]
+            scores = nn.functional.leaky_relu(
+                s_self[:, :, None, :] + s_peer[:, None, :, :] + (wp * self.attn_pair).sum(-1), 0.2)
+            values = values + wp
         # aggregate_messages reduces over the peer axis (second to last of z)
         z = values.permute(0, 1, 3, 2, 4)                                           # [B, i, H, j, d]
         alpha = scores.permute(0, 1, 3, 2)                                          # [B, i, H, j]
@@ -131,7 +148,9 @@ class BCModel(nn.Module):
             flat = self.head(features)
         elif c.kind == "attention":
             received = torch.ones(b, n, n, dtype=torch.bool, device=obs.device) if comm_mask is None else comm_mask
-            h, has = self.attention(self.message_encoder(features), received)
+            pair = (pair_geometry(*torch.broadcast_tensors(obs[:, :, None, :], obs[:, None, :, :]))
+                    if c.pair_geometry else None)
+            h, has = self.attention(self.message_encoder(features), received, pair)
             flat = self.head(torch.cat([features, h, has[..., None].to(features.dtype)], dim=-1))
         else:
             flat = self.head(features.reshape(b, n * FEATURE_DIM)).reshape(b, n, -1)
