@@ -159,6 +159,7 @@ def cmd_eval(args) -> int:
                        "dropout": dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
                        "euler_steps": args.euler_steps, "warm_start": args.warm_start,
                        "warm_start_tau": args.warm_start_tau, "message_hold": args.message_hold,
+                       "rereference_plans": args.rereference_plans,
                        "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages}
             if options["shield"] is None and sc is not None:  # the flags win over the scenario file
                 options["shield"] = sc.commgen_options().get("shield")
@@ -265,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "(0: only this step's, the paper; default: the checkpoint's)")
     p.add_argument("--warm-start-tau", type=float, default=None,
                    help="commgen: tau the warm start refines from (default: the checkpoint's, else alpha = 1 - 1/S)")
+    p.add_argument("--rereference-plans", action=argparse.BooleanOptionalAction, default=None,
+                   help="commgen: the warm start re-expresses the shifted plan's headings in the current ego "
+                   "frame (beyond the paper; default: the checkpoint's)")
     p.add_argument("--euler-steps", type=int, default=None,
                    help="commgen S: Euler steps from noise, warm start alpha = 1 - 1/S (default: the checkpoint's)")
     p.add_argument("--noise-scale", type=float, default=None,

@@ -55,6 +55,7 @@ def test_seeded_and_save_load_round_trip(tmp_path):
     (1.0, 1.0, {"horizon_s": 4.0, "margin": 0.5}, {}),
     (2.0, 1.0, None, {"message_hold": 2}),                      # held messages stand in for lost ones
     (2.0, 1.0, None, {"warm_start_tau": 0.5}), (1.0, 1.0, None, {"warm_start": False}),
+    (1.0, 1.0, None, {"rereference_plans": True}),
 ])
 def test_per_agent_form_equals_swarm_form(w, noise_scale, shield, extra):
     policy = make_policy(guidance_weight=w, euler_steps=5, noise_scale=noise_scale, shield=shield, **extra)
@@ -143,6 +144,25 @@ def test_no_messages_without_refinement_executes_the_shifted_plan():
     refined.reset(3, seed=0)
     refined.act(obs)
     assert not np.allclose(refined.act(obs, silent), expected, atol=1e-4)
+
+
+def test_rereferenced_shift_keeps_the_plans_turns_relative_to_the_current_heading():
+    """Re-referenced (``rereference_plans``), the shifted plan's first command turns by the old
+    plan's second heading change whatever the current heading; unreferenced it depends on it."""
+    from commgen_swarm.model.fast import shift_plans
+
+    policy = make_policy()
+    net = policy.fast_network()
+    rng = np.random.default_rng(5)
+    previous = rng.normal(size=(6, policy.horizon, 2)).astype(np.float32)
+    ref_old = np.stack([np.ones(6), rng.uniform(-1, 1, 6)], -1)          # (v_pref, phi) at planning
+    old_units = net.plans_in_units(previous, ref_old)
+    for phi_now in (rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)):
+        ref_now = np.stack([np.ones(6), phi_now], -1)
+        moved = net.plans_in_units(shift_plans(net, previous, phi_now), ref_now)
+        np.testing.assert_allclose(moved[:, :-1], old_units[:, 1:], atol=1e-5)
+    plain = net.plans_in_units(shift_plans(net, previous), ref_now)
+    assert not np.allclose(plain[:, 0, 1], old_units[:, 1, 1], atol=1e-3)
 
 
 def test_harness_policy_runs_with_dropout_and_link_loss():

@@ -64,6 +64,11 @@ class InferenceConfig(BaseModel):
         None, ge=0.0, lt=1.0, description="the tau the warm-started plan is corrupted to and refined from "
         "(None: the paper's alpha = 1 - 1/S; smaller commits less to the previous plan; beyond the paper)"
     )
+    rereference_plans: bool = Field(
+        False, description="warm start: re-express the shifted plan's headings in the current ego frame, "
+        "psi'_k = phi_now + (psi_(k+1) - psi_1) (the plan space measures headings from the goal direction at "
+        "planning time; beyond the paper, whose shift has no frame)"
+    )
     message_hold: int = Field(
         0, ge=0, description="a peer's last message stands in for it for up to this many steps when no newer "
         "one arrives (0: the paper, only this step's messages; beyond the paper)"

@@ -325,12 +325,30 @@ def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.nda
     return u
 
 
+def shift_plans(net: FastNetwork, previous: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
+    """The receding-horizon shift ``[a2..aK, aK]`` of standardised plans [M, K, 2]. With ``phi``
+    [M] (the current observations' heading from the goal direction; ``InferenceConfig.rereference_plans``)
+    the headings are re-expressed in the current ego frame: ``psi'_k = phi + (psi_(k+1) - psi_1)``,
+    the plan's turns kept relative to the heading the agent actually has now."""
+    shifted = np.concatenate([previous[:, 1:], previous[:, -1:]], axis=1)
+    if phi is None:
+        return shifted
+    mean, std = net.action_mean[1], net.action_std[1]
+    psi = shifted[..., 1] * std + mean                                   # [M, K] rad
+    psi_first = previous[:, 0, 1] * std + mean                           # [M]
+    out = shifted.copy()
+    out[..., 1] = (np.asarray(phi, np.float32)[:, None] + (psi - psi_first[:, None]) - mean) / std
+    return out
+
+
 def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarray, has_message: np.ndarray,
-              previous: np.ndarray, has_plan: np.ndarray, noise: np.ndarray, keep: np.ndarray) -> np.ndarray:
+              previous: np.ndarray, has_plan: np.ndarray, noise: np.ndarray, keep: np.ndarray,
+              phi: np.ndarray | None = None) -> np.ndarray:
     """One receding-horizon decision of M agents (paper Eqs. 16-18; any mix of first and later
     steps). features [M, F]; m_bar [M, d_c]; has_message, has_plan, keep [M] bool (keep: execute
     the shifted plan unrefined); previous [M, K, 2] standardised plans; noise [M, K, 2] the
-    decisions' starting noise, already scaled. Returns the new plans [M, K, 2] float32.
+    decisions' starting noise, already scaled; phi [M] the current heading from the goal direction
+    (used when ``inference.rereference_plans``). Returns the new plans [M, K, 2] float32.
 
     * first decision: S Euler steps of the guided field from tau = 0 (the noise) to 1;
     * later: the previous plan shifted by the executed action ``[a2..aK, aK]``, corrupted to
@@ -341,7 +359,7 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
     if not inference.warm_start:  # every refined decision starts from noise
         has_plan = has_plan & keep
     out = np.array(previous, dtype=np.float32, copy=True)
-    shifted = np.concatenate([previous[:, 1:], previous[:, -1:]], axis=1)
+    shifted = shift_plans(net, previous, phi if inference.rereference_plans else None)
     cold = np.flatnonzero(~has_plan)
     warm = np.flatnonzero(has_plan & ~keep)
     kept = np.flatnonzero(keep)

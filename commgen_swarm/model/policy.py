@@ -43,7 +43,7 @@ from safetensors.torch import load_file, save_file
 
 from commgen_swarm.agent_model import AgentLimits
 from commgen_swarm.model.config import InferenceConfig, ModelConfig
-from commgen_swarm.model.fast import plan_step as fast_plan_step
+from commgen_swarm.model.fast import plan_step as fast_plan_step, shift_plans
 from commgen_swarm.model.flow import warm_start_alpha
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.noise import NoiseStream, agent_keys, plan_noise
@@ -194,7 +194,7 @@ class SwarmPolicy:
         keep = has_plan & ~has_message & (not self.inference.refine_without_messages)
         noise = self._draw_noise(bi, ri, ~keep)
         plans = fast_plan_step(net, self.inference, features_all[li, ri], m_bar, has_message,
-                               self._plans[bi, ri], has_plan, noise, keep)
+                               self._plans[bi, ri], has_plan, noise, keep, observations[bi, ri, 1])
         self._plans[bi, ri] = plans
         self._has_plan[bi, ri] = True
         own = observations[bi, ri]
@@ -349,7 +349,8 @@ class AgentController:
             for s in range(steps):
                 plan = plan + dt * u(plan, np.float32(0.0 + s * dt))
         else:
-            shifted = np.concatenate([self._plan[1:], self._plan[-1:]], axis=0)
+            phi = obs[None, 1] if inference.rereference_plans else None
+            shifted = shift_plans(net, self._plan[None], phi)[0]
             if keep:
                 plan = shifted
             else:

@@ -52,7 +52,7 @@ class CommgenPolicy:
                      euler_steps: int | None = None, refine_without_messages: bool | None = None,
                      noise_scale: float | None = None, shield: bool | dict | None = None,
                      warm_start: bool | None = None, warm_start_tau: float | None = None,
-                     message_hold: int | None = None,
+                     message_hold: int | None = None, rereference_plans: bool | None = None,
                      **_ignored) -> "CommgenPolicy":
         """Build from a checkpoint folder (default: the shipped ``checkpoints/commgen-default``).
         Options left None keep the checkpoint's inference settings; ``shield``: None/False the
@@ -61,7 +61,8 @@ class CommgenPolicy:
         overrides = {k: v for k, v in (("guidance_weight", guidance_weight), ("euler_steps", euler_steps),
                                        ("refine_without_messages", refine_without_messages),
                                        ("noise_scale", noise_scale), ("warm_start", warm_start),
-                                       ("warm_start_tau", warm_start_tau), ("message_hold", message_hold))
+                                       ("warm_start_tau", warm_start_tau), ("message_hold", message_hold),
+                                       ("rereference_plans", rereference_plans))
                      if v is not None}
         swarm = SwarmPolicy.from_pretrained(checkpoint or DEFAULT_CHECKPOINT, shield=shield, **overrides)
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
