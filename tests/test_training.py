@@ -98,6 +98,30 @@ def test_dagger_relabels_first_actions_and_trains(tmp_path):
     train(tiny_config(tmp_path, steps=5, log_every=5, checkpoint_every=5), data=[data], progress=False)
 
 
+def test_dagger_with_another_expert_labels_with_that_expert():
+    from _commgen_fixtures import tiny_model
+    from commgen_swarm.policies.orca import ORCAPolicy
+    from training.dagger import make_expert, relabel
+
+    swarm = SwarmPolicy(tiny_model())
+    data = relabel(swarm, episodes=2, seed=5, horizon=TINY.horizon, batch=2, max_steps=3, progress=False,
+                   noncooperative_fraction=0.0, expert="orca")
+    assert data.meta["relabel_expert"] == "ORCA"
+    # the first scene of each episode is the starting state: ORCA's own command there is the label
+    first = data.step == 0
+    from commgen_swarm.dataset import CollectSpec, episode_setup
+    from commgen_swarm.simulator import Cases, Simulator
+
+    spec = CollectSpec(episodes=2, seed=5, horizon=TINY.horizon, noncooperative_fraction=0.0)
+    sim = Simulator(Cases.concatenate([episode_setup(spec, e)[0] for e in range(2)]), spec.sim_config())
+    orca, everyone = ORCAPolicy(), np.ones(sim.state.position.shape[:2], dtype=bool)
+    orca.reset(sim.state, everyone, sim.config)
+    expected = sim.config.limits.clip(orca.act(sim.state, everyone), sim.state.pref_speed)
+    np.testing.assert_allclose(data.actions[first][:, :, 0], expected, atol=1e-5)
+    with pytest.raises(ValueError, match="cadrl expert only"):
+        make_expert("orca", radius_margin=0.1)
+
+
 def test_training_without_communication_never_touches_the_messages(tmp_path, data):
     with pytest.raises(ValueError, match="guidance_weight"):
         tiny_config(tmp_path, communication=False)  # a conditioned field it never trained

@@ -4,7 +4,7 @@ learner actually visits (Ross et al., 2011).
 Behaviour cloning only sees states on the expert's own paths; small errors carry the learner off
 them and it has never seen how to recover. Here the current checkpoint drives the agents (random
 4-agent cases, some episodes with non-cooperative agents, as in the demonstrations) while
-SA-CADRL runs in shadow mode on the same world state and labels every learner agent's step with
+the expert (SA-CADRL, or with ``--expert`` ORCA or GA3C-CADRL) runs in shadow mode on the same world state and labels every learner agent's step with
 its command. The learner is the network alone (no safety filter), with the agent count and the
 share of silent timesteps (``--dropout``, the evaluation's blackout model) given, so the states it
 visits with more agents or without messages get labels too. The result is a scene dataset in the usual format whose action chunks hold only the
@@ -29,13 +29,32 @@ from commgen_swarm.policies.noncooperative import NonCooperativePolicy
 from commgen_swarm.simulator import Cases, Simulator
 
 
+EXPERTS = ("cadrl", "orca", "ga3c")
+
+
+def make_expert(name: str, radius_margin: float = 0.0):
+    """The relabelling expert: SA-CADRL (``cadrl``, the demonstrations' expert; ``radius_margin``
+    grows the radii it plans with), ORCA or GA3C-CADRL (beyond the paper: other privileged experts)."""
+    if name == "cadrl":
+        return CADRLPolicy(radius_margin)
+    if radius_margin:
+        raise ValueError(f"--expert-radius-margin applies to the cadrl expert only, not {name}")
+    if name == "orca":
+        from commgen_swarm.policies.orca import ORCAPolicy
+        return ORCAPolicy()
+    if name == "ga3c":
+        from commgen_swarm.policies.ga3c import GA3CPolicy
+        return GA3CPolicy()
+    raise ValueError(f"unknown expert {name!r}; choose one of {', '.join(EXPERTS)}")
+
+
 def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: int = 50,
             radius_margin: float = 0.0, max_steps: int | None = None, noncooperative_fraction: float = 0.25,
-            progress: bool = True, num_agents: int = 4, dropout: float = 0.0) -> SceneDataset:
+            progress: bool = True, num_agents: int = 4, dropout: float = 0.0, expert: str = "cadrl") -> SceneDataset:
     spec = CollectSpec(episodes=episodes, seed=seed, horizon=horizon, noncooperative_fraction=noncooperative_fraction,
                        num_agents=num_agents)
     out = {k: [] for k in FIELDS}
-    expert = CADRLPolicy(radius_margin)
+    expert_name, expert = expert, make_expert(expert, radius_margin)
     t0 = time.time()
     for lo in range(0, episodes, batch):
         ids = np.arange(lo, min(lo + batch, episodes))
@@ -82,7 +101,7 @@ def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: i
     dtypes = {"action_mask": bool, "active": bool, "expert": bool, "episode": np.int32, "step": np.int32}
     cat = {k: np.concatenate(v).astype(dtypes.get(k, np.float32)) for k, v in out.items()}
     return SceneDataset(**cat, meta={"labels": "first_action", "generator": "random", "seed": seed,
-                                     "episodes": episodes, "relabel_expert": "SA-CADRL",
+                                     "episodes": episodes, "relabel_expert": {"cadrl": "SA-CADRL", "orca": "ORCA", "ga3c": "GA3C-CADRL"}[expert_name],
                                      "expert_radius_margin": radius_margin,
                                      "noncooperative_fraction": noncooperative_fraction, "num_agents": num_agents,
                                      "dropout": dropout, "seconds": round(time.time() - t0, 1)})
@@ -96,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True)
     parser.add_argument("--euler-steps", type=int, default=None)
     parser.add_argument("--guidance", type=float, default=None)
+    parser.add_argument("--expert", choices=EXPERTS, default="cadrl",
+                        help="who labels the visited states (default cadrl: SA-CADRL, the demonstrations' expert)")
     parser.add_argument("--expert-radius-margin", type=float, default=0.0)
     parser.add_argument("--max-steps", type=int, default=None, help="record at most this many steps per episode")
     parser.add_argument("--batch", type=int, default=50, help="episodes stepped together")
@@ -112,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     data = relabel(swarm, args.episodes, args.seed, swarm.horizon, batch=args.batch,
                    radius_margin=args.expert_radius_margin, max_steps=args.max_steps,
                    noncooperative_fraction=args.noncooperative_fraction, num_agents=args.agents,
-                   dropout=args.dropout)
+                   dropout=args.dropout, expert=args.expert)
     save_dataset(data, args.out)
     print(f"wrote {args.out}: {len(data)} scenes")
     return 0
