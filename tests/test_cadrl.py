@@ -59,3 +59,27 @@ def test_adapter_matches_the_package_policy(expert, num_agents, seed):
 def test_turning_dir_hysteresis():
     td = update_turning_dir(np.array([0.0, 0.5, 0.5]), np.array([1.0, -0.2, 0.3]))
     np.testing.assert_allclose(td, [0.11, -0.7, 0.4])
+
+
+def test_a_cut_view_sees_the_nearest_agent_only():
+    """max_observed=1: the decision is the one made with every agent but the nearest sent far away;
+    the expert's own view (3) keeps the three nearest."""
+    from commgen_swarm.policies.cadrl import observed_neighbours
+
+    sim = Simulator(generate("random", 6, 1, 3))
+    state = sim.state
+    assert len(observed_neighbours(state, 0, 0)) == 3
+    (nearest,) = observed_neighbours(state, 0, 0, max_observed=1)
+    assert nearest == observed_neighbours(state, 0, 0)[-1]
+    alone = type(state)(**{**vars(state), "position": state.position.copy()})
+    for j in range(1, 6):
+        if j != nearest:
+            alone.position[0, j] += [50.0 + 5 * j, 50.0]
+    controlled = np.zeros((1, 6), dtype=bool)
+    controlled[0, 0] = True
+    cut, full_alone = CADRLPolicy(max_observed=1), CADRLPolicy()
+    cut.reset(state, controlled, sim.config)
+    full_alone.reset(alone, controlled, sim.config)
+    np.testing.assert_allclose(cut.act(state, controlled)[0, 0], full_alone.act(alone, controlled)[0, 0])
+    with pytest.raises(ValueError, match="max_observed"):
+        CADRLPolicy(max_observed=0)

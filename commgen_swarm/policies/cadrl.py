@@ -94,9 +94,10 @@ def legacy_states(state: WorldState, turning_dir: np.ndarray, radius_margin: flo
     )
 
 
-def observed_neighbours(state: WorldState, b: int, i: int) -> list[int]:
-    """Indices of the (up to 3) agents SA-CADRL considers for agent i of episode b, ordered as the
-    network expects: farthest first, nearest last (ties by lateral offset in i's goal frame)."""
+def observed_neighbours(state: WorldState, b: int, i: int, max_observed: int = MAX_OBSERVED) -> list[int]:
+    """Indices of the (up to ``max_observed``, the expert's 3) agents SA-CADRL considers for agent i
+    of episode b, ordered as the network expects: farthest first, nearest last (ties by lateral
+    offset in i's goal frame)."""
     s = state
     n = s.num_agents
     pos_i, r_i = s.position[b, i], s.radius[b, i]
@@ -112,7 +113,7 @@ def observed_neighbours(state: WorldState, b: int, i: int) -> list[int]:
         surface = round(float(np.linalg.norm(rel) - r_i - s.radius[b, j]), 2)
         keyed.append((-surface, float(rel @ e_perp), j))
     keyed.sort()
-    return [j for _, _, j in keyed[-MAX_OBSERVED:]]
+    return [j for _, _, j in keyed[-max_observed:]]
 
 
 def filtered_velocity(velocity: np.ndarray, prev_velocity: np.ndarray) -> np.ndarray:
@@ -127,12 +128,17 @@ class CADRLPolicy:
     name = "cadrl"
     privileged = True
 
-    def __init__(self, radius_margin: float = 0.0) -> None:
+    def __init__(self, radius_margin: float = 0.0, max_observed: int = MAX_OBSERVED) -> None:
         """radius_margin (m): the expert plans as if every agent were this much larger, so it keeps
-        2 x margin more clearance than it was trained to (0 = the pretrained expert as is)."""
+        2 x margin more clearance than it was trained to (0 = the pretrained expert as is).
+        max_observed: how many nearest agents it considers (3, the expert's own; 1 is the learner's
+        local view, a diagnostic: benchmarks/expert_local_view.py)."""
         if radius_margin < 0:
             raise ValueError(f"radius_margin must be >= 0, got {radius_margin}")
+        if not 1 <= max_observed <= MAX_OBSERVED:
+            raise ValueError(f"max_observed must be in 1..{MAX_OBSERVED}, got {max_observed}")
         self.radius_margin = float(radius_margin)
+        self.max_observed = int(max_observed)
         self.net = load_value_network()
         self.turning_dir: np.ndarray | None = None
         self._last_step = 0
@@ -166,7 +172,7 @@ class CADRLPolicy:
 
     def decide(self, state: WorldState, legacy: np.ndarray, b: int, i: int) -> np.ndarray:
         """One decision for agent i of episode b: [speed, heading change]."""
-        others = observed_neighbours(state, b, i)
+        others = observed_neighbours(state, b, i, self.max_observed)
         if not others:
             to_goal = state.goal[b, i] - state.position[b, i]
             return np.array([
