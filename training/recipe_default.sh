@@ -57,4 +57,23 @@ relabel_n runs/m1-dagger5/final 202 300 0.3 50 4 0.6 data/dagger_n4_drop
 relabel_n runs/m1-dagger5/final 201 300 0.3 50 8 0.0 data/dagger_n8_a
 relabel_n runs/m1-dagger5/final 203 120 0.3 40 16 0.0 data/dagger_n16_a
 train training/configs/multi_n.yaml runs/m1-dagger6n
-echo "done: runs/m1-dagger6n/final (ship it: python -m training.ship_checkpoint runs/m1-dagger6n/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"
+# stages 8 and 9: two more rounds beyond 4 agents; the network alone (held messages) drives, SA-CADRL labels
+relabel_n8() {  # relabel_n8 CHECKPOINT SEED EPISODES NONCOOP_FRACTION BATCH AGENTS DROPOUT OUT
+  have "$8" && return 0
+  OMP_NUM_THREADS=1 "$PY" -m training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
+    --noncooperative-fraction "$4" --batch "$5" --agents "$6" --dropout "$7" --max-steps 120 \
+    --expert-radius-margin 0.1 --out "$8"
+}
+have runs/m1-dagger6n/held || "$PY" -m training.ship_checkpoint runs/m1-dagger6n/final runs/m1-dagger6n/held --refine-without-messages --message-hold 20
+relabel_n8 runs/m1-dagger6n/held 801 300 0.8 50 4 0.0 data/dagger_r8_n4nc
+relabel_n8 runs/m1-dagger6n/held 802 200 0.5 50 8 0.0 data/dagger_r8_n8
+relabel_n8 runs/m1-dagger6n/held 803 120 0.3 40 16 0.0 data/dagger_r8_n16
+relabel_n8 runs/m1-dagger6n/held 804 200 0.3 50 4 0.95 data/dagger_r8_n4drop
+train training/configs/stage8.yaml runs/m1-dagger7
+relabel_n8 runs/m1-dagger7/final 901 300 0.8 50 4 0.0 data/dagger_r9_n4nc
+relabel_n8 runs/m1-dagger7/final 903 160 0.3 40 16 0.0 data/dagger_r9_n16
+relabel_n8 runs/m1-dagger7/final 902 250 0.5 50 8 0.0 data/dagger_r9_n8
+relabel_n8 runs/m1-dagger7/final 904 200 0.3 50 4 0.95 data/dagger_r9_n4drop
+relabel_n8 runs/m1-dagger7/final 905 150 0.3 50 8 0.9 data/dagger_r9_n8drop
+train training/configs/stage9.yaml runs/m1-dagger8
+echo "done: runs/m1-dagger8/final (ship it: python -m training.ship_checkpoint runs/m1-dagger8/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"
