@@ -111,6 +111,154 @@ class LinkModel:
         return self.bad
 
 
+# verdicts of the loss decisions (LossDecider): what becomes of one datagram on one link
+DELIVER = "deliver"  # passes, after ``delay``
+DROP = "drop"  # lost: the loss model or a blackout (a tombstone in lockstep)
+EXEMPT = "exempt"  # not a radio message and never dropped (handshake, keep-alive, before arming)
+STALE = "stale"  # of a tick the world has left: no receiver can use it
+EXPIRED = "expired"  # past its lifetime (realtime): every comm window closed
+OUT_OF_RANGE = "out_of_range"  # the receiver is out of the sender's radio range at its tick
+
+
+class LossDecider:
+    """The relay's decisions, without sockets or a clock of its own (``now`` is passed in): for
+    each datagram on a receiver's link (:meth:`downlink`) or a sender's (:meth:`uplink`), one
+    verdict, drawn from that link's own loss model. One relay runs per host, each deciding only
+    for the receivers on its host, so every (message, receiver) pair gets exactly one decision
+    wherever sender and receiver run.
+
+    ``links``: the agent of each link (link k carries agent ``links[k]``'s radio session): loss
+    draws are seeded by the agent, so a relay serving agents 8-15 draws what a single-host
+    relay draws for those agents. Positions, senders and receivers are agent ids."""
+
+    def __init__(self, links: list[int], settings: NetworkSection | None = None, seed: int = 0,
+                 horizon: int | None = None, max_tick: int | None = None, tombstones: bool = False,
+                 arm_after_s: float | None = None, t0: float = 0.0) -> None:
+        self.agents = [int(a) for a in links]
+        self.tombstones = bool(tombstones)
+        self.max_tick = max_tick  # the run's last tick: a state past it is not the world's
+        self.horizon = horizon  # T of the blackout schedule (the episode's time limit in ticks)
+        self.settings = settings or NetworkSection()
+        self.blackout = self._schedule(self.settings)
+        self.positions: dict[int, np.ndarray] = {}  # tick -> [N, 2], the last few ticks
+        self._in_range: tuple | None = None  # (tick, [N, N] mask, range, exact tick)
+        self.seed = int(self.settings.seed if self.settings.seed is not None else seed)
+        self.links = [LinkModel(self.seed * 1_000_003 + a) for a in self.agents]
+        self.uplinks = [LinkModel(self.seed * 1_000_003 + 500_000 + a) for a in self.agents]
+        self.tick = -1
+        self.tick_seen: dict[int, float] = {}  # tick -> when its state reached the relay (the last few)
+        self.armed = False
+        self.arm_after_s = arm_after_s
+        self.t0 = t0
+
+    def _schedule(self, net: NetworkSection) -> frozenset[int]:
+        if net.blackout > 0 and self.horizon is None:
+            raise ValueError("a blackout needs the episode horizon (Relay(horizon=T), --horizon)")
+        return blackout_schedule(net.blackout_seed, net.blackout, self.horizon or 0)
+
+    def update(self, changes: dict) -> NetworkSection:
+        """Change settings (validated; raises pydantic.ValidationError or ValueError). A new
+        blackout fraction or seed recomputes the schedule."""
+        net = NetworkSection.model_validate({**self.settings.model_dump(), **changes})
+        self.blackout = self._schedule(net)
+        self.settings = net
+        return self.settings
+
+    def set_tick(self, tick: int, positions=None, now: float = 0.0) -> None:
+        """The world's state of ``tick`` came at ``now`` (arms the decisions; positions [N, 2]
+        feed the radio range)."""
+        if positions is not None:  # copy-on-write: the datapath thread reads it without a lock
+            kept = {t: p for t, p in self.positions.items() if t >= tick - 8}
+            kept[tick] = np.asarray(positions, dtype=np.float64)
+            self.positions = kept
+        if tick not in self.tick_seen:
+            seen = {t: at for t, at in self.tick_seen.items() if t >= tick - 8}
+            seen[tick] = now
+            self.tick_seen = seen  # copy-on-write, as positions
+        self.tick = max(self.tick, tick)
+        self.armed = True
+
+    def check_state_tick(self, tick: int) -> None:
+        """Reject (WireError) a world state far past the latest: the world publishes every tick,
+        in order, so a jump of more than ``STATE_AHEAD`` is not the world's (a forged state with
+        tick 10^6 would otherwise make every real message look stale)."""
+        if self.max_tick is not None and tick > self.max_tick:
+            raise wire.WireError("future", f"state tick {tick} > the run's last tick {self.max_tick}")
+        if self.tick >= 0 and tick > self.tick + STATE_AHEAD:
+            raise wire.WireError("future", f"state tick {tick} > latest {self.tick} + {STATE_AHEAD}")
+
+    def is_armed(self, now: float) -> bool:
+        if not self.armed and self.arm_after_s is not None and now - self.t0 >= self.arm_after_s:
+            self.armed = True
+        return self.armed
+
+    def in_range(self, tick: int, receiver: int, sender: int) -> bool:
+        """Whether agent ``receiver`` is in radio range of agent ``sender`` at ``tick`` (the
+        positions of that tick, else of the latest tick known; in range when none is known)."""
+        r = self.settings.radio_range_m
+        if r is None:
+            return True
+        cached = self._in_range
+        if (cached is None or cached[0] != tick or cached[2] != r
+                or (not cached[3] and tick in self.positions)):
+            known = self.positions
+            pos = known.get(tick)
+            exact = pos is not None
+            if pos is None:
+                if not known:
+                    return True
+                pos = known[max(known)]
+            cached = self._in_range = (tick, in_radio_range(pos, r), r, exact)
+        m = cached[1]
+        if receiver >= m.shape[0] or sender >= m.shape[0]:
+            return True
+        return bool(m[receiver, sender])
+
+    def awaits_state(self, hdr) -> bool:
+        """Radio range on and this message's tick newer than every position known: the world's
+        state of that tick is still on its way (published before the tick's observations, but
+        on another path)."""
+        return (hdr is not None and self.settings.radio_range_m is not None and bool(self.positions)
+                and hdr[0] > max(self.positions))
+
+    def uplink(self, link: int, size: int, radio: bool, now: float) -> str:
+        """A datagram from link ``link``'s agent towards the router: EXEMPT, DELIVER or DROP
+        (``uplink_loss``: lost for every receiver at once)."""
+        net = self.settings
+        if not radio and (size < net.exempt_below_bytes or not self.is_armed(now)):
+            return EXEMPT
+        if net.uplink_loss > 0 and self.uplinks[link].rng.random() < net.uplink_loss:
+            return DROP
+        return DELIVER
+
+    def downlink(self, link: int, size: int, hdr, now: float) -> tuple[str, float]:
+        """A datagram from the router to link ``link``'s agent (``hdr``: its radio trailer
+        (tick, sender), or None): the verdict and, for DELIVER, the delay to add (latency and
+        jitter). Draws from the link's loss model once per radio message that reaches the loss
+        decision (and its jitter once per delivered one)."""
+        net = self.settings
+        if hdr is None and (size < net.exempt_below_bytes or not self.is_armed(now)):
+            return EXEMPT, 0.0
+        blacked = False
+        if hdr is not None:
+            tick, sender = hdr
+            if tick < self.tick:  # the world has moved on: no receiver can use it any more
+                return STALE, 0.0
+            if not self.tombstones and now - self.tick_seen.get(tick, now) > net.lifetime_s():
+                return EXPIRED, 0.0
+            if net.radio_range_m is not None and not self.in_range(tick, self.agents[link], sender):
+                return OUT_OF_RANGE, 0.0
+            blacked = tick in self.blackout
+        # a foreign data datagram (no trailer) meets the loss model too, with no tick to black out
+        model = self.links[link]
+        if blacked or model.drop(net):
+            return DROP, 0.0
+        delay = net.latency_ms * 1e-3
+        if net.jitter_ms > 0:
+            delay += max(0.0, model.rng.gauss(0.0, net.jitter_ms * 1e-3))
+        return DELIVER, delay
+
+
 class _Counters:
     __slots__ = ("up_sent", "up_dropped", "down_sent", "down_dropped", "down_delivered", "exempt",
                  "out_of_range", "stale", "expired")
@@ -147,20 +295,20 @@ class Relay:
     def __init__(self, upstream: tuple[str, int], ports: list[int], settings: NetworkSection | None = None,
                  seed: int = 0, host: str = "127.0.0.1", arm_after_s: float | None = None,
                  horizon: int | None = None, merge_bytes: int = RADIO_RX_BUFFER_BYTES,
-                 max_tick: int | None = None, tombstones: bool = False) -> None:
+                 max_tick: int | None = None, tombstones: bool = False, agents: list[int] | None = None) -> None:
+        """``agents``: the agent of each port (default: port k is agent k; a joining host's
+        relay serves only its own agents)."""
         self.upstream = upstream
+        self.merge_bytes = int(merge_bytes)  # largest merged datagram (0: never merge)
+        self._t0 = time.monotonic()
         # lockstep: a dropped radio message is passed as a tombstone (wire.mark_lost), so each
         # receiver knows every message's fate and waits for all of them instead of a wall-clock
         # window; no lifetime expiry then (a lockstep tick takes as long as it takes)
-        self.tombstones = bool(tombstones)
-        self.max_tick = max_tick  # the run's last tick: a state past it is not the world's
-        self.merge_bytes = int(merge_bytes)  # largest merged datagram (0: never merge)
-        self.horizon = horizon  # T of the blackout schedule (the episode's time limit in ticks)
-        self.settings = settings or NetworkSection()
-        self.blackout = self._schedule(self.settings)
-        self.positions: dict[int, np.ndarray] = {}  # tick -> [N, 2], the last few ticks
-        self._in_range: tuple | None = None  # (tick, [N, N] mask, range, exact tick)
-        self.seed = int(self.settings.seed if self.settings.seed is not None else seed)
+        self.decide = LossDecider(list(range(len(ports))) if agents is None else list(agents), settings,
+                                  seed=seed, horizon=horizon, max_tick=max_tick, tombstones=tombstones,
+                                  arm_after_s=arm_after_s, t0=self._t0)
+        if len(self.decide.agents) != len(ports):
+            raise ValueError(f"{len(ports)} relay ports for {len(self.decide.agents)} agents")
         self.sel = selectors.DefaultSelector()
         self.listen: list[socket.socket] = []
         for p in ports:
@@ -171,8 +319,6 @@ class Relay:
             self.sel.register(s, selectors.EVENT_READ, ("listen", len(self.listen)))
             self.listen.append(s)
         self.ports = [s.getsockname()[1] for s in self.listen]
-        self.links = [LinkModel(self.seed * 1_000_003 + i) for i in range(len(ports))]
-        self.uplinks = [LinkModel(self.seed * 1_000_003 + 500_000 + i) for i in range(len(ports))]
         self.counters = [_Counters() for _ in ports]
         self.clients: dict[tuple[int, tuple], _Client] = {}  # (link, client address) -> its upstream
         self.clients_per_link = CLIENTS_PER_LINK
@@ -185,11 +331,6 @@ class Relay:
         self.last_down = [0.0] * len(ports)  # link -> when it last passed a datagram to its agent
         self.last_up = [0.0] * len(ports)  # link -> ... to the router
         self._seq = 0
-        self.tick = -1
-        self.tick_seen: dict[int, float] = {}  # tick -> when its state reached the relay (the last few)
-        self.armed = False
-        self._t0 = time.monotonic()
-        self.arm_after_s = arm_after_s
         self.rejected = wire.RejectCounter()
         self.reaped = 0  # upstream sockets closed because their client went quiet
         self._stop = threading.Event()
@@ -202,32 +343,31 @@ class Relay:
         self.sel.register(self._wake_r, selectors.EVENT_READ, ("wake", None))
 
     # ---------------------------------------------------------------- control
-    def _schedule(self, net: NetworkSection) -> frozenset[int]:
-        if net.blackout > 0 and self.horizon is None:
-            raise ValueError("a blackout needs the episode horizon (Relay(horizon=T), --horizon)")
-        return blackout_schedule(net.blackout_seed, net.blackout, self.horizon or 0)
+    # the decisions' state, read as the relay's own (one object decides: self.decide)
+    settings = property(lambda self: self.decide.settings)
+    blackout = property(lambda self: self.decide.blackout)
+    tick = property(lambda self: self.decide.tick)
+    tick_seen = property(lambda self: self.decide.tick_seen)
+    positions = property(lambda self: self.decide.positions)
+    links = property(lambda self: self.decide.links)
+    tombstones = property(lambda self: self.decide.tombstones)
+
+    @property
+    def armed(self) -> bool:
+        return self.decide.armed
+
+    @armed.setter
+    def armed(self, value: bool) -> None:
+        self.decide.armed = bool(value)
 
     def update(self, changes: dict) -> NetworkSection:
         """Change settings while running (validated; raises pydantic.ValidationError or
         ValueError). A new blackout fraction or seed recomputes the schedule."""
-        merged = {**self.settings.model_dump(), **changes}
-        net = NetworkSection.model_validate(merged)
-        self.blackout = self._schedule(net)
-        self.settings = net
-        return self.settings
+        return self.decide.update(changes)
 
     def set_tick(self, tick: int, positions=None) -> None:
         """The world's state of ``tick`` (arms the relay; positions [N, 2] feed the radio range)."""
-        if positions is not None:  # copy-on-write: the datapath thread reads it without a lock
-            kept = {t: p for t, p in self.positions.items() if t >= tick - 8}
-            kept[tick] = np.asarray(positions, dtype=np.float64)
-            self.positions = kept
-        if tick not in self.tick_seen:
-            seen = {t: at for t, at in self.tick_seen.items() if t >= tick - 8}
-            seen[tick] = time.monotonic()
-            self.tick_seen = seen  # copy-on-write, as positions
-        self.tick = max(self.tick, tick)
-        self.armed = True
+        self.decide.set_tick(tick, positions, time.monotonic())
         if self.held:
             try:
                 self._wake_w.send(b"!")
@@ -235,26 +375,10 @@ class Relay:
                 pass
 
     def in_range(self, tick: int, receiver: int, sender: int) -> bool:
-        """Whether ``receiver`` is in radio range of ``sender`` at ``tick`` (the positions of that
-        tick, else of the latest tick known; in range when no position is known)."""
-        r = self.settings.radio_range_m
-        if r is None:
-            return True
-        cached = self._in_range
-        if (cached is None or cached[0] != tick or cached[2] != r
-                or (not cached[3] and tick in self.positions)):
-            known = self.positions
-            pos = known.get(tick)
-            exact = pos is not None
-            if pos is None:
-                if not known:
-                    return True
-                pos = known[max(known)]
-            cached = self._in_range = (tick, in_radio_range(pos, r), r, exact)
-        m = cached[1]
-        if receiver >= m.shape[0] or sender >= m.shape[0]:
-            return True
-        return bool(m[receiver, sender])
+        return self.decide.in_range(tick, receiver, sender)
+
+    def check_state_tick(self, tick: int) -> None:
+        self.decide.check_state_tick(tick)
 
     def stop(self) -> None:
         self._stop.set()
@@ -262,7 +386,7 @@ class Relay:
     def stats(self) -> wire.LinkStats:
         c = self.counters
         return wire.LinkStats(
-            time=time.monotonic() - self._t0, tick=self.tick, agents=list(range(len(c))),
+            time=time.monotonic() - self._t0, tick=self.tick, agents=list(self.decide.agents),
             up_sent=[x.up_sent for x in c], up_dropped=[x.up_dropped for x in c],
             down_sent=[x.down_sent for x in c], down_dropped=[x.down_dropped for x in c],
             down_delivered=[x.down_delivered for x in c], exempt=[x.exempt for x in c],
@@ -271,11 +395,6 @@ class Relay:
         )
 
     # ---------------------------------------------------------------- datapath
-    def _is_armed(self, now: float) -> bool:
-        if not self.armed and self.arm_after_s is not None and now - self._t0 >= self.arm_after_s:
-            self.armed = True
-        return self.armed
-
     def _adopt_keepalive(self, data: bytes) -> None:
         """Remember a KeepAlive frame passing through (the form the stand-ins then use)."""
         if len(data) == 1 and data[0] & 0x1F == _ZENOH_KEEPALIVE_ID:
@@ -287,15 +406,6 @@ class Relay:
         if self.keepalive is None or now - last_passed < KEEPALIVE_S:
             return None
         return self.keepalive
-
-    def check_state_tick(self, tick: int) -> None:
-        """Reject (WireError) a world state far past the latest: the world publishes every tick,
-        in order, so a jump of more than ``STATE_AHEAD`` is not the world's (a forged state with
-        tick 10^6 would otherwise make every real message look stale)."""
-        if self.max_tick is not None and tick > self.max_tick:
-            raise wire.WireError("future", f"state tick {tick} > the run's last tick {self.max_tick}")
-        if self.tick >= 0 and tick > self.tick + STATE_AHEAD:
-            raise wire.WireError("future", f"state tick {tick} > latest {self.tick} + {STATE_AHEAD}")
 
     def _client_socket(self, link: int, addr, now: float) -> socket.socket | None:
         """The upstream socket of this client of ``link``: a new one while the link has fewer
@@ -339,14 +449,15 @@ class Relay:
         up = self._client_socket(link, addr, now)
         if up is None:
             return
-        net, c = self.settings, self.counters[link]
+        c = self.counters[link]
         radio = wire.radio_trailer(data) is not None
-        if not radio and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
+        verdict = self.decide.uplink(link, len(data), radio, now)
+        if verdict == EXEMPT:
             c.exempt += 1
             self._adopt_keepalive(data)
         else:
             c.up_sent += 1
-            if net.uplink_loss > 0 and self.uplinks[link].rng.random() < net.uplink_loss:
+            if verdict == DROP:
                 c.up_dropped += 1
                 lost = wire.mark_lost(data) if (self.tombstones and radio) else None
                 data = lost if lost is not None else self._stand_in(self.last_up[link], now)
@@ -360,11 +471,7 @@ class Relay:
             pass
 
     def _awaits_state(self, hdr) -> bool:
-        """Radio range on and this message's tick newer than every position the relay knows:
-        the world's state of that tick is still on its way (it is published before the tick's
-        observations, but on another path)."""
-        return (hdr is not None and self.settings.radio_range_m is not None and bool(self.positions)
-                and hdr[0] > max(self.positions))
+        return self.decide.awaits_state(hdr)
 
     def _release_held(self, now: float) -> float | None:
         """Pass on each link's held datagrams, in order, once their tick's positions are known
@@ -402,26 +509,16 @@ class Relay:
             c.exempt += 1
             self._send_in_order(link, data, addr, now, net.latency_ms * 1e-3, frame)
             return
-        if hdr is None and (len(data) < net.exempt_below_bytes or not self._is_armed(now)):
+        verdict, delay = self.decide.downlink(link, len(data), hdr, now)
+        if verdict == EXEMPT:
             c.exempt += 1
             self._adopt_keepalive(data)
+        elif verdict in (STALE, EXPIRED, OUT_OF_RANGE):  # not sent to the receiver: not a loss
+            setattr(c, verdict, getattr(c, verdict) + 1)
+            return
         else:
-            if hdr is not None:
-                tick, sender = hdr
-                if tick < self.tick:  # the world has moved on: no receiver can use it any more
-                    c.stale += 1
-                    return
-                if not self.tombstones and now - self.tick_seen.get(tick, now) > net.lifetime_s():
-                    c.expired += 1  # every window closed
-                    return
-                if net.radio_range_m is not None and not self.in_range(tick, link, sender):
-                    c.out_of_range += 1
-                    return
-                blacked = tick in self.blackout
-            else:  # a foreign data datagram: the loss model, no tick to black out
-                blacked = False
             c.down_sent += 1
-            if blacked or self.links[link].drop(net):
+            if verdict == DROP:
                 c.down_dropped += 1
                 lost = wire.mark_lost(data) if (self.tombstones and hdr is not None) else None
                 if lost is not None:  # the receiver learns the message is lost, not what it said,
@@ -435,9 +532,6 @@ class Relay:
                     self._deliver(link, stand_in, addr, now)
                 return
             c.down_delivered += 1
-            delay = net.latency_ms * 1e-3
-            if net.jitter_ms > 0:
-                delay += max(0.0, self.links[link].rng.gauss(0.0, net.jitter_ms * 1e-3))
         self._send_in_order(link, data, addr, now, delay, hdr is not None and frame)  # radio: mergeable
 
     def _send_in_order(self, link: int, data: bytes, addr, now: float, delay: float, radio: bool) -> None:

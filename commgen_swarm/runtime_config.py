@@ -287,6 +287,15 @@ class RunSpec(BaseModel):
     zenoh_config: str | None = Field(
         None, description="a Zenoh JSON5 config file every router and session of the run starts from "
         "(the runtime's own settings override it: see docs/SECURITY.md)")
+    tls: dict[str, str] | None = Field(
+        None, description="this host's TLS files for a run across hosts: {ca, cert, key} paths "
+        "(commgen_swarm.tls); None on one host")
+    agent_hosts: list[int] = Field(
+        default_factory=list, description="[N] where each agent runs: -1 the launching host, k "
+        "remote host k (a `join`); empty: every agent on the launching host")
+    host_names: list[str] = Field(
+        default_factory=list, description="names of the remote hosts, by index (their join files "
+        "are host<k>.json)")
 
     @property
     def n(self) -> int:
@@ -304,7 +313,20 @@ class RunSpec(BaseModel):
         credential (security on)."""
         connect = self.radio_connect[radio_agent] if (radio_agent is not None and self.radio_connect) \
             else self.sensing_connect
-        return {"connect": list(connect), "config_file": self.zenoh_config, "credential": self.credential(name)}
+        return {"connect": list(connect), "config_file": self.zenoh_config, "credential": self.credential(name),
+                "tls": self.tls}
+
+    def host_of(self, i: int) -> int:
+        """Where agent ``i`` runs: -1 the launching host, k remote host k."""
+        return self.agent_hosts[i] if self.agent_hosts else -1
+
+    def agents_on(self, host: int) -> list[int]:
+        """The agents that run on ``host`` (-1: the launching host)."""
+        return [i for i in range(self.n) if self.host_of(i) == host]
+
+    def remote_hosts(self) -> int:
+        """How many remote hosts join this run."""
+        return max(self.agent_hosts, default=-1) + 1
 
     def credential(self, name: str) -> tuple[str, str] | None:
         """(user, password) of process ``name`` from the run's credentials folder (None when the
@@ -349,6 +371,8 @@ class RunSpec(BaseModel):
             raise ValueError(f"unknown policies {bad}; choose from {POLICY_NAMES}")
         if "commgen" in self.policies and not self.checkpoint:
             raise ValueError("commgen agents need a checkpoint")
+        if self.agent_hosts and (len(self.agent_hosts) != n or min(self.agent_hosts) < -1):
+            raise ValueError(f"agent_hosts must list {n} host indices >= -1, got {self.agent_hosts}")
         if self.radio_connect and len(self.radio_connect) != n:
             raise ValueError(f"radio_connect must list {n} agents, got {len(self.radio_connect)}")
         for name in ("start", "goal"):

@@ -34,9 +34,26 @@ _ALL = ["put", "delete", "declare_subscriber", "query", "reply", "declare_querya
 _DECLARATIONS = ["declare_subscriber", "declare_queryable", "declare_liveliness_subscriber"]
 
 
-def process_names(n: int) -> list[str]:
-    """Every credential name of an ``n``-agent run."""
-    return ["world", *(f"agent{i}" for i in range(n)), "recorder", "relay", ROUTER_LINK, OPERATOR]
+def process_names(n: int, remote_hosts: int = 0) -> list[str]:
+    """Every credential name of an ``n``-agent run (and of its ``remote_hosts`` joining hosts:
+    :func:`host_names`)."""
+    hosts = [name for k in range(remote_hosts) for name in host_names(k)]
+    return ["world", *(f"agent{i}" for i in range(n)), "recorder", "relay", ROUTER_LINK, OPERATOR, *hosts]
+
+
+def host_relay(k: int) -> str:
+    """Remote host k's relay (its control session on the sensing router)."""
+    return f"relay_h{k}"
+
+
+def host_radio(k: int) -> str:
+    """Remote host k's radio router (its link to the launching host's radio router)."""
+    return f"radio_h{k}"
+
+
+def host_names(k: int) -> list[str]:
+    """The credentials of remote host k's own infrastructure (its agents use agent<i>)."""
+    return [host_relay(k), host_radio(k)]
 
 
 def _private_write(path: Path, text: str) -> None:
@@ -46,13 +63,18 @@ def _private_write(path: Path, text: str) -> None:
     os.chmod(path, 0o600)  # also when the file was there before
 
 
-def make_credentials(out_dir: str | Path, n: int) -> Path:
+def make_credentials(out_dir: str | Path, n: int, remote_hosts: int = 0) -> Path:
     """Fresh credentials for every process of an ``n``-agent run in ``out_dir/credentials``
     (replacing any there): 0700 folder, 0600 files. Returns the folder."""
-    folder = Path(out_dir) / CREDENTIALS_DIR
+    table = {name: secrets.token_urlsafe(24) for name in process_names(n, remote_hosts)}
+    return write_credentials(Path(out_dir) / CREDENTIALS_DIR, table)
+
+
+def write_credentials(folder: Path, table: dict[str, str]) -> Path:
+    """A credentials folder (0700) holding ``table`` (user -> password): the dictionary and one
+    Zenoh config fragment per user (0600 files). Returns the folder."""
     folder.mkdir(parents=True, exist_ok=True)
     os.chmod(folder, 0o700)
-    table = {name: secrets.token_urlsafe(24) for name in process_names(n)}
     _private_write(folder / DICTIONARY_FILE, "".join(f"{u}:{p}\n" for u, p in table.items()))
     for user, password in table.items():
         fragment = {"transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}
@@ -111,7 +133,7 @@ def _acl(policies: list[tuple[dict, list[dict]]]) -> dict:
             "policies": pols}
 
 
-def sensing_acl(run_id: str, n: int) -> dict:
+def sensing_acl(run_id: str, n: int, remote_hosts: int = 0) -> dict:
     """The sensing router's rules: only the world puts observations, state, events, outcome and
     end and answers the meta query; agent i puts only its action and telemetry and reads only its
     observation, the end and the rejoin request; the recorder reads; the relay reads the state and
@@ -121,7 +143,7 @@ def sensing_acl(run_id: str, n: int) -> dict:
     policies = [
         (user("world"), _role_rules("world", p, puts=["world/**", "obs/*"], reads=["act/*", "telemetry/*"],
                                     tokens=["alive/world/0"], alive_reads=["alive/**"],
-                                    queryables=["world/meta"])),
+                                    queryables=["world/meta"], queries=["host/*"])),
         (user("recorder"), _role_rules("recorder", p, reads=["world/**", "telemetry/*", "radio_stats"],
                                        tokens=["alive/recorder/0"], queries=["world/meta"])),
         (user("relay"), _role_rules("relay", p, puts=["radio_stats"], reads=["world/state", "ctrl/radio"],
@@ -134,17 +156,31 @@ def sensing_acl(run_id: str, n: int) -> dict:
         policies.append((user(f"agent{i}"), _role_rules(
             f"agent{i}", p, puts=[f"act/{i}", f"telemetry/{i}"], reads=[f"obs/{i}", "world/end", "world/rejoin"],
             tokens=[f"alive/agent/{i}"], alive_reads=["alive/world/0"])))
+    for k in range(remote_hosts):  # a joining host's relay: the world's clock and the radio model
+        name = host_relay(k)
+        policies.append((user(name), _role_rules(name, p, reads=["world/state", "ctrl/radio"],
+                                                 queryables=[f"host/{k}"])))
     return _acl(policies)
 
 
-def radio_acl(run_id: str, n: int) -> dict:
+def radio_acl(run_id: str, n: int, hosts: dict[int, list[int]] | None = None,
+              agents: list[int] | None = None, upstream: str = "tcp") -> dict:
     """The radio router's rules: agent i's radio session puts only ``radio/<i>`` and declares only
-    its own radio token, and hears every agent's radio; its link to the sensing router (the only
-    TCP link: the radio router listens on UDP only) carries what that router admitted."""
+    its own radio token, and hears every agent's radio; its link upstream (the only ``upstream``
+    link: the radio router listens on UDP, and on TLS for joining hosts' radio routers) carries
+    what the router there admitted: the sensing router (``tcp``) on the launching host, the
+    launching host's radio router (``tls``) on a joining host. ``hosts``: remote host k -> its
+    agents, whose radio router (user ``radio_h<k>``) may put only those agents' messages and
+    tokens; ``agents``: the agents of this host's own sessions (default all)."""
     p = f"commgen/{run_id}"
-    policies = [({"id": "sensing_link", "link_protocols": ["tcp"]},
-                 [_rule("sensing_link:all", _ALL, ["ingress", "egress"], [f"{p}/**"])])]
-    for i in range(n):
+    policies = [({"id": "upstream_link", "link_protocols": [upstream]},
+                 [_rule("upstream_link:all", _ALL, ["ingress", "egress"], [f"{p}/**"])])]
+    for i in (range(n) if agents is None else agents):
         policies.append(({"id": f"agent{i}", "usernames": [f"agent{i}"]}, _role_rules(
             f"agent{i}", p, puts=[f"radio/{i}"], reads=["radio/*"], tokens=[f"alive/radio/{i}"])))
+    for k, theirs in sorted((hosts or {}).items()):
+        name = host_radio(k)
+        policies.append(({"id": name, "usernames": [name]}, _role_rules(
+            name, p, puts=[f"radio/{i}" for i in theirs], reads=["radio/*"],
+            tokens=[f"alive/radio/{i}" for i in theirs])))
     return _acl(policies)

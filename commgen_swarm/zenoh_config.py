@@ -108,10 +108,12 @@ def session_config(
     radio: bool = False,
     low_latency: bool = False,
     credential: tuple[str, str] | None = None,
+    tls: dict | None = None,
 ) -> zenoh.Config:
     """A Zenoh config: loopback-friendly, no scouting, no shared memory, no timestamps.
     ``credential``: (user, password) this session authenticates with (a run's, see
-    :mod:`commgen_swarm.security`).
+    :mod:`commgen_swarm.security`); ``tls``: the run's CA and this host's certificate and key
+    (``{"ca", "cert", "key"}`` paths, :mod:`commgen_swarm.tls`) for its ``tls/`` links.
 
     radio=True adds the radio-plane transport settings (batching off, lease 10 s, 10 keep-alives
     per lease); low_latency=True (sensing sessions only) Zenoh's low-latency transport
@@ -146,6 +148,24 @@ def session_config(
     if credential is not None:
         _set(conf, "transport/auth/usrpwd/user", credential[0])
         _set(conf, "transport/auth/usrpwd/password", credential[1])
+    if tls is not None:
+        tls_settings(conf, tls, listen=(mode == "router"))
+    return conf
+
+
+def tls_settings(conf: zenoh.Config, tls: dict, listen: bool = False) -> zenoh.Config:
+    """Mutual TLS with a run's own CA on every ``tls/`` link of this config: the other end must
+    show a certificate that CA signed (a router: its clients too), and a connecting end checks
+    that the router's certificate names the address it dialled. ``listen``: this is a router
+    that serves ``tls/`` endpoints with the same certificate."""
+    _set(conf, "transport/link/tls/root_ca_certificate", str(tls["ca"]))
+    _set(conf, "transport/link/tls/enable_mtls", True)
+    _set(conf, "transport/link/tls/verify_name_on_connect", True)
+    _set(conf, "transport/link/tls/connect_certificate", str(tls["cert"]))
+    _set(conf, "transport/link/tls/connect_private_key", str(tls["key"]))
+    if listen:
+        _set(conf, "transport/link/tls/listen_certificate", str(tls["cert"]))
+        _set(conf, "transport/link/tls/listen_private_key", str(tls["key"]))
     return conf
 
 
@@ -183,18 +203,19 @@ def radio_transport(conf: zenoh.Config, buffers: bool = True, lockstep: bool = F
 def router_config(listen, radio: bool = True, config_file: str | None = None, connect=(),
                   radio_buffers: bool = True, low_latency: bool = False, dictionary_file: str | None = None,
                   access_control: dict | None = None, credential: tuple[str, str] | None = None,
-                  lockstep: bool = False) -> zenoh.Config:
+                  lockstep: bool = False, tls: dict | None = None) -> zenoh.Config:
     """A router listening on ``listen`` (TCP for sensing, UDP for the radio plane), optionally
     joined to other routers (``connect``); ``radio_buffers=False`` keeps Zenoh's own buffer and
     batch sizes (the sensing router); ``low_latency`` (the sensing router only): the low-latency
     transport's 32 KiB batches instead, and larger messages dropped on arrival
     (:func:`sensing_transport`); ``dictionary_file``, ``access_control``: the run's user/password
     table and role rules; ``credential``: what this router presents to the routers it connects to;
-    ``lockstep``: the radio plane holds a message in a full queue rather than drop it."""
+    ``lockstep``: the radio plane holds a message in a full queue rather than drop it; ``tls``:
+    :func:`tls_settings` (a router serving or dialling ``tls/`` endpoints of a run across hosts)."""
     if low_latency and radio_buffers:
         raise ValueError("only the sensing router (radio_buffers=False) may use the low-latency transport")
     conf = session_config("router", listen=listen, connect=connect, config_file=config_file,
-                          low_latency=low_latency, credential=credential)
+                          low_latency=low_latency, credential=credential, tls=tls)
     # authentication and access control (a run's: commgen_swarm.security); a session without a
     # credential in the dictionary is refused, every message filtered by its sender's role
     if dictionary_file is not None:
