@@ -9,6 +9,7 @@ prints figures also writes them as JSON with ``--json PATH``).
     commgen-swarm eval --policy cadrl --agents 4,6,8 --noncooperative 0,2 --episodes 100
     commgen-swarm train training/configs/default.yaml
     commgen-swarm launch scenarios/random_4.yaml --view
+    commgen-swarm join tls/10.0.0.1:7447 --agents 4-7 --credentials host0.json
     commgen-swarm sweep scenarios/random_4.yaml --loss 0,0.5,0.95 --runs 5
     commgen-swarm schema
 """
@@ -201,6 +202,7 @@ def cmd_schema(args) -> int:
 DELEGATED = {
     "train": ("training.train", "train a commgen policy from a config YAML"),
     "launch": ("world.launcher", "run a scenario as a Zenoh-networked multi-process swarm"),
+    "join": ("world.join", "run some agents of a run launched on another host (launch --remote-agents)"),
     "sweep": ("world.sweep", "network-fault sweep over the real lossy radio"),
     "bench": ("commgen_swarm.bench", "speed benchmarks (decision time, throughput)"),
     "reproduce": ("training.reproduce", "reproduce the paper's experiments into RESULTS.md"),

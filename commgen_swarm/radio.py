@@ -678,9 +678,13 @@ def merge_frames(items: list, limit: int) -> list[tuple[bytes, object]]:
 
 
 # -------------------------------------------------------------------- process entry point
-def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | None) -> None:
-    """Run the relay with its Zenoh control session (ticks in, control in, counters out)."""
+def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | None,
+          host: int | None = None) -> None:
+    """Run the relay with its Zenoh control session (ticks in, control in, counters out).
+    ``host``: the relay of joining host k: it publishes no counters (the launching host's relay
+    does, for the recorder) and answers the world's ``host/<k>`` query with where it runs."""
     session = None
+    report = None
     if run_id is not None:
         import zenoh
 
@@ -705,20 +709,23 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
         guard = relay.rejected.guard
         subs = [session.declare_subscriber(keys.state, guard("state", on_state)),
                 session.declare_subscriber(keys.radio_control, guard("radio_control", on_control))]
-        pub = session.declare_publisher(keys.radio_stats)
-        token = session.liveliness().declare_token(keys.alive("relay", 0))
+        if host is None:
+            pub = session.declare_publisher(keys.radio_stats)
+            subs.append(session.liveliness().declare_token(keys.alive("relay", 0)))
 
-        def report(r: Relay) -> None:
-            pub.put(wire.encode_link_stats(r.stats()))
-    else:
-        report = None
+            def report(r: Relay) -> None:
+                pub.put(wire.encode_link_stats(r.stats()))
+        else:
+            about = json.dumps({"host": host, "hostname": socket.gethostname(), "agents": relay.decide.agents})
+            subs.append(session.declare_queryable(
+                keys.host(host), guard("host_query", lambda q: q.reply(keys.host(host), about))))
     try:
         relay.run(on_tick=report)
     finally:
         if session is not None:
             try:
-                pub.put(wire.encode_link_stats(relay.stats()))
-                token.undeclare()
+                if report is not None:
+                    report(relay)
                 for s in subs:
                     s.undeclare()
             finally:

@@ -12,7 +12,7 @@
                            ``host<k>``
 
 Only the CA certificate and host k's own key and certificate go into host k's join file
-(:mod:`commgen_swarm.join`).
+(:mod:`world.join`).
 """
 
 from __future__ import annotations

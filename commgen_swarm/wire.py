@@ -213,6 +213,14 @@ class Keys:
     def act(self, i: int) -> str:
         return f"{self.prefix}/act/{int(i)}"
 
+    def host(self, k: int) -> str:
+        """Joining host k's relay answers here where it runs (a run across hosts)."""
+        return f"{self.prefix}/host/{int(k)}"
+
+    @property
+    def host_all(self) -> str:
+        return f"{self.prefix}/host/*"
+
     def radio(self, i: int) -> str:
         return f"{self.prefix}/radio/{int(i)}"
 

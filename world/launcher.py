@@ -68,6 +68,7 @@ from commgen_swarm.runtime_config import STARTED_FILE, NetworkSection, RunSpec, 
 from commgen_swarm.zenoh_config import free_ports
 
 _PR_SET_PDEATHSIG = 1
+LOST_FILE = "lost_agents.json"  # the world lists agents whose liveliness token left mid-run
 ROUTER_GRACE_S = 3.0  # a router closing its sessions (UDP links through the relay linger) may take a moment
 
 
@@ -152,14 +153,15 @@ def fork_child(name: str, role: str, target, log_path: str | None) -> Child:
 # ------------------------------------------------------------------------ child bodies
 def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = True,
                low_latency: bool = False, config_file: str | None = None, ready: str | None = None,
-               security: dict | None = None, lockstep: bool = False) -> int:
+               security: dict | None = None, lockstep: bool = False, tls: dict | None = None) -> int:
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (not the
     radio plane's small buffers: it carries whole-swarm observations and states); ``low_latency``:
     Zenoh's low-latency transport with 32 KiB batches, see
     :func:`commgen_swarm.zenoh_config.sensing_transport`; ``ready``: a file written once it
     listens; ``security``: :func:`~commgen_swarm.zenoh_config.router_config`'s
     ``dictionary_file``, ``access_control`` and ``credential``; ``lockstep``: the radio plane's
-    queues hold messages rather than drop them."""
+    queues hold messages rather than drop them; ``tls``: the TLS files of a router serving (or
+    dialling) ``tls/`` endpoints (:func:`commgen_swarm.zenoh_config.tls_settings`)."""
     import threading
 
     import zenoh
@@ -171,7 +173,7 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with zenoh.open(router_config(listen, connect=list(connect), radio_buffers=radio_plane,
                                   low_latency=low_latency, config_file=config_file, lockstep=lockstep,
-                                  **(security or {}))):
+                                  tls=tls, **(security or {}))):
         print(f"router listening on {listen}" + (f", joined to {list(connect)}" if connect else "")
               + (" (authentication and access control on)" if security else ""), flush=True)
         if ready:
@@ -190,9 +192,10 @@ def router_security(spec: RunSpec, plane: str) -> dict | None:
     folder = Path(spec.credentials_dir)
     if plane == "sensing":
         return {"dictionary_file": str(folder / security.DICTIONARY_FILE),
-                "access_control": security.sensing_acl(spec.run_id, spec.n)}
+                "access_control": security.sensing_acl(spec.run_id, spec.n, spec.remote_hosts())}
+    hosts = {k: spec.agents_on(k) for k in range(spec.remote_hosts())}
     return {"dictionary_file": str(folder / security.DICTIONARY_FILE),
-            "access_control": security.radio_acl(spec.run_id, spec.n),
+            "access_control": security.radio_acl(spec.run_id, spec.n, hosts=hosts, agents=spec.agents_on(-1)),
             "credential": spec.credential(security.ROUTER_LINK)}
 
 
@@ -215,15 +218,20 @@ def write_rejects(spec: RunSpec, name: str, counts: dict[str, int]) -> None:
         pass
 
 
-def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str]) -> int:
+def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str],
+              agents: list[int] | None = None, name: str = "relay", host: int | None = None) -> int:
+    """The lossy relay of this host's agents (``agents``, default all; ``name``: its credential;
+    ``host``: a joining host's index, whose relay answers the world's ``host/<k>`` query and
+    leaves the recorder's link counters to the launching host's relay)."""
     from commgen_swarm.radio import Relay, serve
 
     relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon(),
-                  max_tick=spec.max_tick(), tombstones=spec.runtime.mode == "lockstep")
+                  max_tick=spec.max_tick(), tombstones=spec.runtime.mode == "lockstep", agents=agents)
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
     try:
-        serve(relay, spec.run_id, spec.n, {**spec.session_kwargs("relay"), "low_latency": spec.sensing_low_latency()})
+        serve(relay, spec.run_id, spec.n, {**spec.session_kwargs(name), "low_latency": spec.sensing_low_latency()},
+              host=host)
     finally:
         write_rejects(spec, "relay", {**relay.rejected.as_dict(), "sockets_reaped": relay.reaped})
         st = relay.stats()  # the run's datagram totals, for the outcome (relay_counters)
@@ -329,10 +337,15 @@ class Launcher:
     def __init__(self, spec: RunSpec, *, record: bool = True, view: bool = False,
                  rrd_path: str | None = None, quiet: bool = False, grace_s: float = 5.0,
                  wall_timeout_s: float | None = None, extra_children=(), on_poll=None,
-                 serve_port: int | None = None, viewer_url: str | None = None) -> None:
+                 serve_port: int | None = None, viewer_url: str | None = None,
+                 listen: tuple[str, str, int] | None = None) -> None:
         """view: spawn a local viewer; serve_port: the recorder also serves the recording over
         gRPC on that port, all interfaces (a remote viewer: ``rerun rerun+http://HOST:PORT/proxy``);
-        viewer_url: it also streams to a viewer or server already running there."""
+        viewer_url: it also streams to a viewer or server already running there; listen:
+        (protocol, host, port) the routers also serve for joining hosts (sensing on port, radio
+        on port + 1; :mod:`commgen_swarm.multihost`), needed when the spec leaves agents to them."""
+        if spec.remote_hosts() and listen is None:
+            raise ValueError("agents on other hosts need --listen (the address they join)")
         if (serve_port is not None or viewer_url) and not record:
             raise ValueError("serving or streaming to a viewer needs the recorder (drop --no-record)")
         if serve_port is not None and not 1 <= serve_port <= 65535:
@@ -352,6 +365,8 @@ class Launcher:
         self.failures: list[dict] = []  # processes that died while the run needed them
         self.interrupted = 0
         self.timings: dict[str, float] = {}
+        self.listen = listen
+        self._lost_seen: set[str] = set()  # remote agents already reported lost
 
     def _log(self, msg: str) -> None:
         if not self.quiet:
@@ -423,25 +438,29 @@ class Launcher:
             if self.record:
                 import world.recorder  # noqa: F401
             self.timings["preload_s"] = time.monotonic() - t0
-            tcp, udp, *relay_ports = free_ports(2 + spec.n)
+            local = spec.agents_on(-1)
+            tcp, udp, *relay_ports = free_ports(2 + len(local))
             sensing = [f"tcp/127.0.0.1:{tcp}"]
+            port_of = dict(zip(local, relay_ports))
             spec = spec.model_copy(update={
                 "sensing_connect": sensing,
-                "radio_connect": [[f"udp/127.0.0.1:{p}"] for p in relay_ports],
+                "radio_connect": [[f"udp/127.0.0.1:{port_of[i]}"] if i in port_of else [] for i in range(spec.n)],
                 "expect_recorder": self.record,
             })
             if spec.security:  # fresh credentials per run (0600 files in the run folder)
                 from commgen_swarm.security import make_credentials
 
-                spec = spec.model_copy(update={"credentials_dir": str(make_credentials(out, spec.n))})
+                spec = spec.model_copy(update={"credentials_dir": str(make_credentials(
+                    out, spec.n, spec.remote_hosts()))})
+            spec, remote = self._prepare_remote(spec, out)
             self.spec = spec
             (out / "run.json").write_text(spec.model_dump_json(indent=1))
             logs = out / "logs"
             low_latency = spec.sensing_low_latency()
             self.children.append(fork_child(
-                "router", "router", lambda: run_router(sensing, radio_plane=False, low_latency=low_latency,
-                                                       config_file=spec.zenoh_config,
-                                                       security=router_security(spec, "sensing")),
+                "router", "router", lambda: run_router(sensing + remote["sensing"], radio_plane=False,
+                                                       low_latency=low_latency, config_file=spec.zenoh_config,
+                                                       security=router_security(spec, "sensing"), tls=spec.tls),
                 str(logs / "router.log")))
             if not _wait_port(tcp, 15.0):
                 failure = "the router did not come up"
@@ -452,16 +471,17 @@ class Launcher:
             radio_ready.unlink(missing_ok=True)
             self.children.append(fork_child(
                 "radio_router", "router",
-                lambda: run_router([f"udp/127.0.0.1:{udp}"], sensing, config_file=spec.zenoh_config,
-                                   ready=str(radio_ready), security=router_security(spec, "radio"),
-                                   lockstep=spec.runtime.mode == "lockstep"),
+                lambda: run_router([f"udp/127.0.0.1:{udp}"] + remote["radio"], sensing,
+                                   config_file=spec.zenoh_config, ready=str(radio_ready),
+                                   security=router_security(spec, "radio"),
+                                   lockstep=spec.runtime.mode == "lockstep", tls=spec.tls),
                 str(logs / "radio_router.log")))
             if not _wait_file(radio_ready, 15.0):
                 failure = "the radio router did not come up"
                 return self._finish(2, failure)
             self.timings["router_up_s"] = time.monotonic() - t0
             self.children.append(fork_child("relay", "relay",
-                                            lambda: run_relay(spec, udp, relay_ports, sensing),
+                                            lambda: run_relay(spec, udp, relay_ports, sensing, agents=local),
                                             str(logs / "relay.log")))
             if self.record:
                 argv = ["--run-id", spec.run_id, "--out", self.rrd_path or str(out / "recording.rrd"),
@@ -480,7 +500,7 @@ class Launcher:
                                                 str(logs / "recorder.log")))
             t_agents = time.monotonic()
             self.t_fork_agents = time.time()
-            for i in range(spec.n):
+            for i in local:
                 self.children.append(fork_child(f"agent{i}", "agent", lambda i=i: run_agent(spec, i),
                                                 str(logs / f"agent{i}.log")))
             self.timings["fork_agents_s"] = time.monotonic() - t_agents
@@ -491,12 +511,61 @@ class Launcher:
                                                 str(logs / f"{name}.log")))
             self._log(f"run {spec.run_id}: {spec.n} agents ({', '.join(sorted(set(spec.policies)))}), "
                       f"{spec.runtime.mode}, loss {spec.network.loss}; logs in {logs}")
+            for line in remote["notes"]:
+                self._log(line)
             return self._supervise(t0)
         finally:
             if self._running():
                 self._stop(["world", "agent", "recorder", "extra", "relay", "router"], 2.0)
             for s, h in old.items():
                 signal.signal(s, h)
+
+    def _prepare_remote(self, spec: RunSpec, out: Path) -> tuple[RunSpec, dict]:
+        """For a run across hosts: the routers' extra endpoints, the run's CA and certificates
+        (TLS), and one join file per remote host. Returns the spec (with this host's TLS files)
+        and {"sensing": [...], "radio": [...], "notes": [lines to print]}."""
+        if self.listen is None:
+            return spec, {"sensing": [], "radio": [], "notes": []}
+        from commgen_swarm import multihost
+
+        proto, host, port = self.listen
+        sensing = multihost.endpoint(proto, host, port)
+        radio = multihost.endpoint(proto, host, port + multihost.RADIO_PORT_OFFSET)
+        host_tls = ca_pem = None
+        if proto == "tls":
+            from commgen_swarm.tls import make_run_tls
+
+            folder = spec.credentials_dir or str(out / "credentials")
+            files, host_tls, ca_pem = make_run_tls(folder, spec.run_id, host, spec.remote_hosts())
+            spec = spec.model_copy(update={"tls": files.as_dict()})
+        paths = multihost.write_join_files(spec, out, sensing, radio, host_tls, ca_pem)
+        notes = [f"listening for other hosts on {sensing} (sensing) and {radio} (radio)"
+                 + ("" if proto == "tls" else ": PLAINTEXT (--insecure)")]
+        for k, path in enumerate(paths):
+            agents = multihost.format_agents(spec.agents_on(k))
+            notes.append(f"agents {agents} wait for host{k}: copy {path} there and run "
+                         f"`commgen-swarm join {sensing} --agents {agents} --credentials {path.name}` "
+                         f"(within {spec.runtime.startup_timeout_s:g} s)")
+        return spec, {"sensing": [sensing], "radio": [radio], "notes": notes}
+
+    def _check_lost_remote(self) -> None:
+        """Report each remote agent whose liveliness token left (the world writes them to
+        ``lost_agents.json`` as it retires them): a lost host is a failure of the run."""
+        if not self.spec.remote_hosts():
+            return
+        try:
+            lost = json.loads((Path(self.spec.out_dir) / LOST_FILE).read_text())
+        except (OSError, ValueError):
+            return
+        for key, info in sorted(lost.items(), key=lambda kv: int(kv[0])):
+            i = int(key)
+            if key in self._lost_seen or self.spec.host_of(i) < 0:
+                continue
+            self._lost_seen.add(key)
+            how = f"lost: its liveliness token left at tick {info.get('tick')} (host{self.spec.host_of(i)})"
+            self.failures.append({"name": f"agent{i}", "role": "remote agent", "rc": None, "how": how,
+                                  "host": self.spec.host_of(i), "at_startup": False})
+            self._log(f"agent{i} on host{self.spec.host_of(i)} {how.split(': ', 1)[1]}")
 
     def _lower_radio_plane(self) -> None:
         """Once every process is up, the radio router and relay drop to ``runtime.radio_nice``
@@ -565,6 +634,7 @@ class Launcher:
                 self._stop_in_order(sig=signal.SIGINT)
                 return self._finish(128 + self.interrupted, "interrupted")
             fatal = self._check_deaths(is_up)
+            self._check_lost_remote()
             if fatal:
                 self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
                 return self._finish(2, fatal)
@@ -576,6 +646,7 @@ class Launcher:
                 self._stop(["world", "agent", "recorder", "extra", "relay", "router"], self.grace_s)
                 return self._finish(2, f"wall-clock timeout {self.wall_timeout_s} s")
         self.timings["world_done_s"] = time.monotonic() - t0
+        self._check_lost_remote()
         try:
             up = json.loads(outcome_path.read_text()).get("agents_up_at")
             if up:
@@ -594,7 +665,9 @@ class Launcher:
             return self._finish(2, f"the world {describe_exit(world.rc)} and wrote no outcome")
         outcome = json.loads(outcome_path.read_text())
         if outcome["reason"] not in ("done", "max_steps"):
-            return self._finish(2, f"run ended: {outcome['reason']}", outcome)
+            missing = outcome.get("startup_missing")
+            return self._finish(2, f"run ended: {outcome['reason']}"
+                                + (f" (still waiting for {missing})" if missing else ""), outcome)
         if self.failures:
             return self._finish(2, "; ".join(f"{f['name']} {f['how']}" for f in self.failures), outcome)
         return self._finish(0 if all(outcome["success"]) else 1, None, outcome)
@@ -623,12 +696,16 @@ class Launcher:
 def format_outcome(outcome: dict, timings: dict | None = None) -> str:
     """The per-agent outcome table and the run's totals."""
     m = outcome.get("metrics", {})
-    rows = [f"{'agent':>5} {'policy':<15} {'status':<10} {'time_s':>7} {'path_m':>7} {'min_sep_m':>9}"]
+    hosts = outcome.get("hosts")  # a run across hosts: where each agent ran
+    width = max([len(h) for h in hosts] + [4]) if hosts else 0
+    rows = [f"{'agent':>5} {'policy':<15} {'status':<10} {'time_s':>7} {'path_m':>7} {'min_sep_m':>9}"
+            + (f" {'host':<{width}}" if hosts else "")]
     for i, st in enumerate(outcome["status"]):
         ttg = m.get("time_to_goal", [None] * len(outcome["status"]))[i]
         rows.append(f"{i:>5} {outcome['policies'][i]:<15} {st:<10} "
                     f"{(f'{ttg:.1f}' if ttg is not None and ttg == ttg else '-'):>7} "
-                    f"{m.get('path_length', [0] * (i + 1))[i]:>7.2f} {m.get('min_separation', [0] * (i + 1))[i]:>9.2f}")
+                    f"{m.get('path_length', [0] * (i + 1))[i]:>7.2f} {m.get('min_separation', [0] * (i + 1))[i]:>9.2f}"
+                    + (f" {hosts[i]:<{width}}" if hosts else ""))
     n = len(outcome["status"])
     late = outcome["late_actions"]
     exp = max(outcome["actions_expected"], 1)
@@ -794,6 +871,7 @@ def build_spec(ns) -> RunSpec:
         raise LaunchError(_one_line(str(e))) from None
     if ns.insecure:
         spec = spec.model_copy(update={"security": False})
+    spec = _remote_spec(spec, ns)
     if ns.connect_viewer:
         check_viewer_url(ns.connect_viewer)
     if ns.config:
@@ -809,6 +887,40 @@ def build_spec(ns) -> RunSpec:
     if ns.rrd:
         check_writable_folder(Path(ns.rrd).resolve().parent, "--rrd")
     return spec
+
+
+def parse_listen(ns) -> tuple[str, str, int] | None:
+    """``--listen``'s (protocol, host, port), checked (LaunchError: one line); None without it."""
+    if ns.listen is None:
+        if ns.remote_agents:
+            raise LaunchError("--remote-agents needs --listen tls/ADDR:PORT (the address the other hosts join)")
+        return None
+    from commgen_swarm.multihost import EndpointError, parse_endpoint
+
+    try:
+        return parse_endpoint(ns.listen, ns.insecure)
+    except EndpointError as e:
+        raise LaunchError(str(e)) from None
+
+
+def _remote_spec(spec: RunSpec, ns) -> RunSpec:
+    """The spec with ``--remote-agents`` groups (one remote host each) and ``--join-timeout``."""
+    from commgen_swarm.multihost import EndpointError, agent_hosts, parse_agents
+
+    try:
+        groups = [parse_agents(text, spec.n) for text in ns.remote_agents or []]
+        hosts = agent_hosts(spec.n, groups) if groups else []
+    except EndpointError as e:
+        raise LaunchError(str(e)) from None
+    if any(not g for g in groups):
+        raise LaunchError("--remote-agents: an empty group")
+    runtime = spec.runtime
+    if ns.join_timeout is not None or groups:
+        runtime = runtime.model_copy(update={"startup_timeout_s": ns.join_timeout or JOIN_TIMEOUT_S})
+    return spec.model_copy(update={"agent_hosts": hosts, "runtime": runtime})
+
+
+JOIN_TIMEOUT_S = 300.0  # a run with remote agents waits this long for them by default
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -831,13 +943,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--insecure", action="store_true",
                     help="no credentials and no access control (a debugging session: any local process "
                     "may then read and write every key of the run; docs/SECURITY.md)")
+    ap.add_argument("--listen", default=None, metavar="tls/ADDR:PORT",
+                    help="also serve other hosts' agents: the sensing router on ADDR:PORT, the radio router "
+                    "on PORT+1, mutual TLS with a per-run CA (tcp/ only with --insecure); see --remote-agents")
+    ap.add_argument("--remote-agents", action="append", default=None, metavar="RANGE",
+                    help="leave these agents (e.g. 8-15) to another host, which starts them with `commgen-swarm "
+                    "join`; repeat for more hosts (host0, host1, ...; join files in <out>/join/)")
+    ap.add_argument("--join-timeout", type=_positive_float, default=None, metavar="S",
+                    help=f"how long the world waits for every agent to come up (default {JOIN_TIMEOUT_S:g} s "
+                    "with --remote-agents)")
     add_zenoh_config_arg(ap)
     add_run_args(ap)
     ns = ap.parse_args(argv)
     try:
+        listen = parse_listen(ns)
         spec = build_spec(ns)
         launcher = Launcher(spec, record=not ns.no_record, view=ns.view, rrd_path=ns.rrd, quiet=ns.quiet,
-                            wall_timeout_s=ns.timeout, serve_port=ns.serve, viewer_url=ns.connect_viewer)
+                            wall_timeout_s=ns.timeout, serve_port=ns.serve, viewer_url=ns.connect_viewer,
+                            listen=listen)
     except (LaunchError, ValueError) as e:
         print(f"launch: {_one_line(str(e))}", file=sys.stderr)
         return 2

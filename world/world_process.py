@@ -124,6 +124,8 @@ class WorldProcess:
         self.loop_wall_s = None
         self.heard_total = 0
         self.heard_expected = 0
+        self.startup_missing: str | None = None  # who the world still waited for at a start-up timeout
+        self.host_names: dict[int, str] = {}  # joining host k -> the host name its relay reported
 
     # ------------------------------------------------------------------ callbacks
     def _on_act(self, sample) -> None:
@@ -285,10 +287,12 @@ class WorldProcess:
             if not self._wait_for_agents(rejoin_pub):
                 reason = "startup" if not self.stop.is_set() else self.stop_reason
                 if reason == "startup":
+                    self.startup_missing = self._missing_at_startup()
                     print(f"world: start-up timed out after {spec.runtime.startup_timeout_s:g} s: "
-                          f"{self._missing_at_startup()}", file=sys.stderr, flush=True)
+                          f"{self.startup_missing}", file=sys.stderr, flush=True)
             else:
                 self.t_agents_up = time.time()
+                self._ask_hosts(ses)
                 self._mark_started()
                 time.sleep(spec.runtime.settle_s)
                 ses.put(k.meta, meta)
@@ -347,6 +351,41 @@ class WorldProcess:
                 self.cond.wait(min(left, 0.2))
         return False
 
+    def _ask_hosts(self, ses, timeout: float = 1.0) -> None:
+        """A run across hosts: ask each joining host's relay where it runs (``host/<k>``), for
+        the outcome's ``hosts``; a host that does not answer keeps its label ``host<k>``."""
+        if not self.spec.remote_hosts():
+            return
+        # one query per host: the access rules match a query's key against each host's own
+        replies = [ses.get(self.keys.host(k), timeout=timeout) for k in range(self.spec.remote_hosts())]
+        try:
+            for reply in (r for handler in replies for r in handler):
+                try:
+                    about = json.loads(reply.ok.payload.to_bytes())
+                    k, name = int(about["host"]), str(about["hostname"])[:64]
+                except Exception as e:  # an error reply, or not what a relay sends
+                    self.rejected.add("host_reply", wire.WireError("malformed", type(e).__name__))
+                    continue
+                if 0 <= k < self.spec.remote_hosts():
+                    self.host_names[k] = name
+        except zenoh.ZError as e:
+            print(f"world: could not ask the joining hosts where they run: {e}", file=sys.stderr, flush=True)
+
+    def host_labels(self) -> list[str] | None:
+        """Where each agent ran (a run across hosts; None on one host): ``local (name)`` for the
+        launching host, ``host<k> (name)`` for joining host k."""
+        if not self.spec.remote_hosts():
+            return None
+        import socket
+
+        here = socket.gethostname()
+        out = []
+        for i in range(self.n):
+            k = self.spec.host_of(i)
+            label, name = ("local", here) if k < 0 else (f"host{k}", self.host_names.get(k))
+            out.append(f"{label} ({name})" if name else label)
+        return out
+
     def _mark_started(self) -> None:
         """Tell the launcher (a file in the run folder) that every process is up, so it can lower
         the radio plane's priority now that the start-up handshakes are done."""
@@ -361,10 +400,22 @@ class WorldProcess:
             no_sensing = [int(i) for i in np.flatnonzero(~self.alive)]
             no_radio = [int(i) for i in np.flatnonzero(self.talker & ~self.radio_alive)]
             recorder = self.spec.expect_recorder and not self.recorder_up
-        parts = [f"agents without a sensing session {no_sensing}" if no_sensing else "",
-                 f"agents without a radio session {no_radio}" if no_radio else "",
+        parts = [f"agents without a sensing session {self._where(no_sensing)}" if no_sensing else "",
+                 f"agents without a radio session {self._where(no_radio)}" if no_radio else "",
                  "the recorder" if recorder else ""]
         return "; ".join(p for p in parts if p) or "nobody (it came up just now)"
+
+    def _where(self, agents: list[int]) -> str:
+        """``[8, 9] (host0: 8-9)``: agents, and which joining host each belongs to."""
+        if not self.spec.remote_hosts():
+            return str(agents)
+        from commgen_swarm.multihost import format_agents
+
+        by: dict[str, list[int]] = {}
+        for i in agents:
+            k = self.spec.host_of(i)
+            by.setdefault("local" if k < 0 else f"host{k}", []).append(i)
+        return f"{agents} ({', '.join(f'{h}: {format_agents(v)}' for h, v in by.items())})"
 
     def _await_last_telemetry(self, timeout: float = 0.5) -> None:
         """The last tick's telemetry is sent after its action: wait for it, so the delivered
@@ -529,6 +580,20 @@ class WorldProcess:
                 self.sim.end_step[0, i] = s.step
             print(f"world: agent {i}'s process is gone (liveliness token left); its body stops at "
                   f"tick {s.step} and stays an obstacle", file=sys.stderr, flush=True)
+        if lost:
+            self._write_lost()
+
+    def _write_lost(self) -> None:
+        """``lost_agents.json`` in the run folder: the agents retired so far (the launcher
+        reports remote ones as they go: their processes are not its children)."""
+        lost = {str(i): {"tick": self.lost_tick.get(i), "token_left_at": self.lost_at.get(i)}
+                for i in sorted(self.lost_tick)}
+        try:
+            tmp = Path(self.spec.out_dir) / "lost_agents.json.tmp"
+            tmp.write_text(json.dumps(lost))
+            os.replace(tmp, tmp.with_suffix(""))
+        except OSError:
+            pass
 
     def _radio_pairs(self, positions) -> np.ndarray:
         """[N, N] bool: the (receiver, sender) messages expected this tick: both communicate and
@@ -590,6 +655,7 @@ class WorldProcess:
             "lost_agents": {str(i): {"tick": self.lost_tick.get(i), "token_left_at": at}
                             for i, at in sorted(self.lost_at.items())},
             "delivered_live": [[t, f] for t, f in self.delivered_live],
+            "hosts": self.host_labels(), "startup_missing": self.startup_missing,
             "delivered_fraction": (self.heard_total / self.heard_expected) if self.heard_expected else None,
             "communicating_agents": talkers, "rejected": self.rejected.as_dict(),
             "agents_up_at": self.t_agents_up, "loop_wall_s": self.loop_wall_s,
