@@ -236,6 +236,9 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
         write_rejects(spec, "relay", {**relay.rejected.as_dict(), "sockets_reaped": relay.reaped})
         st = relay.stats()  # the run's datagram totals, for the outcome (relay_counters)
         write_rejects(spec, "relay_counters", {f: sum(getattr(st, f) or [0]) for f in RELAY_COUNTERS})
+        # ... and per receiver link (agent id -> counters): each host's relay decides for its own
+        write_rejects(spec, "relay_links", {str(agent): {f: getattr(st, f)[k] for f in RELAY_COUNTERS}
+                                            for k, agent in enumerate(st.agents)})
     return 0
 
 
