@@ -565,10 +565,12 @@ class Launcher:
             if key in self._lost_seen or self.spec.host_of(i) < 0:
                 continue
             self._lost_seen.add(key)
-            how = f"lost: its liveliness token left at tick {info.get('tick')} (host{self.spec.host_of(i)})"
+            k = self.spec.host_of(i)
+            how = (f"on host{k} lost: its liveliness token left at tick {info.get('tick')} "
+                   f"(its process, host{k}'s join or the link to host{k} is gone)")
             self.failures.append({"name": f"agent{i}", "role": "remote agent", "rc": None, "how": how,
-                                  "host": self.spec.host_of(i), "at_startup": False})
-            self._log(f"agent{i} on host{self.spec.host_of(i)} {how.split(': ', 1)[1]}")
+                                  "host": k, "at_startup": False})
+            self._log(f"agent{i} {how}")
 
     def _lower_radio_plane(self) -> None:
         """Once every process is up, the radio router and relay drop to ``runtime.radio_nice``
