@@ -184,8 +184,9 @@ def latency(hosts, count: int, work: Path) -> dict:
 
 
 # ------------------------------------------------------------------ scale
-def scale_run(hosts, n: int, steps: int, split: bool, work: Path) -> dict:
-    out = work / f"scale-{n}-{'split' if split else 'one'}"
+def scale_run(hosts, n: int, steps: int, split: bool, work: Path, rep: int = 0) -> dict:
+    out = work / f"scale-{n}-{'split' if split else 'one'}-{rep}"
+    subprocess.run(["rm", "-rf", str(out)])
     argv = [PY, str(REPO / "tests" / "_netns.py"), "launch", str(out / "a"), "--echo", str(n),
             "--runtime", json.dumps({"mode": "realtime", "max_steps": steps}), "--timeout", "600"]
     if split:
@@ -203,7 +204,11 @@ def scale_run(hosts, n: int, steps: int, split: bool, work: Path) -> dict:
                              cwd=REPO, stdout=open(out / "join.log", "w"), stderr=subprocess.STDOUT)
     a.wait()
     if b is not None:
-        b.wait(60)
+        try:
+            b.wait(60)
+        except subprocess.TimeoutExpired:
+            b.terminate()
+            b.wait(30)
     o = json.loads((out / "a" / "outcome.json").read_text())
     row = {"agents": n, "split": f"{n // 2} + {n - n // 2}" if split else f"{n} + 0", "steps": o["steps"],
            "late_actions": o["late_actions"], "actions_expected": o["actions_expected"],
@@ -236,8 +241,8 @@ def main(argv=None) -> int:
         if not ns.skip_latency:
             result["latency"] = latency(hosts, ns.count, work)
         if not ns.skip_scale:
-            result["scale"] = [scale_run(hosts, ns.agents, ns.steps, split, work)
-                               for _ in range(ns.repeat) for split in (False, True)]
+            result["scale"] = [scale_run(hosts, ns.agents, ns.steps, split, work, rep)
+                               for rep in range(ns.repeat) for split in (False, True)]
     if ns.json:
         Path(ns.json).parent.mkdir(parents=True, exist_ok=True)
         Path(ns.json).write_text(json.dumps(result, indent=1))

@@ -110,12 +110,31 @@ def radio_security(spec: RunSpec, jf: JoinFile) -> dict | None:
             "credential": spec.credential(security.host_radio(jf.host))}
 
 
+def probe_session(spec: RunSpec, name: str, timeout_s: float) -> int:
+    """A forked child: open one session to the launching host's sensing router as ``name``
+    (TLS and credential checked at its handshake); 0 when it opened within ``timeout_s``."""
+    import zenoh
+
+    from commgen_swarm.zenoh_config import session_config
+
+    conf = session_config(**spec.session_kwargs(name))
+    conf.insert_json5("connect/timeout_ms", json.dumps(int(timeout_s * 1000)))
+    conf.insert_json5("connect/exit_on_failure", "true")
+    try:
+        zenoh.open(conf).close()
+    except zenoh.ZError as e:
+        print(f"probe: {e}", flush=True)
+        return 3
+    return 0
+
+
 class Joiner:
     """Start, supervise and stop this host's processes of a run."""
 
     def __init__(self, jf: JoinFile, sensing: str, radio: str, out: Path, quiet: bool = False,
-                 wall_timeout_s: float | None = None) -> None:
+                 wall_timeout_s: float | None = None, connect_timeout_s: float = 30.0) -> None:
         self.jf, self.sensing, self.radio, self.out = jf, sensing, radio, out
+        self.connect_timeout_s = connect_timeout_s
         self.quiet = quiet
         self.wall_timeout_s = wall_timeout_s
         self.children: list[Child] = []
@@ -182,6 +201,13 @@ class Joiner:
 
         from commgen_swarm.security import host_relay
 
+        probe = fork_child("probe", "probe", lambda: probe_session(spec, host_relay(jf.host), self.connect_timeout_s),
+                           str(logs / "probe.log"))
+        _, status = os.waitpid(probe.pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            return self._fail(f"no session at {self.sensing} within {self.connect_timeout_s:g} s: a wrong address "
+                              "or port, a closed port, the run is over, or this join file is not for the run "
+                              "listening there", logs)
         ready = logs / ".radio_router.ready"
         ready.unlink(missing_ok=True)
         self.children.append(fork_child(
@@ -255,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the join file the launcher wrote (<run folder>/join/host<k>.json), copied here")
     ap.add_argument("--out", default=None, help="this host's run folder (default runs/<run id>-host<k>)")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit (s)")
+    ap.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                    help="give up when the launching host's router admits no session within S seconds (30)")
     ap.add_argument("--quiet", action="store_true")
     ns = ap.parse_args(argv)
     try:
@@ -264,7 +292,8 @@ def main(argv: list[str] | None = None) -> int:
         from world.launcher import check_writable_folder
 
         check_writable_folder(out, "--out")
-        joiner = Joiner(jf, sensing, radio, out, quiet=ns.quiet, wall_timeout_s=ns.timeout)
+        joiner = Joiner(jf, sensing, radio, out, quiet=ns.quiet, wall_timeout_s=ns.timeout,
+                        connect_timeout_s=ns.connect_timeout)
         return joiner.run()
     except LaunchError as e:
         print(f"join: {_one_line(str(e))}", file=sys.stderr)

@@ -427,6 +427,8 @@ class Launcher:
             (out / stale).unlink(missing_ok=True)
         for stale in (out / REJECTS_DIR).glob("*.json"):
             stale.unlink(missing_ok=True)
+        for stale in [*(out / "join").glob("host*.json"), out / LOST_FILE]:  # another run's join files
+            stale.unlink(missing_ok=True)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.monotonic()
         failure = None
