@@ -679,10 +679,11 @@ def merge_frames(items: list, limit: int) -> list[tuple[bytes, object]]:
 
 # -------------------------------------------------------------------- process entry point
 def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | None,
-          host: int | None = None) -> None:
+          host: int | None = None, on_armed=None) -> None:
     """Run the relay with its Zenoh control session (ticks in, control in, counters out).
     ``host``: the relay of joining host k: it publishes no counters (the launching host's relay
-    does, for the recorder) and answers the world's ``host/<k>`` query with where it runs."""
+    does, for the recorder) and answers the world's ``host/<k>`` query with where it runs;
+    ``on_armed()``: called once, when the world's first state arrives (its first tick)."""
     session = None
     report = None
     if run_id is not None:
@@ -696,7 +697,10 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
         def on_state(sample):
             st = wire.decode_state(sample.payload.to_bytes(), n_agents)
             relay.check_state_tick(st.tick)
+            first = not relay.armed
             relay.set_tick(st.tick, st.position)
+            if first and on_armed is not None:
+                on_armed()
 
         def on_control(sample):
             try:

@@ -166,8 +166,9 @@ def test_remote_hosts_rules_admit_only_their_agents():
 @pytest.mark.parametrize("flags, message", [
     (["--listen", "tcp/10.0.0.1:7447"], "needs --insecure by name"),
     (["--remote-agents", "2-3"], "needs --listen"),
-    (["--listen", "tls/10.0.0.1:7447", "--remote-agents", "2-9"], "agents 0-3"),
+    (["--listen", "tls/127.0.0.1:47447", "--remote-agents", "2-9"], "agents 0-3"),
     (["--listen", "tls/0.0.0.0:7447"], "wildcard"),
+    (["--listen", "tls/192.0.2.77:7447"], "not an address of this host"),
 ])
 def test_launch_refuses_bad_multihost_flags_in_one_line(flags, message, tmp_path, capsys):
     code = launcher.main(["scenarios/expert_random_4.yaml", "--out", str(tmp_path / "x"), *flags])

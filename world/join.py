@@ -28,7 +28,8 @@ from pathlib import Path
 
 from commgen_swarm.multihost import (EndpointError, JoinFile, RADIO_PORT_OFFSET, endpoint, format_agents,
                                      parse_agents, parse_endpoint)
-from commgen_swarm.runtime_config import RunSpec
+from commgen_swarm.priority import idle_process, lower_process
+from commgen_swarm.runtime_config import STARTED_FILE, RunSpec
 from world.launcher import (ROUTER_GRACE_S, Child, LaunchError, _one_line, _Parser, _wait_file, describe_exit,
                             fork_child, run_agent, run_relay, run_router)
 
@@ -210,6 +211,7 @@ class Joiner:
                               "listening there", logs)
         ready = logs / ".radio_router.ready"
         ready.unlink(missing_ok=True)
+        (self.out / STARTED_FILE).unlink(missing_ok=True)  # the relay writes it at the world's first tick
         self.children.append(fork_child(
             "radio_router", "router",
             lambda: run_router([f"udp/127.0.0.1:{udp}"], [self.radio], ready=str(ready),
@@ -223,6 +225,7 @@ class Joiner:
         for i in jf.agents:
             self.children.append(fork_child(f"agent{i}", "agent", lambda i=i: run_agent(spec, i),
                                             str(logs / f"agent{i}.log")))
+        self.spec = spec
         self._log(f"agents {format_agents(jf.agents)} of run {jf.run_id} joining {self.sensing} "
                   f"(radio {self.radio}); logs in {logs}")
         return self._supervise(logs)
@@ -232,11 +235,29 @@ class Joiner:
         self._stop(["agent", "relay", "router"], 2.0)
         return 2
 
+    def _lower_radio_plane(self, spec: RunSpec) -> bool:
+        """Realtime, once the world's first tick reached this host's relay: the radio router and
+        relay drop to ``runtime.radio_nice`` and the idle class, as on the launching host (the
+        agents act before the emulated radio gets CPU time). Returns whether it is done."""
+        rt = spec.runtime
+        if rt.mode == "lockstep" or (rt.radio_nice == 0 and not rt.radio_idle):
+            return True
+        if not (self.out / STARTED_FILE).exists():
+            return False
+        for c in self.children:
+            if c.rc is None and c.role in ("router", "relay"):
+                lower_process(c.pid, rt.radio_nice)
+                if rt.radio_idle:
+                    idle_process(c.pid)
+        return True
+
     def _supervise(self, logs: Path) -> int:
         deadline = None if self.wall_timeout_s is None else time.monotonic() + self.wall_timeout_s
         reported: set[str] = set()
+        lowered = False
         while True:
             self._reap()
+            lowered = lowered or self._lower_radio_plane(self.spec)
             if self.interrupted:
                 self._log(f"interrupted ({signal.Signals(self.interrupted).name}): stopping")
                 self._stop(["agent", "relay", "router"], 2.0)

@@ -230,8 +230,9 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
     try:
+        started = Path(spec.out_dir) / STARTED_FILE  # a joining host's: the world's first tick came
         serve(relay, spec.run_id, spec.n, {**spec.session_kwargs(name), "low_latency": spec.sensing_low_latency()},
-              host=host)
+              host=host, on_armed=None if host is None else lambda: started.write_text(""))
     finally:
         write_rejects(spec, "relay", {**relay.rejected.as_dict(), "sockets_reaped": relay.reaped})
         st = relay.stats()  # the run's datagram totals, for the outcome (relay_counters)
@@ -905,9 +906,29 @@ def parse_listen(ns) -> tuple[str, str, int] | None:
     from commgen_swarm.multihost import EndpointError, parse_endpoint
 
     try:
-        return parse_endpoint(ns.listen, ns.insecure)
+        proto, host, port = parse_endpoint(ns.listen, ns.insecure)
     except EndpointError as e:
         raise LaunchError(str(e)) from None
+    for p in (port, port + 1):  # the sensing and the radio router's ports, before anything starts
+        check_listen_port(host, p, ns.listen)
+    return proto, host, port
+
+
+def check_listen_port(host: str, port: int, flag_value: str) -> None:
+    """``host:port`` can be listened on here (an address of this host, a free TCP port);
+    LaunchError otherwise."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as e:
+        raise LaunchError(f"--listen {flag_value}: cannot resolve {host} ({e.strerror})") from None
+    family, _, _, _, addr = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(addr)
+        except OSError as e:
+            why = "not an address of this host" if e.errno == 99 else (e.strerror or str(e))
+            raise LaunchError(f"--listen {flag_value}: cannot listen on {host}:{port} ({why}; the radio "
+                              "router takes PORT+1)") from None
 
 
 def _remote_spec(spec: RunSpec, ns) -> RunSpec:
