@@ -43,6 +43,12 @@ gets it), then the agents, the recorder, the relay and the routers; anything sti
 a grace period is killed. Every child also has ``PR_SET_PDEATHSIG`` = SIGKILL, so even a killed
 launcher leaves no orphan.
 
+Across hosts (``--listen tls/ADDR:PORT --remote-agents 8-15``; docs/RUNTIME.md, "Across hosts"):
+the routers also listen on ``tls/ADDR:PORT`` (sensing) and ``PORT+1`` (radio), mutual TLS with a
+per-run CA (:mod:`commgen_swarm.tls`); those agents are left to ``commgen-swarm join`` on their
+host (:mod:`world.join`), which reads ``<out>/join/host<k>.json``; the world waits for them
+(``--join-timeout``) and a remote agent whose liveliness token leaves is reported and fails the run.
+
 Exit code: 0 every agent reached its goal; 1 the run completed but some agent did not; 2 the run
 itself failed (bad input, start-up, a process that died: the launcher prints which and how, and
 outcome.json's ``failed_processes`` names it); 130 interrupted (SIGINT), 143 terminated (SIGTERM).
