@@ -38,6 +38,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
 from _runtime_helpers import lanes, make_spec  # noqa: E402
+from commgen_swarm import cpu_cost  # noqa: E402
+from commgen_swarm.runtime_config import STARTED_FILE  # noqa: E402
 from commgen_swarm.scenario import DEFAULT_CHECKPOINT  # noqa: E402
 from world.launcher import Launcher  # noqa: E402
 
@@ -91,6 +93,36 @@ class StallProbe:
         return {"stall_p999_ms": float(g[int(0.999 * (len(g) - 1))]), "stall_max_ms": float(g[-1])}
 
 
+class CpuWindow:
+    """Two CPU snapshots of the run's processes (:mod:`commgen_swarm.cpu_cost`), taken while it
+    is steady: 1.5 s after every process is up (the world's ``started`` file) and 1.5 s before
+    the run's last tick is due (``run_s`` of wall time after that)."""
+
+    MARGIN_S = 1.5
+
+    def __init__(self, run_s: float, started: Path) -> None:
+        self.run_s, self.started = run_s, started
+        self.t_up = self.t0 = self.t1 = None
+        self.before = self.after = None
+
+    def poll(self, children, now: float) -> None:
+        if self.t_up is None:
+            if self.started.exists():
+                self.t_up = now
+            return
+        procs = [(c.pid, c.name if c.role == "router" else c.role) for c in children if c.rc is None]
+        if self.before is None and now > self.t_up + self.MARGIN_S:
+            self.before, self.t0 = cpu_cost.snapshot(procs), now
+        elif self.after is None and self.before is not None and now > self.t_up + self.run_s - self.MARGIN_S:
+            self.after, self.t1 = cpu_cost.snapshot(procs), now
+
+    def result(self, n: int, period_s: float) -> dict | None:
+        if self.after is None or self.t1 - self.t0 < 1.0:
+            return None
+        wall = self.t1 - self.t0
+        return {"wall_s": wall, **cpu_cost.breakdown(self.before, self.after, wall, n, wall / period_s)}
+
+
 def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
         checkpoint: str | None = None) -> dict:
     spec = make_spec(lanes(n, length=200.0, gap=2.0), [policy] * n, out, network=network,
@@ -99,9 +131,11 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
     load = os.getloadavg()[0]
     samples: list[tuple[int, int]] = []
     last = [0.0]
+    cpu = CpuWindow(steps * spec.dt / spec.runtime.speed, out / STARTED_FILE)
 
     def poll(children):
         now = time.monotonic()
+        cpu.poll(children, now)
         if now - last[0] > 1.0 and not samples:
             last[0] = now
             agents = [c for c in children if c.role == "agent" and c.rc is None]
@@ -133,6 +167,7 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
         / max(o.get("actions_expected", 1), 1),
         "wall_s": time.monotonic() - t0, "reason": o.get("reason"), "load": load,
         "network": network or {}, "error": error, **probe.summary(),
+        "cpu": cpu.result(n, spec.dt / spec.runtime.speed),
     }
 
 
@@ -234,6 +269,11 @@ def main(argv=None) -> int:
               f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7} {r['load']:>5.1f} "
               f"{f(r.get('stall_p999_ms'), '.1f'):>9}/{f(r.get('stall_max_ms'), '.1f'):<9}"
               f"{f(r.get('stall_ticks'), 'd'):>5}/{f(grace_ms, '.0f')}")
+    for r in rows:
+        if r.get("cpu"):
+            b = {k: v for k, v in r["cpu"].items() if k != "wall_s"}
+            print(f"CPU, {r['agents']} {r['policy']} agents, {r['cpu']['wall_s']:.1f} s of the run "
+                  f"(ms per agent-tick; per thread kind):\n{cpu_cost.format_breakdown(b)}")
     if ns.json:
         Path(ns.json).write_text(json.dumps(rows, indent=1))
     if ns.png:
