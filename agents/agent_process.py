@@ -42,6 +42,7 @@ import zenoh
 
 from agents.adapters import make_adapter
 from commgen_swarm import wire
+from commgen_swarm.compute import one_thread_per_process
 from commgen_swarm.priority import lower_other_threads
 from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
@@ -222,6 +223,7 @@ class AgentProcess:
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> int:
+        one_thread_per_process()
         with zenoh.open(session_config(**self.sensing_kw, low_latency=self.spec.sensing_low_latency())) as ses:
             try:
                 return self._loop(ses)

@@ -23,3 +23,19 @@ def set_compute_threads(threads: int, blas_threads: int | None = None) -> None:
 
     torch.set_num_threads(threads)
     threadpool_limits(limits=blas, user_api="blas")
+
+
+def one_thread_per_process() -> None:
+    """A runtime process (an agent, the world) does its numerical work on its own thread: BLAS
+    one thread, and torch one if it is loaded (never imported here). ``OPENBLAS_NUM_THREADS=1``
+    (set by ``import commgen_swarm``) is too late when NumPy was imported first, as a script or
+    pytest may do: then every forked agent kept OpenBLAS's pool of one thread per core, whose
+    threads spin while they wait. Measured on 2 busy cores: a learned agent's decision with 63
+    messages took 16 ms of CPU with the pool, 1.3 ms without (31 messages: 0.9 ms either way)."""
+    import sys
+
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)

@@ -250,8 +250,10 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
 
 
 def run_world(spec: RunSpec) -> int:
+    from commgen_swarm.compute import one_thread_per_process
     from world.world_process import WorldProcess
 
+    one_thread_per_process()
     world = WorldProcess(spec)
     signal.signal(signal.SIGTERM, lambda *_: world.shutdown("terminated"))
     signal.signal(signal.SIGINT, lambda *_: world.shutdown("interrupted"))
