@@ -39,6 +39,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from _runtime_helpers import lanes, make_spec  # noqa: E402
 from commgen_swarm import cpu_cost  # noqa: E402
+from commgen_swarm.radio_losses import describe, overloaded  # noqa: E402
 from commgen_swarm.runtime_config import STARTED_FILE  # noqa: E402
 from commgen_swarm.scenario import DEFAULT_CHECKPOINT  # noqa: E402
 from world.launcher import Launcher  # noqa: E402
@@ -167,7 +168,8 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
         / max(o.get("actions_expected", 1), 1),
         "wall_s": time.monotonic() - t0, "reason": o.get("reason"), "load": load,
         "network": network or {}, "error": error, **probe.summary(),
-        "cpu": cpu.result(n, spec.dt / spec.runtime.speed),
+        "cpu": cpu.result(n, spec.dt / spec.runtime.speed), "radio_losses": o.get("radio_losses"),
+        "overload_fraction": (o.get("radio_losses") or {}).get("overload_fraction"),
     }
 
 
@@ -259,7 +261,7 @@ def main(argv=None) -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'no grace':>8} {'up s':>6} {'delivered':>9} {'RSS MB':>7} "
-          f"{'PSS MB':>7} {'load':>5} {'stall p99.9/max ms':>19} {'grace ticks/ms':>14}")
+          f"{'PSS MB':>7} {'load':>5} {'stall p99.9/max ms':>19} {'grace ticks/ms':>14} {'overload':>8}")
     for r in rows:
         f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
         grace_ms = None if r.get("stall_grace_s") is None else 1e3 * r["stall_grace_s"]
@@ -268,7 +270,11 @@ def main(argv=None) -> int:
               f"{f(r['agents_up_s'], '.2f'):>6} {f(r['delivered_fraction'], '.3f'):>9} "
               f"{f(r['rss_mb_per_agent'], '.0f'):>7} {f(r['pss_mb_per_agent'], '.1f'):>7} {r['load']:>5.1f} "
               f"{f(r.get('stall_p999_ms'), '.1f'):>9}/{f(r.get('stall_max_ms'), '.1f'):<9}"
-              f"{f(r.get('stall_ticks'), 'd'):>5}/{f(grace_ms, '.0f')}")
+              f"{f(r.get('stall_ticks'), 'd'):>5}/{f(grace_ms, '.0f'):<8} {f(r.get('overload_fraction'), '.3f'):>8}")
+    for r in rows:
+        if overloaded(r.get("radio_losses")):
+            print(f"warning: {r['agents']} agents: {r['overload_fraction']:.3f} of the expected messages were lost "
+                  f"to overload, not to the configured network model ({describe(r['radio_losses'])})")
     for r in rows:
         if r.get("cpu"):
             b = {k: v for k, v in r["cpu"].items() if k != "wall_s"}

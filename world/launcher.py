@@ -70,6 +70,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from commgen_swarm.priority import idle_process, lower_own_priority, lower_process
+from commgen_swarm.radio_losses import describe as describe_radio_losses
+from commgen_swarm.radio_losses import radio_losses
 from commgen_swarm.runtime_config import STARTED_FILE, NetworkSection, RunSpec, RuntimeSection
 from commgen_swarm.zenoh_config import free_ports
 
@@ -290,6 +292,8 @@ def merge_rejects(spec: RunSpec, failures=()) -> dict | None:
         by[name] = _read_rejects(rejects_path(spec, name))
     outcome["rejected_by"] = by
     outcome["relay_counters"] = _read_rejects(rejects_path(spec, "relay_counters"))
+    outcome["radio_losses"] = radio_losses(int(outcome.get("heard") or 0), int(outcome.get("heard_expected") or 0),
+                                           outcome["relay_counters"])
     outcome["failed_processes"] = list(failures)
     outcome["rejected_total"] = {
         "world": sum(by["world"].values()),
@@ -735,6 +739,9 @@ def format_outcome(outcome: dict, timings: dict | None = None) -> str:
         rows.append(f"host stalls moved {outcome['stall_ticks']} ticks' deadlines "
                     f"({1e3 * outcome.get('stall_grace_s', 0.0):.0f} ms in all); without that "
                     f"{outcome.get('late_without_grace', 0)} more actions would have been late")
+    radio = describe_radio_losses(outcome.get("radio_losses"))
+    if radio:
+        rows.append(radio)
     if timings:
         rows.append("timings: " + ", ".join(f"{k} {v:.2f}" for k, v in timings.items()))
     return "\n".join(rows)

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from commgen_swarm.radio_losses import OVERLOAD_WARN_FRACTION
 from world.launcher import Launcher, add_run_args, new_run_id, overrides_from, spec_from_scenario
 
 
@@ -95,6 +96,8 @@ def sweep(scenario: str, losses, blackouts, runs: int, out: Path, network: dict,
                     per_run.append({
                         "success": sum(o.get("success", [])) / n, "collision": sum(o.get("collision", [])) / n,
                         "delivered": o.get("delivered_fraction"), "late": o.get("late_actions", 0),
+                        "overload": (o.get("radio_losses") or {}).get("overload_fraction"),
+                        "configured": (o.get("radio_losses") or {}).get("configured_fraction"),
                         "reason": o.get("reason", "failed"), "wall_s": time.monotonic() - t0,
                         "mask_success": mm[0] if isinstance(mm, tuple) else None,
                         "mask_collision": mm[1] if isinstance(mm, tuple) else None,
@@ -106,13 +109,16 @@ def sweep(scenario: str, losses, blackouts, runs: int, out: Path, network: dict,
                               f"collision {r['collision']:.2f} delivered {r['delivered']} ({r['reason']}, "
                               f"{r['wall_s']:.1f} s)", flush=True)
                 row = {"loss": p, "blackout": d, "shield": shield_on, "runs": runs}
-                for key in ("success", "collision", "delivered", "mask_success", "mask_collision"):
+                for key in ("success", "collision", "delivered", "mask_success", "mask_collision", "overload"):
                     vals = [r[key] for r in per_run if r[key] is not None]
                     row[key] = float(np.mean(vals)) if vals else None
                     row[f"{key}_std"] = float(np.std(vals)) if vals else None
                 row["mask_note"] = per_run[0]["mask_note"]
                 row["late_actions"] = int(sum(r["late"] for r in per_run))
                 rows.append(row)
+                warning = overload_warning(row, [r["configured"] for r in per_run])
+                if warning and not quiet:
+                    print(warning, flush=True)
     (out / "sweep.json").write_text(json.dumps(rows, indent=1))
     with open(out / "sweep.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -122,17 +128,31 @@ def sweep(scenario: str, losses, blackouts, runs: int, out: Path, network: dict,
     return rows
 
 
+def overload_warning(row: dict, configured) -> str | None:
+    """A warning when a level's delivered fraction is below what its configured loss explains:
+    more than :data:`~commgen_swarm.radio_losses.OVERLOAD_WARN_FRACTION` of the expected messages
+    lost to overload (``configured``: each run's fraction the loss model dropped)."""
+    over = row.get("overload")
+    if over is None or over <= OVERLOAD_WARN_FRACTION:
+        return None
+    conf = [c for c in configured if c is not None]
+    explained = 1.0 - (float(np.mean(conf)) if conf else 0.0)
+    return (f"warning: loss {row['loss']:.2f} blackout {row['blackout']:.2f}: delivered {row['delivered']:.3f}, "
+            f"the configured model explains {explained:.3f}; {over:.3f} of the expected messages were lost to "
+            f"overload (the CPUs, not the network model): this level measures the machine")
+
+
 def format_table(rows: list[dict]) -> str:
     def f(x):
         return "-" if x is None else f"{x:.3f}"
 
     lines = [f"{'filter':>6} {'loss':>5} {'blackout':>8} {'success':>8} {'collision':>9} {'delivered':>9} "
-             f"{'mask_succ':>9} {'mask_coll':>9} {'late':>5}"]
+             f"{'mask_succ':>9} {'mask_coll':>9} {'late':>5} {'overload':>8}"]
     for r in rows:
         lines.append(f"{'on' if r.get('shield') else 'off':>6} {r['loss']:>5.2f} {r['blackout']:>8.2f} "
                      f"{f(r['success']):>8} {f(r['collision']):>9} "
                      f"{f(r['delivered']):>9} {f(r['mask_success']):>9} {f(r['mask_collision']):>9} "
-                     f"{r['late_actions']:>5}")
+                     f"{r['late_actions']:>5} {f(r.get('overload')):>8}")
     notes = {r["mask_note"] for r in rows if r["mask_note"]}
     lines += [f"mask model {n}" for n in notes]
     return "\n".join(lines)
