@@ -90,6 +90,8 @@ class AgentProcess:
         self._radio_pub = self._radio_token = self._radio_all = None
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
         self._radio_cb = self.rejected.guard("radio", self._on_radio)
+        poll_ms = spec.runtime.radio_poll_ms
+        self._poll_s = None if poll_ms is None else poll_ms * 1e-3  # None: a callback per message
         self._rejoin = threading.Event()  # start-up: the world asks for a new radio session
         self._reopened_at = -1e9
         self.rejoins = 0
@@ -126,12 +128,35 @@ class AgentProcess:
         if len(rx) >= self._want:
             self._rx_ready.set()
 
+    def _radio_handler(self):
+        """What a radio subscription delivers to: the queueing callback (:meth:`_on_radio`), or
+        with ``runtime.radio_poll_ms`` a bounded ring inside Zenoh (a flood drops the oldest),
+        read by the main thread (:meth:`_waiting_samples`): no Python, no GIL, on Zenoh's receive
+        thread per message."""
+        if self._poll_s is None:
+            return zenoh.handlers.Callback(self._radio_cb, indirect=False)
+        return zenoh.handlers.RingChannel(self._rx.maxlen)
+
+    def _waiting_samples(self):
+        """Main thread: the radio samples waiting, oldest first (per subscription)."""
+        rx = self._rx
+        while rx:
+            yield rx.popleft()
+        if self._poll_s is None:
+            return
+        subs = [self._radio_all] if self._radio_all is not None else list(self._radio_subs.values())
+        for sub in subs:
+            if sub is None:
+                continue
+            while (sample := sub.try_recv()) is not None:
+                self._n_rx += 1
+                yield sample
+
     def _drain(self, tick: int) -> None:
         """Main thread: check the queued radio samples' headers into ``inbox`` (this tick and
         the next); count late ones (their tick's window closed), reject the rest."""
-        rx, n = self._rx, self.n
-        while rx:
-            sample = rx.popleft()
+        n = self.n
+        for sample in self._waiting_samples():
             try:
                 raw = sample.payload.to_bytes()
                 hdr = wire.radio_trailer(raw)
@@ -166,6 +191,9 @@ class AgentProcess:
             left = deadline - time.monotonic()
             if missing <= 0 or left <= 0 or self.stop.is_set():
                 break
+            if self._poll_s is not None:  # the ring: look again in a moment
+                self.stop.wait(min(left, self._poll_s))
+                continue
             self._want = missing
             self._rx_ready.clear()
             if len(self._rx) >= missing:
@@ -238,8 +266,7 @@ class AgentProcess:
         radio = self._radio = zenoh.open(session_config(radio=True, **self.radio_kw))
         if self.spec.network.radio_range_m is None:
             self._radio_all = radio.declare_subscriber(
-                k.radio_all, zenoh.handlers.Callback(self._radio_cb, indirect=False),
-                allowed_origin=zenoh.Locality.REMOTE)
+                k.radio_all, self._radio_handler(), allowed_origin=zenoh.Locality.REMOTE)
         else:
             s0 = np.asarray(self.spec.start, dtype=np.float64)
             near = in_radio_range(s0, radio_listen_range(
@@ -336,8 +363,7 @@ class AgentProcess:
         want = set(near) & self.peers
         for j in want - self._radio_subs.keys():
             self._radio_subs[j] = self._radio.declare_subscriber(
-                self._radio_keys[j], zenoh.handlers.Callback(self._radio_cb, indirect=False),
-                allowed_origin=zenoh.Locality.REMOTE)
+                self._radio_keys[j], self._radio_handler(), allowed_origin=zenoh.Locality.REMOTE)
         for j in list(self._radio_subs):
             if j in want:
                 self._away.pop(j, None)

@@ -125,9 +125,10 @@ class CpuWindow:
 
 
 def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
-        checkpoint: str | None = None) -> dict:
+        checkpoint: str | None = None, runtime: dict | None = None) -> dict:
     spec = make_spec(lanes(n, length=200.0, gap=2.0), [policy] * n, out, network=network,
-                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": steps, "startup_timeout_s": 120},
+                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": steps, "startup_timeout_s": 120,
+                              **(runtime or {})},
                      checkpoint=checkpoint if policy == "commgen" else None)
     load = os.getloadavg()[0]
     samples: list[tuple[int, int]] = []
@@ -167,7 +168,7 @@ def run(n: int, steps: int, policy: str, out: Path, network: dict | None = None,
         "late_without_grace_fraction": (o.get("late_actions", 0) + (o.get("late_without_grace") or 0))
         / max(o.get("actions_expected", 1), 1),
         "wall_s": time.monotonic() - t0, "reason": o.get("reason"), "load": load,
-        "network": network or {}, "error": error, **probe.summary(),
+        "network": network or {}, "runtime": runtime or {}, "error": error, **probe.summary(),
         "cpu": cpu.result(n, spec.dt / spec.runtime.speed), "radio_losses": o.get("radio_losses"),
         "overload_fraction": (o.get("radio_losses") or {}).get("overload_fraction"),
     }
@@ -225,6 +226,8 @@ def main(argv=None) -> int:
     ap.add_argument("--radio-range-m", type=float, default=None, help="radio range (default: all-to-all)")
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss")
     ap.add_argument("--comm-window-ms", type=float, default=None)
+    ap.add_argument("--radio-poll-ms", type=float, default=None,
+                    help="runtime.radio_poll_ms (default: the runtime's)")
     ap.add_argument("--pause", type=float, default=5.0, help="seconds between runs (shared CPUs)")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each N (the spread is the figure)")
     ap.add_argument("--json", default=None, help="write the rows here")
@@ -250,6 +253,7 @@ def main(argv=None) -> int:
         return 0
     network = {k: v for k, v in (("radio_range_m", ns.radio_range_m), ("loss", ns.loss),
                                  ("comm_window_ms", ns.comm_window_ms)) if v is not None}
+    runtime = {} if ns.radio_poll_ms is None else {"radio_poll_ms": ns.radio_poll_ms}
     os.environ.setdefault("XDG_CONFIG_HOME", tempfile.mkdtemp())
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -257,7 +261,7 @@ def main(argv=None) -> int:
         for k, n in enumerate(sizes):
             if k:
                 time.sleep(ns.pause)
-            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}_{k}", network, ns.checkpoint)
+            row = run(n, ns.steps, ns.policy, Path(tmp) / f"n{n}_{k}", network, ns.checkpoint, runtime)
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"{'N':>4} {'tick Hz':>8} {'late %':>7} {'no grace':>8} {'up s':>6} {'delivered':>9} {'RSS MB':>7} "

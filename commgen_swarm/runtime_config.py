@@ -199,6 +199,13 @@ class RuntimeSection(BaseModel):
         "transport when every message of the run fits it (up to ~240 agents; larger runs use the "
         "usual transport): a put is written by its own thread, not handed to a tx thread",
     )
+    radio_poll_ms: float | None = Field(
+        None, gt=0.0, le=50.0,
+        description="how an agent receives radio messages: None, a Python callback per message on "
+        "Zenoh's receive thread; a number, Zenoh keeps them in a bounded ring (no Python per "
+        "message on its threads) that the agent's deciding thread reads every radio_poll_ms while "
+        "its comm window is open (docs/RUNTIME_COST.md)",
+    )
 
 
 def episode_horizon(start, goal, pref_speed, goal_tolerance: float, timeout_ratio: float, dt: float) -> int:
