@@ -432,7 +432,7 @@ class AgentProcess:
             print(f"tick {m.tick} obs_at {t_recv:.4f} budget {m.budget or 0.0:.4f} window {t_act - t_recv:.4f} "
                   f"deadline_in {self.window_deadline(m, t_recv) - t_recv:.4f} heard {len(heard)} "
                   f"radio_in {self._n_rx} late {self.late_radio} sent {time.monotonic() - t_recv:.4f}", flush=True)
-        plan = a.plan if m.active else None
+        plan = a.plan if (m.active and self.spec.telemetry_plans) else None  # only a recorder reads it
         tel_pub.put(wire.encode_telemetry(wire.Telemetry(
             tick=m.tick, agent=self.index, plan=plan if plan is not None else np.zeros((0, 2)),
             heard=heard, late=self.late_radio, rejected=self.rejected.total,

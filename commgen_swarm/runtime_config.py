@@ -286,6 +286,9 @@ class RunSpec(BaseModel):
     radio_connect: list[list[str]] = Field(default_factory=list, description="[N] radio endpoints (relay ports) per agent")
     out_dir: str = Field(".", description="folder for outcome.json, trajectory.npz and logs")
     expect_recorder: bool = Field(False, description="the world waits for a recorder before tick 0")
+    telemetry_plans: bool = Field(
+        True, description="agents send their action plan in each tick's telemetry (the recorder draws "
+        "it; nothing else reads it): the launcher turns it off for a run that records nothing")
     security: bool = Field(
         True, description="per-run credentials and role-based access control on both routers "
         "(docs/SECURITY.md); False only for a debugging session (launch --insecure)")

@@ -463,7 +463,7 @@ class Launcher:
             spec = spec.model_copy(update={
                 "sensing_connect": sensing,
                 "radio_connect": [[f"udp/127.0.0.1:{port_of[i]}"] if i in port_of else [] for i in range(spec.n)],
-                "expect_recorder": self.record,
+                "expect_recorder": self.record, "telemetry_plans": self.record,
             })
             if spec.security:  # fresh credentials per run (0600 files in the run folder)
                 from commgen_swarm.security import make_credentials
