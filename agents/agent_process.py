@@ -43,6 +43,7 @@ import zenoh
 from agents.adapters import make_adapter
 from commgen_swarm import wire
 from commgen_swarm.compute import one_thread_per_process
+from commgen_swarm.foreign_threads import kept
 from commgen_swarm.priority import lower_other_threads
 from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
@@ -89,7 +90,9 @@ class AgentProcess:
         self._radio = None  # the radio session, and what is declared on it
         self._radio_pub = self._radio_token = self._radio_all = None
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
-        self._radio_cb = self.rejected.guard("radio", self._on_radio)
+        # a direct callback on Zenoh's receive thread: keep that thread's Python state (see
+        # commgen_swarm.foreign_threads: otherwise every message makes and frees one)
+        self._radio_cb = kept(self.rejected.guard("radio", self._on_radio))
         poll_ms = spec.runtime.radio_poll_ms
         self._poll_s = None if poll_ms is None else poll_ms * 1e-3  # None: a callback per message
         self._rejoin = threading.Event()  # start-up: the world asks for a new radio session

@@ -226,6 +226,8 @@ def main(argv=None) -> int:
     ap.add_argument("--radio-range-m", type=float, default=None, help="radio range (default: all-to-all)")
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss")
     ap.add_argument("--comm-window-ms", type=float, default=None)
+    ap.add_argument("--coalesce-ms", type=float, default=None,
+                    help="network.coalesce_ms: the relay holds a receiver's burst this long (fewer wake-ups)")
     ap.add_argument("--radio-poll-ms", type=float, default=None,
                     help="runtime.radio_poll_ms (default: the runtime's)")
     ap.add_argument("--pause", type=float, default=5.0, help="seconds between runs (shared CPUs)")
@@ -252,7 +254,8 @@ def main(argv=None) -> int:
         plot(groups, ns.png)
         return 0
     network = {k: v for k, v in (("radio_range_m", ns.radio_range_m), ("loss", ns.loss),
-                                 ("comm_window_ms", ns.comm_window_ms)) if v is not None}
+                                 ("comm_window_ms", ns.comm_window_ms), ("coalesce_ms", ns.coalesce_ms))
+               if v is not None}
     runtime = {} if ns.radio_poll_ms is None else {"radio_poll_ms": ns.radio_poll_ms}
     os.environ.setdefault("XDG_CONFIG_HOME", tempfile.mkdtemp())
     rows = []

@@ -50,6 +50,7 @@ import numpy as np
 import zenoh
 
 from commgen_swarm import wire
+from commgen_swarm.foreign_threads import kept
 from commgen_swarm.runtime_config import STARTED_FILE, RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT, Simulator
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
@@ -262,9 +263,10 @@ class WorldProcess:
         k, spec, sim = self.keys, self.spec, self.sim
         # actions and telemetry: called on Zenoh's thread (no hop to a Python thread per message)
         guard = self.rejected.guard
-        subs = [ses.declare_subscriber(k.act_all, zenoh.handlers.Callback(guard("act", self._on_act), indirect=False)),
+        # direct callbacks on Zenoh's receive thread, whose Python state is kept (foreign_threads)
+        subs = [ses.declare_subscriber(k.act_all, zenoh.handlers.Callback(kept(guard("act", self._on_act)), indirect=False)),
                 ses.declare_subscriber(k.telemetry_all, zenoh.handlers.Callback(
-                    guard("telemetry", self._on_telemetry), indirect=False)),
+                    kept(guard("telemetry", self._on_telemetry)), indirect=False)),
                 ses.liveliness().declare_subscriber(k.alive_all, guard("alive", self._on_alive), history=True)]
         # observations go out as one burst that the session may pack into few TCP writes (not
         # express); each wakes its agent, so they are encoded first and put back to back
