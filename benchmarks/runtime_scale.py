@@ -18,7 +18,11 @@ fork-shared imports count once) of the agent processes, sampled mid-run. ``load`
 machine's 1-minute load average before the run (the CPUs are shared; read figures beside it).
 ``late %`` counts actions that missed their tick's deadline; ``no grace`` adds those taken only
 because a host stall the world saw moved the deadline (``runtime.stall_grace``; ``grace
-ticks/ms``: how many ticks' deadlines moved, by how much in all).
+ticks/ms``: how many ticks' deadlines moved, by how much in all). ``overload``: the fraction of
+the expected messages lost to the machine rather than to the configured loss model (the outcome's
+``radio_losses``; a warning follows when it passes 2%). After the table, each run's CPU per
+agent-tick by role and thread kind (``commgen_swarm.cpu_cost``, two snapshots of ``/proc`` while
+the run is steady; docs/RUNTIME_COST.md).
 """
 
 from __future__ import annotations
