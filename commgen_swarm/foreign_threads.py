@@ -11,10 +11,11 @@ the kernel's share of the receive threads at 40%.
 :func:`keep_thread_state`, called at the top of such a callback, takes one more reference to
 the thread's state the first time a thread runs it (``PyGILState_Ensure`` once, never
 released), so the state outlives the call and the next callbacks on that thread only take the
-GIL. Measured here (``benchmarks/probes`` style, 20,000 small puts to a direct callback in one
+GIL. Measured here (``benchmarks/probes/thread_state.py``: 20,000 small puts to a direct callback in one
 process, 2 busy cores): 17-18 us of process CPU per message without, 6 us with. A thread that
 ends keeps its (small) state until the process exits; Zenoh's runtime threads live as long as
-the process.
+the process. As before, no callback may run once the interpreter is finalizing: every runtime
+process closes its sessions first (and a forked child leaves with ``os._exit``).
 """
 
 from __future__ import annotations
