@@ -55,23 +55,30 @@ def _calls_seeing_earlier_state(wrap) -> tuple[int, int]:
     return seen[0], seen[1]
 
 
-def test_a_kept_callback_thread_remembers_its_thread_locals():
-    calls, remembered = _calls_seeing_earlier_state(kept)
-    assert calls == 50 and remembered >= 45  # all but each receive thread's first call
-
-
-def test_without_it_every_call_starts_from_a_fresh_thread_state():
-    # in a fresh process: Zenoh's receive threads outlive sessions, and an earlier test's are kept
+def _in_a_fresh_process(wrap: str) -> list[str]:
+    """Run :func:`_calls_seeing_earlier_state` in a child: this test process never starts Zenoh's
+    threads (a test that forks afterwards would inherit them: see conftest.py), and each
+    child's receive threads start with no state kept."""
     import os
     import subprocess
     import sys
 
     code = ("import sys; sys.path.insert(0, %r)\n"
+            "from commgen_swarm.foreign_threads import kept\n"
             "from test_foreign_threads import _calls_seeing_earlier_state\n"
-            "print(*_calls_seeing_earlier_state(lambda fn: fn))\n") % os.path.dirname(__file__)
+            "print(*_calls_seeing_earlier_state(%s))\n") % (os.path.dirname(__file__), wrap)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr[-500:]
-    assert out.stdout.split() == ["50", "0"]
+    return out.stdout.split()
+
+
+def test_a_kept_callback_thread_remembers_its_thread_locals():
+    calls, remembered = (int(x) for x in _in_a_fresh_process("kept"))
+    assert calls == 50 and remembered >= 45  # all but each receive thread's first call
+
+
+def test_without_it_every_call_starts_from_a_fresh_thread_state():
+    assert _in_a_fresh_process("lambda fn: fn") == ["50", "0"]
 
 
 def test_kept_is_a_plain_wrapper():
