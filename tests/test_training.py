@@ -167,5 +167,10 @@ def test_ship_checkpoint_copies_weights_and_the_filter_stays_outside(tmp_path):
     ship_main([str(tmp_path / "ship"), str(tmp_path / "off"), "--no-refine-without-messages"])
     off = SwarmPolicy.from_pretrained(tmp_path / "off").inference
     assert off.shield is None and off.refine_without_messages is False
+    ship_main([str(tmp_path / "ship"), str(tmp_path / "cool"), "--noise-scale", "0.5", "--message-hold", "3"])
+    cool = SwarmPolicy.from_pretrained(tmp_path / "cool").inference
+    assert (cool.noise_scale, cool.message_hold, cool.guidance_weight) == (0.5, 3, 1.5)
+    with pytest.raises(SystemExit, match="--noise-scale -1.0: .*greater than or equal to 0"):
+        ship_main([str(tmp_path / "ship"), str(tmp_path / "bad"), "--noise-scale", "-1"])
     with pytest.raises(SystemExit, match="not a checkpoint folder"):
         ship_main([str(tmp_path / "nothing"), str(tmp_path / "x")])

@@ -73,7 +73,5 @@ train training/configs/stage8.yaml runs/m1-dagger7
 relabel_n8 runs/m1-dagger7/final 901 300 0.8 50 4 0.0 data/dagger_r9_n4nc
 relabel_n8 runs/m1-dagger7/final 903 160 0.3 40 16 0.0 data/dagger_r9_n16
 relabel_n8 runs/m1-dagger7/final 902 250 0.5 50 8 0.0 data/dagger_r9_n8
-relabel_n8 runs/m1-dagger7/final 904 200 0.3 50 4 0.95 data/dagger_r9_n4drop
-relabel_n8 runs/m1-dagger7/final 905 150 0.3 50 8 0.9 data/dagger_r9_n8drop
 train training/configs/stage9.yaml runs/m1-dagger8
 echo "done: runs/m1-dagger8/final (ship it: python -m training.ship_checkpoint runs/m1-dagger8/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"

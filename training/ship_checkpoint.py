@@ -16,15 +16,17 @@ import json
 import shutil
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from commgen_swarm.model.config import InferenceConfig
 from commgen_swarm.model.policy import CONFIG_FILE, WEIGHTS_FILE, SwarmPolicy
 
 
 def ship(source: Path, target: Path, refine_without_messages: bool | None = None,
-         message_hold: int | None = None) -> dict:
-    """Copy source -> target; refine_without_messages sets the no-message fallback and
-    message_hold how long a peer's last message stands in for it (None: as trained). Returns the
-    shipped inference settings."""
+         message_hold: int | None = None, noise_scale: float | None = None) -> dict:
+    """Copy source -> target; refine_without_messages sets the no-message fallback, message_hold
+    how long a peer's last message stands in for it and noise_scale the starting noise's std (the
+    sampling temperature) (None: as trained). Returns the shipped inference settings."""
     for name in (CONFIG_FILE, WEIGHTS_FILE):
         if not (source / name).is_file():
             raise SystemExit(f"{source} is not a checkpoint folder: no {name}")
@@ -32,8 +34,12 @@ def ship(source: Path, target: Path, refine_without_messages: bool | None = None
     inference = InferenceConfig(**{k: v for k, v in meta.get("inference", {}).items() if k != "shield"})
     if refine_without_messages is not None:
         inference = inference.model_copy(update={"refine_without_messages": refine_without_messages})
-    if message_hold is not None:
-        inference = InferenceConfig(**{**inference.model_dump(), "message_hold": message_hold})
+    for key, value in (("message_hold", message_hold), ("noise_scale", noise_scale)):
+        if value is not None:
+            try:
+                inference = InferenceConfig(**{**inference.model_dump(), key: value})  # validated
+            except ValidationError as exc:
+                raise SystemExit(f"--{key.replace('_', '-')} {value}: {exc.errors()[0]['msg']}") from None
     meta["inference"] = inference.model_dump(mode="json")
     target.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(source / WEIGHTS_FILE, target / WEIGHTS_FILE)
@@ -51,10 +57,13 @@ def main(argv: list[str] | None = None) -> int:
                     "as is (default: as trained)")
     ap.add_argument("--message-hold", type=int, default=None,
                     help="steps a peer's last message stands in for it when no newer one arrives (default: as trained)")
+    ap.add_argument("--noise-scale", type=float, default=None,
+                    help="std of the starting noise, the sampling temperature (default: as trained)")
     args = ap.parse_args(argv)
     if args.source.resolve() == args.target.resolve():
         raise SystemExit("source and target are the same folder")
-    print(json.dumps(ship(args.source, args.target, args.refine_without_messages, args.message_hold)))
+    print(json.dumps(ship(args.source, args.target, args.refine_without_messages, args.message_hold,
+                                args.noise_scale)))
     return 0
 
 

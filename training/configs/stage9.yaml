@@ -1,14 +1,13 @@
 # Stage 9 (beyond the paper: DAgger beyond 4 agents, third round): fine-tune the stage-8 weights
 # (runs/m1-dagger7/final) on the 4-agent demonstrations, the stage-7 and stage-8 DAgger sets, and
 # a round relabelled by SA-CADRL while the stage-8 network alone drove: 4 agents with
-# non-cooperative agents in 80% of episodes, 16 agents, 8 agents (half the episodes with
-# non-cooperative agents), 4 agents with 95% and 8 agents with 90% of timesteps silent
-# (training/recipe_default.sh, stage 9).
+# non-cooperative agents in 80% of episodes, 16 agents, and 8 agents (half the episodes with
+# non-cooperative agents) (training/recipe_default.sh, stage 9).
 #   commgen-swarm train training/configs/stage9.yaml
 data: [data/cadrl_4agents_margin010, data/dagger_n4_a, data/dagger_n4_drop, data/dagger_n8_a, data/dagger_n16_a,
        data/dagger_r8_n4nc, data/dagger_r8_n8, data/dagger_r8_n16, data/dagger_r8_n4drop,
-       data/dagger_r9_n4nc, data/dagger_r9_n16, data/dagger_r9_n8, data/dagger_r9_n4drop, data/dagger_r9_n8drop]
-data_weights: [0.2, 0.06, 0.03, 0.06, 0.06, 0.07, 0.07, 0.07, 0.04, 0.09, 0.09, 0.08, 0.04, 0.04]
+       data/dagger_r9_n4nc, data/dagger_r9_n16, data/dagger_r9_n8]
+data_weights: [0.22, 0.06, 0.04, 0.06, 0.06, 0.07, 0.07, 0.07, 0.06, 0.1, 0.1, 0.09]
 init_checkpoint: runs/m1-dagger7/final
 output_dir: runs/m1-dagger8
 model:
