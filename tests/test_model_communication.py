@@ -64,22 +64,27 @@ def test_self_is_masked_and_nothing_received_gives_zero():
 
 
 def test_per_agent_aggregation_matches_swarm():
+    """The NumPy aggregation the per-agent form runs (one receiver, its k received messages)
+    equals the torch swarm form's for every receiver."""
+    from commgen_swarm.model.fast import FastNetwork
+
     model = tiny_model()
+    net = FastNetwork(model)
     obs = torch.as_tensor(random_observations(np.random.default_rng(3), 1, 4), dtype=torch.float32)
     mask = torch.tensor([[[1, 1, 0, 1], [1, 1, 1, 1], [0, 0, 1, 0], [1, 0, 1, 1]]], dtype=torch.bool)
     with torch.no_grad():
         features, m_bar, has = model.encode(obs, mask)
-        messages = model.communication.messages(features, obs)[0]
-        for i in range(4):
-            peers = [j for j in range(4) if j != i and mask[0, i, j]]
-            mb, h = model.communication.aggregate_received(messages[i], messages[peers])
-            torch.testing.assert_close(mb, m_bar[0, i], atol=1e-6, rtol=1e-5)
-            assert bool(h) == bool(has[0, i])
+        messages = model.communication.messages(features, obs)[0].numpy()
+    for i in range(4):
+        peers = [j for j in range(4) if j != i and bool(mask[0, i, j])]
+        mb, h = net.aggregate_pairs(messages[i][None], messages[peers][None], np.ones((1, len(peers)), bool))
+        assert bool(h[0]) == bool(has[0, i])
+        if peers:
+            np.testing.assert_allclose(mb[0], m_bar[0, i].numpy(), atol=1e-5, rtol=1e-5)
 
 
 def test_pair_geometry_is_exact_for_mutual_nearest_neighbours():
     from commgen_swarm.model.communication import pair_geometry
-    from commgen_swarm.model.fast import pair_geometry as pair_geometry_np
     from commgen_swarm.observation import ego_basis, local_observations
 
     pos = np.array([[0.0, 0.0], [2.0, 1.0]])
@@ -95,21 +100,20 @@ def test_pair_geometry_is_exact_for_mutual_nearest_neighbours():
     hd = np.array([np.cos(heading[1]), np.sin(heading[1])])       # j's heading in i's frame
     np.testing.assert_allclose(f[5:7], [hd @ e_par[0], hd @ e_perp[0]], atol=1e-9)
     np.testing.assert_allclose(f[9:11], [0.5, 1.5])
-    np.testing.assert_allclose(pair_geometry_np(obs[:1], obs[1:])[0], f, atol=1e-5)
+    np.testing.assert_allclose(pair_geometry(obs[:1], obs[1:])[0], f, atol=1e-9)  # the NumPy backend
 
 
-@pytest.mark.parametrize("senders", [1, 3, 8, 9, 15])
-def test_one_receiver_pair_geometry_matches_the_torch_one(senders):
-    """The per-agent form's geometry (scalar loop for few senders, NumPy beyond) equals the
-    torch features of the swarm form, including a sender with no neighbour ([-20, 0, 0, 0])."""
+@pytest.mark.parametrize("senders", [1, 9])
+def test_pair_geometry_is_the_same_on_numpy_and_torch(senders):
+    """One function, two backends (the per-agent form's NumPy, the training's torch), including a
+    sender with no neighbour ([-20, 0, 0, 0])."""
     from commgen_swarm.model.communication import pair_geometry
-    from commgen_swarm.model.fast import pair_geometry_from
 
     rng = np.random.default_rng(senders)
     o_i = rng.normal(size=8).astype(np.float32)
     o_j = rng.normal(size=(senders, 8)).astype(np.float32)
     o_j[0, 4:8] = [-20.0, 0.0, 0.0, 0.0]
     want = pair_geometry(torch.as_tensor(o_i).expand(senders, 8), torch.as_tensor(o_j)).numpy()
-    got = pair_geometry_from(o_i, o_j)
+    got = pair_geometry(o_i[None], o_j)
     assert got.dtype == np.float32 and got.shape == (senders, 13)
     np.testing.assert_allclose(got, want, atol=1e-5)

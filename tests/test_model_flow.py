@@ -1,18 +1,36 @@
+"""The flow conventions and the receding-horizon step (plan_step) against analytic fields."""
+
 import math
 
 import numpy as np
 import torch
 
 from _commgen_fixtures import random_observations, tiny_model
-from commgen_swarm.model.flow import (
-    corrupt,
-    euler_integrate,
-    guided_velocity,
-    linear_path,
-    refine_step,
-    warm_start,
-    warm_start_alpha,
-)
+from commgen_swarm.model.config import InferenceConfig
+from commgen_swarm.model.fast import plan_step
+from commgen_swarm.model.flow import linear_path, tau_embedding, warm_start_alpha
+
+K = 4
+
+
+class FieldNet:
+    """A stand-in for FastNetwork whose velocity field is ``field(A, tau, condition)``; the
+    condition row is ``cond`` where a message was received, the null embedding (zeros) elsewhere."""
+
+    def __init__(self, field):
+        self.field = field
+        self.null = np.zeros(3, dtype=np.float32)
+
+    def velocities(self, plans, features, tau, conditions):
+        return self.field(plans, tau[:, None, None], conditions[:, :1, None]).astype(np.float32)
+
+
+def decide_once(field, start, steps=5, **inference):
+    """plan_step's first decision (has_plan False) of M rows from the noise ``start`` [M, K, 2]."""
+    m = start.shape[0]
+    none = np.zeros(m, dtype=bool)
+    return plan_step(FieldNet(field), InferenceConfig(euler_steps=steps, **inference), np.zeros((m, 1)),
+                     np.ones((m, 3), np.float32), none, np.zeros_like(start), none, start, none)
 
 
 def test_linear_path_convention():
@@ -24,41 +42,64 @@ def test_linear_path_convention():
     torch.testing.assert_close(v, a - eps)
 
 
-def test_euler_against_analytic_fields():
-    start = torch.randn(2, 4, 2)
+def test_first_decision_is_euler_from_noise_against_analytic_fields():
+    start = np.random.default_rng(0).standard_normal((2, K, 2)).astype(np.float32)
+    c = np.random.default_rng(1).standard_normal((K, 2)).astype(np.float32)
     # constant field: Euler is exact
-    c = torch.randn(4, 2)
-    torch.testing.assert_close(euler_integrate(lambda a, t: c.expand_as(a), start, 7), start + c)
+    np.testing.assert_allclose(decide_once(lambda a, t, cond: np.broadcast_to(c, a.shape), start, 7),
+                               start + c, rtol=1e-5, atol=1e-6)
     # u = -A: Euler gives (1 - 1/S)^S A0, converging to exp(-1) A0
     for s in (1, 5, 50):
-        out = euler_integrate(lambda a, t: -a, start, s)
-        torch.testing.assert_close(out, start * (1 - 1 / s) ** s)
-    out = euler_integrate(lambda a, t: -a, start, 2000)
-    torch.testing.assert_close(out, start * math.exp(-1), atol=1e-3, rtol=1e-3)
-    # time-dependent u = 2 tau: integral over [0, 1] is 1; Euler (left rule) gives 1 - 1/S
-    out = euler_integrate(lambda a, t: 2 * t[..., None, None].expand_as(a), torch.zeros(1, 4, 2), 10)
-    torch.testing.assert_close(out, torch.full((1, 4, 2), 0.9))
+        np.testing.assert_allclose(decide_once(lambda a, t, cond: -a, start, s), start * (1 - 1 / s) ** s,
+                                   rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(decide_once(lambda a, t, cond: -a, start, 2000), start * math.exp(-1),
+                               atol=1e-3, rtol=1e-3)
+    # time-dependent u = 2 tau: the integral over [0, 1] is 1; Euler (left rule) gives 1 - 1/S
+    out = decide_once(lambda a, t, cond: 2 * t * np.ones_like(a), np.zeros((1, K, 2), np.float32), 10)
+    np.testing.assert_allclose(out, np.full((1, K, 2), 0.9), rtol=1e-5)
 
 
-def test_optimal_field_recovers_target_in_one_warm_step():
+def test_later_decision_lands_on_the_target_of_the_optimal_field_in_one_step():
     # for a single data point A*, the marginal field is (A* - A) / (1 - tau): one step from any tau lands on A*
-    target = torch.randn(1, 4, 2)
-    field = lambda a, t: (target - a) / (1 - t[..., None, None])
+    rng = np.random.default_rng(2)
+    target = rng.standard_normal((1, K, 2)).astype(np.float32)
+    field = lambda a, t, cond: (target - a) / (1 - t)
     for s in (2, 10):
-        alpha = warm_start_alpha(s)
-        start = corrupt(torch.randn(1, 4, 2), torch.randn(1, 4, 2), alpha)
-        torch.testing.assert_close(refine_step(field, start, alpha), target)
+        yes = np.ones(1, dtype=bool)
+        out = plan_step(FieldNet(field), InferenceConfig(euler_steps=s), np.zeros((1, 1)), np.ones((1, 3), np.float32),
+                        ~yes, rng.standard_normal((1, K, 2)).astype(np.float32), yes,
+                        rng.standard_normal((1, K, 2)).astype(np.float32), ~yes)
+        np.testing.assert_allclose(out, target, rtol=1e-4, atol=1e-5)
+    assert warm_start_alpha(10) == 0.9 and warm_start_alpha(10, 0.5) == 0.5
 
 
-def test_warm_start_shifts_by_one_and_repeats_the_last():
-    plan = torch.arange(16.0).reshape(1, 8, 2)
-    shifted = warm_start(plan)
-    torch.testing.assert_close(shifted[0, :7], plan[0, 1:])
-    torch.testing.assert_close(shifted[0, 7], plan[0, 7])
-    assert warm_start_alpha(10) == 0.9
+def test_kept_plan_is_shifted_by_one_and_repeats_the_last():
+    plan = np.arange(2.0 * K, dtype=np.float32).reshape(1, K, 2)
+    yes = np.ones(1, dtype=bool)
+    out = plan_step(FieldNet(lambda a, t, cond: a * np.nan), InferenceConfig(), np.zeros((1, 1)),
+                    np.zeros((1, 3), np.float32), ~yes, plan, yes, np.zeros_like(plan), yes)
+    np.testing.assert_array_equal(out[0, :K - 1], plan[0, 1:])
+    np.testing.assert_array_equal(out[0, K - 1], plan[0, K - 1])
 
 
-def test_guidance_weights():
+def test_guidance_mixes_the_conditioned_and_null_fields():
+    # the field returns its condition's first entry: 1 with a message, 0 (the null) without
+    field = lambda a, t, cond: np.broadcast_to(cond, a.shape)
+    start = np.zeros((2, K, 2), np.float32)
+    has = np.array([True, False])
+    for w in (0.0, 0.5, 1.0, 2.0):
+        out = plan_step(FieldNet(field), InferenceConfig(euler_steps=1, guidance_weight=w), np.zeros((2, 1)),
+                        np.ones((2, 3), np.float32), has, start, np.zeros(2, bool), start, np.zeros(2, bool))
+        np.testing.assert_allclose(out[0], w)   # (1 - w) * 0 + w * 1
+        np.testing.assert_allclose(out[1], 0.0)  # nothing received: the null alone
+
+
+def test_the_torch_and_numpy_tau_embeddings_agree():
+    tau = np.linspace(0, 1, 7, dtype=np.float32)
+    np.testing.assert_allclose(tau_embedding(tau, 16), tau_embedding(torch.from_numpy(tau), 16).numpy(), atol=1e-5)
+
+
+def test_guidance_weights_of_the_torch_field():
     model = tiny_model()
     obs = torch.as_tensor(random_observations(np.random.default_rng(0), 2, 3), dtype=torch.float32)
     with torch.no_grad():
@@ -67,7 +108,4 @@ def test_guidance_weights():
         tau = torch.full((2, 3), 0.4)
         u_u = model.velocity_field(a, features, tau, None)
         u_c = model.velocity_field(a, features, tau, m_bar)
-    assert not torch.allclose(u_u, u_c)
-    torch.testing.assert_close(guided_velocity(u_u, u_c, 0.0), u_u)
-    torch.testing.assert_close(guided_velocity(u_u, u_c, 1.0), u_c)
-    torch.testing.assert_close(guided_velocity(u_u, u_c, 2.0), 2 * u_c - u_u)
+    assert not torch.allclose(u_u, u_c)  # the condition reaches the field

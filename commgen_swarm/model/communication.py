@@ -27,6 +27,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from commgen_swarm.model.arrays import ops_of
 from commgen_swarm.model.config import ModelConfig
 from commgen_swarm.model.normalization import FEATURE_DIM
 
@@ -35,9 +36,9 @@ RAW_DIM = 8
 PAIR_FEATURE_DIM = 13
 
 
-def pair_geometry(o_i: torch.Tensor, o_j: torch.Tensor) -> torch.Tensor:
+def pair_geometry(o_i, o_j):
     """Features of the ordered pair (receiver i, sender j) from their raw observations [..., 8]
-    (broadcastable) -> [..., 13]:
+    (broadcastable; NumPy arrays or torch tensors) -> [..., 13]:
 
     ``[|p_i| - |p_j|, |v_i| - |v_j|, |v_i + R v_j|, cos t, sin t, cos(t + phi_j), sin(t + phi_j),
     g_x / 5, g_y / 5, r_j, v_pref_j, d_j / 5, |p_i| / 5]``
@@ -45,21 +46,23 @@ def pair_geometry(o_i: torch.Tensor, o_j: torch.Tensor) -> torch.Tensor:
     with p, v the nearest-neighbour blocks, ``t = angle(p_i) - angle(-p_j)`` the rotation from
     j's ego frame to i's (exact if they are mutual nearest neighbours, then the first three are
     0), and g = p_i + d_j (cos t, sin t) j's goal in i's frame."""
-    p_i, v_i, p_j, v_j = o_i[..., 4:6], o_i[..., 6:8], o_j[..., 4:6], o_j[..., 6:8]
-    dist_i, dist_j = torch.linalg.vector_norm(p_i, dim=-1), torch.linalg.vector_norm(p_j, dim=-1)
-    t = torch.atan2(p_i[..., 1], p_i[..., 0]) - torch.atan2(-p_j[..., 1], -p_j[..., 0])
-    c, s = torch.cos(t), torch.sin(t)
-    rv_x = c * v_j[..., 0] - s * v_j[..., 1]
-    rv_y = s * v_j[..., 0] + c * v_j[..., 1]
-    v_res = torch.sqrt((v_i[..., 0] + rv_x) ** 2 + (v_i[..., 1] + rv_y) ** 2)
+    xp = ops_of(o_i)
+    o_i, o_j = xp.broadcast(o_i, o_j)
+    p_ix, p_iy, v_ix, v_iy = o_i[..., 4], o_i[..., 5], o_i[..., 6], o_i[..., 7]
+    p_jx, p_jy, v_jx, v_jy = o_j[..., 4], o_j[..., 5], o_j[..., 6], o_j[..., 7]
+    dist_i, dist_j = xp.norm2(p_ix, p_iy), xp.norm2(p_jx, p_jy)
+    t = xp.atan2(p_iy, p_ix) - xp.atan2(-p_jy, -p_jx)
+    c, s = xp.cos(t), xp.sin(t)
+    rv_x = c * v_jx - s * v_jy
+    rv_y = s * v_jx + c * v_jy
+    v_res = xp.sqrt((v_ix + rv_x) ** 2 + (v_iy + rv_y) ** 2)
     heading_j = t + o_j[..., 1]
     d_j = o_j[..., 0]
-    goal_x, goal_y = p_i[..., 0] + d_j * c, p_i[..., 1] + d_j * s
-    return torch.stack([
-        dist_i - dist_j, torch.linalg.vector_norm(v_i, dim=-1) - torch.linalg.vector_norm(v_j, dim=-1), v_res,
-        c, s, torch.cos(heading_j), torch.sin(heading_j), goal_x / 5.0, goal_y / 5.0,
+    return xp.stack([
+        dist_i - dist_j, xp.norm2(v_ix, v_iy) - xp.norm2(v_jx, v_jy), v_res,
+        c, s, xp.cos(heading_j), xp.sin(heading_j), (p_ix + d_j * c) / 5.0, (p_iy + d_j * s) / 5.0,
         o_j[..., 3], o_j[..., 2], d_j / 5.0, dist_i / 5.0,
-    ], dim=-1)
+    ])
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -124,13 +127,127 @@ class InteractionEncoder(nn.Module):
         alpha = a_hidden
         for layer in list(self.compatibility)[2:]:
             alpha = layer(alpha)
-        alpha = alpha[..., 0]
-        any_received = received.any(dim=-1)
-        scores = alpha.masked_fill(~received, float("-inf"))
-        scores = torch.where(any_received[..., None], scores, torch.zeros_like(scores))
-        weights = torch.softmax(scores, dim=-1) * received
+        pooled, any_received = aggregate_messages(z_hidden, alpha[..., 0], received)
         last = self.interaction[-1]
-        pooled = (weights[..., None] * z_hidden).sum(dim=-2)
+        m_bar = pooled @ last.weight.T + last.bias * any_received[..., None].to(pooled.dtype)
+        return m_bar, any_received
+
+
+def aggregate_messages(
+    z: torch.Tensor, alpha: torch.Tensor, received: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Masked softmax aggregation (Eqs. 7-8).
+
+    z: [..., N_peers, d_c] tokens z_ij; alpha: [..., N_peers] scores; received: [..., N_peers] bool,
+    True where the message of peer j reached i (the caller masks self). Returns
+    (m_bar [..., d_c], has_message [...] bool); m_bar is 0 where nothing was received.
+    """
+    any_received = received.any(dim=-1)
+    scores = alpha.masked_fill(~received, float("-inf"))
+    # rows with nothing received would be all -inf -> NaN; give them a dummy finite row
+    scores = torch.where(any_received[..., None], scores, torch.zeros_like(scores))
+    weights = torch.softmax(scores, dim=-1) * received
+    m_bar = (weights[..., None] * z).sum(dim=-2)
+    return m_bar, any_received
+
+
+class CommunicationModule(nn.Module):
+    """M, I and alpha together: the only part of the decentralised policy that sees peers."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.message_encoder = MessageEncoder(config)
+        self.interaction_encoder = InteractionEncoder(config)
+
+    def messages(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None) -> torch.Tensor:
+        """features [..., N, F], raw obs [..., N, 8] -> [..., N, d_m (+ 8)]."""
+        return self.message_encoder(obs_features, obs)
+
+    def aggregate(self, messages: torch.Tensor, comm_mask: torch.Tensor | None = None,
+                  receivers: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """messages: [B, N, d_m]; comm_mask: [B, N, N] bool (i receives j), None = everyone hears
+        everyone. The diagonal is ignored. receivers: None (every agent) or index tensors
+        (episode [M], agent [M]) of the receivers to aggregate for. Returns (m_bar [B, N, d_c],
+        has_message [B, N]), or [M, d_c] and [M] for the given receivers.
+
+        Computed in the factored form of I and alpha, which is the same function: their first
+        layers are linear in the concatenation ``[m_i, m_j, geometry_ij]``, so the receiver's and
+        the sender's parts are computed once per agent and only the pair geometry per pair; the
+        last layer of I is linear too, so it is applied once to the attention-weighted sum of its
+        hidden layer (the weights sum to one) instead of to every pair's token."""
+        b, n, _ = messages.shape
+        enc = self.interaction_encoder
+        d = enc.message_dim
+        learned = messages[..., :d]
+        w_first, b_first = enc.first_layer()
+        own_part = learned @ w_first[:, :d].T + b_first            # [B, N, 2h]
+        peer_part = learned @ w_first[:, d:2 * d].T                # [B, N, 2h]
+        eye = torch.eye(n, dtype=torch.bool, device=messages.device)
+        if receivers is None:
+            received = ~eye.expand(b, n, n)
+            if comm_mask is not None:
+                received = received & comm_mask.to(torch.bool)
+            pre = own_part[:, :, None, :] + peer_part[:, None, :, :]   # [B, N, N, 2h]
+            if enc.pair_geometry:
+                raw = messages[..., d:]
+                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[:, :, None, :], raw[:, None, :, :])) @ w_first[:, 2 * d:].T
+        else:
+            bi, ni = receivers
+            received = ~eye[ni]                                         # [M, N]
+            if comm_mask is not None:
+                received = received & comm_mask[bi, ni].to(torch.bool)
+            pre = own_part[bi, ni][:, None, :] + peer_part[bi]           # [M, N, 2h]
+            if enc.pair_geometry:
+                raw = messages[..., d:]
+                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[bi, ni][:, None, :], raw[bi])) @ w_first[:, 2 * d:].T
+        return enc.pooled(torch.nn.functional.silu(pre), received)
+
+    def forward(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None) -> torch.Tensor:
+        learned = self.net(obs_features)
+        if not self.pair_geometry:
+            return learned
+        return torch.cat([learned, obs.to(learned.dtype)], dim=-1)
+
+
+class InteractionEncoder(nn.Module):
+    """I and alpha: ordered pair (m_i, m_j) -> token z_ij [..., d_c] and score alpha_ij [...]."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        h, d = config.comm_hidden, config.message_dim
+        self.message_dim, self.pair_geometry = d, config.pair_geometry
+        width = 2 * d + (PAIR_FEATURE_DIM if config.pair_geometry else 0)
+        self.interaction = mlp([width, h, h, config.comm_dim])
+        self.compatibility = mlp([width, h, 1])
+
+    def forward(self, m_i: torch.Tensor, m_j: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """m_i, m_j: [..., d_m (+ 8)] (broadcastable) -> (z [..., d_c], alpha [...])."""
+        m_i, m_j = torch.broadcast_tensors(m_i, m_j)
+        d = self.message_dim
+        parts = [m_i[..., :d], m_j[..., :d]]
+        if self.pair_geometry:
+            parts.append(pair_geometry(m_i[..., d:], m_j[..., d:]))
+        pair = torch.cat(parts, dim=-1)
+        return self.interaction(pair), self.compatibility(pair)[..., 0]
+
+    def first_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first layers of I and alpha stacked: weight [2h, width], bias [2h]."""
+        first_i, first_a = self.interaction[0], self.compatibility[0]
+        return torch.cat([first_i.weight, first_a.weight]), torch.cat([first_i.bias, first_a.bias])
+
+    def pooled(self, hidden: torch.Tensor, received: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The rest of I and alpha and the masked softmax pooling (Eqs. 7-8), from the pairs'
+        activated first layers hidden [..., P, 2h] and received [..., P] bool ->
+        (m_bar [..., d_c], has_message [...]); m_bar is 0 where nothing was received."""
+        h = self.interaction[0].out_features
+        z_hidden, a_hidden = hidden[..., :h], hidden[..., h:]
+        for layer in list(self.interaction)[2:-1]:  # past the first layer and its activation
+            z_hidden = layer(z_hidden)
+        alpha = a_hidden
+        for layer in list(self.compatibility)[2:]:
+            alpha = layer(alpha)
+        pooled, any_received = aggregate_messages(z_hidden, alpha[..., 0], received)
+        last = self.interaction[-1]
         m_bar = pooled @ last.weight.T + last.bias * any_received[..., None].to(pooled.dtype)
         return m_bar, any_received
 

@@ -1,13 +1,19 @@
-"""The execution-time network in NumPy, for one agent's decision and for a batch of thousands.
+"""The execution-time network in NumPy and the one receding-horizon step every form runs.
 
 Inference runs here, not in torch: one decision of the per-agent form (message, aggregation over
 k received messages, one guided flow step) is a few dozen small matrix products, and torch's
 per-op overhead (5-20 us a call on this machine against NumPy's 2-5) dominates at that size; a
 batch of a thousand agents is faster here too (NumPy's matrix product ran 1.3-1.7x torch's on
 [64-2048, 256] x [256, 256] float32, one thread). The weights are copied out of the torch
-modules (:class:`FastNetwork`), never written beside them; the arithmetic is the modules'
+modules (:class:`FastNetwork`), never written beside them; the input and output transforms
+(featurizer, pair geometry, tau embedding, plan denormalisation) are the torch modules' own
+functions, run on NumPy arrays (:mod:`.arrays`); the layers' arithmetic is the modules'
 (float32), in the factored form of :meth:`CommunicationModule.aggregate`, so every form matches
 the torch modules to float rounding; the tests check it.
+
+:func:`plan_step` is the receding-horizon step (paper Eqs. 16-18) of every form of the policy:
+the batched harness and the swarm form run it on many rows, the per-agent form
+(:class:`~commgen_swarm.model.policy.AgentController`) on one.
 
 Batched shapes: L episodes, N agents, M acting agents (receivers), R rows of the field.
 """
@@ -19,8 +25,10 @@ import math
 import numpy as np
 import torch
 
-from commgen_swarm.model.flow import warm_start_alpha
+from commgen_swarm.model.communication import pair_geometry
+from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
 from commgen_swarm.model.network import CommGenModel
+from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
 
 
 # Element-wise steps on large arrays run in torch's fused kernels (one pass over memory, on the
@@ -60,48 +68,6 @@ def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) 
     return centred / np.sqrt(var + eps) * w + b
 
 
-def pair_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
-    """NumPy twin of :func:`commgen_swarm.model.communication.pair_geometry`: [..., 8] x2
-    (broadcastable) -> [..., 13] float32."""
-    o_i, o_j = np.broadcast_arrays(o_i, o_j)
-    p_ix, p_iy, v_ix, v_iy = o_i[..., 4], o_i[..., 5], o_i[..., 6], o_i[..., 7]
-    p_jx, p_jy, v_jx, v_jy = o_j[..., 4], o_j[..., 5], o_j[..., 6], o_j[..., 7]
-    dist_i, dist_j = np.sqrt(p_ix * p_ix + p_iy * p_iy), np.sqrt(p_jx * p_jx + p_jy * p_jy)
-    t = np.arctan2(p_iy, p_ix) - np.arctan2(-p_jy, -p_jx)
-    c, s = np.cos(t), np.sin(t)
-    rv_x = c * v_jx - s * v_jy
-    rv_y = s * v_jx + c * v_jy
-    v_res = np.sqrt((v_ix + rv_x) ** 2 + (v_iy + rv_y) ** 2)
-    heading_j = t + o_j[..., 1]
-    d_j = o_j[..., 0]
-    return np.stack([
-        dist_i - dist_j, np.sqrt(v_ix * v_ix + v_iy * v_iy) - np.sqrt(v_jx * v_jx + v_jy * v_jy), v_res,
-        c, s, np.cos(heading_j), np.sin(heading_j), (p_ix + d_j * c) / 5.0, (p_iy + d_j * s) / 5.0,
-        o_j[..., 3], o_j[..., 2], d_j / 5.0, dist_i / 5.0,
-    ], axis=-1).astype(np.float32)
-
-
-_LOOP_BELOW = 9  # up to this many senders the scalar loop beats NumPy's per-call overhead
-
-
-def pair_geometry_from(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
-    """:func:`pair_geometry` for one receiver: o_i [8], o_j [k, 8] -> [k, 13] float32. The
-    receiver's terms are computed once; few senders take a plain-float loop (same formulas)."""
-    if o_j.shape[0] >= _LOOP_BELOW:
-        return pair_geometry(np.broadcast_to(o_i, o_j.shape), o_j)
-    pix, piy, vix, viy = (float(x) for x in o_i[4:8])
-    dist_i, speed_i, angle_i = math.sqrt(pix * pix + piy * piy), math.sqrt(vix * vix + viy * viy), math.atan2(piy, pix)
-    rows = []
-    for d_j, phi_j, vpref_j, r_j, pjx, pjy, vjx, vjy in o_j.tolist():
-        t = angle_i - math.atan2(-pjy, -pjx)
-        c, s = math.cos(t), math.sin(t)
-        rvx, rvy = c * vjx - s * vjy, s * vjx + c * vjy
-        rows.append((dist_i - math.sqrt(pjx * pjx + pjy * pjy), speed_i - math.sqrt(vjx * vjx + vjy * vjy),
-                     math.sqrt((vix + rvx) ** 2 + (viy + rvy) ** 2), c, s, math.cos(t + phi_j), math.sin(t + phi_j),
-                     (pix + d_j * c) / 5.0, (piy + d_j * s) / 5.0, r_j, vpref_j, d_j / 5.0, dist_i / 5.0))
-    return np.array(rows, dtype=np.float32).reshape(-1, 13)
-
-
 class FastNetwork:
     """Execution parameters of a :class:`CommGenModel` as float32 NumPy arrays."""
 
@@ -129,96 +95,20 @@ class FastNetwork:
                         f32(b.fc2.weight).T.copy(), f32(b.fc2.bias)) for b in vf.blocks]
         ln, _, lin = vf.output
         self.out = (f32(ln.weight), f32(ln.bias), f32(lin.weight).T.copy(), f32(lin.bias))
-        half = self.tau_dim // 2
-        self.freqs = np.exp(np.arange(half, dtype=np.float32) * np.float32(-math.log(1000.0) / max(half - 1, 1)))
+        self.freqs = tau_frequencies(self.tau_dim, np.zeros(0, np.float32))
 
     def features(self, obs: np.ndarray) -> np.ndarray:
-        """[8] -> standardised [F] (as normalization.featurize_observation)."""
-        o = obs.astype(np.float32)
-        d, phi = o[0], o[1]
-        dist = np.sqrt(o[4] * o[4] + o[5] * o[5])
-        raw = np.array([d, min(d, 2.0), np.cos(phi), np.sin(phi), o[2], o[3], o[4], o[5], dist, o[6], o[7]],
-                       dtype=np.float32)
-        return (raw - self.feature_mean) / self.feature_std
+        """[..., 8] raw -> standardised [..., F] float32 (normalization.featurize_observation)."""
+        return (featurize_observation(np.asarray(obs, dtype=np.float32)) - self.feature_mean) / self.feature_std
 
-    def message_of(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        learned = _run_mlp(self.message, features)
-        if not self.pair:
-            return learned.astype(np.float32)
-        return np.concatenate([learned, obs.astype(np.float32)]).astype(np.float32)
-
-    def aggregate(self, own: np.ndarray, received: np.ndarray) -> np.ndarray | None:
-        """own [d_m], received [k, d_m] -> m_bar [d_c], or None when k = 0."""
-        if received.shape[0] == 0:
-            return None
-        d = self.message_dim
-        mine = np.broadcast_to(own, received.shape)
-        parts = [mine[:, :d], received[:, :d]]
-        if self.pair:
-            parts.append(pair_geometry_from(own[d:], received[:, d:]))
-        pair = np.concatenate(parts, axis=-1).astype(np.float32)
-        if self.pair_first is not None:
-            w_first, b_first, split = self.pair_first
-            h = _silu(pair @ w_first + b_first)
-            z = _run_mlp(self.interaction[1:], h[:, :split])
-            alpha = _run_mlp(self.compatibility[1:], h[:, split:])[:, 0]
-        else:
-            z = _run_mlp(self.interaction, pair)
-            alpha = _run_mlp(self.compatibility, pair)[:, 0]
-        w = np.exp(alpha - alpha.max())
-        w = w / w.sum()
-        return (w[:, None] * z).sum(0)
-
-    def velocity(self, plan: np.ndarray, features: np.ndarray, tau: float, condition: np.ndarray) -> np.ndarray:
-        """plan [K, 2], features [F], condition [d_c] -> u [K, 2]."""
-        return self.velocities(plan, features, tau, condition[None])[0]
-
-    def velocities(self, plan: np.ndarray, features: np.ndarray, tau: float, conditions: np.ndarray) -> np.ndarray:
-        """The field at one point under C conditions in one pass: plan [K, 2], features [F],
-        conditions [C, d_c] -> u [C, K, 2] (guidance needs C = 2: the message and the null)."""
-        angles = np.float32(100.0) * np.float32(tau) * self.freqs
-        x = np.concatenate([plan.reshape(-1), features, np.sin(angles), np.cos(angles)]).astype(np.float32)
-        w_in, b_in = self.inp
-        split = x.shape[0]
-        h = (x @ w_in[:split] + b_in) + conditions.astype(np.float32) @ w_in[split:]   # [C, H]
-        for nw, nb, w1, b1, w2, b2 in self.blocks:
-            h = h + (_silu(_silu(_layer_norm(h, nw, nb)) @ w1 + b1) @ w2 + b2)
-        nw, nb, w, b = self.out
-        return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(-1, self.horizon, 2)
-
-    def plan_actions(self, plan: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Standardised plan [K, 2] -> [K, 2] float64 [speed, heading change] (unclipped; as
-        ``Normalizer.denormalize_actions``, heading changes wrapped to [-pi, pi))."""
-        scaled = plan.astype(np.float32) * self.action_std + self.action_mean
-        psi = scaled[:, 1].astype(np.float64)
-        previous = np.concatenate([[obs[1]], psi[:-1]])
-        dtheta = np.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
-        return np.stack([scaled[:, 0].astype(np.float64) * float(obs[2]), dtheta], axis=-1)
-
-    def first_action(self, plan: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Standardised plan [K, 2] -> its first command [speed, heading change] (unclipped)."""
-        speed_frac, psi = plan[0] * self.action_std + self.action_mean
-        dtheta = (psi - obs[1] + math.pi) % (2 * math.pi) - math.pi
-        return np.array([speed_frac * obs[2], dtheta])
-
-    # ------------------------------------------------------------------ batched form
-    def features_many(self, obs: np.ndarray) -> np.ndarray:
-        """[..., 8] raw -> standardised [..., F] float32 (as normalization.featurize_observation)."""
-        o = np.asarray(obs, dtype=np.float32)
-        d, phi = o[..., 0], o[..., 1]
-        dist = np.sqrt(o[..., 4] * o[..., 4] + o[..., 5] * o[..., 5])
-        raw = np.stack([d, np.minimum(d, np.float32(2.0)), np.cos(phi), np.sin(phi), o[..., 2], o[..., 3],
-                        o[..., 4], o[..., 5], dist, o[..., 6], o[..., 7]], axis=-1)
-        return (raw - self.feature_mean) / self.feature_std
-
-    def messages_many(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    def messages(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """features [..., F], raw obs [..., 8] -> messages [..., d_m (+ 8)] float32."""
         learned = _run_mlp(self.message, features).astype(np.float32)
         if not self.pair:
             return learned
         return np.concatenate([learned, np.asarray(obs, dtype=np.float32)], axis=-1)
 
-    def aggregate_many(self, messages: np.ndarray, li: np.ndarray, ni: np.ndarray,
+    def aggregate_all(self, messages: np.ndarray, li: np.ndarray, ni: np.ndarray,
                        received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Receivers (episode li [M], agent ni [M]) of messages [L, N, d_m]; received [M, N] bool
         (who each receiver heard, itself excluded) -> (m_bar [M, d_c], has_message [M] bool).
@@ -233,7 +123,7 @@ class FastNetwork:
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray,
                         received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """As :meth:`aggregate_many` with a message per (receiver, sender) pair: own [M, d_m],
+        """As :meth:`aggregate_all` with a message per (receiver, sender) pair: own [M, d_m],
         peers [M, N, d_m] (what each receiver holds from each sender), received [M, N] bool.
         The sender's part and the geometry's go through the first layer as one product."""
         d = self.message_dim
@@ -248,6 +138,8 @@ class FastNetwork:
         (added here, with the bias); received [M, N] -> (m_bar [M, d_c], has_message [M])."""
         d = self.message_dim
         w_first, b_first, split = self._pair_first_stacked()
+        if received.shape[1] == 0:  # no senders at all: nothing received
+            return np.zeros((len(own_msg), self.null.shape[0]), np.float32), np.zeros(len(own_msg), dtype=bool)
         pre += (own_msg[:, :d] @ w_first[:d] + b_first)[:, None, :]
         hidden = _silu(pre)
         z_hidden = hidden[..., :split]
@@ -268,12 +160,12 @@ class FastNetwork:
             raise ValueError("the interaction encoder needs two layers or more for the batched form")
         return self.pair_first
 
-    def velocities_many(self, plans: np.ndarray, features: np.ndarray, tau: np.ndarray,
+    def velocities(self, plans: np.ndarray, features: np.ndarray, tau: np.ndarray,
                         conditions: np.ndarray) -> np.ndarray:
         """plans [R, K, 2], features [R, F], tau [R], conditions [R, d_c] -> u [R, K, 2]."""
         r = plans.shape[0]
-        angles = np.float32(100.0) * np.asarray(tau, dtype=np.float32).reshape(r, 1) * self.freqs
-        x = np.concatenate([plans.reshape(r, -1), features, np.sin(angles), np.cos(angles), conditions],
+        embedded = tau_embedding(np.asarray(tau, dtype=np.float32).reshape(r), self.tau_dim, self.freqs)
+        x = np.concatenate([plans.reshape(r, -1), features, embedded, conditions],
                            axis=1).astype(np.float32)
         w_in, b_in = self.inp
         h = x @ w_in + b_in
@@ -284,21 +176,16 @@ class FastNetwork:
 
     def first_actions(self, plans: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Standardised plans [M, K, 2], raw obs [M, 8] -> first commands [M, 2] float64
-        [speed, heading change] (unclipped; as :meth:`first_action`)."""
-        scaled = plans[:, 0] * self.action_std + self.action_mean
+        [speed, heading change] (unclipped)."""
         o = np.asarray(obs, dtype=np.float64)
-        dtheta = np.remainder(scaled[:, 1].astype(np.float64) - o[:, 1] + math.pi, 2 * math.pi) - math.pi
-        return np.stack([scaled[:, 0].astype(np.float64) * o[:, 2], dtheta], axis=-1)
+        return denormalize_plan(plans[:, :1], self.action_mean, self.action_std, o[:, 2], o[:, 1])[:, 0]
 
     def plans_in_units(self, plans: np.ndarray, obs_ref: np.ndarray) -> np.ndarray:
         """Standardised plans [..., K, 2] and their observations' (v_pref, phi) [..., 2] ->
-        [..., K, 2] float64 [speed, heading change] (unclipped; as :meth:`plan_actions`)."""
-        scaled = plans.astype(np.float32) * self.action_std + self.action_mean
-        psi = scaled[..., 1].astype(np.float64)
+        [..., K, 2] float64 [speed, heading change] (unclipped)."""
         ref = np.asarray(obs_ref, dtype=np.float64)
-        previous = np.concatenate([ref[..., 1:2], psi[..., :-1]], axis=-1)
-        dtheta = np.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
-        return np.stack([scaled[..., 0].astype(np.float64) * ref[..., :1], dtheta], axis=-1)
+        return denormalize_plan(np.asarray(plans, dtype=np.float32), self.action_mean, self.action_std,
+                                ref[..., 0], ref[..., 1])
 
 
 def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.ndarray, m_bar: np.ndarray,
@@ -316,7 +203,7 @@ def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.nda
     nc = len(cond_rows)
 
     def u(a: np.ndarray, tau: float) -> np.ndarray:
-        v = net.velocities_many(a[rows], f, np.full(len(rows), tau, np.float32), conditions)
+        v = net.velocities(a[rows], f, np.full(len(rows), tau, np.float32), conditions)
         out = np.empty_like(a)
         out[uncond_rows] = v[nc:]
         if nc:

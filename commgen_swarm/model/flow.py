@@ -8,7 +8,8 @@ Time convention, used everywhere in this package: **tau = 0 is noise, tau = 1 is
 * guidance: ``u = (1 - w) u_uncond + w u_cond``;
 * inference: S Euler steps from noise at the first step (Eq. 16), then a warm start from the
   previous plan shifted by the executed action, corrupted to ``tau = alpha = 1 - 1/S`` (Eq. 17) and
-  one Euler step back to tau = 1 (Eq. 18).
+  one Euler step back to tau = 1 (Eq. 18) -- run by :func:`commgen_swarm.model.fast.plan_step`,
+  the one receding-horizon step of every form of the policy.
 
 Shapes: plans ``A: [..., K, 2]`` (standardised action space), observation features ``[..., F]``,
 tau ``[...]``, condition ``[..., d_c]``.
@@ -17,11 +18,11 @@ tau ``[...]``, condition ``[..., d_c]``.
 from __future__ import annotations
 
 import math
-from typing import Callable
 
 import torch
 from torch import nn
 
+from commgen_swarm.model.arrays import ops_of
 from commgen_swarm.model.config import ModelConfig
 from commgen_swarm.model.normalization import FEATURE_DIM
 
@@ -33,12 +34,20 @@ def linear_path(actions: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor):
     return t * actions + (1.0 - t) * noise, actions - noise
 
 
-def tau_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
-    """Sinusoidal embedding of tau in [0, 1]: [...] -> [..., dim]."""
-    half = dim // 2
-    freqs = torch.exp(torch.arange(half, dtype=tau.dtype, device=tau.device) * (-math.log(1000.0) / max(half - 1, 1)))
+def tau_frequencies(dim: int, like):
+    """The tau embedding's dim // 2 frequencies, in ``like``'s backend and dtype: [dim // 2]."""
+    xp, half = ops_of(like), dim // 2
+    return xp.exp(xp.arange(half, like) * (-math.log(1000.0) / max(half - 1, 1)))
+
+
+def tau_embedding(tau, dim: int, freqs=None):
+    """Sinusoidal embedding of tau in [0, 1]: [...] -> [..., dim] (NumPy or torch, as tau).
+    freqs: :func:`tau_frequencies` of tau's backend, if already computed."""
+    xp = ops_of(tau)
+    if freqs is None:
+        freqs = tau_frequencies(dim, tau)
     angles = 100.0 * tau[..., None] * freqs  # periods from ~0.06 to ~60 in tau
-    return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
+    return xp.concat([xp.sin(angles), xp.cos(angles)])
 
 
 class _ResidualBlock(nn.Module):
@@ -82,43 +91,6 @@ class VelocityField(nn.Module):
         return self.output(h).reshape(*lead, self.horizon, self.action_dim)
 
 
-def guided_velocity(u_uncond: torch.Tensor, u_cond: torch.Tensor, guidance_weight: float) -> torch.Tensor:
-    """u = (1 - w) u_uncond + w u_cond."""
-    return (1.0 - guidance_weight) * u_uncond + guidance_weight * u_cond
-
-
-Field = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-"""A velocity field closed over its conditioning: (A [..., K, 2], tau [...]) -> [..., K, 2]."""
-
-
-def euler_integrate(field: Field, start: torch.Tensor, steps: int, tau_start: float = 0.0,
-                    tau_end: float = 1.0) -> torch.Tensor:
-    """Explicit Euler (Eq. 16): ``A <- A + dt u(A, tau)``, ``tau <- tau + dt`` with
-    ``dt = (tau_end - tau_start) / steps``. start: [..., K, 2] -> [..., K, 2]."""
-    a = start
-    dt = (tau_end - tau_start) / steps
-    for s in range(steps):
-        tau = torch.full(a.shape[:-2], tau_start + s * dt, dtype=a.dtype, device=a.device)
-        a = a + dt * field(a, tau)
-    return a
-
-
-def warm_start(previous_plan: torch.Tensor) -> torch.Tensor:
-    """Shift the previous plan by the executed first action: [a2, ..., aK, aK]. [..., K, 2]."""
-    return torch.cat([previous_plan[..., 1:, :], previous_plan[..., -1:, :]], dim=-2)
-
-
 def warm_start_alpha(euler_steps: int, override: float | None = None) -> float:
     """alpha = 1 - 1/S (Eq. 17), or ``override`` (InferenceConfig.warm_start_tau, beyond the paper)."""
     return float(override) if override is not None else 1.0 - 1.0 / euler_steps
-
-
-def corrupt(plan: torch.Tensor, noise: torch.Tensor, alpha: float) -> torch.Tensor:
-    """Eq. (17): ``alpha A + (1 - alpha) eps`` (the linear path at tau = alpha)."""
-    return alpha * plan + (1.0 - alpha) * noise
-
-
-def refine_step(field: Field, corrupted: torch.Tensor, alpha: float) -> torch.Tensor:
-    """Eq. (18): one Euler step from tau = alpha to 1: ``A + (1 - alpha) u(A, alpha)``."""
-    tau = torch.full(corrupted.shape[:-2], alpha, dtype=corrupted.dtype, device=corrupted.device)
-    return corrupted + (1.0 - alpha) * field(corrupted, tau)

@@ -22,20 +22,34 @@ import math
 import torch
 from torch import nn
 
+from commgen_swarm.model.arrays import ops_of
+
 FEATURE_DIM = 11
 
 
-def featurize_observation(obs: torch.Tensor) -> torch.Tensor:
-    """obs: [..., 8] raw local observation -> [..., 11] features (before standardisation)
+def featurize_observation(obs):
+    """obs: [..., 8] raw local observation (NumPy array or torch tensor) -> [..., 11] features
+    (before standardisation), same backend and dtype
     ``[d_goal, min(d_goal, 2), cos phi, sin phi, v_pref, r, p_par, p_perp, |p|, v_par, v_perp]``."""
+    xp = ops_of(obs)
     d_goal, phi, v_pref, radius = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3]
     p_par, p_perp, v_par, v_perp = obs[..., 4], obs[..., 5], obs[..., 6], obs[..., 7]
-    dist = torch.sqrt(p_par**2 + p_perp**2)
-    return torch.stack(
-        [d_goal, d_goal.clamp(max=2.0), torch.cos(phi), torch.sin(phi), v_pref, radius,
-         p_par, p_perp, dist, v_par, v_perp],
-        dim=-1,
-    )
+    dist = xp.sqrt(p_par * p_par + p_perp * p_perp)
+    return xp.stack([d_goal, xp.at_most(d_goal, 2.0), xp.cos(phi), xp.sin(phi), v_pref, radius,
+                     p_par, p_perp, dist, v_par, v_perp])
+
+
+def denormalize_plan(plan, action_mean, action_std, pref_speed, phi):
+    """Standardised plans [..., K, 2] -> [..., K, 2] ``[speed, heading change]`` (no clipping),
+    heading changes wrapped to [-pi, pi); pref_speed, phi (the observation's heading from the
+    goal direction): [...]. NumPy arrays or torch tensors (NumPy: float64 out for float64
+    pref_speed and phi)."""
+    xp = ops_of(plan)
+    scaled = plan * action_std + action_mean
+    psi = scaled[..., 1]
+    previous = xp.concat([phi[..., None], psi[..., :-1]])
+    dtheta = xp.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
+    return xp.stack([scaled[..., 0] * pref_speed[..., None], dtheta])
 
 
 class Normalizer(nn.Module):
@@ -88,8 +102,4 @@ class Normalizer(nn.Module):
     def denormalize_actions(self, plan: torch.Tensor, pref_speed: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
         """Inverse of :meth:`normalize_actions` (no clipping): plan [..., K, 2]; pref_speed, phi [...]
         -> [..., K, 2] [speed, heading change], heading changes wrapped to [-pi, pi)."""
-        scaled = plan * self.action_std + self.action_mean
-        psi = scaled[..., 1]
-        previous = torch.cat([phi[..., None], psi[..., :-1]], dim=-1)
-        dtheta = torch.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
-        return torch.stack([scaled[..., 0] * pref_speed[..., None], dtheta], dim=-1)
+        return denormalize_plan(plan, self.action_mean, self.action_std, pref_speed, phi)

@@ -43,8 +43,7 @@ from safetensors.torch import load_file, save_file
 
 from commgen_swarm.agent_model import AgentLimits
 from commgen_swarm.model.config import InferenceConfig, ModelConfig
-from commgen_swarm.model.fast import plan_step as fast_plan_step, shift_plans
-from commgen_swarm.model.flow import warm_start_alpha
+from commgen_swarm.model.fast import plan_step as fast_plan_step
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.noise import NoiseStream, agent_keys, plan_noise
 from commgen_swarm.shield import command_is_safe, shield_commands, shield_setting
@@ -181,29 +180,23 @@ class SwarmPolicy:
         li = np.searchsorted(live, bi)                              # row -> its episode among `live`
         net = self.fast_network()
         obs = observations[live]
-        features_all = net.features_many(obs)                       # [L, N, F]
-        messages = net.messages_many(features_all, obs)             # [L, N, d_m]
+        features_all = net.features(obs)                            # [L, N, F]
+        messages = net.messages(features_all, obs)                  # [L, N, d_m]
         received = ~np.eye(n, dtype=bool)[ri]                       # [M, N]
         if comm_mask is not None:
             received &= np.asarray(comm_mask, dtype=bool)[bi, ri]
         if self.inference.message_hold > 0:
             m_bar, has_message = self._aggregate_held(net, messages, live, li, bi, ri, received)
         else:
-            m_bar, has_message = net.aggregate_many(messages, li, ri, received)
-        has_plan = self._has_plan[bi, ri]
-        keep = has_plan & ~has_message & (not self.inference.refine_without_messages)
-        noise = self._draw_noise(bi, ri, ~keep)
-        plans = fast_plan_step(net, self.inference, features_all[li, ri], m_bar, has_message,
-                               self._plans[bi, ri], has_plan, noise, keep, observations[bi, ri, 1])
+            m_bar, has_message = net.aggregate_all(messages, li, ri, received)
+        own = observations[bi, ri]
+        plans, commands, replaced = decide(
+            net, self.inference, self.limits, features_all[li, ri], m_bar, has_message, self._plans[bi, ri],
+            self._has_plan[bi, ri], own, self._last_speed[bi, ri], lambda draw: self._draw_noise(bi, ri, draw))
+        self.shield_interventions += int(replaced.sum())
         self._plans[bi, ri] = plans
         self._has_plan[bi, ri] = True
-        own = observations[bi, ri]
         self._plan_reference[bi, ri] = own[:, [2, 1]]
-        commands = self.limits.clip(net.first_actions(plans, own), own[:, 2])
-        if self.inference.shield is not None:
-            commands, replaced = shield_commands(own, commands, self._last_speed[bi, ri],
-                                                 self.limits, self.inference.shield)
-            self.shield_interventions += int(replaced.sum())
         out[bi, ri] = commands
         self._last_speed = out[..., 0].copy()  # inactive agents stand still
         return out
@@ -271,9 +264,9 @@ class SwarmPolicy:
 class AgentController:
     """One agent's policy: ``message(obs)`` to broadcast, then ``act(obs, received)``.
 
-    Runs on the NumPy copy of the network (:mod:`commgen_swarm.model.fast`): the same arithmetic
-    as :func:`plan_step`, without torch's per-op overhead, so one decision takes well under a
-    millisecond on one core."""
+    Runs the swarm form's code on one row (:func:`decide` on the NumPy copy of the network,
+    :mod:`commgen_swarm.model.fast`), so both forms give the same numbers; without torch's
+    per-op overhead one decision takes a fraction of a millisecond on one core."""
 
     def __init__(self, policy: SwarmPolicy, agent_index: int, seed: int = 0, episode: int = 0) -> None:
         self.policy = policy
@@ -309,74 +302,73 @@ class AgentController:
         return np.stack([self._held[j][0] for j in sorted(self._held)])
 
     def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """obs [8] -> (obs [8] float64, features [1, F], message [1, d_m]), cached per observation."""
         obs = np.asarray(observation, dtype=np.float64).reshape(8)
         if self._cache is not None and np.array_equal(self._cache[0], obs):
             return self._cache
-        features = self._net.features(obs)
-        self._cache = (obs.copy(), features, self._net.message_of(features, obs))
+        features = self._net.features(obs[None])
+        self._cache = (obs.copy(), features, self._net.messages(features, obs[None]))
         return self._cache
 
     def message(self, observation: np.ndarray) -> np.ndarray:
         """obs [8] -> message m_i [d_m] float32."""
-        return self._encode(observation)[2].copy()
+        return self._encode(observation)[2][0].copy()
 
     def act(self, observation: np.ndarray, received: np.ndarray | None = None, senders=None) -> np.ndarray:
         """obs [8], received [k, d_m] messages of the peers heard this step (k may be 0, or None),
         senders [k] their agent indices (needed with ``message_hold``) -> action [2] float64 within
-        the agent model's limits."""
+        the agent model's limits. The swarm form's decision (:func:`decide`) for one row."""
         net, inference = self._net, self.policy.inference
         obs, features, own = self._encode(observation)
-        rec = np.zeros((0, own.shape[0]), np.float32) if received is None else \
-            np.asarray(received, dtype=np.float32).reshape(-1, own.shape[0])
+        rec = np.zeros((0, own.shape[1]), np.float32) if received is None else \
+            np.asarray(received, dtype=np.float32).reshape(-1, own.shape[1])
         if inference.message_hold > 0:
             rec = self._with_held(rec, [] if received is None and senders is None else senders)
-        m_bar = net.aggregate(own, rec)
-        has_message = m_bar is not None
-        w, steps = inference.guidance_weight, inference.euler_steps
-        keep = self._has_plan and not has_message and not inference.refine_without_messages
-        noise = None if keep else self._noise.next() * np.float32(inference.noise_scale)
+        m_bar, has_message = net.aggregate_pairs(own, rec[None], np.ones((1, rec.shape[0]), dtype=bool))
+        plans, commands, replaced = decide(
+            net, inference, self.policy.limits, features, m_bar, has_message, self._plan[None],
+            np.array([self._has_plan]), obs[None], np.array([self._last_speed]), self._draw_noise)
+        self.shield_interventions += int(replaced[0])
+        self._plan, self._has_plan, self._obs = plans[0], True, obs
+        self._last_speed = float(commands[0, 0])
+        return commands[0]
 
-        def u(a: np.ndarray, tau: float) -> np.ndarray:
-            if not has_message or w == 0.0:
-                return net.velocity(a, features, tau, net.null)
-            if w == 1.0:
-                return net.velocity(a, features, tau, m_bar)
-            u_c, u_u = net.velocities(a, features, tau, np.stack([m_bar, net.null]))  # one pass for both
-            return (1.0 - w) * u_u + w * u_c
-
-        if not self._has_plan or (not keep and not inference.warm_start):
-            plan, dt = noise, 1.0 / steps
-            for s in range(steps):
-                plan = plan + dt * u(plan, np.float32(0.0 + s * dt))
-        else:
-            phi = obs[None, 1] if inference.rereference_plans else None
-            shifted = shift_plans(net, self._plan[None], phi)[0]
-            if keep:
-                plan = shifted
-            else:
-                alpha = warm_start_alpha(steps, inference.warm_start_tau)
-                start = alpha * shifted + (1.0 - alpha) * noise
-                plan = start + (1.0 - alpha) * u(start, np.float32(alpha))
-        self._plan = plan.astype(np.float32)
-        self._has_plan = True
-        self._obs = obs
-        speed, turn = net.first_action(self._plan, obs)
-        command = self.policy.limits.clip_one(speed, turn, obs[2])
-        shield = inference.shield
-        if shield is not None and not command_is_safe(obs, command[0], command[1], self._last_speed, shield):
-            filtered, replaced = shield_commands(obs[None], command[None], np.array([self._last_speed]),
-                                                 self.policy.limits, shield)
-            command = filtered[0]
-            self.shield_interventions += int(replaced[0])
-        self._last_speed = float(command[0])
-        return command
+    def _draw_noise(self, draw: np.ndarray) -> np.ndarray:
+        """[1] bool -> this decision's starting noise [1, K, 2] (zeros when it draws none)."""
+        if not draw[0]:
+            return np.zeros((1, self.policy.horizon, 2), dtype=np.float32)
+        return (self._noise.next() * np.float32(self.policy.inference.noise_scale))[None]
 
     @property
     def plan(self) -> np.ndarray:
         """Current plan [K, 2] in physical units (before clipping; zeros before the first act)."""
         if not self._has_plan:
             return np.zeros((self.policy.horizon, 2))
-        return self._net.plan_actions(self._plan, self._obs)
+        return self._net.plans_in_units(self._plan, self._obs[[2, 1]])
+
+
+def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.ndarray, m_bar: np.ndarray,
+           has_message: np.ndarray, previous: np.ndarray, has_plan: np.ndarray, obs: np.ndarray,
+           last_speed: np.ndarray, draw_noise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One decision of M agents, the same for the swarm, batched and per-agent forms: the
+    receding-horizon step (:func:`commgen_swarm.model.fast.plan_step`), the plan's first command
+    clipped to the limits, then the safety filter if the inference asks for it.
+
+    features [M, F]; m_bar [M, d_c]; has_message, has_plan [M] bool; previous [M, K, 2]
+    standardised plans; obs [M, 8] raw (float64); last_speed [M]; draw_noise: keep [M] bool ->
+    the starting noise [M, K, 2] of the rows marked (scaled; zeros elsewhere). Returns
+    (plans [M, K, 2] float32, commands [M, 2] float64, replaced [M] bool)."""
+    keep = has_plan & ~has_message & (not inference.refine_without_messages)
+    noise = draw_noise(~keep)
+    plans = fast_plan_step(net, inference, features, m_bar, has_message, previous, has_plan, noise, keep, obs[:, 1])
+    commands = limits.clip(net.first_actions(plans, obs), obs[:, 2])
+    if inference.shield is None:
+        return plans, commands, np.zeros(len(obs), dtype=bool)
+    if len(obs) == 1 and command_is_safe(obs[0], commands[0, 0], commands[0, 1], float(last_speed[0]),
+                                         inference.shield):
+        return plans, commands, np.zeros(1, dtype=bool)  # the filter's test in plain floats
+    commands, replaced = shield_commands(obs, commands, last_speed, limits, inference.shield)
+    return plans, commands, replaced
 
 
 def save_checkpoint(model: CommGenModel, path: str | Path, inference: InferenceConfig | None = None,
