@@ -38,7 +38,7 @@ PAIR_FEATURE_DIM = 13
 
 def pair_geometry(o_i, o_j):
     """Features of the ordered pair (receiver i, sender j) from their raw observations [..., 8]
-    (broadcastable; NumPy arrays or torch tensors) -> [..., 13]:
+    (broadcastable; NumPy arrays, torch tensors, or one pair as two 8-float lists) -> [..., 13]:
 
     ``[|p_i| - |p_j|, |v_i| - |v_j|, |v_i + R v_j|, cos t, sin t, cos(t + phi_j), sin(t + phi_j),
     g_x / 5, g_y / 5, r_j, v_pref_j, d_j / 5, |p_i| / 5]``
@@ -47,21 +47,19 @@ def pair_geometry(o_i, o_j):
     j's ego frame to i's (exact if they are mutual nearest neighbours, then the first three are
     0), and g = p_i + d_j (cos t, sin t) j's goal in i's frame."""
     xp = ops_of(o_i)
-    o_i, o_j = xp.broadcast(o_i, o_j)
-    p_ix, p_iy, v_ix, v_iy = o_i[..., 4], o_i[..., 5], o_i[..., 6], o_i[..., 7]
-    p_jx, p_jy, v_jx, v_jy = o_j[..., 4], o_j[..., 5], o_j[..., 6], o_j[..., 7]
+    _, _, _, _, p_ix, p_iy, v_ix, v_iy = xp.columns(o_i)
+    d_j, phi_j, v_pref_j, r_j, p_jx, p_jy, v_jx, v_jy = xp.columns(o_j)
     dist_i, dist_j = xp.norm2(p_ix, p_iy), xp.norm2(p_jx, p_jy)
     t = xp.atan2(p_iy, p_ix) - xp.atan2(-p_jy, -p_jx)
     c, s = xp.cos(t), xp.sin(t)
     rv_x = c * v_jx - s * v_jy
     rv_y = s * v_jx + c * v_jy
     v_res = xp.sqrt((v_ix + rv_x) ** 2 + (v_iy + rv_y) ** 2)
-    heading_j = t + o_j[..., 1]
-    d_j = o_j[..., 0]
+    heading_j = t + phi_j
     return xp.stack([
         dist_i - dist_j, xp.norm2(v_ix, v_iy) - xp.norm2(v_jx, v_jy), v_res,
         c, s, xp.cos(heading_j), xp.sin(heading_j), (p_ix + d_j * c) / 5.0, (p_iy + d_j * s) / 5.0,
-        o_j[..., 3], o_j[..., 2], d_j / 5.0, dist_i / 5.0,
+        r_j, v_pref_j, d_j / 5.0, dist_i / 5.0,
     ])
 
 

@@ -40,7 +40,10 @@ _FUSED_FROM = 2048  # elements
 def _silu(x: np.ndarray) -> np.ndarray:
     if x.size >= _FUSED_FROM:
         return torch.nn.functional.silu(torch.from_numpy(x)).numpy()
-    return x / (1.0 + np.exp(-x))
+    t = np.negative(x)  # x / (1 + exp(-x)) in one buffer
+    np.exp(t, out=t)
+    t += 1.0
+    return np.divide(x, t, out=t)
 
 
 def _mlp_weights(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -66,6 +69,17 @@ def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) 
     centred = x - np.add.reduce(x, axis=-1, keepdims=True) / n
     var = np.add.reduce(centred * centred, axis=-1, keepdims=True) / n
     return centred / np.sqrt(var + eps) * w + b
+
+
+_FLOATS_BELOW = 9  # one receiver with fewer senders: its pair geometry in plain floats
+
+
+def _one_receiver_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
+    """:func:`pair_geometry` of one receiver o_i [8] and k senders o_j [k, 8] -> [k, 13] float32,
+    evaluated on plain floats (float64, then rounded): for the per-agent form's few senders that is
+    a fifth of the time of NumPy's per-call overhead on [k]-long arrays."""
+    mine = o_i.tolist()
+    return np.array([pair_geometry(mine, theirs) for theirs in o_j.tolist()], dtype=np.float32).reshape(-1, 13)
 
 
 class FastNetwork:
@@ -98,8 +112,14 @@ class FastNetwork:
         self.freqs = tau_frequencies(self.tau_dim, np.zeros(0, np.float32))
 
     def features(self, obs: np.ndarray) -> np.ndarray:
-        """[..., 8] raw -> standardised [..., F] float32 (normalization.featurize_observation)."""
-        return (featurize_observation(np.asarray(obs, dtype=np.float32)) - self.feature_mean) / self.feature_std
+        """[..., 8] raw -> standardised [..., F] float32 (normalization.featurize_observation;
+        one observation [1, 8] in plain floats, the rest in float32 arrays)."""
+        o = np.asarray(obs, dtype=np.float32)
+        if o.shape[:-1] == (1,):
+            raw = np.array([featurize_observation(o[0].tolist())], dtype=np.float32)
+        else:
+            raw = featurize_observation(o)
+        return (raw - self.feature_mean) / self.feature_std
 
     def messages(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """features [..., F], raw obs [..., 8] -> messages [..., d_m (+ 8)] float32."""
@@ -130,7 +150,11 @@ class FastNetwork:
         w_first, _, _ = self._pair_first_stacked()
         x = peers[..., :d]
         if self.pair:
-            x = np.concatenate([x, pair_geometry(own[:, None, d:], peers[..., d:])], axis=-1)
+            if own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
+                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:])[None]
+            else:
+                geometry = pair_geometry(own[:, None, d:], peers[..., d:])
+            x = np.concatenate([x, geometry], axis=-1)
         return self._aggregate(own, x @ w_first[d:], received)
 
     def _aggregate(self, own_msg, pre, received):
@@ -146,11 +170,16 @@ class FastNetwork:
         for w, b in self.interaction[1:-1]:
             z_hidden = _silu(z_hidden @ w + b)
         alpha = _run_mlp(self.compatibility[1:], hidden[..., split:])[..., 0]   # [M, N]
-        has = received.any(axis=-1)
-        scores = np.where(received, alpha, -np.inf)
-        scores = scores - np.where(has, scores.max(axis=-1), 0.0)[:, None]
-        weights = np.where(received, np.exp(scores), 0.0)
-        weights /= np.where(has, weights.sum(axis=-1), 1.0)[:, None]
+        if received.all():  # every pair heard (the per-agent form): the masks change nothing
+            has = received[:, 0]
+            weights = np.exp(alpha - alpha.max(axis=-1)[:, None])
+            weights /= weights.sum(axis=-1)[:, None]
+        else:
+            has = received.any(axis=-1)
+            scores = np.where(received, alpha, -np.inf)
+            scores = scores - np.where(has, scores.max(axis=-1), 0.0)[:, None]
+            weights = np.where(received, np.exp(scores), 0.0)
+            weights /= np.where(has, weights.sum(axis=-1), 1.0)[:, None]
         pooled = np.einsum("mn,mnh->mh", weights.astype(np.float32), z_hidden)
         w_last, b_last = self.interaction[-1]
         return (pooled @ w_last + b_last * has[:, None].astype(np.float32)).astype(np.float32), has
@@ -166,7 +195,7 @@ class FastNetwork:
         r = plans.shape[0]
         embedded = tau_embedding(np.asarray(tau, dtype=np.float32).reshape(r), self.tau_dim, self.freqs)
         x = np.concatenate([plans.reshape(r, -1), features, embedded, conditions],
-                           axis=1).astype(np.float32)
+                           axis=1).astype(np.float32, copy=False)
         w_in, b_in = self.inp
         h = x @ w_in + b_in
         for nw, nb, w1, b1, w2, b2 in self.blocks:
@@ -192,22 +221,36 @@ def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.nda
                       has_message: np.ndarray):
     """The guided field of R agents as a closure (A [R, K, 2], tau float) -> [R, K, 2]:
     ``(1 - w) u_uncond + w u_cond`` where a message was received, ``u_uncond`` elsewhere; the
-    conditioned and unconditioned evaluations of a step run as one batch."""
+    conditioned and unconditioned evaluations of a step run as one batch (rows gathered only when
+    the agents differ in whether they received a message)."""
     w = float(guidance_weight)
     r = features.shape[0]
-    cond_rows = np.flatnonzero(has_message) if w != 0.0 else np.zeros(0, dtype=np.int64)
-    uncond_rows = np.flatnonzero(~has_message) if w == 1.0 else np.arange(r)
-    rows = np.concatenate([cond_rows, uncond_rows])
-    conditions = np.concatenate([m_bar[cond_rows], np.broadcast_to(net.null, (len(uncond_rows), net.null.shape[0]))])
-    f = features[rows]
-    nc = len(cond_rows)
+    nc = int(np.count_nonzero(has_message)) if w != 0.0 else 0
+    nu = r - nc if w == 1.0 else r
+    conditions = np.empty((nc + nu, net.null.shape[0]), dtype=np.float32)
+    conditions[nc:] = net.null
+    if nc in (0, r):  # every row alike: the rows are all conditioned, all null, or both in turn
+        conditions[:nc] = m_bar[:nc]  # all rows or none
+        copies = (nc > 0) + (nu > 0)
+        f = features if copies == 1 else np.concatenate([features, features])
+        gather = (lambda a: a) if copies == 1 else (lambda a: np.concatenate([a, a]))
+    else:
+        cond_rows = np.flatnonzero(has_message)
+        uncond_rows = np.flatnonzero(~has_message) if w == 1.0 else np.arange(r)
+        conditions[:nc] = m_bar[cond_rows]
+        rows = np.concatenate([cond_rows, uncond_rows])
+        f = features[rows]
+        gather = lambda a: a[rows]  # noqa: E731
 
     def u(a: np.ndarray, tau: float) -> np.ndarray:
-        v = net.velocities(a[rows], f, np.full(len(rows), tau, np.float32), conditions)
+        v = net.velocities(gather(a), f, np.full(nc + nu, tau, np.float32), conditions)
+        if nc == 0 or (w == 1.0 and nu == 0):
+            return v
+        if nc == r:  # every row conditioned, then every row null
+            return (1.0 - w) * v[nc:] + w * v[:nc]
         out = np.empty_like(a)
         out[uncond_rows] = v[nc:]
-        if nc:
-            out[cond_rows] = v[:nc] if w == 1.0 else (1.0 - w) * out[cond_rows] + w * v[:nc]
+        out[cond_rows] = v[:nc] if w == 1.0 else (1.0 - w) * out[cond_rows] + w * v[:nc]
         return out
     return u
 
@@ -245,22 +288,35 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
     alpha = warm_start_alpha(steps, inference.warm_start_tau)
     if not inference.warm_start:  # every refined decision starts from noise
         has_plan = has_plan & keep
-    out = np.array(previous, dtype=np.float32, copy=True)
     shifted = shift_plans(net, previous, phi if inference.rereference_plans else None)
-    cold = np.flatnonzero(~has_plan)
-    warm = np.flatnonzero(has_plan & ~keep)
-    kept = np.flatnonzero(keep)
-    w = inference.guidance_weight
-    if len(cold):
+    cold, n_cold = _rows(~has_plan)
+    warm, n_warm = _rows(has_plan & ~keep)
+    kept, n_kept = _rows(keep)
+    w, m = inference.guidance_weight, len(previous)
+    out = None if m in (n_cold, n_warm, n_kept) else np.empty_like(shifted)  # None: one kind of row
+    if n_cold:
         u = guided_velocities(net, w, features[cold], m_bar[cold], has_message[cold])
         a, dt = noise[cold], 1.0 / steps
         for k in range(steps):
             a = a + np.float32(dt) * u(a, k * dt)
+        if out is None:
+            return a
         out[cold] = a
-    if len(warm):
+    if n_warm:
         u = guided_velocities(net, w, features[warm], m_bar[warm], has_message[warm])
         start = np.float32(alpha) * shifted[warm] + np.float32(1.0 - alpha) * noise[warm]
-        out[warm] = start + np.float32(1.0 - alpha) * u(start, alpha)
-    if len(kept):
-        out[kept] = shifted[kept]
+        refined = start + np.float32(1.0 - alpha) * u(start, alpha)
+        if out is None:
+            return refined
+        out[warm] = refined
+    if out is None:
+        return shifted
+    out[kept] = shifted[kept]
     return out
+
+
+def _rows(mask: np.ndarray) -> tuple[np.ndarray | slice, int]:
+    """The rows where mask [M] holds, as an index (a slice when they are all rows: no gathering)
+    and their count."""
+    count = int(np.count_nonzero(mask))
+    return (slice(None) if count == len(mask) else np.flatnonzero(mask)), count

@@ -28,12 +28,11 @@ FEATURE_DIM = 11
 
 
 def featurize_observation(obs):
-    """obs: [..., 8] raw local observation (NumPy array or torch tensor) -> [..., 11] features
-    (before standardisation), same backend and dtype
+    """obs: [..., 8] raw local observation (NumPy array, torch tensor, or a list of 8 floats) ->
+    [..., 11] features (before standardisation), same backend and dtype
     ``[d_goal, min(d_goal, 2), cos phi, sin phi, v_pref, r, p_par, p_perp, |p|, v_par, v_perp]``."""
     xp = ops_of(obs)
-    d_goal, phi, v_pref, radius = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3]
-    p_par, p_perp, v_par, v_perp = obs[..., 4], obs[..., 5], obs[..., 6], obs[..., 7]
+    d_goal, phi, v_pref, radius, p_par, p_perp, v_par, v_perp = xp.columns(obs)
     dist = xp.sqrt(p_par * p_par + p_perp * p_perp)
     return xp.stack([d_goal, xp.at_most(d_goal, 2.0), xp.cos(phi), xp.sin(phi), v_pref, radius,
                      p_par, p_perp, dist, v_par, v_perp])

@@ -361,7 +361,11 @@ def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.nd
     keep = has_plan & ~has_message & (not inference.refine_without_messages)
     noise = draw_noise(~keep)
     plans = fast_plan_step(net, inference, features, m_bar, has_message, previous, has_plan, noise, keep, obs[:, 1])
-    commands = limits.clip(net.first_actions(plans, obs), obs[:, 2])
+    first = net.first_actions(plans, obs)
+    if len(obs) == 1:  # the per-agent form: the same clip in plain floats
+        commands = limits.clip_one(first[0, 0], first[0, 1], obs[0, 2])[None]
+    else:
+        commands = limits.clip(first, obs[:, 2])
     if inference.shield is None:
         return plans, commands, np.zeros(len(obs), dtype=bool)
     if len(obs) == 1 and command_is_safe(obs[0], commands[0, 0], commands[0, 1], float(last_speed[0]),
