@@ -56,9 +56,12 @@ def test_seeded_and_save_load_round_trip(tmp_path):
     (2.0, 1.0, None, {"message_hold": 2}),                      # held messages stand in for lost ones
     (2.0, 1.0, None, {"warm_start_tau": 0.5}), (1.0, 1.0, None, {"warm_start": False}),
     (1.0, 1.0, None, {"rereference_plans": True}),
+    (2.0, 1.0, None, {"euler_steps": 1, "message_hold": 20}),   # the shipped settings, network alone
+    (2.0, 1.0, {}, {"euler_steps": 1, "message_hold": 20}),     # and behind the filter (its defaults)
 ])
 def test_per_agent_form_equals_swarm_form(w, noise_scale, shield, extra):
-    policy = make_policy(guidance_weight=w, euler_steps=5, noise_scale=noise_scale, shield=shield, **extra)
+    extra = {"euler_steps": 5, **extra}
+    policy = make_policy(guidance_weight=w, noise_scale=noise_scale, shield=shield, **extra)
     n, seed = 4, 11
     rng = np.random.default_rng(1)
     policy.reset(n, seed=seed)

@@ -319,4 +319,9 @@ def _rows(mask: np.ndarray) -> tuple[np.ndarray | slice, int]:
     """The rows where mask [M] holds, as an index (a slice when they are all rows: no gathering)
     and their count."""
     count = int(np.count_nonzero(mask))
-    return (slice(None) if count == len(mask) else np.flatnonzero(mask)), count
+    if count == len(mask):
+        return slice(None), count
+    return (np.flatnonzero(mask) if count else _NO_ROWS), count
+
+
+_NO_ROWS = np.zeros(0, dtype=np.int64)
