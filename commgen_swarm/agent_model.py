@@ -60,3 +60,19 @@ class AgentLimits(BaseModel):
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def unicycle_step(position: np.ndarray, heading: np.ndarray, speed: np.ndarray, turn: np.ndarray,
+                  dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step of the unicycle dynamics (paper Eq. 1): turn first, then move at the new heading::
+
+        theta' = wrap(theta + dtheta)
+        v'     = v_cmd [cos theta', sin theta']
+        p'     = p + v' dt
+
+    position [..., 2]; heading, speed, turn [...] (commands as given: clipping is the caller's)
+    -> (position' [..., 2], heading' [...], velocity' [..., 2]). The simulator, the executor's
+    waypoint roll-out and the recorder's drawn plans all step through this function."""
+    heading = wrap_angle(np.asarray(heading, dtype=np.float64) + turn)
+    velocity = np.asarray(speed, dtype=np.float64)[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    return position + velocity * dt, heading, velocity

@@ -37,7 +37,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from commgen_swarm.agent_model import wrap_angle
+from commgen_swarm.agent_model import unicycle_step, wrap_angle
 from commgen_swarm.simulator import SimConfig, WorldState
 
 
@@ -79,8 +79,7 @@ def propagate_plan(position: np.ndarray, heading: np.ndarray, plan: np.ndarray, 
     the agent model) -> (waypoint [..., 2], heading there [...]) after ``steps`` commands."""
     p, th = np.array(position, dtype=np.float64), np.array(heading, dtype=np.float64)
     for k in range(steps):
-        th = wrap_angle(th + plan[..., k, 1])
-        p = p + dt * plan[..., k, :1] * np.stack([np.cos(th), np.sin(th)], axis=-1)
+        p, th, _ = unicycle_step(p, th, plan[..., k, 0], plan[..., k, 1], dt)
     return p, th
 
 

@@ -65,6 +65,7 @@ import numpy as np
 
 from commgen_swarm import wire
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule, in_radio_range
+from commgen_swarm.seeding import mix_seed
 from commgen_swarm.zenoh_config import RADIO_KEEP_ALIVE, RADIO_LEASE_MS, RADIO_RX_BUFFER_BYTES
 
 _RECV = 65535
@@ -171,8 +172,8 @@ class Relay:
             self.sel.register(s, selectors.EVENT_READ, ("listen", len(self.listen)))
             self.listen.append(s)
         self.ports = [s.getsockname()[1] for s in self.listen]
-        self.links = [LinkModel(self.seed * 1_000_003 + i) for i in range(len(ports))]
-        self.uplinks = [LinkModel(self.seed * 1_000_003 + 500_000 + i) for i in range(len(ports))]
+        self.links = [LinkModel(mix_seed(self.seed, i)) for i in range(len(ports))]
+        self.uplinks = [LinkModel(mix_seed(self.seed, 500_000 + i)) for i in range(len(ports))]
         self.counters = [_Counters() for _ in ports]
         self.clients: dict[tuple[int, tuple], _Client] = {}  # (link, client address) -> its upstream
         self.clients_per_link = CLIENTS_PER_LINK

@@ -42,7 +42,7 @@ fans a message out to nearby agents only, not to all N - 1; the relay then appli
 
 Radio datagrams are recognised by their trailer; other datagrams smaller than
 ``exempt_below_bytes`` (Zenoh's handshake and keep-alive frames) and all traffic before the
-world's first tick are never dropped: see ``../shared/DESIGN.md``.
+world's first tick are never dropped: see docs/RUNTIME.md.
 """
 
 from __future__ import annotations
@@ -51,6 +51,8 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from commgen_swarm.episode import blackout_steps, episode_horizon
 
 
 MAX_POSITION_M = 1e6  # a run's start and goal positions stay within this (finite, and the horizon finite)
@@ -199,25 +201,6 @@ class RuntimeSection(BaseModel):
         "transport when every message of the run fits it (up to ~240 agents; larger runs use the "
         "usual transport): a put is written by its own thread, not handed to a tx thread",
     )
-
-
-def episode_horizon(start, goal, pref_speed, goal_tolerance: float, timeout_ratio: float, dt: float) -> int:
-    """T: the number of timesteps of an episode's time limit, exactly as the batched mask model
-    (``CommgenPolicy.reset``) computes it: ``ceil(max_i(ratio * straight_i / v_i) / dt) + 1`` with
-    ``straight_i = max(|goal_i - start_i| - goal_tolerance, 0)``. Arrays are [N, 2] / [N]."""
-    start = np.asarray(start, dtype=np.float64)[None]
-    goal = np.asarray(goal, dtype=np.float64)[None]
-    pref = np.asarray(pref_speed, dtype=np.float64)[None]
-    straight = np.maximum(np.linalg.norm(goal - start, axis=-1) - goal_tolerance, 0.0)
-    return int((np.ceil(np.max(timeout_ratio * straight / pref, axis=1) / dt) + 1)[0])
-
-
-def blackout_steps(rng: np.random.Generator, fraction: float, horizon: int) -> np.ndarray:
-    """The blacked-out timesteps of one episode: exactly ``round(fraction * horizon)`` distinct
-    steps of ``range(horizon)``, drawn from ``rng`` -- the mask model's own draw
-    (``rng.choice(T, size=k, replace=False)``), so both sides can share this function."""
-    k = int(round(float(fraction) * int(horizon)))
-    return rng.choice(int(horizon), size=k, replace=False)
 
 
 def blackout_schedule(seed: int, fraction: float, horizon: int) -> frozenset[int]:

@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from commgen_swarm.agent_model import AgentLimits, wrap_angle
+from commgen_swarm.agent_model import AgentLimits, unicycle_step, wrap_angle
+from commgen_swarm.episode import horizon_steps, time_limits
 from commgen_swarm.observation import global_reference, local_observations
 
 ACTIVE, ARRIVED, COLLIDED, TIMED_OUT = 0, 1, 2, 3
@@ -196,10 +197,8 @@ class Simulator:
             last_action=zeros2.copy(),
             episode_id=cases.episode_ids.copy(),
         )
-        straight = np.maximum(
-            np.linalg.norm(cases.goal - cases.start, axis=-1) - self.config.goal_tolerance, 0.0
-        ) / cases.pref_speed
-        self.time_limit = np.maximum(self.config.timeout_ratio * straight, self.config.dt)
+        self.time_limit = time_limits(cases.start, cases.goal, cases.pref_speed, self.config.goal_tolerance,
+                                      self.config.timeout_ratio, self.config.dt)  # [B, N] s
         self.time_to_goal = np.full((b, n), np.nan)
         self.path_length = np.zeros((b, n))
         self.min_separation = np.full((b, n), np.inf)
@@ -240,14 +239,13 @@ class Simulator:
         cmd = cfg.limits.clip(actions, s.pref_speed)
         cmd = np.where(moving[..., None], cmd, 0.0)
 
-        new_heading = np.where(moving, wrap_angle(s.heading + cmd[..., 1]), s.heading)
-        direction = np.stack([np.cos(new_heading), np.sin(new_heading)], axis=-1)
-        new_velocity = cmd[..., :1] * direction
+        # done agents get the zero command: they stay where they are (p + 0 dt), heading unchanged
+        position, heading, velocity = unicycle_step(s.position, s.heading, cmd[..., 0], cmd[..., 1], cfg.dt)
         s.prev_velocity = s.velocity
-        s.velocity = np.where(moving[..., None], new_velocity, 0.0)
+        s.velocity = np.where(moving[..., None], velocity, 0.0)
         displacement = s.velocity * cfg.dt
-        s.position = s.position + displacement
-        s.heading = new_heading
+        s.position = position
+        s.heading = np.where(moving, heading, s.heading)
         s.last_action = cmd
         self.path_length += np.linalg.norm(displacement, axis=-1)
         s.step += 1
@@ -333,4 +331,4 @@ class Simulator:
 
     def max_steps(self) -> int:
         """Steps after which every agent must have timed out."""
-        return int(np.ceil(self.time_limit.max() / self.config.dt)) + 1
+        return horizon_steps(self.time_limit, self.config.dt)

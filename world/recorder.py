@@ -79,7 +79,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from commgen_swarm.agent_model import wrap_angle
+from commgen_swarm.agent_model import unicycle_step, wrap_angle
 from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT
 
 log = logging.getLogger(__name__)
@@ -141,12 +141,13 @@ def propagate_plan(
     """
     plan = np.asarray(plan, dtype=np.float64).reshape(-1, 2)
     plan = np.where(np.isfinite(plan), plan, 0.0)
-    theta = float(heading) + np.cumsum(plan[:, 1])
-    step = plan[:, :1] * np.stack([np.cos(theta), np.sin(theta)], axis=-1) * float(dt)
-    points = np.vstack([np.asarray(position, dtype=np.float64).reshape(1, 2),
-                        np.asarray(position, dtype=np.float64).reshape(1, 2) + np.cumsum(step, axis=0)])
-    headings = wrap_angle(np.concatenate([[float(heading)], theta]))
-    return points, headings
+    points = [np.asarray(position, dtype=np.float64).reshape(2)]
+    headings = [float(wrap_angle(float(heading)))]
+    for speed, turn in plan:
+        p, th, _ = unicycle_step(points[-1], headings[-1], speed, turn, float(dt))
+        points.append(p)
+        headings.append(float(th))
+    return np.stack(points), np.array(headings)
 
 
 # -- the default blueprint ---------------------------------------------------------------------------

@@ -8,7 +8,7 @@ Communication model (both per episode, keyed on the policy's seed and the episod
 so an episode's outcome does not depend on which other episodes share its batch):
 
 * ``dropout`` d: a fraction d of the episode's timesteps (chosen at random per episode, up to the
-  episode's time limit, :func:`commgen_swarm.runtime_config.blackout_steps`) has no messages for
+  episode's time limit, :func:`commgen_swarm.episode.blackout_steps`) has no messages for
   anyone (paper Sec. IV-B); agents are not told;
 * ``link_loss`` p: every remaining (receiver, sender) message is lost independently with
   probability p (:func:`commgen_swarm.model.noise.link_uniforms`).
@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from commgen_swarm.episode import blackout_steps, episode_horizon
 from commgen_swarm.model.noise import link_uniforms
 from commgen_swarm.model.policy import SwarmPolicy
 from commgen_swarm.observation import local_observations
@@ -68,8 +69,6 @@ class CommgenPolicy:
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 
     def reset(self, state: WorldState, controlled: np.ndarray, config: SimConfig) -> None:
-        from commgen_swarm.runtime_config import blackout_steps, episode_horizon
-
         b, n = state.batch_size, state.num_agents
         self.swarm.limits = config.limits
         self._episodes = state.episode_ids()
