@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from commgen_swarm.policies.registry import HARNESS_POLICIES
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -246,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="closed-loop evaluation in the batched simulator")
     p.add_argument("scenario", nargs="?", help="scenario YAML (else use the generator flags)")
-    p.add_argument("--policy", choices=["commgen", "cadrl", "ga3c", "orca", "noncooperative", "bc"],
+    p.add_argument("--policy", choices=HARNESS_POLICIES,
                    help="policy of the cooperative agents (default: the scenario's, or cadrl)")
     p.add_argument("--agents", type=_int_list, default=[4], help="agent counts, e.g. 4,6,8")
     p.add_argument("--noncooperative", type=_int_list, default=[0],

@@ -1,5 +1,6 @@
 """Episode rules that the batched simulator, the harness's mask model and the runtime share:
-each agent's time limit, the episode's horizon in steps, and the blackout draw.
+an agent's status codes, each agent's time limit, the episode's horizon in steps, and the
+blackout draw.
 
 Light on purpose (NumPy only), so the runtime's processes import it without torch.
 """
@@ -7,6 +8,10 @@ Light on purpose (NumPy only), so the runtime's processes import it without torc
 from __future__ import annotations
 
 import numpy as np
+
+ACTIVE, ARRIVED, COLLIDED, TIMED_OUT = 0, 1, 2, 3
+STATUS_NAMES = ("active", "arrived", "collided", "timed_out")
+"""An agent's status by code (``STATUS_NAMES[ARRIVED] == "arrived"``; the wire carries the names)."""
 
 
 def time_limits(start, goal, pref_speed, goal_tolerance: float, timeout_ratio: float, dt: float) -> np.ndarray:

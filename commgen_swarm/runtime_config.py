@@ -53,6 +53,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from commgen_swarm.episode import blackout_steps, episode_horizon
+from commgen_swarm.policies.registry import RUNTIME_POLICIES as POLICY_NAMES
 
 
 MAX_POSITION_M = 1e6  # a run's start and goal positions stay within this (finite, and the horizon finite)
@@ -231,9 +232,6 @@ def radio_listen_range(range_m: float, max_speed: float, dt: float) -> float:
     return float(range_m) + 10.0 * float(max_speed) * float(dt)
 
 
-POLICY_NAMES = ("cadrl", "ga3c", "noncooperative", "orca", "commgen", "echo")
-"""Agent policies the runtime can run (``echo`` is a test policy: non-cooperative motion plus a
-radio message that names its sender and tick)."""
 
 
 class RunSpec(BaseModel):

@@ -32,12 +32,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from commgen_swarm.agent_model import AgentLimits
 from commgen_swarm.generators import GENERATORS, generate
+from commgen_swarm.policies.registry import SCENARIO_POLICIES as POLICY_NAMES
 from commgen_swarm.runtime_config import NetworkSection, RuntimeSection
 from commgen_swarm.shield import ShieldConfig, shield_setting
 from commgen_swarm.simulator import Cases, SimConfig
 
-POLICY_NAMES = ("commgen", "cadrl", "ga3c", "orca", "noncooperative")
-PolicyName = Literal["commgen", "cadrl", "ga3c", "orca", "noncooperative"]
+PolicyName = Literal[POLICY_NAMES]
 DEFAULT_CHECKPOINT = "checkpoints/commgen-default"
 
 

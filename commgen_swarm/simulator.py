@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from commgen_swarm.agent_model import AgentLimits, unicycle_step, wrap_angle
-from commgen_swarm.episode import horizon_steps, time_limits
+from commgen_swarm.episode import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT, horizon_steps, time_limits
 from commgen_swarm.observation import global_reference, local_observations
 
-ACTIVE, ARRIVED, COLLIDED, TIMED_OUT = 0, 1, 2, 3
-STATUS_NAMES = {ACTIVE: "active", ARRIVED: "arrived", COLLIDED: "collided", TIMED_OUT: "timed_out"}
+__all__ = ["ACTIVE", "ARRIVED", "COLLIDED", "STATUS_NAMES", "TIMED_OUT", "Cases", "SimConfig", "Simulator",
+           "WorldState"]
 
 
 @dataclass

@@ -87,17 +87,18 @@ from typing import NamedTuple
 import msgpack
 import numpy as np
 
+from commgen_swarm.episode import STATUS_NAMES
+from commgen_swarm.observation import OBS_DIM
+
 PROTOCOL_VERSION = 1
 MAX_AGENTS = 1024
 MAX_MESSAGE_DIM = 256
 MAX_PLAN = 128
-OBS_DIM = 8
 RADIO_MIN_PAYLOAD = 72
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 _INDEX = re.compile(r"[0-9]{1,6}")  # ASCII digits only: str.isdigit() also takes "²", which int() refuses
 ROLES = ("agent", "radio", "recorder", "relay", "world")  # radio: agent i's radio session
 EVENT_KINDS = ("arrival", "collision", "timeout", "late_action", "agent_lost")
-STATUS_NAMES = ("active", "arrived", "collided", "timed_out")
 
 # byte limits per message type (N <= MAX_AGENTS); a payload above its limit is rejected unparsed
 _F8 = 8

@@ -50,14 +50,13 @@ import numpy as np
 import zenoh
 
 from commgen_swarm import wire
+from commgen_swarm.policies.registry import COMMUNICATING_POLICIES, PRIVILEGED_POLICIES
 from commgen_swarm.runtime_config import STARTED_FILE, RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT, Simulator
 from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
 _DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the world's log
 RADIO_REJOIN_S = 3.0  # start-up: a radio session unseen this long after the last arrival is reopened
-PRIVILEGED_POLICIES = ("cadrl", "ga3c", "orca")
-COMMUNICATING_POLICIES = ("commgen", "echo")
 GRID_SLACK = 0.1  # realtime: how far (in periods) the world may run behind its grid before it restarts it
 STALL_PROBE_S = 0.01  # realtime: the longest timed wait while collecting actions (a stall shows within it)
 STALL_TOLERANCE_S = 0.003  # a wait returning later than this past its timeout is a host stall

@@ -1,17 +1,14 @@
 """Policies for the batched harness, by name.
 
-``make_policy(name, **options)`` builds one: ``cadrl`` (privileged SA-CADRL expert), ``ga3c``
-(privileged GA3C-CADRL expert, run in numpy from the pretrained checkpoint), ``orca``
-(classical baseline), ``noncooperative`` (straight to the goal) and ``commgen`` (the learned
-communication-conditioned flow-matching policy; needs ``checkpoint``) and ``bc`` (any of the
-behavioural-cloning baselines of ``training/baselines.py``; needs ``checkpoint``).
+``make_policy(name, **options)`` builds one of :data:`~commgen_swarm.policies.registry.HARNESS_POLICIES`
+(the names and what each policy is: :mod:`commgen_swarm.policies.registry`).
 """
 
 from __future__ import annotations
 
 import functools
 
-POLICY_NAMES = ("commgen", "cadrl", "ga3c", "orca", "noncooperative", "bc")
+from commgen_swarm.policies.registry import HARNESS_POLICIES as POLICY_NAMES
 
 
 def make_policy(name: str, **options):
