@@ -141,6 +141,9 @@ def load_swarm_policy(checkpoint: str, limits=None, **options):
     """The learned policy, loaded once per process (the launcher preloads it before forking).
     limits: the run's AgentLimits (the policy clips, and its safety filter searches, within them).
     Raises :class:`CheckpointError` (one line) for a folder that is missing, incomplete or corrupt."""
+    from commgen_swarm.resources import checkpoint_folder
+
+    checkpoint = checkpoint_folder(checkpoint)
     key = f"{checkpoint}|{limits!r}|{sorted(options.items())}"
     if key not in _SWARM_CACHE:
         try:

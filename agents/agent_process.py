@@ -40,7 +40,7 @@ import time
 import numpy as np
 import zenoh
 
-from agents.adapters import make_adapter
+from commgen_swarm.agents.adapters import make_adapter
 from commgen_swarm import wire
 from commgen_swarm.priority import lower_other_threads
 from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_range

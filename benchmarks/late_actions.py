@@ -148,7 +148,7 @@ def _launch(args) -> Path:
     root = Path(__file__).resolve().parents[1]
     sys.path[:0] = [str(root), str(root / "tests")]
     from _runtime_helpers import lanes, make_spec
-    from world.launcher import Launcher
+    from commgen_swarm.world.launcher import Launcher
 
     out = Path(tempfile.mkdtemp(prefix="late_actions_"))
     net = {"radio_range_m": args.radio_range_m} if args.radio_range_m is not None else None

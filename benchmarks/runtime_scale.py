@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from _runtime_helpers import lanes, make_spec  # noqa: E402
 from commgen_swarm.scenario import DEFAULT_CHECKPOINT  # noqa: E402
-from world.launcher import Launcher  # noqa: E402
+from commgen_swarm.world.launcher import Launcher  # noqa: E402
 
 
 def _mem_kb(pid: int) -> tuple[int, int]:

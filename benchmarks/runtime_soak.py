@@ -36,7 +36,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from _runtime_helpers import lanes, make_spec  # noqa: E402
-from world.launcher import Launcher  # noqa: E402
+from commgen_swarm.world.launcher import Launcher  # noqa: E402
 
 
 def _monitor(spec) -> int:

@@ -35,6 +35,9 @@ def _load_policy(checkpoint: str | None):
     from commgen_swarm.model.network import CommGenModel
     from commgen_swarm.model.policy import SwarmPolicy
 
+    from commgen_swarm.resources import checkpoint_folder
+
+    checkpoint = checkpoint and checkpoint_folder(checkpoint)
     if checkpoint and Path(checkpoint).exists():
         return SwarmPolicy.from_pretrained(checkpoint), checkpoint
     return SwarmPolicy(CommGenModel(ModelConfig()), InferenceConfig()), "random init (default ModelConfig)"
@@ -139,8 +142,8 @@ def training_throughput(steps: int = 30, threads: int = 2, batch_scenes: int = 1
     from commgen_swarm.compute import set_compute_threads
     from commgen_swarm.dataset import SceneDataset
     from commgen_swarm.model.network import CommGenModel
-    from training.config import TrainConfig
-    from training.train import SceneTensors, compute_losses, fit_normalizer
+    from commgen_swarm.training.config import TrainConfig
+    from commgen_swarm.training.train import SceneTensors, compute_losses, fit_normalizer
 
     set_compute_threads(threads)
     rng = np.random.default_rng(seed)

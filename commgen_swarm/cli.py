@@ -16,7 +16,6 @@ prints figures also writes them as JSON with ``--json PATH``).
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
 import sys
@@ -25,8 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from commgen_swarm.policies.registry import HARNESS_POLICIES
-
-REPO_ROOT = Path(__file__).resolve().parent.parent
+from commgen_swarm.resources import checkpoint_folder
 
 
 def _int_list(text: str) -> list[int]:
@@ -58,13 +56,6 @@ def _json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(type(o))
-
-
-def _resolve_checkpoint(path: str) -> str:
-    p = Path(path)
-    if not p.is_absolute() and not p.exists() and (REPO_ROOT / p).exists():
-        p = REPO_ROOT / p
-    return str(p)
 
 
 # ---------------------------------------------------------------------------------- collect
@@ -153,10 +144,10 @@ def cmd_eval(args) -> int:
         if "bc" in names:
             if not args.checkpoint:
                 raise SystemExit("--policy bc needs --checkpoint PATH (a baseline trained by training/baselines.py)")
-            options = {"checkpoint": _resolve_checkpoint(args.checkpoint)}
+            options = {"checkpoint": checkpoint_folder(args.checkpoint)}
         if "commgen" in names:
             ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
-            options = {"checkpoint": _resolve_checkpoint(ckpt), "seed": seed,
+            options = {"checkpoint": checkpoint_folder(ckpt), "seed": seed,
                        "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
                        "dropout": dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
                        "euler_steps": args.euler_steps, "warm_start": args.warm_start,
@@ -201,26 +192,48 @@ def cmd_schema(args) -> int:
 
 
 # ---------------------------------------------------------------------------------- delegated
+# Commands with their own parsers, imported when run (launch does not pay for torch, train for zenoh).
+def _train(argv: list[str]) -> int:
+    from commgen_swarm.training.train import main
+
+    return main(argv)
+
+
+def _launch(argv: list[str]) -> int:
+    from commgen_swarm.world.launcher import main
+
+    return main(argv)
+
+
+def _sweep(argv: list[str]) -> int:
+    from commgen_swarm.world.sweep import main
+
+    return main(argv)
+
+
+def _bench(argv: list[str]) -> int:
+    from commgen_swarm.bench import main
+
+    return main(argv)
+
+
+def _reproduce(argv: list[str]) -> int:
+    from commgen_swarm.training.reproduce import main
+
+    return main(argv)
+
+
 DELEGATED = {
-    "train": ("training.train", "train a commgen policy from a config YAML"),
-    "launch": ("world.launcher", "run a scenario as a Zenoh-networked multi-process swarm"),
-    "sweep": ("world.sweep", "network-fault sweep over the real lossy radio"),
-    "bench": ("commgen_swarm.bench", "speed benchmarks (decision time, throughput)"),
-    "reproduce": ("training.reproduce", "reproduce the paper's experiments into RESULTS.md"),
+    "train": (_train, "train a commgen policy from a config YAML"),
+    "launch": (_launch, "run a scenario as a Zenoh-networked multi-process swarm"),
+    "sweep": (_sweep, "network-fault sweep over the real lossy radio"),
+    "bench": (_bench, "speed benchmarks (decision time, throughput)"),
+    "reproduce": (_reproduce, "reproduce the paper's experiments into RESULTS.md"),
 }
 
 
 def _delegate(name: str, argv: list[str]) -> int:
-    module_name = DELEGATED[name][0]
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name and module_name.startswith(exc.name):
-            print(f"commgen-swarm {name}: not available in this version ({module_name} is missing)",
-                  file=sys.stderr)
-            return 2
-        raise
-    return int(module.main(argv) or 0)
+    return int(DELEGATED[name][0](argv) or 0)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import os
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -31,8 +30,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from commgen_swarm.agent_model import AgentLimits
-from commgen_swarm.generators import GENERATORS, generate
+from commgen_swarm.generators import generate
 from commgen_swarm.policies.registry import SCENARIO_POLICIES as POLICY_NAMES
+from commgen_swarm.resources import scenario_file
 from commgen_swarm.runtime_config import NetworkSection, RuntimeSection
 from commgen_swarm.shield import ShieldConfig, shield_setting
 from commgen_swarm.simulator import Cases, SimConfig
@@ -102,7 +102,7 @@ class Scenario(BaseModel):
     policy_overrides: dict[int, PolicyName] = Field(
         default_factory=dict, description="agent index -> policy, e.g. {6: noncooperative}"
     )
-    checkpoint: str = Field(DEFAULT_CHECKPOINT, description="commgen checkpoint folder (relative to the repo or absolute)")
+    checkpoint: str = Field(DEFAULT_CHECKPOINT, description="commgen checkpoint folder (a path, or a shipped one: checkpoints/commgen-default)")
     guidance_weight: float | None = Field(
         None, description="commgen guidance w (0 independent, 1 conditioned, >1 extrapolated); default: the checkpoint's")
     shield: bool | ShieldConfig = Field(
@@ -172,10 +172,6 @@ class Scenario(BaseModel):
         except TypeError as exc:
             raise ScenarioError(f"generator.params: {exc}; see commgen_swarm.generators.{g.name}") from None
 
-    def checkpoint_path(self, base: str | os.PathLike | None = None) -> Path:
-        p = Path(self.checkpoint)
-        return p if p.is_absolute() or base is None else Path(base) / p
-
 
 def _headings(agents: list[AgentSpec]) -> np.ndarray:
     out = []
@@ -238,8 +234,9 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:
-    """Read and validate a scenario YAML file."""
-    path = Path(path)
+    """Read and validate a scenario YAML file (a path that does not exist may name a shipped one:
+    :func:`commgen_swarm.resources.scenario_file`)."""
+    path = scenario_file(path)
     if not path.exists():
         raise ScenarioError(f"{path}: no such scenario file (the shipped ones are in scenarios/)")
     try:

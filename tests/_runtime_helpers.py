@@ -9,7 +9,7 @@ import numpy as np
 
 from commgen_swarm.runtime_config import NetworkSection, RunSpec, RuntimeSection
 from commgen_swarm.simulator import Cases, SimConfig
-from world.launcher import new_run_id
+from commgen_swarm.world.launcher import new_run_id
 
 
 def lanes(n: int, length: float = 30.0, gap: float = 3.0) -> Cases:

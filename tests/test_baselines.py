@@ -12,7 +12,7 @@ from commgen_swarm.executor import ExecutedPolicy, ExecutorConfig
 from commgen_swarm.generators import generate
 from commgen_swarm.policies.bc import BCConfig, BCModel, BCPolicy, load_bc, save_bc
 from commgen_swarm.simulator import SimConfig, Simulator
-from training.baselines import BaselineTrainConfig, train_baseline
+from commgen_swarm.training.baselines import BaselineTrainConfig, train_baseline
 
 HORIZON = 4
 

@@ -167,7 +167,7 @@ def test_observation_keeps_the_19_nearest():
 
 # ------------------------------------------------------------------------------- closed loop
 def test_make_policy_and_reproduce_availability():
-    from training.reproduce import METHOD, method_unavailable
+    from commgen_swarm.training.reproduce import METHOD, method_unavailable
 
     assert isinstance(make_policy("ga3c"), ga3c.GA3CPolicy)
     assert method_unavailable(METHOD["ga3c"]) is None
@@ -199,7 +199,7 @@ def test_turn_limit_is_respected(policy):
 
 
 def test_missing_package_gives_the_install_hint(monkeypatch):
-    from training.reproduce import METHOD, method_unavailable
+    from commgen_swarm.training.reproduce import METHOD, method_unavailable
 
     monkeypatch.setattr(ga3c.importlib.util, "find_spec", lambda name: None)
     with pytest.raises(ImportError, match="pip install --no-deps gym-collision-avoidance"):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from world import launcher
+from commgen_swarm.world import launcher
 
 REPO = Path(__file__).resolve().parent.parent
 CHECKPOINT = REPO / "checkpoints" / "commgen-default"

@@ -209,11 +209,9 @@ def test_comm_mask_of_harness_policy():
 
 
 def test_shipped_checkpoint_loads_and_acts():
-    from commgen_swarm.policies.commgen import DEFAULT_CHECKPOINT
+    from commgen_swarm.resources import shipped_checkpoint
 
-    if not (DEFAULT_CHECKPOINT / "config.json").exists():
-        pytest.skip("no shipped checkpoint")
-    policy = SwarmPolicy.from_pretrained(DEFAULT_CHECKPOINT)
+    policy = SwarmPolicy.from_pretrained(shipped_checkpoint())
     obs = random_observations(np.random.default_rng(0), 1, 6)[0]
     policy.reset(6, seed=0)
     a = policy.act(obs)

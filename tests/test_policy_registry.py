@@ -5,7 +5,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from agents.adapters import make_adapter
+from commgen_swarm.agents.adapters import make_adapter
 from commgen_swarm.policies import make_policy
 from commgen_swarm.policies.registry import POLICIES, RUNTIME_POLICIES, SCENARIO_POLICIES
 from commgen_swarm.simulator import SimConfig

@@ -21,7 +21,7 @@ import rerun as rr
 
 from commgen_swarm import wire
 from commgen_swarm.simulator import ARRIVED, COLLIDED, Cases, SimConfig, Simulator
-from world.recorder import (
+from commgen_swarm.world.recorder import (
     Recorder,
     RecorderNode,
     load_trajectory,
@@ -251,7 +251,7 @@ def test_node_records_wire_messages_and_rejects_hostile_ones(tmp_path):
 _WRITER = textwrap.dedent(
     """
     import sys, threading, numpy as np
-    from world.recorder import Recorder, install_signal_handlers
+    from commgen_swarm.world.recorder import Recorder, install_signal_handlers
     stop = threading.Event()
     install_signal_handlers(stop)
     rec = Recorder(sys.argv[1], recording_id="sig")

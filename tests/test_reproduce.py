@@ -9,7 +9,7 @@ import pytest
 
 from _commgen_fixtures import demo_dataset
 from commgen_swarm.dataset import save_dataset
-from training.reproduce import METHOD, NO_COMM_SWITCH, QUICK, Units, aggregate, method_unavailable, plot_rate_curve
+from commgen_swarm.training.reproduce import METHOD, NO_COMM_SWITCH, QUICK, Units, aggregate, method_unavailable, plot_rate_curve
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -40,7 +40,7 @@ def test_aggregate_over_training_and_evaluation_seeds():
 
 
 def test_no_communication_ablation_is_trainable():
-    from training.config import TrainConfig
+    from commgen_swarm.training.config import TrainConfig
 
     assert method_unavailable(METHOD["no_comm"]) is None
     assert TrainConfig(**{NO_COMM_SWITCH: False, "inference": {"guidance_weight": 0.0}}).communication is False
@@ -98,7 +98,7 @@ def test_quick_pipeline_end_to_end_and_resume(tmp_path):
 def test_scaled_budget_names_a_reduced_run_and_rejects_bad_counts():
     import argparse
 
-    from training.reproduce import FULL, scaled_budget
+    from commgen_swarm.training.reproduce import FULL, scaled_budget
 
     parser = argparse.ArgumentParser()
     b = scaled_budget(FULL, parser, seeds=2, steps=3000, eval_seeds=2, sweep_episodes=20)

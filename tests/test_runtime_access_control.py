@@ -14,7 +14,7 @@ import pytest
 
 from _runtime_helpers import child_pids, lanes, make_spec
 from commgen_swarm import security, wire
-from world.launcher import Launcher
+from commgen_swarm.world.launcher import Launcher
 
 
 def _open(connect, credential=None, radio=False, timeout_ms=3000):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from world.world_process import GRID_SLACK, next_grid_start
+from commgen_swarm.world.world_process import GRID_SLACK, next_grid_start
 
 PERIOD = 0.1
 
@@ -62,7 +62,7 @@ def _collect(monkeypatch, stall_at, stall_s, act_at, grace_cap=0.03, deadline=0.
 
     import numpy as np
 
-    import world.world_process as wp
+    import commgen_swarm.world.world_process as wp
 
     world = wp.WorldProcess.__new__(wp.WorldProcess)  # only what _collect reads
     world.actions, world.stop = {}, threading.Event()
@@ -75,7 +75,7 @@ def _collect(monkeypatch, stall_at, stall_s, act_at, grace_cap=0.03, deadline=0.
 
 
 def test_a_host_stall_while_collecting_moves_the_deadline(monkeypatch):
-    from world.world_process import STALL_TOLERANCE_S
+    from commgen_swarm.world.world_process import STALL_TOLERANCE_S
 
     # frozen 20 ms at 60 ms; the action comes at 110 ms, after the deadline but within the grace
     grace, clock, world = _collect(monkeypatch, stall_at=0.06, stall_s=0.02, act_at=0.11)
@@ -95,7 +95,7 @@ def test_the_grace_is_capped_and_off_without_a_stall(monkeypatch):
 
 
 def test_the_outcome_table_says_when_stalls_moved_deadlines():
-    from world.launcher import format_outcome
+    from commgen_swarm.world.launcher import format_outcome
 
     outcome = {"status": ["arrived"], "policies": ["echo"], "success": [True], "collision": [False],
                "steps": 50, "time": 5.0, "late_actions": 1, "actions_expected": 50,

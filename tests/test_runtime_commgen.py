@@ -10,7 +10,7 @@ torch = pytest.importorskip("torch")
 
 from _commgen_fixtures import tiny_model  # noqa: E402
 from _runtime_helpers import child_pids, make_spec  # noqa: E402
-from world.launcher import Launcher  # noqa: E402
+from commgen_swarm.world.launcher import Launcher  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -77,7 +77,7 @@ def test_runtime_commgen_agent_uses_the_runs_command_limits(tmp_path):
     import math
 
     from _runtime_helpers import lanes
-    from agents.adapters import make_adapter
+    from commgen_swarm.agents.adapters import make_adapter
     from commgen_swarm.agent_model import AgentLimits
     from commgen_swarm.model.policy import SwarmPolicy
     from commgen_swarm.runtime_config import RunSpec

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from _runtime_helpers import child_pids, lanes, make_spec
-from world.launcher import Launcher
+from commgen_swarm.world.launcher import Launcher
 
 
 @pytest.fixture(autouse=True)

@@ -20,7 +20,7 @@ from _runtime_helpers import alive, child_pids, descendants, in_child, lanes, ma
 from commgen_swarm import wire
 from commgen_swarm.radio import LinkModel, merge_frames
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule
-from world.launcher import Launcher
+from commgen_swarm.world.launcher import Launcher
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -34,7 +34,7 @@ def test_sigint_leaves_no_orphans(tmp_path):
     scenario = tmp_path / "lanes.yaml"
     agents = "\n".join(f"  - {{start: [0.0, {3.0 * i}], goal: [30.0, {3.0 * i}], radius: 0.3}}" for i in range(4))
     scenario.write_text(f"name: lanes\npolicy: noncooperative\nruntime: {{mode: realtime}}\nagents:\n{agents}\n")
-    proc = subprocess.Popen([sys.executable, "-m", "world.launcher", str(scenario), "--out", str(tmp_path / "run")],
+    proc = subprocess.Popen([sys.executable, "-m", "commgen_swarm.world.launcher", str(scenario), "--out", str(tmp_path / "run")],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 20
@@ -204,7 +204,7 @@ def test_relay_drops_a_message_past_its_lifetime_and_counts_it():
 
 
 def test_agent_decodes_a_ticks_messages_by_number_format_and_rejects_the_bad_ones():
-    from agents.agent_process import AgentProcess
+    from commgen_swarm.agents.agent_process import AgentProcess
 
     agent = AgentProcess.__new__(AgentProcess)  # only _take's state: no sessions
     agent.rejected = wire.RejectCounter()
@@ -333,7 +333,7 @@ def test_merged_radio_frames_reach_the_receiver_as_the_same_messages():
 
 
 def test_startup_timeout_names_who_is_missing(tmp_path):
-    from world.world_process import WorldProcess
+    from commgen_swarm.world.world_process import WorldProcess
 
     spec = make_spec(lanes(3), ["echo", "echo", "noncooperative"], tmp_path)
     world = WorldProcess(spec)
@@ -345,7 +345,7 @@ def test_startup_timeout_names_who_is_missing(tmp_path):
 
 
 def test_sweep_plot_puts_the_swept_setting_on_the_x_axis(tmp_path):
-    from world.sweep import plot, plot_axes
+    from commgen_swarm.world.sweep import plot, plot_axes
 
     def row(loss, blackout):
         return {"loss": loss, "blackout": blackout, "success": 1.0, "success_std": 0.0, "collision": 0.0,
@@ -366,7 +366,7 @@ def test_a_radio_session_the_world_never_sees_is_reopened(tmp_path, monkeypatch)
     """Start-up: agent 1's first radio token never reaches the world (as when a declaration is
     lost to an overflowing UDP buffer); the world asks it to reopen its radio session, and the run
     starts and completes with every message delivered."""
-    from agents.agent_process import AgentProcess
+    from commgen_swarm.agents.agent_process import AgentProcess
 
     opened = AgentProcess._open_radio
 

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from _runtime_helpers import child_pids, lanes, make_spec
-from agents.adapters import EchoAdapter
-from agents.agent_process import AgentProcess
+from commgen_swarm.agents.adapters import EchoAdapter
+from commgen_swarm.agents.agent_process import AgentProcess
 from commgen_swarm import wire
 from commgen_swarm.radio import CLIENTS_PER_LINK, Relay
-from world.launcher import Launcher
-from world.world_process import TELEMETRY_KEEP_TICKS, WorldProcess
+from commgen_swarm.world.launcher import Launcher
+from commgen_swarm.world.world_process import TELEMETRY_KEEP_TICKS, WorldProcess
 
 
 class _Payload:
@@ -233,7 +233,7 @@ def test_live_attacks_on_input_paths_change_nothing(tmp_path):
 def test_recorder_draws_the_delivered_fraction_at_its_tick_and_survives_a_forged_state():
     from unittest import mock
 
-    from world.recorder import RecorderNode
+    from commgen_swarm.world.recorder import RecorderNode
 
     n, keys = 2, wire.Keys("r")
     rec = mock.MagicMock()

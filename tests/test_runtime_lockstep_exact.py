@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from _runtime_helpers import child_pids, lanes, make_spec
-from agents.agent_process import AgentProcess
+from commgen_swarm.agents.agent_process import AgentProcess
 from commgen_swarm import wire
 from commgen_swarm.radio import Relay
 from commgen_swarm.runtime_config import NetworkSection
-from world.launcher import Launcher
+from commgen_swarm.world.launcher import Launcher
 
 
 @pytest.fixture(autouse=True)
@@ -60,7 +60,7 @@ def test_the_lockstep_relay_passes_a_dropped_message_as_its_tombstone():
 
 
 def test_an_agent_counts_a_tombstone_as_decided_not_heard(tmp_path):
-    from agents.adapters import EchoAdapter
+    from commgen_swarm.agents.adapters import EchoAdapter
 
     spec = make_spec(lanes(3), ["echo"] * 3, tmp_path, runtime={"mode": "lockstep"})
     agent = AgentProcess(spec, 0, adapter=EchoAdapter(0))

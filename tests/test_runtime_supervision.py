@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from _runtime_helpers import alive, child_pids, descendants, lanes, make_spec
-from world.launcher import Launcher
+from commgen_swarm.world.launcher import Launcher
 
 REPO = Path(__file__).resolve().parent.parent
 

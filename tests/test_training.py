@@ -9,8 +9,8 @@ from safetensors.torch import load_file
 from _commgen_fixtures import TINY, demo_dataset
 from commgen_swarm.dataset import save_dataset
 from commgen_swarm.model.policy import SwarmPolicy
-from training.config import TrainConfig
-from training.train import main, train
+from commgen_swarm.training.config import TrainConfig
+from commgen_swarm.training.train import main, train
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def test_main_with_yaml_and_closed_loop_eval(tmp_path, data):
 def test_dagger_relabels_first_actions_and_trains(tmp_path):
     pytest.importorskip("gym_collision_avoidance")
     from _commgen_fixtures import tiny_model
-    from training.dagger import relabel
+    from commgen_swarm.training.dagger import relabel
 
     swarm = SwarmPolicy(tiny_model())
     data = relabel(swarm, episodes=2, seed=5, horizon=TINY.horizon, batch=2, max_steps=4, progress=False)
@@ -91,7 +91,7 @@ def test_dagger_relabels_first_actions_and_trains(tmp_path):
     assert len(data) == 8 and data.actions.shape[2] == TINY.horizon
     assert not data.action_mask[:, :, 1:].any()
     np.testing.assert_array_equal(data.action_mask[:, :, 0], data.active & data.expert)
-    from training.train import SceneTensors
+    from commgen_swarm.training.train import SceneTensors
 
     scenes = SceneTensors([data, demo_dataset(episodes=1, num_agents=4, horizon=TINY.horizon)])
     assert not scenes.tensors["full_plan"][:8].any() and scenes.tensors["full_plan"][8:].all()
@@ -127,7 +127,7 @@ def test_ship_checkpoint_copies_weights_and_the_filter_stays_outside(tmp_path):
     from _commgen_fixtures import tiny_model
     from commgen_swarm.model.config import InferenceConfig
     from commgen_swarm.shield import ShieldConfig
-    from training.ship_checkpoint import main as ship_main
+    from commgen_swarm.training.ship_checkpoint import main as ship_main
 
     # a run saved with a filter setting (as checkpoints of older versions were)
     SwarmPolicy(tiny_model(), InferenceConfig(guidance_weight=1.5, shield=ShieldConfig())).save_pretrained(tmp_path / "run")

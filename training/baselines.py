@@ -1,6 +1,6 @@
 """Train the behavioural-cloning baselines on the expert scenes (Table I's BC rows).
 
-    python -m training.baselines --kind attention --data data/cadrl_4agents --out runs/bc_attention
+    python -m commgen_swarm.training.baselines --kind attention --data data/cadrl_4agents --out runs/bc_attention
         [--steps 20000 --seed 0]
 
 Reads like the method, top to bottom:
@@ -31,8 +31,8 @@ from pydantic import Field
 from safetensors.torch import load_file, save_file
 
 from commgen_swarm.policies.bc import BCConfig, BCModel, BCPolicy, check_agent_count, save_bc
-from training.config import RunConfig
-from training.train import SceneTensors, fit_normalizer, learning_rate, publish_latest, start_run
+from commgen_swarm.training.config import RunConfig
+from commgen_swarm.training.train import SceneTensors, fit_normalizer, learning_rate, publish_latest, start_run
 
 
 class BaselineTrainConfig(RunConfig):
@@ -188,7 +188,7 @@ POLICY_LABEL = {"decentralized": "BC", "attention": "BC+attention", "centralized
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.baselines", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m commgen_swarm.training.baselines", description=__doc__.split("\n\n")[0])
     parser.add_argument("--kind", choices=["decentralized", "attention", "centralized"], required=True)
     parser.add_argument("--data", default="data/cadrl_4agents")
     parser.add_argument("--out", required=True, help="output_dir")

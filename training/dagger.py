@@ -11,7 +11,7 @@ visits with more agents or without messages get labels too. The result is a scen
 first action (``action_mask[..., 0]``; the rest is unknown, not "stand still"), marked
 ``meta["labels"] = "first_action"`` so training does not read the padding as a stop.
 
-    python -m training.dagger --checkpoint runs/r2/latest --episodes 300 --seed 7 --out data/dagger_r2
+    python -m commgen_swarm.training.dagger --checkpoint runs/r2/latest --episodes 300 --seed 7 --out data/dagger_r2
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.dagger", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m commgen_swarm.training.dagger", description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--seed", type=int, default=7, help="case seed (use one the demonstrations did not)")

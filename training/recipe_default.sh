@@ -14,7 +14,7 @@ have() { [ -f "$1/scenes.npz" ] || [ -f "$1/config.json" ]; }
 
 relabel() {  # relabel CHECKPOINT SEED EPISODES NONCOOP_FRACTION BATCH OUT
   have "$6" && return 0
-  OMP_NUM_THREADS=1 "$PY" -m training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
+  OMP_NUM_THREADS=1 "$PY" -m commgen_swarm.training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
     --noncooperative-fraction "$4" --batch "$5" --euler-steps 1 --guidance 2.0 --max-steps 120 \
     --expert-radius-margin 0.1 --out "$6"
 }
@@ -48,7 +48,7 @@ train training/configs/dagger5.yaml runs/m1-dagger5
 # 16 agents and 4 agents with 60% of steps silent; the expert labels its states
 relabel_n() {  # relabel_n CHECKPOINT SEED EPISODES NONCOOP_FRACTION BATCH AGENTS DROPOUT OUT
   have "$8" && return 0
-  OMP_NUM_THREADS=1 "$PY" -m training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
+  OMP_NUM_THREADS=1 "$PY" -m commgen_swarm.training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
     --noncooperative-fraction "$4" --batch "$5" --agents "$6" --dropout "$7" --euler-steps 1 --guidance 2.0 \
     --max-steps 120 --expert-radius-margin 0.1 --out "$8"
 }
@@ -57,4 +57,4 @@ relabel_n runs/m1-dagger5/final 202 300 0.3 50 4 0.6 data/dagger_n4_drop
 relabel_n runs/m1-dagger5/final 201 300 0.3 50 8 0.0 data/dagger_n8_a
 relabel_n runs/m1-dagger5/final 203 120 0.3 40 16 0.0 data/dagger_n16_a
 train training/configs/multi_n.yaml runs/m1-dagger6n
-echo "done: runs/m1-dagger6n/final (ship it: python -m training.ship_checkpoint runs/m1-dagger6n/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"
+echo "done: runs/m1-dagger6n/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/m1-dagger6n/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"

@@ -1,6 +1,6 @@
 """Copy a trained checkpoint folder to where it ships, setting its default inference options.
 
-    python -m training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default \
+    python -m commgen_swarm.training.ship_checkpoint runs/m1-dagger5/final checkpoints/commgen-default \
         --refine-without-messages --message-hold 20
 
 Only ``config.json`` and ``model.safetensors`` are copied (weights byte for byte); the inference
@@ -43,7 +43,7 @@ def ship(source: Path, target: Path, refine_without_messages: bool | None = None
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m training.ship_checkpoint", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m commgen_swarm.training.ship_checkpoint", description=__doc__.split("\n\n")[0])
     ap.add_argument("source", type=Path, help="trained checkpoint folder (e.g. runs/m1-dagger5/final)")
     ap.add_argument("target", type=Path, help="where it ships (e.g. checkpoints/commgen-default)")
     ap.add_argument("--refine-without-messages", action=argparse.BooleanOptionalAction, default=None,

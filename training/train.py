@@ -42,7 +42,7 @@ from commgen_swarm.model.losses import (
 )
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.policy import SwarmPolicy, save_checkpoint
-from training.config import RunConfig, TrainConfig
+from commgen_swarm.training.config import RunConfig, TrainConfig
 
 SCENE_FIELDS = ("obs", "next_obs", "actions", "action_mask", "global_ref", "active", "expert")
 

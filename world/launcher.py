@@ -232,7 +232,7 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
 
 
 def run_world(spec: RunSpec) -> int:
-    from world.world_process import WorldProcess
+    from commgen_swarm.world.world_process import WorldProcess
 
     world = WorldProcess(spec)
     signal.signal(signal.SIGTERM, lambda *_: world.shutdown("terminated"))
@@ -242,7 +242,7 @@ def run_world(spec: RunSpec) -> int:
 
 
 def run_agent(spec: RunSpec, index: int) -> int:
-    from agents.agent_process import AgentProcess
+    from commgen_swarm.agents.agent_process import AgentProcess
 
     lower_own_priority(spec.runtime.agent_nice)
     proc = AgentProcess(spec, index)
@@ -292,7 +292,7 @@ def _read_rejects(path: Path) -> dict | None:
 
 
 def run_recorder(argv: list[str]) -> int:
-    from world import recorder
+    from commgen_swarm.world import recorder
 
     return recorder.main(argv)
 
@@ -413,15 +413,15 @@ class Launcher:
         t0 = time.monotonic()
         failure = None
         try:
-            from agents.adapters import preload
+            from commgen_swarm.agents.adapters import preload
 
             preload(spec)  # heavy imports and weights once, before any fork
             import zenoh  # noqa: F401  (imported, never opened, in the parent)
 
-            import world.world_process  # noqa: F401
-            import agents.agent_process  # noqa: F401
+            import commgen_swarm.world.world_process  # noqa: F401
+            import commgen_swarm.agents.agent_process  # noqa: F401
             if self.record:
-                import world.recorder  # noqa: F401
+                import commgen_swarm.world.recorder  # noqa: F401
             self.timings["preload_s"] = time.monotonic() - t0
             tcp, udp, *relay_ports = free_ports(2 + spec.n)
             sensing = [f"tcp/127.0.0.1:{tcp}"]
@@ -664,7 +664,7 @@ def spec_from_scenario(path: str, *, run_id: str | None = None, out_dir: str | N
     names = sc.policy_names()
     ckpt = None
     if "commgen" in names:
-        from commgen_swarm.cli import _resolve_checkpoint
+        from commgen_swarm.resources import checkpoint_folder as _resolve_checkpoint
 
         ckpt = _resolve_checkpoint(sc.checkpoint)
     return RunSpec.from_parts(
@@ -799,7 +799,7 @@ def build_spec(ns) -> RunSpec:
     if ns.config:
         spec = spec.model_copy(update={"zenoh_config": check_zenoh_config(ns.config)})
     if "commgen" in spec.policies:
-        from agents.adapters import CheckpointError, load_swarm_policy
+        from commgen_swarm.agents.adapters import CheckpointError, load_swarm_policy
 
         try:  # loaded now, before any folder is made; cached for the launcher's preload
             load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from world.launcher import Launcher, add_run_args, new_run_id, overrides_from, spec_from_scenario
+from commgen_swarm.world.launcher import Launcher, add_run_args, new_run_id, overrides_from, spec_from_scenario
 
 
 def _float_list(text: str) -> list[float]:

@@ -20,7 +20,6 @@ Batched shapes: L episodes, N agents, M acting agents (receivers), R rows of the
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import torch

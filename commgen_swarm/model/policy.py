@@ -46,6 +46,7 @@ from commgen_swarm.model.config import InferenceConfig, ModelConfig
 from commgen_swarm.model.fast import plan_step as fast_plan_step
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.noise import NoiseStream, agent_keys, plan_noise
+from commgen_swarm.resources import checkpoint_folder
 from commgen_swarm.shield import command_is_safe, shield_commands, shield_setting
 
 CHECKPOINT_FORMAT = "commgen-swarm/commgen-policy/v1"
@@ -103,12 +104,13 @@ class SwarmPolicy:
     def from_pretrained(cls, path: str | Path, inference: InferenceConfig | None = None,
                         limits: AgentLimits | None = None, shield=False, **inference_overrides) -> "SwarmPolicy":
         """Load a checkpoint folder (``config.json`` + ``model.safetensors``; no network, no
-        pickle): the learned network with the checkpoint's inference settings, and nothing else.
+        pickle; a path that does not exist may name a shipped checkpoint, ``checkpoints/commgen-default``):
+        the learned network with the checkpoint's inference settings, and nothing else.
         ``inference_overrides`` (e.g. ``guidance_weight=0.5``) update those settings. The local
         safety filter (:mod:`commgen_swarm.shield`, not learned) is composed only when asked for:
         ``shield=True`` (its defaults) or its fields; False or None leave it out. A filter
         setting stored by an older checkpoint is ignored."""
-        path = Path(path)
+        path = Path(checkpoint_folder(path))
         meta = json.loads((path / CONFIG_FILE).read_text())
         model = CommGenModel(ModelConfig(**meta["model"]))
         model.load_state_dict(load_file(str(path / WEIGHTS_FILE)))

@@ -27,9 +27,9 @@ from commgen_swarm.episode import blackout_steps, episode_horizon
 from commgen_swarm.model.noise import link_uniforms
 from commgen_swarm.model.policy import SwarmPolicy
 from commgen_swarm.observation import local_observations
+from commgen_swarm.resources import shipped_checkpoint
 from commgen_swarm.simulator import SimConfig, WorldState
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "commgen-default"
 
 
 class CommgenPolicy:
@@ -65,7 +65,7 @@ class CommgenPolicy:
                                        ("warm_start_tau", warm_start_tau), ("message_hold", message_hold),
                                        ("rereference_plans", rereference_plans))
                      if v is not None}
-        swarm = SwarmPolicy.from_pretrained(checkpoint or DEFAULT_CHECKPOINT, shield=shield, **overrides)
+        swarm = SwarmPolicy.from_pretrained(checkpoint or shipped_checkpoint(), shield=shield, **overrides)
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 
     def reset(self, state: WorldState, controlled: np.ndarray, config: SimConfig) -> None:

@@ -1,7 +1,7 @@
 # Stage 2 of the default checkpoint: fine-tune stage 1 (default.yaml) on the demonstrations plus
 # DAgger relabels of the states the stage-1 policy visits (training/dagger.py):
 #   commgen-swarm train training/configs/default.yaml --set output_dir=runs/m1
-#   python -m training.dagger --checkpoint runs/m1/final --episodes 240 --batch 40 --seed 99 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1/final --episodes 240 --batch 40 --seed 99 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 --out data/dagger_m1
 #   commgen-swarm train training/configs/dagger.yaml
 data: [data/cadrl_4agents_margin010, data/dagger_m1]

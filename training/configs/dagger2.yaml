@@ -1,7 +1,7 @@
 # Stage 3 of the default checkpoint: a second DAgger round on top of stage 2 (dagger.yaml):
-#   python -m training.dagger --checkpoint runs/m1-dagger/final --episodes 240 --batch 40 --seed 98 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger/final --episodes 240 --batch 40 --seed 98 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 --out data/dagger_m2
-#   python -m training.dagger --checkpoint runs/m1-dagger/final --episodes 200 --batch 40 --seed 97 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger/final --episodes 200 --batch 40 --seed 97 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 \
 #       --noncooperative-fraction 0.6 --out data/dagger_m3
 #   commgen-swarm train training/configs/dagger2.yaml

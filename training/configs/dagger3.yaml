@@ -1,7 +1,7 @@
 # Stage 4: a third DAgger round on top of stage 3 (dagger2.yaml), 4-agent cases only:
-#   python -m training.dagger --checkpoint runs/m1-dagger2/final --episodes 300 --batch 50 --seed 96 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger2/final --episodes 300 --batch 50 --seed 96 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 --out data/dagger_m4
-#   python -m training.dagger --checkpoint runs/m1-dagger2/final --episodes 300 --batch 50 --seed 95 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger2/final --episodes 300 --batch 50 --seed 95 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 \
 #       --noncooperative-fraction 0.7 --out data/dagger_m5
 #   commgen-swarm train training/configs/dagger3.yaml

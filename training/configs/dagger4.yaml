@@ -1,7 +1,7 @@
 # Stage 5: a fourth DAgger round on top of stage 4 (dagger3.yaml), 4-agent cases only:
-#   python -m training.dagger --checkpoint runs/m1-dagger3/final --episodes 300 --batch 50 --seed 94 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger3/final --episodes 300 --batch 50 --seed 94 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 --out data/dagger_m6
-#   python -m training.dagger --checkpoint runs/m1-dagger3/final --episodes 400 --batch 50 --seed 93 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger3/final --episodes 400 --batch 50 --seed 93 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 \
 #       --noncooperative-fraction 0.8 --out data/dagger_m7
 #   commgen-swarm train training/configs/dagger4.yaml

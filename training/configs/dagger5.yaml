@@ -1,7 +1,7 @@
 # Stage 6: a fifth DAgger round on top of stage 5 (dagger4.yaml), 4-agent cases only:
-#   python -m training.dagger --checkpoint runs/m1-dagger4/final --episodes 300 --batch 50 --seed 92 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger4/final --episodes 300 --batch 50 --seed 92 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 --out data/dagger_m8
-#   python -m training.dagger --checkpoint runs/m1-dagger4/final --episodes 400 --batch 50 --seed 91 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger4/final --episodes 400 --batch 50 --seed 91 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 \
 #       --noncooperative-fraction 0.8 --out data/dagger_m9
 #   commgen-swarm train training/configs/dagger5.yaml

@@ -1,7 +1,7 @@
 # Stage 7: a sixth DAgger round on top of stage 6 (dagger5.yaml), 4-agent cases only:
-#   python -m training.dagger --checkpoint runs/m1-dagger5/final --episodes 300 --batch 50 --seed 90 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger5/final --episodes 300 --batch 50 --seed 90 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 --out data/dagger_m10
-#   python -m training.dagger --checkpoint runs/m1-dagger5/final --episodes 400 --batch 50 --seed 89 \
+#   python -m commgen_swarm.training.dagger --checkpoint runs/m1-dagger5/final --episodes 400 --batch 50 --seed 89 \
 #       --euler-steps 1 --guidance 2.0 --max-steps 120 --expert-radius-margin 0.1 \
 #       --noncooperative-fraction 0.8 --out data/dagger_m11
 #   commgen-swarm train training/configs/dagger6.yaml

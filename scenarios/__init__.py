@@ -1,0 +1,1 @@
+"""Package data: the shipped scenario files, found through importlib.resources."""
