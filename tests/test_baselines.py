@@ -47,13 +47,14 @@ def test_each_baseline_trains_a_few_steps_and_evaluates(tmp_path, data, kind):
     assert [r["step"] for r in records if r["kind"] == "train"] == [10, 20, 30, 40]
     assert losses[-1] < losses[0]
     evals = [r for r in records if r["kind"] == "eval"]
-    assert len(evals) == 1 and 0.0 <= evals[0]["success_4"] <= 1.0
+    assert len(evals) == 1 and (4 * evals[0]["success_4"]).is_integer()  # 4 agents of one episode
     final = tmp_path / kind / "final"
     assert sorted(p.name for p in final.iterdir()) == ["config.json", "model.safetensors"]
     policy = BCPolicy.from_pretrained(final)
     result = run_episodes(generate("random", 4, 2, 7), {"bc": policy}, "bc")
     summary = summarize(result)
-    assert summary["agents"] == 8 and 0.0 <= summary["success"] <= 1.0
+    assert summary["agents"] == 8 and (8 * summary["success"]).is_integer()
+    np.testing.assert_equal(summarize(run_episodes(generate("random", 4, 2, 7), {"bc": policy}, "bc")), summary)
     # receding horizon: the last chunks are kept for the executor
     assert policy.current_plans().shape == (2, 4, HORIZON, 2)
 

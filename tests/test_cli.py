@@ -17,8 +17,12 @@ def test_eval_generator_flags_write_json(tmp_path, capsys):
     payload = json.loads(out.read_text())
     assert [r["label"] for r in payload["rows"]] == ["random N=2", "random N=3"]
     for row in payload["rows"]:
-        assert 0.0 <= row["success"] <= 1.0 and row["episodes"] == 4
+        assert row["episodes"] == 4
         assert abs(row["success"] + row["collision"] + row["timeout"] - 1.0) < 1e-9
+    again = tmp_path / "again.json"
+    main(["eval", "--policy", "noncooperative", "--agents", "2,3", "--episodes", "4", "--seed", "1",
+          "--workers", "1", "--quiet", "--json", str(again)])
+    assert json.loads(again.read_text())["rows"] == payload["rows"]  # the seed fixes every figure
 
 
 def test_eval_with_seeds_reports_mean_over_seeds(tmp_path):

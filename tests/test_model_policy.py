@@ -14,10 +14,13 @@ def make_policy(**inference):
     return SwarmPolicy(tiny_model(), InferenceConfig(**inference))
 
 
-def test_top_level_export():
-    from commgen_swarm import SwarmPolicy as exported
+def test_the_package_imports_torch_only_when_the_policy_is_asked_for():
+    import subprocess
+    import sys
 
-    assert exported is SwarmPolicy
+    code = ("import sys, commgen_swarm; assert 'torch' not in sys.modules; "
+            "p = commgen_swarm.SwarmPolicy; assert 'torch' in sys.modules and p.__name__ == 'SwarmPolicy'")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
 
 
 @pytest.mark.parametrize("n", [1, 2, 5])

@@ -15,7 +15,7 @@ whose CPU time per received message is read from /proc. Subscriber variants:
 Measured here (2026-12-14, 2 cores, otherwise idle; 200-300 bursts, 3-4 runs of each): count
 33-51, drain 27-46, ring 32, ringdrain 27-32 us per message. The ranges overlap: the CPU clock's
 10 ms ticks and the machine's drift are as large as the differences. In the runtime
-(``radio_ring_poll.patch``: rings polled every 5 ms) agent CPU fell 2-10% and the delivered
+(``radio_ring_poll.patch``, in the history: ``git show 04a391e:benchmarks/probes/radio_ring_poll.patch``; rings polled every 5 ms) agent CPU fell 2-10% and the delivered
 fraction slightly; see the README.
 """
 
