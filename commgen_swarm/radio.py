@@ -40,7 +40,7 @@ transport messages, so back-to-back frames are read as the same messages one by 
 was still kept or dropped on its own; the merge only spares the receiver a wake-up and a system
 call per message, which at 32 agents all-to-all was most of what a message cost.
 
-Other datagrams follow the facts in ``../shared/DESIGN.md``: Zenoh's open handshake (4 small
+Other datagrams follow the facts in docs/RUNTIME.md (what the radio plane relies on): Zenoh's open handshake (4 small
 datagrams, sent once) fails under loss, so none is dropped before the relay is *armed* (the world's
 first tick, or ``arm_after_s`` for standalone use), and those shorter than ``exempt_below_bytes``
 (handshake and keep-alive frames) are never dropped. Settings can change while running (a

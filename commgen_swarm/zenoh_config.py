@@ -5,15 +5,15 @@ Every runtime process takes zenoh-python's example flags (``--mode``, ``--connec
 routers. Defaults keep everything on loopback with scouting off, so no peer connects around the
 lossy relay.
 
-Two planes (see ``../shared/DESIGN.md``):
+Two planes (see docs/RUNTIME.md):
 
 * **sensing** (observations, actions, state, telemetry): TCP to a router, reliable; Zenoh's
   low-latency transport when the run allows it (:func:`sensing_transport`);
 * **radio** (agent-to-agent messages): UDP through the lossy relay, with batching off (one message
   per datagram, so one drop is one message), a long lease and 10 keep-alives per lease
   (``lease=10000`` ms, ``keep_alive=10``). Keep-alive frames (1 byte) are below the relay's size
-  exemption and never dropped, so at 95% loss the session lives on them; ``../shared/DESIGN.md``
-  measured that keep_alive=100 survived 95% loss when every frame was subject to it. Ten per
+  exemption and never dropped, so at 95% loss the session lives on them; it was
+  measured that keep_alive=100 survived 95% loss when every frame was subject to it (docs/RUNTIME.md). Ten per
   lease (one a second) keeps a 9-second margin against a stalled relay, and costs a tenth of the
   datagrams (at 64 agents, ~1,300 datagrams/s through the relay and router at 100).
 """
