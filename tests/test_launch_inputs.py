@@ -108,7 +108,7 @@ def test_a_bad_zenoh_config_file(tmp_path, capsys):
 def test_a_bad_viewer_url_fails_at_once_from_the_command_line(tmp_path):
     """It used to hang 63 s (the world waited for a recorder that could not start)."""
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "world.launcher", str(_scenario(tmp_path)), "--connect-viewer",
+    proc = subprocess.run([sys.executable, "-m", "commgen_swarm.world.launcher", str(_scenario(tmp_path)), "--connect-viewer",
                            "not-a-url", "--out", str(tmp_path / "run")], cwd=REPO, capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 2 and "--connect-viewer" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
@@ -119,7 +119,7 @@ def test_launch_takes_a_zenoh_config_file(tmp_path):
     """``launch --config FILE``: every router and session of the run starts from the file."""
     cfg = tmp_path / "z.json5"
     cfg.write_text("{ transport: { unicast: { accept_timeout: 12000 } } }")
-    proc = subprocess.run([sys.executable, "-m", "world.launcher", str(_scenario(tmp_path)), "--config", str(cfg),
+    proc = subprocess.run([sys.executable, "-m", "commgen_swarm.world.launcher", str(_scenario(tmp_path)), "--config", str(cfg),
                            "--out", str(tmp_path / "run"), "--quiet", "--no-record", "--timeout", "60"],
                           cwd=REPO, capture_output=True, text=True, timeout=90)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -296,7 +296,7 @@ def test_sigkill_still_leaves_readable_files(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("ending", ["end", "sigterm"])
 def test_recorder_process_over_zenoh(tmp_path, ending):
-    """``python -m world.recorder`` records a run published over a real Zenoh session, and exits 0
+    """``python -m commgen_swarm.world.recorder`` records a run published over a real Zenoh session, and exits 0
     with a complete .rrd on the world's End message or on SIGTERM mid-run."""
     import threading
 
@@ -309,7 +309,7 @@ def test_recorder_process_over_zenoh(tmp_path, ending):
     rrd = tmp_path / "z.rrd"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "world.recorder", "--run-id", "wt", "--out", str(rrd), "--mode", "peer",
+        [sys.executable, "-m", "commgen_swarm.world.recorder", "--run-id", "wt", "--out", str(rrd), "--mode", "peer",
          "--listen", endpoint, "--linger", "0.3"],
         env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
     )

@@ -88,7 +88,7 @@ def _start(tmp_path, mode: str) -> tuple[subprocess.Popen, Path]:
     scenario.write_text(f"name: lanes\npolicy: noncooperative\nruntime: {{mode: {mode}, speed: 1.0}}\n"
                         f"agents:\n{agents}\n")
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "world.launcher", str(scenario), "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "commgen_swarm.world.launcher", str(scenario), "--out", str(out)],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)  # its own group, as a terminal's foreground job
     deadline = time.monotonic() + 30
