@@ -109,3 +109,35 @@ def test_guidance_weights_of_the_torch_field():
         u_u = model.velocity_field(a, features, tau, None)
         u_c = model.velocity_field(a, features, tau, m_bar)
     assert not torch.allclose(u_u, u_c)  # the condition reaches the field
+
+
+def test_the_numpy_network_is_the_torch_modules():
+    """FastNetwork (inference) against the torch modules it copies its weights from (training):
+    features, messages, aggregation, the field and the plan's commands agree to float rounding."""
+    from commgen_swarm.model.fast import FastNetwork
+
+    model = tiny_model(3)
+    net = FastNetwork(model)
+    rng = np.random.default_rng(4)
+    obs = random_observations(rng, 2, 5)
+    mask = rng.uniform(size=(2, 5, 5)) > 0.3
+    with torch.no_grad():
+        t_obs = torch.as_tensor(obs, dtype=torch.float32)
+        features, m_bar, has = model.encode(t_obs, torch.as_tensor(mask))
+        messages = model.communication.messages(features, t_obs)
+        plans = torch.randn(2, 5, model.config.horizon, 2)
+        tau = torch.full((2, 5), 0.3)
+        u = model.velocity_field(plans, features, tau, m_bar)
+        units = model.normalizer.denormalize_actions(plans, t_obs[..., 2], t_obs[..., 1])
+    f = net.features(obs)
+    np.testing.assert_allclose(f, features.numpy(), atol=1e-5)
+    np.testing.assert_allclose(net.messages(f, obs), messages.numpy(), atol=1e-5)
+    li, ni = np.repeat(np.arange(2), 5), np.tile(np.arange(5), 2)
+    received = mask[li, ni] & ~np.eye(5, dtype=bool)[ni]
+    mb, h = net.aggregate_all(net.messages(f, obs), li, ni, received)
+    np.testing.assert_array_equal(h, has.numpy().reshape(-1))
+    np.testing.assert_allclose(mb, m_bar.numpy().reshape(10, -1), atol=1e-5)
+    v = net.velocities(plans.numpy().reshape(10, -1, 2), f.reshape(10, -1), np.full(10, 0.3, np.float32),
+                       m_bar.numpy().reshape(10, -1))
+    np.testing.assert_allclose(v, u.numpy().reshape(10, -1, 2), atol=1e-4)
+    np.testing.assert_allclose(net.plans_in_units(plans.numpy(), obs[..., [2, 1]]), units.numpy(), atol=1e-5)
