@@ -7,7 +7,8 @@ small interface, so the torch modules (training) and the NumPy network (inferenc
 an ndarray, a tensor, or a list/tuple of plain floats (one observation: the per-agent form's
 featurizer and pair geometry, where NumPy's per-call overhead would be most of the time).
 Every primitive keeps each backend's own arithmetic (NumPy's ``sqrt(x*x + y*y)`` for a 2-vector's
-length, torch's ``vector_norm``), so neither side's numbers changed when the twins were merged.
+length, torch's ``vector_norm``), so neither side's numbers changed when the twins were merged;
+the float backend computes in float64 (``math``) and its callers round to float32.
 """
 
 from __future__ import annotations
@@ -20,7 +21,10 @@ import numpy as np
 
 def _numpy_columns(parts) -> np.ndarray:
     """Stack arrays (broadcast against each other) along a new last axis: [...] x P -> [..., P].
-    Column assignment: on the per-agent form's tiny arrays a third of np.stack's time."""
+    (Concatenation or column assignment: on the per-agent form's tiny arrays a third of np.stack's time.)"""
+    shape = parts[0].shape
+    if all(p.shape == shape for p in parts):  # nothing to broadcast: one concatenation
+        return np.concatenate([p[..., None] for p in parts], axis=-1)
     out = np.empty(np.broadcast(*parts).shape + (len(parts),), dtype=np.result_type(*parts))
     for k, part in enumerate(parts):
         out[..., k] = part
@@ -57,7 +61,7 @@ def _torch_ops() -> SimpleNamespace:
 def _float_ops() -> SimpleNamespace:
     return SimpleNamespace(
         columns=tuple, sqrt=math.sqrt, cos=math.cos, sin=math.sin, exp=math.exp, atan2=math.atan2,
-        norm2=lambda x, y: math.sqrt(x * x + y * y), at_most=min, stack=tuple,
+        norm2=math.hypot, at_most=min, stack=tuple,  # hypot: one C call (float64, rounded to float32 after)
     )
 
 

@@ -52,7 +52,8 @@ def _mlp_weights(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]
 
 def _run_mlp(layers, x: np.ndarray) -> np.ndarray:
     for i, (w, b) in enumerate(layers):
-        x = x @ w + b
+        x = x @ w
+        x += b
         if i < len(layers) - 1:
             x = _silu(x)
     return x
@@ -65,9 +66,17 @@ def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) 
                                               torch.from_numpy(b), eps).numpy()
     # add.reduce / n is what ndarray.mean computes, without its Python-level wrapper (a third of
     # this function's time at these sizes); the centred values are computed once
-    centred = x - np.add.reduce(x, axis=-1, keepdims=True) / n
-    var = np.add.reduce(centred * centred, axis=-1, keepdims=True) / n
-    return centred / np.sqrt(var + eps) * w + b
+    # (in place where it can be: the same operations in the same order, fewer temporaries)
+    mean = np.add.reduce(x, axis=-1, keepdims=True)
+    mean /= n
+    centred = x - mean
+    var = np.add.reduce(centred * centred, axis=-1, keepdims=True)
+    var /= n
+    var += eps
+    centred /= np.sqrt(var, out=var)
+    centred *= w
+    centred += b
+    return centred
 
 
 _FLOATS_BELOW = 9  # one receiver with fewer senders: its pair geometry in plain floats
@@ -196,11 +205,18 @@ class FastNetwork:
         x = np.concatenate([plans.reshape(r, -1), features, embedded, conditions],
                            axis=1).astype(np.float32, copy=False)
         w_in, b_in = self.inp
-        h = x @ w_in + b_in
-        for nw, nb, w1, b1, w2, b2 in self.blocks:
-            h = h + (_silu(_silu(_layer_norm(h, nw, nb)) @ w1 + b1) @ w2 + b2)
+        h = x @ w_in
+        h += b_in
+        for nw, nb, w1, b1, w2, b2 in self.blocks:  # h + fc2(silu(fc1(silu(norm(h))))), in place
+            t = _silu(_layer_norm(h, nw, nb)) @ w1
+            t += b1
+            t = _silu(t) @ w2
+            t += b2
+            h += t
         nw, nb, w, b = self.out
-        return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(r, self.horizon, 2)
+        out = _silu(_layer_norm(h, nw, nb)) @ w
+        out += b
+        return out.reshape(r, self.horizon, 2)
 
     def first_actions(self, plans: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Standardised plans [M, K, 2], raw obs [M, 8] -> first commands [M, 2] float64
@@ -241,8 +257,11 @@ def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.nda
         f = features[rows]
         gather = lambda a: a[rows]  # noqa: E731
 
+    taus = np.empty(nc + nu, dtype=np.float32)
+
     def u(a: np.ndarray, tau: float) -> np.ndarray:
-        v = net.velocities(gather(a), f, np.full(nc + nu, tau, np.float32), conditions)
+        taus.fill(tau)
+        v = net.velocities(gather(a), f, taus, conditions)
         if nc == 0 or (w == 1.0 and nu == 0):
             return v
         if nc == r:  # every row conditioned, then every row null
@@ -289,8 +308,8 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
         has_plan = has_plan & keep
     shifted = shift_plans(net, previous, phi if inference.rereference_plans else None)
     cold, n_cold = _rows(~has_plan)
-    warm, n_warm = _rows(has_plan & ~keep)
-    kept, n_kept = _rows(keep)
+    warm, n_warm = _rows(has_plan & ~keep) if n_cold < len(has_plan) else (_NO_ROWS, 0)
+    kept, n_kept = _rows(keep) if n_cold + n_warm < len(has_plan) else (_NO_ROWS, 0)
     w, m = inference.guidance_weight, len(previous)
     out = None if m in (n_cold, n_warm, n_kept) else np.empty_like(shifted)  # None: one kind of row
     if n_cold:
@@ -317,6 +336,8 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
 def _rows(mask: np.ndarray) -> tuple[np.ndarray | slice, int]:
     """The rows where mask [M] holds, as an index (a slice when they are all rows: no gathering)
     and their count."""
+    if len(mask) == 1:  # one agent (the per-agent form): no counting
+        return (slice(None), 1) if mask[0] else (_NO_ROWS, 0)
     count = int(np.count_nonzero(mask))
     if count == len(mask):
         return slice(None), count

@@ -283,7 +283,7 @@ class AgentController:
         self._obs = np.zeros(8)
         self._last_speed = 0.0  # the speed executed last step (the shield's own velocity)
         self.shield_interventions = 0
-        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (obs, features, message)
+        self._cache: tuple | None = None  # (obs bytes, obs, features, message)
         self._held: dict[int, list] = {}  # sender -> [message, steps since it arrived] (message_hold)
 
     def _with_held(self, received: np.ndarray, senders) -> np.ndarray:
@@ -304,13 +304,15 @@ class AgentController:
         return np.stack([self._held[j][0] for j in sorted(self._held)])
 
     def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """obs [8] -> (obs [8] float64, features [1, F], message [1, d_m]), cached per observation."""
+        """obs [8] -> (obs [8] float64, features [1, F], message [1, d_m]), cached per observation
+        (its bytes: message() and act() of one tick encode the same observation once)."""
         obs = np.asarray(observation, dtype=np.float64).reshape(8)
-        if self._cache is not None and np.array_equal(self._cache[0], obs):
-            return self._cache
+        key = obs.tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1:]
         features = self._net.features(obs[None])
-        self._cache = (obs.copy(), features, self._net.messages(features, obs[None]))
-        return self._cache
+        self._cache = (key, obs.copy(), features, self._net.messages(features, obs[None]))
+        return self._cache[1:]
 
     def message(self, observation: np.ndarray) -> np.ndarray:
         """obs [8] -> message m_i [d_m] float32."""
