@@ -9,6 +9,7 @@ prints figures also writes them as JSON with ``--json PATH``).
     commgen-swarm eval --policy cadrl --agents 4,6,8 --noncooperative 0,2 --episodes 100
     commgen-swarm train training/configs/default.yaml
     commgen-swarm launch scenarios/random_4.yaml --view
+    commgen-swarm join tls/10.0.0.1:7447 --agents 4-7 --credentials host0.json
     commgen-swarm sweep scenarios/random_4.yaml --loss 0,0.5,0.95 --runs 5
     commgen-swarm schema
 """
@@ -205,6 +206,12 @@ def _launch(argv: list[str]) -> int:
     return main(argv)
 
 
+def _join(argv: list[str]) -> int:
+    from commgen_swarm.world.join import main
+
+    return main(argv)
+
+
 def _sweep(argv: list[str]) -> int:
     from commgen_swarm.world.sweep import main
 
@@ -226,6 +233,7 @@ def _reproduce(argv: list[str]) -> int:
 DELEGATED = {
     "train": (_train, "train a commgen policy from a config YAML"),
     "launch": (_launch, "run a scenario as a Zenoh-networked multi-process swarm"),
+    "join": (_join, "run some agents of a run launched on another host (launch --remote-agents)"),
     "sweep": (_sweep, "network-fault sweep over the real lossy radio"),
     "bench": (_bench, "speed benchmarks (decision time, throughput)"),
     "reproduce": (_reproduce, "reproduce the paper's experiments into RESULTS.md"),
