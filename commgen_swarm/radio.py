@@ -43,8 +43,8 @@ call per message, which at 32 agents all-to-all was most of what a message cost.
 Other datagrams follow the facts in docs/RUNTIME.md (what the radio plane relies on): Zenoh's
 open handshake (4 small datagrams, sent once) fails under loss, so none is dropped before the
 relay is *armed* (the world's first tick, or ``arm_after_s`` for standalone use), and those
-shorter than ``exempt_below_bytes``
-(handshake and keep-alive frames) are never dropped. Settings can change while running (a
+shorter than ``exempt_below_bytes`` (handshake
+and keep-alive frames) are never dropped. Settings can change while running (a
 :data:`~commgen_swarm.wire.Keys.radio_control` message, or :meth:`Relay.update`); per-link
 counters are published on :data:`~commgen_swarm.wire.Keys.radio_stats`.
 """
