@@ -12,7 +12,12 @@ repo=$(pwd)
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 
-.venv/bin/python -m pip wheel --quiet --no-deps --wheel-dir "$work/dist" . 2>"$work/build.log" \
+# built from a copy of the files git knows (tracked, or new and not ignored): no stale build/ folder
+# and no ignored local file can slip into the wheel
+mkdir "$work/src"
+git ls-files -z --cached --others --exclude-standard | xargs -0 -I{} sh -c '[ -e "{}" ] && printf "%s\0" "{}"' \
+    | tar --null -cf - -T - | tar -xf - -C "$work/src"
+.venv/bin/python -m pip wheel --quiet --no-deps --wheel-dir "$work/dist" "$work/src" 2>"$work/build.log" \
     || { cat "$work/build.log" >&2; exit 1; }
 wheel=$(ls "$work"/dist/commgen_swarm-*.whl)
 python_bin=$(.venv/bin/python -c 'import sys; print(sys._base_executable)')
