@@ -40,10 +40,11 @@ transport messages, so back-to-back frames are read as the same messages one by 
 was still kept or dropped on its own; the merge only spares the receiver a wake-up and a system
 call per message, which at 32 agents all-to-all was most of what a message cost.
 
-Other datagrams follow the facts in ``../shared/DESIGN.md``: Zenoh's open handshake (4 small
-datagrams, sent once) fails under loss, so none is dropped before the relay is *armed* (the world's
-first tick, or ``arm_after_s`` for standalone use), and those shorter than ``exempt_below_bytes``
-(handshake and keep-alive frames) are never dropped. Settings can change while running (a
+Other datagrams follow the facts in docs/RUNTIME.md (what the radio plane relies on): Zenoh's
+open handshake (4 small datagrams, sent once) fails under loss, so none is dropped before the
+relay is *armed* (the world's first tick, or ``arm_after_s`` for standalone use), and those
+shorter than ``exempt_below_bytes`` (handshake
+and keep-alive frames) are never dropped. Settings can change while running (a
 :data:`~commgen_swarm.wire.Keys.radio_control` message, or :meth:`Relay.update`); per-link
 counters are published on :data:`~commgen_swarm.wire.Keys.radio_stats`.
 """
@@ -65,6 +66,7 @@ import numpy as np
 
 from commgen_swarm import wire
 from commgen_swarm.runtime_config import NetworkSection, blackout_schedule, in_radio_range
+from commgen_swarm.seeding import mix_seed
 from commgen_swarm.zenoh_config import RADIO_KEEP_ALIVE, RADIO_LEASE_MS, RADIO_RX_BUFFER_BYTES
 
 _RECV = 65535
@@ -143,8 +145,8 @@ class LossDecider:
         self.positions: dict[int, np.ndarray] = {}  # tick -> [N, 2], the last few ticks
         self._in_range: tuple | None = None  # (tick, [N, N] mask, range, exact tick)
         self.seed = int(self.settings.seed if self.settings.seed is not None else seed)
-        self.links = [LinkModel(self.seed * 1_000_003 + a) for a in self.agents]
-        self.uplinks = [LinkModel(self.seed * 1_000_003 + 500_000 + a) for a in self.agents]
+        self.links = [LinkModel(mix_seed(self.seed, a)) for a in self.agents]
+        self.uplinks = [LinkModel(mix_seed(self.seed, 500_000 + a)) for a in self.agents]
         self.tick = -1
         self.tick_seen: dict[int, float] = {}  # tick -> when its state reached the relay (the last few)
         self.armed = False

@@ -14,10 +14,13 @@ def make_policy(**inference):
     return SwarmPolicy(tiny_model(), InferenceConfig(**inference))
 
 
-def test_top_level_export():
-    from commgen_swarm import SwarmPolicy as exported
+def test_the_package_imports_torch_only_when_the_policy_is_asked_for():
+    import subprocess
+    import sys
 
-    assert exported is SwarmPolicy
+    code = ("import sys, commgen_swarm; assert 'torch' not in sys.modules; "
+            "p = commgen_swarm.SwarmPolicy; assert 'torch' in sys.modules and p.__name__ == 'SwarmPolicy'")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
 
 
 @pytest.mark.parametrize("n", [1, 2, 5])
@@ -56,9 +59,12 @@ def test_seeded_and_save_load_round_trip(tmp_path):
     (2.0, 1.0, None, {"message_hold": 2}),                      # held messages stand in for lost ones
     (2.0, 1.0, None, {"warm_start_tau": 0.5}), (1.0, 1.0, None, {"warm_start": False}),
     (1.0, 1.0, None, {"rereference_plans": True}),
+    (2.0, 1.0, None, {"euler_steps": 1, "message_hold": 20}),   # the shipped settings, network alone
+    (2.0, 1.0, {}, {"euler_steps": 1, "message_hold": 20}),     # and behind the filter (its defaults)
 ])
 def test_per_agent_form_equals_swarm_form(w, noise_scale, shield, extra):
-    policy = make_policy(guidance_weight=w, euler_steps=5, noise_scale=noise_scale, shield=shield, **extra)
+    extra = {"euler_steps": 5, **extra}
+    policy = make_policy(guidance_weight=w, noise_scale=noise_scale, shield=shield, **extra)
     n, seed = 4, 11
     rng = np.random.default_rng(1)
     policy.reset(n, seed=seed)
@@ -206,11 +212,9 @@ def test_comm_mask_of_harness_policy():
 
 
 def test_shipped_checkpoint_loads_and_acts():
-    from commgen_swarm.policies.commgen import DEFAULT_CHECKPOINT
+    from commgen_swarm.resources import shipped_checkpoint
 
-    if not (DEFAULT_CHECKPOINT / "config.json").exists():
-        pytest.skip("no shipped checkpoint")
-    policy = SwarmPolicy.from_pretrained(DEFAULT_CHECKPOINT)
+    policy = SwarmPolicy.from_pretrained(shipped_checkpoint())
     obs = random_observations(np.random.default_rng(0), 1, 6)[0]
     policy.reset(6, seed=0)
     a = policy.act(obs)

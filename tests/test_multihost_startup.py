@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from world import launcher
+from commgen_swarm.world import launcher
 
 pytestmark = pytest.mark.slow
 
@@ -38,7 +38,7 @@ def test_join_gives_up_in_one_line_when_no_router_admits_it(tmp_path, capsys):
     from commgen_swarm import multihost, security
     from commgen_swarm.tls import make_run_tls
     from commgen_swarm.zenoh_config import free_ports
-    from world import join
+    from commgen_swarm.world import join
 
     (port,) = free_ports(1)
     spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "a").model_copy(update={"agent_hosts": [-1, -1, 0, 0]})

@@ -20,7 +20,7 @@ from commgen_swarm import multihost, security, wire  # noqa: E402
 from commgen_swarm.radio import DELIVER, DROP, EXEMPT, EXPIRED, OUT_OF_RANGE, STALE, LossDecider  # noqa: E402
 from commgen_swarm.runtime_config import NetworkSection  # noqa: E402
 from commgen_swarm.tls import RunCA, make_run_tls  # noqa: E402
-from world import launcher  # noqa: E402
+from commgen_swarm.world import launcher  # noqa: E402
 
 
 # ------------------------------------------------------------------ loss decisions
@@ -178,7 +178,7 @@ def test_launch_refuses_bad_multihost_flags_in_one_line(flags, message, tmp_path
 
 
 def test_join_refuses_a_wrong_file_or_agents_in_one_line(tmp_path, capsys):
-    from world import join
+    from commgen_swarm.world import join
 
     bad = tmp_path / "host0.json"
     bad.write_text("{}")

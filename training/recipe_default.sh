@@ -14,7 +14,7 @@ have() { [ -f "$1/scenes.npz" ] || [ -f "$1/config.json" ]; }
 
 relabel() {  # relabel CHECKPOINT SEED EPISODES NONCOOP_FRACTION BATCH OUT
   have "$6" && return 0
-  OMP_NUM_THREADS=1 "$PY" -m training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
+  OMP_NUM_THREADS=1 "$PY" -m commgen_swarm.training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
     --noncooperative-fraction "$4" --batch "$5" --euler-steps 1 --guidance 2.0 --max-steps 120 \
     --expert-radius-margin 0.1 --out "$6"
 }
@@ -48,7 +48,7 @@ train training/configs/dagger5.yaml runs/m1-dagger5
 # 16 agents and 4 agents with 60% of steps silent; the expert labels its states
 relabel_n() {  # relabel_n CHECKPOINT SEED EPISODES NONCOOP_FRACTION BATCH AGENTS DROPOUT OUT
   have "$8" && return 0
-  OMP_NUM_THREADS=1 "$PY" -m training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
+  OMP_NUM_THREADS=1 "$PY" -m commgen_swarm.training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
     --noncooperative-fraction "$4" --batch "$5" --agents "$6" --dropout "$7" --euler-steps 1 --guidance 2.0 \
     --max-steps 120 --expert-radius-margin 0.1 --out "$8"
 }
@@ -60,11 +60,11 @@ train training/configs/multi_n.yaml runs/m1-dagger6n
 # stages 8 and 9: two more rounds beyond 4 agents; the network alone (held messages) drives, SA-CADRL labels
 relabel_n8() {  # relabel_n8 CHECKPOINT SEED EPISODES NONCOOP_FRACTION BATCH AGENTS DROPOUT OUT
   have "$8" && return 0
-  OMP_NUM_THREADS=1 "$PY" -m training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
+  OMP_NUM_THREADS=1 "$PY" -m commgen_swarm.training.dagger --checkpoint "$1" --seed "$2" --episodes "$3" \
     --noncooperative-fraction "$4" --batch "$5" --agents "$6" --dropout "$7" --max-steps 120 \
     --expert-radius-margin 0.1 --out "$8"
 }
-have runs/m1-dagger6n/held || "$PY" -m training.ship_checkpoint runs/m1-dagger6n/final runs/m1-dagger6n/held --refine-without-messages --message-hold 20
+have runs/m1-dagger6n/held || "$PY" -m commgen_swarm.training.ship_checkpoint runs/m1-dagger6n/final runs/m1-dagger6n/held --refine-without-messages --message-hold 20
 relabel_n8 runs/m1-dagger6n/held 801 300 0.8 50 4 0.0 data/dagger_r8_n4nc
 relabel_n8 runs/m1-dagger6n/held 802 200 0.5 50 8 0.0 data/dagger_r8_n8
 relabel_n8 runs/m1-dagger6n/held 803 120 0.3 40 16 0.0 data/dagger_r8_n16
@@ -74,4 +74,4 @@ relabel_n8 runs/m1-dagger7/final 901 300 0.8 50 4 0.0 data/dagger_r9_n4nc
 relabel_n8 runs/m1-dagger7/final 903 160 0.3 40 16 0.0 data/dagger_r9_n16
 relabel_n8 runs/m1-dagger7/final 902 250 0.5 50 8 0.0 data/dagger_r9_n8
 train training/configs/stage9.yaml runs/m1-dagger8
-echo "done: runs/m1-dagger8/final (ship it: python -m training.ship_checkpoint runs/m1-dagger8/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"
+echo "done: runs/m1-dagger8/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/m1-dagger8/final checkpoints/commgen-default --refine-without-messages --message-hold 20)"

@@ -30,7 +30,7 @@ from commgen_swarm.multihost import (EndpointError, JoinFile, RADIO_PORT_OFFSET,
                                      parse_agents, parse_endpoint)
 from commgen_swarm.priority import idle_process, lower_process
 from commgen_swarm.runtime_config import STARTED_FILE, RunSpec
-from world.launcher import (ROUTER_GRACE_S, Child, LaunchError, _one_line, _Parser, _wait_file, describe_exit,
+from commgen_swarm.world.launcher import (ROUTER_GRACE_S, Child, LaunchError, _one_line, _Parser, _wait_file, describe_exit,
                             fork_child, run_agent, run_relay, run_router)
 
 
@@ -90,7 +90,7 @@ def host_spec(jf: JoinFile, out: Path, sensing: str, relay_ports: list[int]) -> 
     port_of = dict(zip(jf.agents, relay_ports))
     update["radio_connect"] = [[f"udp/127.0.0.1:{port_of[i]}"] if i in port_of else [] for i in range(spec.n)]
     if spec.checkpoint:
-        from commgen_swarm.cli import _resolve_checkpoint
+        from commgen_swarm.resources import checkpoint_folder as _resolve_checkpoint
 
         update["checkpoint"] = _resolve_checkpoint(spec.checkpoint)
     if spec.checkpoint and not Path(update["checkpoint"]).exists():
@@ -195,10 +195,10 @@ class Joiner:
         spec = host_spec(jf, self.out, self.sensing, relay_ports)
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
-        from agents.adapters import preload
+        from commgen_swarm.agents.adapters import preload
 
         preload(spec)  # heavy imports and weights once, before any fork
-        import agents.agent_process  # noqa: F401
+        import commgen_swarm.agents.agent_process  # noqa: F401
 
         from commgen_swarm.security import host_relay
 
@@ -310,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         jf = load_join_file(ns.credentials)
         sensing, radio = check_request(jf, ns)
         out = Path(ns.out or Path("runs") / f"{jf.run_id}-host{jf.host}")
-        from world.launcher import check_writable_folder
+        from commgen_swarm.world.launcher import check_writable_folder
 
         check_writable_folder(out, "--out")
         joiner = Joiner(jf, sensing, radio, out, quiet=ns.quiet, wall_timeout_s=ns.timeout,
