@@ -24,7 +24,7 @@ Done agents keep messaging (they are still obstacles with an observation) but se
 The process exits when the world says the run is over (``world/end``), when the world's
 liveliness token disappears, or on SIGINT/SIGTERM.
 
-``python -m agents.agent_process --spec run.json --agent 3 [zenoh flags] [--radio-... flags]``
+``python -m commgen_swarm.agents.agent_process --spec run.json --agent 3 [zenoh flags] [--radio-... flags]``
 """
 
 from __future__ import annotations

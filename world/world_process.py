@@ -31,7 +31,7 @@ The run ends when every agent is done, after ``runtime.max_steps`` (default: the
 time-out horizon), or on SIGINT/SIGTERM; the world then publishes ``world/end`` and the outcome
 and writes ``outcome.json`` and the compact trajectory log ``trajectory.npz`` into ``out_dir``.
 
-``python -m world.world_process --spec run.json [zenoh flags]``
+``python -m commgen_swarm.world.world_process --spec run.json [zenoh flags]``
 """
 
 from __future__ import annotations
