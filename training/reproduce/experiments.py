@@ -104,18 +104,17 @@ QUICK = Budget(
 
 # =========================================================================== methods
 @dataclass(frozen=True)
-
-
 class Method:
     key: str
     label: str
     family: str                      # "proposed" (TrainConfig), "bc" (BaselineTrainConfig), "expert",
-    #                                  "shipped" (the repository's trained checkpoint, not retrained)
+    #                                  "shipped" (a checkpoint of the repository, not retrained)
     train: dict = field(default_factory=dict)   # TrainConfig overrides / BC kind
     eval_options: dict = field(default_factory=dict)
     trained_as: str | None = None    # evaluate another method's checkpoints (inference-only variants)
     agent_counts: tuple[int, ...] | None = None  # None: every count
     paper: str | None = None         # the paper's row name
+    checkpoint: str = "commgen-default"  # shipped family: which shipped checkpoint
 
 
 METHODS = [
@@ -128,6 +127,8 @@ METHODS = [
            paper="Proposed w/o Unconditioned Loss"),
     Method("proposed_w0", "Proposed, messages ignored at test (w = 0, not retrained)", "proposed",
            eval_options={"guidance_weight": 0.0}, trained_as="proposed"),
+    Method("paper", "Proposed, the paper's configuration to the letter (checkpoints/commgen-paper, 1 training "
+           "seed, not retrained here)", "shipped", checkpoint="commgen-paper", paper="Proposed"),
     Method("shipped", "Proposed, shipped checkpoint (+ DAgger, not retrained here)", "shipped",
            eval_options={"shield": False}),
     Method("shipped_shield", "Proposed, shipped checkpoint + local safety filter (beyond the paper)", "shipped",
@@ -135,6 +136,8 @@ METHODS = [
     Method("bc", "Decentralized BC", "bc", train={"kind": "decentralized"}, paper="Decentralized BC"),
     Method("bc_attention", "Decentralized BC w/ attention communication", "bc", train={"kind": "attention"},
            paper="Decentralized BC w/ Attention-Based Communication"),
+    Method("bc_attention_pair", "Decentralized BC w/ attention communication + the pair features (beyond the "
+           "paper)", "bc", train={"kind": "attention", "pair_geometry": True}),
     Method("bc_centralized", "Centralized BC", "bc", train={"kind": "centralized"}, agent_counts=(4,),
            paper="Centralized BC"),
     Method("cadrl", "Privileged SA-CADRL (expert)", "expert", paper="Privileged CADRL"),

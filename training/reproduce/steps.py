@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from commgen_swarm.executor import ExecutorConfig
+from commgen_swarm.resources import shipped_checkpoint
 from commgen_swarm.simulator import Cases, SimConfig
 from commgen_swarm.training.reproduce.experiments import (
-    Budget, DEFAULT_TRAIN_YAML, METHOD, Method, method_unavailable, METHODS, SHIPPED_CHECKPOINT,
-    UNTRAINED
+    Budget, DEFAULT_TRAIN_YAML, METHOD, Method, method_unavailable, METHODS, UNTRAINED
 )
 from commgen_swarm.training.reproduce.units import Units
 
@@ -117,8 +117,6 @@ def record_trajectories(cases: Cases, learner: dict, noncooperative: int, sim_co
 
 # =========================================================================== context
 @dataclass
-
-
 class Context:
     budget: Budget
     out: Path
@@ -179,7 +177,7 @@ def bc_config(ctx: Context, method: Method, seed: int):
     from commgen_swarm.training.baselines import BaselineTrainConfig
 
     fields = dict(ctx.budget.bc)
-    model = {**fields.pop("model", {}), "kind": method.train["kind"], "horizon": ctx.horizon,
+    model = {**fields.pop("model", {}), **method.train, "horizon": ctx.horizon,
              "num_agents": ctx.data.num_agents}
     return BaselineTrainConfig(data=str(ctx.data_path), output_dir=str(ctx.runs / method.key / f"seed{seed}"),
                                model=model, seed=seed, device=ctx.device, **fields)
@@ -219,7 +217,7 @@ def learner_spec(ctx: Context, method: Method, seed: int | None, eval_seed: int,
     if method.family == "expert":
         return {"type": "expert", "name": method.key.removesuffix("_shield"), **method.eval_options}
     if method.family == "shipped":
-        return {"type": "commgen", "checkpoint": str(SHIPPED_CHECKPOINT),
+        return {"type": "commgen", "checkpoint": str(shipped_checkpoint(method.checkpoint)),
                 "options": {"seed": eval_seed, **method.eval_options}}
     source = method.trained_as or method.key
     ckpt = ctx.checkpoints[(source, seed)]
@@ -270,13 +268,12 @@ def step_table(ctx: Context) -> list[dict]:
     return records
 
 
-@functools.lru_cache(maxsize=1)
-
-
-def _shipped_digest() -> str:
-    """The shipped checkpoint's weights and stored inference settings (both change its numbers)."""
-    inference = json.loads((SHIPPED_CHECKPOINT / "config.json").read_text()).get("inference", {})
-    digest = hashlib.sha256((SHIPPED_CHECKPOINT / "model.safetensors").read_bytes())
+@functools.lru_cache(maxsize=4)
+def _shipped_digest(name: str) -> str:
+    """A shipped checkpoint's weights and stored inference settings (both change its numbers)."""
+    folder = shipped_checkpoint(name)
+    inference = json.loads((folder / "config.json").read_text()).get("inference", {})
+    digest = hashlib.sha256((folder / "model.safetensors").read_bytes())
     digest.update(json.dumps(inference, sort_keys=True).encode())
     return digest.hexdigest()[:16]
 
@@ -284,7 +281,7 @@ def _shipped_digest() -> str:
 def _ckpt_marker(ctx: Context, method: Method, seed: int | None) -> str | None:
     """The training unit's marker content, so an evaluation is redone when its model was retrained."""
     if method.family == "shipped":  # re-evaluated when the checkpoint's weights or settings change
-        return _shipped_digest()
+        return _shipped_digest(method.checkpoint)
     if method.family == "expert" or seed is None:
         return None
     marker = ctx.units.paths(f"train/{method.trained_as or method.key}/seed{seed}")[1]
