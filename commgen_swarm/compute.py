@@ -1,7 +1,7 @@
 """How many threads numerical work may use: torch's intra-op pool and NumPy's BLAS, set together.
 
-Inference runs NumPy matrix products (OpenBLAS) with torch's fused element-wise kernels
-(:mod:`commgen_swarm.model.fast`), so both pools matter. Never give both more than one thread in
+Inference runs NumPy matrix products (OpenBLAS) (:mod:`commgen_swarm.model.fast`) and training
+runs torch, so both pools matter. Never give both more than one thread in
 a process that runs inference: they take turns and each spins while the other works (batched
 evaluation at N=8 on 2 cores: 14.5k agent-steps/s with 1 + 1 threads, 15.9k with BLAS 2 and
 torch 1, 5.0k with 2 + 2). Two processes on two cores must each use one thread of each.

@@ -20,7 +20,6 @@ Batched shapes: L episodes, N agents, M acting agents (receivers), R rows of the
 
 from __future__ import annotations
 
-
 import numpy as np
 import torch
 
@@ -30,15 +29,14 @@ from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
 
 
-# Element-wise steps on large arrays run in torch's fused kernels (one pass over memory, on the
-# NumPy buffer itself: torch.from_numpy copies nothing); NumPy's take 3-5 passes and were 2-7x
-# slower on [512-4096, 256] float32 here. Small arrays stay in NumPy (torch's call overhead).
-_FUSED_FROM = 2048  # elements
+# Element-wise steps stay in NumPy at every size. Switching to torch's fused kernels above a size
+# (as an earlier version did) made an episode's last bits depend on how many episodes shared its
+# batch -- the two libraries round differently -- and, through the chaotic closed loop, its
+# outcome (tests/test_fast_evaluation.py); it bought nothing measurable at N=8 (64 episodes,
+# one thread: 11.3k / 12.2k agent-steps/s with it, 11.9k / 11.6k without, run alternately).
 
 
 def _silu(x: np.ndarray) -> np.ndarray:
-    if x.size >= _FUSED_FROM:
-        return torch.nn.functional.silu(torch.from_numpy(x)).numpy()
     t = np.negative(x)  # x / (1 + exp(-x)) in one buffer
     np.exp(t, out=t)
     t += 1.0
@@ -61,9 +59,6 @@ def _run_mlp(layers, x: np.ndarray) -> np.ndarray:
 
 def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) -> np.ndarray:
     n = x.shape[-1]
-    if x.size >= _FUSED_FROM:
-        return torch.nn.functional.layer_norm(torch.from_numpy(x), (n,), torch.from_numpy(w),
-                                              torch.from_numpy(b), eps).numpy()
     # add.reduce / n is what ndarray.mean computes, without its Python-level wrapper (a third of
     # this function's time at these sizes); the centred values are computed once
     # (in place where it can be: the same operations in the same order, fewer temporaries)
