@@ -24,7 +24,7 @@ Done agents keep messaging (they are still obstacles with an observation) but se
 The process exits when the world says the run is over (``world/end``), when the world's
 liveliness token disappears, or on SIGINT/SIGTERM.
 
-``python -m agents.agent_process --spec run.json --agent 3 [zenoh flags] [--radio-... flags]``
+``python -m commgen_swarm.agents.agent_process --spec run.json --agent 3 [zenoh flags] [--radio-... flags]``
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ import time
 import numpy as np
 import zenoh
 
-from agents.adapters import make_adapter
+from commgen_swarm.agents.adapters import make_adapter
 from commgen_swarm import wire
 from commgen_swarm.compute import one_thread_per_process
 from commgen_swarm.foreign_threads import kept

@@ -46,7 +46,7 @@ from commgen_swarm import cpu_cost  # noqa: E402
 from commgen_swarm.radio_losses import describe, overloaded  # noqa: E402
 from commgen_swarm.runtime_config import STARTED_FILE  # noqa: E402
 from commgen_swarm.scenario import DEFAULT_CHECKPOINT  # noqa: E402
-from world.launcher import Launcher  # noqa: E402
+from commgen_swarm.world.launcher import Launcher  # noqa: E402
 
 
 def _mem_kb(pid: int) -> tuple[int, int]:

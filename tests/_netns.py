@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     import json
 
     from commgen_swarm.multihost import parse_endpoint
-    from world.launcher import Launcher
+    from commgen_swarm.world.launcher import Launcher
 
     ap = argparse.ArgumentParser(description="launch echo agents on lanes (namespace host A)")
     ap.add_argument("command", choices=["launch"])

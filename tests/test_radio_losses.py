@@ -36,7 +36,7 @@ def test_a_clean_run_has_no_overload_and_no_counts_give_none():
 
 
 def test_the_outcome_table_names_overload_losses():
-    from world.launcher import format_outcome
+    from commgen_swarm.world.launcher import format_outcome
 
     outcome = {"status": ["arrived"], "policies": ["echo"], "success": [True], "collision": [False],
                "steps": 50, "time": 5.0, "late_actions": 0, "actions_expected": 50,
@@ -50,7 +50,7 @@ def test_the_outcome_table_names_overload_losses():
 
 
 def test_the_sweep_warns_only_when_delivery_is_below_what_the_loss_explains():
-    from world.sweep import format_table, overload_warning
+    from commgen_swarm.world.sweep import format_table, overload_warning
 
     row = {"loss": 0.5, "blackout": 0.0, "delivered": 0.30, "overload": 0.2, "shield": False,
            "success": 1.0, "collision": 0.0, "mask_success": None, "mask_collision": None,

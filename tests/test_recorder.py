@@ -21,7 +21,7 @@ import rerun as rr
 
 from commgen_swarm import wire
 from commgen_swarm.simulator import ARRIVED, COLLIDED, Cases, SimConfig, Simulator
-from world.recorder import (
+from commgen_swarm.world.recorder import (
     Recorder,
     RecorderNode,
     load_trajectory,
@@ -251,7 +251,7 @@ def test_node_records_wire_messages_and_rejects_hostile_ones(tmp_path):
 _WRITER = textwrap.dedent(
     """
     import sys, threading, numpy as np
-    from world.recorder import Recorder, install_signal_handlers
+    from commgen_swarm.world.recorder import Recorder, install_signal_handlers
     stop = threading.Event()
     install_signal_handlers(stop)
     rec = Recorder(sys.argv[1], recording_id="sig")
@@ -296,7 +296,7 @@ def test_sigkill_still_leaves_readable_files(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("ending", ["end", "sigterm"])
 def test_recorder_process_over_zenoh(tmp_path, ending):
-    """``python -m world.recorder`` records a run published over a real Zenoh session, and exits 0
+    """``python -m commgen_swarm.world.recorder`` records a run published over a real Zenoh session, and exits 0
     with a complete .rrd on the world's End message or on SIGTERM mid-run."""
     import threading
 
@@ -309,7 +309,7 @@ def test_recorder_process_over_zenoh(tmp_path, ending):
     rrd = tmp_path / "z.rrd"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "world.recorder", "--run-id", "wt", "--out", str(rrd), "--mode", "peer",
+        [sys.executable, "-m", "commgen_swarm.world.recorder", "--run-id", "wt", "--out", str(rrd), "--mode", "peer",
          "--listen", endpoint, "--linger", "0.3"],
         env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
     )

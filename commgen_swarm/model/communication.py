@@ -27,6 +27,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from commgen_swarm.model.arrays import ops_of
 from commgen_swarm.model.config import ModelConfig
 from commgen_swarm.model.normalization import FEATURE_DIM
 
@@ -35,9 +36,9 @@ RAW_DIM = 8
 PAIR_FEATURE_DIM = 13
 
 
-def pair_geometry(o_i: torch.Tensor, o_j: torch.Tensor) -> torch.Tensor:
+def pair_geometry(o_i, o_j):
     """Features of the ordered pair (receiver i, sender j) from their raw observations [..., 8]
-    (broadcastable) -> [..., 13]:
+    (broadcastable; NumPy arrays, torch tensors, or one pair as two 8-float lists) -> [..., 13]:
 
     ``[|p_i| - |p_j|, |v_i| - |v_j|, |v_i + R v_j|, cos t, sin t, cos(t + phi_j), sin(t + phi_j),
     g_x / 5, g_y / 5, r_j, v_pref_j, d_j / 5, |p_i| / 5]``
@@ -45,21 +46,21 @@ def pair_geometry(o_i: torch.Tensor, o_j: torch.Tensor) -> torch.Tensor:
     with p, v the nearest-neighbour blocks, ``t = angle(p_i) - angle(-p_j)`` the rotation from
     j's ego frame to i's (exact if they are mutual nearest neighbours, then the first three are
     0), and g = p_i + d_j (cos t, sin t) j's goal in i's frame."""
-    p_i, v_i, p_j, v_j = o_i[..., 4:6], o_i[..., 6:8], o_j[..., 4:6], o_j[..., 6:8]
-    dist_i, dist_j = torch.linalg.vector_norm(p_i, dim=-1), torch.linalg.vector_norm(p_j, dim=-1)
-    t = torch.atan2(p_i[..., 1], p_i[..., 0]) - torch.atan2(-p_j[..., 1], -p_j[..., 0])
-    c, s = torch.cos(t), torch.sin(t)
-    rv_x = c * v_j[..., 0] - s * v_j[..., 1]
-    rv_y = s * v_j[..., 0] + c * v_j[..., 1]
-    v_res = torch.sqrt((v_i[..., 0] + rv_x) ** 2 + (v_i[..., 1] + rv_y) ** 2)
-    heading_j = t + o_j[..., 1]
-    d_j = o_j[..., 0]
-    goal_x, goal_y = p_i[..., 0] + d_j * c, p_i[..., 1] + d_j * s
-    return torch.stack([
-        dist_i - dist_j, torch.linalg.vector_norm(v_i, dim=-1) - torch.linalg.vector_norm(v_j, dim=-1), v_res,
-        c, s, torch.cos(heading_j), torch.sin(heading_j), goal_x / 5.0, goal_y / 5.0,
-        o_j[..., 3], o_j[..., 2], d_j / 5.0, dist_i / 5.0,
-    ], dim=-1)
+    xp = ops_of(o_i)
+    _, _, _, _, p_ix, p_iy, v_ix, v_iy = xp.columns(o_i)
+    d_j, phi_j, v_pref_j, r_j, p_jx, p_jy, v_jx, v_jy = xp.columns(o_j)
+    dist_i, dist_j = xp.norm2(p_ix, p_iy), xp.norm2(p_jx, p_jy)
+    t = xp.atan2(p_iy, p_ix) - xp.atan2(-p_jy, -p_jx)
+    c, s = xp.cos(t), xp.sin(t)
+    rv_x = c * v_jx - s * v_jy
+    rv_y = s * v_jx + c * v_jy
+    v_res = xp.sqrt((v_ix + rv_x) ** 2 + (v_iy + rv_y) ** 2)
+    heading_j = t + phi_j
+    return xp.stack([
+        dist_i - dist_j, xp.norm2(v_ix, v_iy) - xp.norm2(v_jx, v_jy), v_res,
+        c, s, xp.cos(heading_j), xp.sin(heading_j), (p_ix + d_j * c) / 5.0, (p_iy + d_j * s) / 5.0,
+        r_j, v_pref_j, d_j / 5.0, dist_i / 5.0,
+    ])
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -124,13 +125,8 @@ class InteractionEncoder(nn.Module):
         alpha = a_hidden
         for layer in list(self.compatibility)[2:]:
             alpha = layer(alpha)
-        alpha = alpha[..., 0]
-        any_received = received.any(dim=-1)
-        scores = alpha.masked_fill(~received, float("-inf"))
-        scores = torch.where(any_received[..., None], scores, torch.zeros_like(scores))
-        weights = torch.softmax(scores, dim=-1) * received
+        pooled, any_received = aggregate_messages(z_hidden, alpha[..., 0], received)
         last = self.interaction[-1]
-        pooled = (weights[..., None] * z_hidden).sum(dim=-2)
         m_bar = pooled @ last.weight.T + last.bias * any_received[..., None].to(pooled.dtype)
         return m_bar, any_received
 
@@ -203,13 +199,6 @@ class CommunicationModule(nn.Module):
                 raw = messages[..., d:]
                 pre = pre + pair_geometry(*torch.broadcast_tensors(raw[bi, ni][:, None, :], raw[bi])) @ w_first[:, 2 * d:].T
         return enc.pooled(torch.nn.functional.silu(pre), received)
-
-    def aggregate_received(self, own_message: torch.Tensor, received: torch.Tensor):
-        """Per-agent form: own_message [d_m], received [k, d_m] (k >= 0) ->
-        (m_bar [d_c], has_message bool tensor [])."""
-        k = received.shape[0]
-        z, alpha = self.interaction_encoder(own_message.expand(k, -1), received)
-        return aggregate_messages(z, alpha, torch.ones(k, dtype=torch.bool))
 
     def forward(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None,
                 comm_mask: torch.Tensor | None = None):

@@ -1,38 +1,46 @@
-"""The execution-time network in NumPy, for one agent's decision and for a batch of thousands.
+"""The execution-time network in NumPy and the one receding-horizon step every form runs.
 
 Inference runs here, not in torch: one decision of the per-agent form (message, aggregation over
 k received messages, one guided flow step) is a few dozen small matrix products, and torch's
 per-op overhead (5-20 us a call on this machine against NumPy's 2-5) dominates at that size; a
 batch of a thousand agents is faster here too (NumPy's matrix product ran 1.3-1.7x torch's on
 [64-2048, 256] x [256, 256] float32, one thread). The weights are copied out of the torch
-modules (:class:`FastNetwork`), never written beside them; the arithmetic is the modules'
+modules (:class:`FastNetwork`), never written beside them; the input and output transforms
+(featurizer, pair geometry, tau embedding, plan denormalisation) are the torch modules' own
+functions, run on NumPy arrays (:mod:`.arrays`); the layers' arithmetic is the modules'
 (float32), in the factored form of :meth:`CommunicationModule.aggregate`, so every form matches
 the torch modules to float rounding; the tests check it.
+
+:func:`plan_step` is the receding-horizon step (paper Eqs. 16-18) of every form of the policy:
+the batched harness and the swarm form run it on many rows, the per-agent form
+(:class:`~commgen_swarm.model.policy.AgentController`) on one.
 
 Batched shapes: L episodes, N agents, M acting agents (receivers), R rows of the field.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 
-from commgen_swarm.model.flow import warm_start_alpha
+from commgen_swarm.model.communication import pair_geometry
+from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
 from commgen_swarm.model.network import CommGenModel
+from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
 
 
-# Element-wise steps on large arrays run in torch's fused kernels (one pass over memory, on the
-# NumPy buffer itself: torch.from_numpy copies nothing); NumPy's take 3-5 passes and were 2-7x
-# slower on [512-4096, 256] float32 here. Small arrays stay in NumPy (torch's call overhead).
-_FUSED_FROM = 2048  # elements
+# Element-wise steps stay in NumPy at every size. Switching to torch's fused kernels above a size
+# (as an earlier version did) made an episode's last bits depend on how many episodes shared its
+# batch -- the two libraries round differently -- and, through the chaotic closed loop, its
+# outcome (tests/test_fast_evaluation.py); it bought nothing measurable at N=8 (64 episodes,
+# one thread: 11.3k / 12.2k agent-steps/s with it, 11.9k / 11.6k without, run alternately).
 
 
 def _silu(x: np.ndarray) -> np.ndarray:
-    if x.size >= _FUSED_FROM:
-        return torch.nn.functional.silu(torch.from_numpy(x)).numpy()
-    return x / (1.0 + np.exp(-x))
+    t = np.negative(x)  # x / (1 + exp(-x)) in one buffer
+    np.exp(t, out=t)
+    t += 1.0
+    return np.divide(x, t, out=t)
 
 
 def _mlp_weights(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -42,7 +50,8 @@ def _mlp_weights(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]
 
 def _run_mlp(layers, x: np.ndarray) -> np.ndarray:
     for i, (w, b) in enumerate(layers):
-        x = x @ w + b
+        x = x @ w
+        x += b
         if i < len(layers) - 1:
             x = _silu(x)
     return x
@@ -50,56 +59,30 @@ def _run_mlp(layers, x: np.ndarray) -> np.ndarray:
 
 def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) -> np.ndarray:
     n = x.shape[-1]
-    if x.size >= _FUSED_FROM:
-        return torch.nn.functional.layer_norm(torch.from_numpy(x), (n,), torch.from_numpy(w),
-                                              torch.from_numpy(b), eps).numpy()
     # add.reduce / n is what ndarray.mean computes, without its Python-level wrapper (a third of
     # this function's time at these sizes); the centred values are computed once
-    centred = x - np.add.reduce(x, axis=-1, keepdims=True) / n
-    var = np.add.reduce(centred * centred, axis=-1, keepdims=True) / n
-    return centred / np.sqrt(var + eps) * w + b
+    # (in place where it can be: the same operations in the same order, fewer temporaries)
+    mean = np.add.reduce(x, axis=-1, keepdims=True)
+    mean /= n
+    centred = x - mean
+    var = np.add.reduce(centred * centred, axis=-1, keepdims=True)
+    var /= n
+    var += eps
+    centred /= np.sqrt(var, out=var)
+    centred *= w
+    centred += b
+    return centred
 
 
-def pair_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
-    """NumPy twin of :func:`commgen_swarm.model.communication.pair_geometry`: [..., 8] x2
-    (broadcastable) -> [..., 13] float32."""
-    o_i, o_j = np.broadcast_arrays(o_i, o_j)
-    p_ix, p_iy, v_ix, v_iy = o_i[..., 4], o_i[..., 5], o_i[..., 6], o_i[..., 7]
-    p_jx, p_jy, v_jx, v_jy = o_j[..., 4], o_j[..., 5], o_j[..., 6], o_j[..., 7]
-    dist_i, dist_j = np.sqrt(p_ix * p_ix + p_iy * p_iy), np.sqrt(p_jx * p_jx + p_jy * p_jy)
-    t = np.arctan2(p_iy, p_ix) - np.arctan2(-p_jy, -p_jx)
-    c, s = np.cos(t), np.sin(t)
-    rv_x = c * v_jx - s * v_jy
-    rv_y = s * v_jx + c * v_jy
-    v_res = np.sqrt((v_ix + rv_x) ** 2 + (v_iy + rv_y) ** 2)
-    heading_j = t + o_j[..., 1]
-    d_j = o_j[..., 0]
-    return np.stack([
-        dist_i - dist_j, np.sqrt(v_ix * v_ix + v_iy * v_iy) - np.sqrt(v_jx * v_jx + v_jy * v_jy), v_res,
-        c, s, np.cos(heading_j), np.sin(heading_j), (p_ix + d_j * c) / 5.0, (p_iy + d_j * s) / 5.0,
-        o_j[..., 3], o_j[..., 2], d_j / 5.0, dist_i / 5.0,
-    ], axis=-1).astype(np.float32)
+_FLOATS_BELOW = 9  # one receiver with fewer senders: its pair geometry in plain floats
 
 
-_LOOP_BELOW = 9  # up to this many senders the scalar loop beats NumPy's per-call overhead
-
-
-def pair_geometry_from(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
-    """:func:`pair_geometry` for one receiver: o_i [8], o_j [k, 8] -> [k, 13] float32. The
-    receiver's terms are computed once; few senders take a plain-float loop (same formulas)."""
-    if o_j.shape[0] >= _LOOP_BELOW:
-        return pair_geometry(np.broadcast_to(o_i, o_j.shape), o_j)
-    pix, piy, vix, viy = (float(x) for x in o_i[4:8])
-    dist_i, speed_i, angle_i = math.sqrt(pix * pix + piy * piy), math.sqrt(vix * vix + viy * viy), math.atan2(piy, pix)
-    rows = []
-    for d_j, phi_j, vpref_j, r_j, pjx, pjy, vjx, vjy in o_j.tolist():
-        t = angle_i - math.atan2(-pjy, -pjx)
-        c, s = math.cos(t), math.sin(t)
-        rvx, rvy = c * vjx - s * vjy, s * vjx + c * vjy
-        rows.append((dist_i - math.sqrt(pjx * pjx + pjy * pjy), speed_i - math.sqrt(vjx * vjx + vjy * vjy),
-                     math.sqrt((vix + rvx) ** 2 + (viy + rvy) ** 2), c, s, math.cos(t + phi_j), math.sin(t + phi_j),
-                     (pix + d_j * c) / 5.0, (piy + d_j * s) / 5.0, r_j, vpref_j, d_j / 5.0, dist_i / 5.0))
-    return np.array(rows, dtype=np.float32).reshape(-1, 13)
+def _one_receiver_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
+    """:func:`pair_geometry` of one receiver o_i [8] and k senders o_j [k, 8] -> [k, 13] float32,
+    evaluated on plain floats (float64, then rounded): for the per-agent form's few senders that is
+    a fifth of the time of NumPy's per-call overhead on [k]-long arrays."""
+    mine = o_i.tolist()
+    return np.array([pair_geometry(mine, theirs) for theirs in o_j.tolist()], dtype=np.float32).reshape(-1, 13)
 
 
 class FastNetwork:
@@ -129,96 +112,26 @@ class FastNetwork:
                         f32(b.fc2.weight).T.copy(), f32(b.fc2.bias)) for b in vf.blocks]
         ln, _, lin = vf.output
         self.out = (f32(ln.weight), f32(ln.bias), f32(lin.weight).T.copy(), f32(lin.bias))
-        half = self.tau_dim // 2
-        self.freqs = np.exp(np.arange(half, dtype=np.float32) * np.float32(-math.log(1000.0) / max(half - 1, 1)))
+        self.freqs = tau_frequencies(self.tau_dim, np.zeros(0, np.float32))
 
     def features(self, obs: np.ndarray) -> np.ndarray:
-        """[8] -> standardised [F] (as normalization.featurize_observation)."""
-        o = obs.astype(np.float32)
-        d, phi = o[0], o[1]
-        dist = np.sqrt(o[4] * o[4] + o[5] * o[5])
-        raw = np.array([d, min(d, 2.0), np.cos(phi), np.sin(phi), o[2], o[3], o[4], o[5], dist, o[6], o[7]],
-                       dtype=np.float32)
-        return (raw - self.feature_mean) / self.feature_std
-
-    def message_of(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        learned = _run_mlp(self.message, features)
-        if not self.pair:
-            return learned.astype(np.float32)
-        return np.concatenate([learned, obs.astype(np.float32)]).astype(np.float32)
-
-    def aggregate(self, own: np.ndarray, received: np.ndarray) -> np.ndarray | None:
-        """own [d_m], received [k, d_m] -> m_bar [d_c], or None when k = 0."""
-        if received.shape[0] == 0:
-            return None
-        d = self.message_dim
-        mine = np.broadcast_to(own, received.shape)
-        parts = [mine[:, :d], received[:, :d]]
-        if self.pair:
-            parts.append(pair_geometry_from(own[d:], received[:, d:]))
-        pair = np.concatenate(parts, axis=-1).astype(np.float32)
-        if self.pair_first is not None:
-            w_first, b_first, split = self.pair_first
-            h = _silu(pair @ w_first + b_first)
-            z = _run_mlp(self.interaction[1:], h[:, :split])
-            alpha = _run_mlp(self.compatibility[1:], h[:, split:])[:, 0]
-        else:
-            z = _run_mlp(self.interaction, pair)
-            alpha = _run_mlp(self.compatibility, pair)[:, 0]
-        w = np.exp(alpha - alpha.max())
-        w = w / w.sum()
-        return (w[:, None] * z).sum(0)
-
-    def velocity(self, plan: np.ndarray, features: np.ndarray, tau: float, condition: np.ndarray) -> np.ndarray:
-        """plan [K, 2], features [F], condition [d_c] -> u [K, 2]."""
-        return self.velocities(plan, features, tau, condition[None])[0]
-
-    def velocities(self, plan: np.ndarray, features: np.ndarray, tau: float, conditions: np.ndarray) -> np.ndarray:
-        """The field at one point under C conditions in one pass: plan [K, 2], features [F],
-        conditions [C, d_c] -> u [C, K, 2] (guidance needs C = 2: the message and the null)."""
-        angles = np.float32(100.0) * np.float32(tau) * self.freqs
-        x = np.concatenate([plan.reshape(-1), features, np.sin(angles), np.cos(angles)]).astype(np.float32)
-        w_in, b_in = self.inp
-        split = x.shape[0]
-        h = (x @ w_in[:split] + b_in) + conditions.astype(np.float32) @ w_in[split:]   # [C, H]
-        for nw, nb, w1, b1, w2, b2 in self.blocks:
-            h = h + (_silu(_silu(_layer_norm(h, nw, nb)) @ w1 + b1) @ w2 + b2)
-        nw, nb, w, b = self.out
-        return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(-1, self.horizon, 2)
-
-    def plan_actions(self, plan: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Standardised plan [K, 2] -> [K, 2] float64 [speed, heading change] (unclipped; as
-        ``Normalizer.denormalize_actions``, heading changes wrapped to [-pi, pi))."""
-        scaled = plan.astype(np.float32) * self.action_std + self.action_mean
-        psi = scaled[:, 1].astype(np.float64)
-        previous = np.concatenate([[obs[1]], psi[:-1]])
-        dtheta = np.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
-        return np.stack([scaled[:, 0].astype(np.float64) * float(obs[2]), dtheta], axis=-1)
-
-    def first_action(self, plan: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Standardised plan [K, 2] -> its first command [speed, heading change] (unclipped)."""
-        speed_frac, psi = plan[0] * self.action_std + self.action_mean
-        dtheta = (psi - obs[1] + math.pi) % (2 * math.pi) - math.pi
-        return np.array([speed_frac * obs[2], dtheta])
-
-    # ------------------------------------------------------------------ batched form
-    def features_many(self, obs: np.ndarray) -> np.ndarray:
-        """[..., 8] raw -> standardised [..., F] float32 (as normalization.featurize_observation)."""
+        """[..., 8] raw -> standardised [..., F] float32 (normalization.featurize_observation;
+        one observation [1, 8] in plain floats, the rest in float32 arrays)."""
         o = np.asarray(obs, dtype=np.float32)
-        d, phi = o[..., 0], o[..., 1]
-        dist = np.sqrt(o[..., 4] * o[..., 4] + o[..., 5] * o[..., 5])
-        raw = np.stack([d, np.minimum(d, np.float32(2.0)), np.cos(phi), np.sin(phi), o[..., 2], o[..., 3],
-                        o[..., 4], o[..., 5], dist, o[..., 6], o[..., 7]], axis=-1)
+        if o.shape[:-1] == (1,):
+            raw = np.array([featurize_observation(o[0].tolist())], dtype=np.float32)
+        else:
+            raw = featurize_observation(o)
         return (raw - self.feature_mean) / self.feature_std
 
-    def messages_many(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    def messages(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """features [..., F], raw obs [..., 8] -> messages [..., d_m (+ 8)] float32."""
         learned = _run_mlp(self.message, features).astype(np.float32)
         if not self.pair:
             return learned
         return np.concatenate([learned, np.asarray(obs, dtype=np.float32)], axis=-1)
 
-    def aggregate_many(self, messages: np.ndarray, li: np.ndarray, ni: np.ndarray,
+    def aggregate_all(self, messages: np.ndarray, li: np.ndarray, ni: np.ndarray,
                        received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Receivers (episode li [M], agent ni [M]) of messages [L, N, d_m]; received [M, N] bool
         (who each receiver heard, itself excluded) -> (m_bar [M, d_c], has_message [M] bool).
@@ -233,14 +146,18 @@ class FastNetwork:
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray,
                         received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """As :meth:`aggregate_many` with a message per (receiver, sender) pair: own [M, d_m],
+        """As :meth:`aggregate_all` with a message per (receiver, sender) pair: own [M, d_m],
         peers [M, N, d_m] (what each receiver holds from each sender), received [M, N] bool.
         The sender's part and the geometry's go through the first layer as one product."""
         d = self.message_dim
         w_first, _, _ = self._pair_first_stacked()
         x = peers[..., :d]
         if self.pair:
-            x = np.concatenate([x, pair_geometry(own[:, None, d:], peers[..., d:])], axis=-1)
+            if own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
+                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:])[None]
+            else:
+                geometry = pair_geometry(own[:, None, d:], peers[..., d:])
+            x = np.concatenate([x, geometry], axis=-1)
         return self._aggregate(own, x @ w_first[d:], received)
 
     def _aggregate(self, own_msg, pre, received):
@@ -248,17 +165,24 @@ class FastNetwork:
         (added here, with the bias); received [M, N] -> (m_bar [M, d_c], has_message [M])."""
         d = self.message_dim
         w_first, b_first, split = self._pair_first_stacked()
+        if received.shape[1] == 0:  # no senders at all: nothing received
+            return np.zeros((len(own_msg), self.null.shape[0]), np.float32), np.zeros(len(own_msg), dtype=bool)
         pre += (own_msg[:, :d] @ w_first[:d] + b_first)[:, None, :]
         hidden = _silu(pre)
         z_hidden = hidden[..., :split]
         for w, b in self.interaction[1:-1]:
             z_hidden = _silu(z_hidden @ w + b)
         alpha = _run_mlp(self.compatibility[1:], hidden[..., split:])[..., 0]   # [M, N]
-        has = received.any(axis=-1)
-        scores = np.where(received, alpha, -np.inf)
-        scores = scores - np.where(has, scores.max(axis=-1), 0.0)[:, None]
-        weights = np.where(received, np.exp(scores), 0.0)
-        weights /= np.where(has, weights.sum(axis=-1), 1.0)[:, None]
+        if received.all():  # every pair heard (the per-agent form): the masks change nothing
+            has = received[:, 0]
+            weights = np.exp(alpha - alpha.max(axis=-1)[:, None])
+            weights /= weights.sum(axis=-1)[:, None]
+        else:
+            has = received.any(axis=-1)
+            scores = np.where(received, alpha, -np.inf)
+            scores = scores - np.where(has, scores.max(axis=-1), 0.0)[:, None]
+            weights = np.where(received, np.exp(scores), 0.0)
+            weights /= np.where(has, weights.sum(axis=-1), 1.0)[:, None]
         pooled = np.einsum("mn,mnh->mh", weights.astype(np.float32), z_hidden)
         w_last, b_last = self.interaction[-1]
         return (pooled @ w_last + b_last * has[:, None].astype(np.float32)).astype(np.float32), has
@@ -268,59 +192,78 @@ class FastNetwork:
             raise ValueError("the interaction encoder needs two layers or more for the batched form")
         return self.pair_first
 
-    def velocities_many(self, plans: np.ndarray, features: np.ndarray, tau: np.ndarray,
+    def velocities(self, plans: np.ndarray, features: np.ndarray, tau: np.ndarray,
                         conditions: np.ndarray) -> np.ndarray:
         """plans [R, K, 2], features [R, F], tau [R], conditions [R, d_c] -> u [R, K, 2]."""
         r = plans.shape[0]
-        angles = np.float32(100.0) * np.asarray(tau, dtype=np.float32).reshape(r, 1) * self.freqs
-        x = np.concatenate([plans.reshape(r, -1), features, np.sin(angles), np.cos(angles), conditions],
-                           axis=1).astype(np.float32)
+        embedded = tau_embedding(np.asarray(tau, dtype=np.float32).reshape(r), self.tau_dim, self.freqs)
+        x = np.concatenate([plans.reshape(r, -1), features, embedded, conditions],
+                           axis=1).astype(np.float32, copy=False)
         w_in, b_in = self.inp
-        h = x @ w_in + b_in
-        for nw, nb, w1, b1, w2, b2 in self.blocks:
-            h = h + (_silu(_silu(_layer_norm(h, nw, nb)) @ w1 + b1) @ w2 + b2)
+        h = x @ w_in
+        h += b_in
+        for nw, nb, w1, b1, w2, b2 in self.blocks:  # h + fc2(silu(fc1(silu(norm(h))))), in place
+            t = _silu(_layer_norm(h, nw, nb)) @ w1
+            t += b1
+            t = _silu(t) @ w2
+            t += b2
+            h += t
         nw, nb, w, b = self.out
-        return (_silu(_layer_norm(h, nw, nb)) @ w + b).reshape(r, self.horizon, 2)
+        out = _silu(_layer_norm(h, nw, nb)) @ w
+        out += b
+        return out.reshape(r, self.horizon, 2)
 
     def first_actions(self, plans: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Standardised plans [M, K, 2], raw obs [M, 8] -> first commands [M, 2] float64
-        [speed, heading change] (unclipped; as :meth:`first_action`)."""
-        scaled = plans[:, 0] * self.action_std + self.action_mean
+        [speed, heading change] (unclipped)."""
         o = np.asarray(obs, dtype=np.float64)
-        dtheta = np.remainder(scaled[:, 1].astype(np.float64) - o[:, 1] + math.pi, 2 * math.pi) - math.pi
-        return np.stack([scaled[:, 0].astype(np.float64) * o[:, 2], dtheta], axis=-1)
+        return denormalize_plan(plans[:, :1], self.action_mean, self.action_std, o[:, 2], o[:, 1])[:, 0]
 
     def plans_in_units(self, plans: np.ndarray, obs_ref: np.ndarray) -> np.ndarray:
         """Standardised plans [..., K, 2] and their observations' (v_pref, phi) [..., 2] ->
-        [..., K, 2] float64 [speed, heading change] (unclipped; as :meth:`plan_actions`)."""
-        scaled = plans.astype(np.float32) * self.action_std + self.action_mean
-        psi = scaled[..., 1].astype(np.float64)
+        [..., K, 2] float64 [speed, heading change] (unclipped)."""
         ref = np.asarray(obs_ref, dtype=np.float64)
-        previous = np.concatenate([ref[..., 1:2], psi[..., :-1]], axis=-1)
-        dtheta = np.remainder(psi - previous + math.pi, 2 * math.pi) - math.pi
-        return np.stack([scaled[..., 0].astype(np.float64) * ref[..., :1], dtheta], axis=-1)
+        return denormalize_plan(np.asarray(plans, dtype=np.float32), self.action_mean, self.action_std,
+                                ref[..., 0], ref[..., 1])
 
 
 def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.ndarray, m_bar: np.ndarray,
                       has_message: np.ndarray):
     """The guided field of R agents as a closure (A [R, K, 2], tau float) -> [R, K, 2]:
     ``(1 - w) u_uncond + w u_cond`` where a message was received, ``u_uncond`` elsewhere; the
-    conditioned and unconditioned evaluations of a step run as one batch."""
+    conditioned and unconditioned evaluations of a step run as one batch (rows gathered only when
+    the agents differ in whether they received a message)."""
     w = float(guidance_weight)
     r = features.shape[0]
-    cond_rows = np.flatnonzero(has_message) if w != 0.0 else np.zeros(0, dtype=np.int64)
-    uncond_rows = np.flatnonzero(~has_message) if w == 1.0 else np.arange(r)
-    rows = np.concatenate([cond_rows, uncond_rows])
-    conditions = np.concatenate([m_bar[cond_rows], np.broadcast_to(net.null, (len(uncond_rows), net.null.shape[0]))])
-    f = features[rows]
-    nc = len(cond_rows)
+    nc = int(np.count_nonzero(has_message)) if w != 0.0 else 0
+    nu = r - nc if w == 1.0 else r
+    conditions = np.empty((nc + nu, net.null.shape[0]), dtype=np.float32)
+    conditions[nc:] = net.null
+    if nc in (0, r):  # every row alike: the rows are all conditioned, all null, or both in turn
+        conditions[:nc] = m_bar[:nc]  # all rows or none
+        copies = (nc > 0) + (nu > 0)
+        f = features if copies == 1 else np.concatenate([features, features])
+        gather = (lambda a: a) if copies == 1 else (lambda a: np.concatenate([a, a]))
+    else:
+        cond_rows = np.flatnonzero(has_message)
+        uncond_rows = np.flatnonzero(~has_message) if w == 1.0 else np.arange(r)
+        conditions[:nc] = m_bar[cond_rows]
+        rows = np.concatenate([cond_rows, uncond_rows])
+        f = features[rows]
+        gather = lambda a: a[rows]  # noqa: E731
+
+    taus = np.empty(nc + nu, dtype=np.float32)
 
     def u(a: np.ndarray, tau: float) -> np.ndarray:
-        v = net.velocities_many(a[rows], f, np.full(len(rows), tau, np.float32), conditions)
+        taus.fill(tau)
+        v = net.velocities(gather(a), f, taus, conditions)
+        if nc == 0 or (w == 1.0 and nu == 0):
+            return v
+        if nc == r:  # every row conditioned, then every row null
+            return (1.0 - w) * v[nc:] + w * v[:nc]
         out = np.empty_like(a)
         out[uncond_rows] = v[nc:]
-        if nc:
-            out[cond_rows] = v[:nc] if w == 1.0 else (1.0 - w) * out[cond_rows] + w * v[:nc]
+        out[cond_rows] = v[:nc] if w == 1.0 else (1.0 - w) * out[cond_rows] + w * v[:nc]
         return out
     return u
 
@@ -358,22 +301,42 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
     alpha = warm_start_alpha(steps, inference.warm_start_tau)
     if not inference.warm_start:  # every refined decision starts from noise
         has_plan = has_plan & keep
-    out = np.array(previous, dtype=np.float32, copy=True)
     shifted = shift_plans(net, previous, phi if inference.rereference_plans else None)
-    cold = np.flatnonzero(~has_plan)
-    warm = np.flatnonzero(has_plan & ~keep)
-    kept = np.flatnonzero(keep)
-    w = inference.guidance_weight
-    if len(cold):
+    cold, n_cold = _rows(~has_plan)
+    warm, n_warm = _rows(has_plan & ~keep) if n_cold < len(has_plan) else (_NO_ROWS, 0)
+    kept, n_kept = _rows(keep) if n_cold + n_warm < len(has_plan) else (_NO_ROWS, 0)
+    w, m = inference.guidance_weight, len(previous)
+    out = None if m in (n_cold, n_warm, n_kept) else np.empty_like(shifted)  # None: one kind of row
+    if n_cold:
         u = guided_velocities(net, w, features[cold], m_bar[cold], has_message[cold])
         a, dt = noise[cold], 1.0 / steps
         for k in range(steps):
             a = a + np.float32(dt) * u(a, k * dt)
+        if out is None:
+            return a
         out[cold] = a
-    if len(warm):
+    if n_warm:
         u = guided_velocities(net, w, features[warm], m_bar[warm], has_message[warm])
         start = np.float32(alpha) * shifted[warm] + np.float32(1.0 - alpha) * noise[warm]
-        out[warm] = start + np.float32(1.0 - alpha) * u(start, alpha)
-    if len(kept):
-        out[kept] = shifted[kept]
+        refined = start + np.float32(1.0 - alpha) * u(start, alpha)
+        if out is None:
+            return refined
+        out[warm] = refined
+    if out is None:
+        return shifted
+    out[kept] = shifted[kept]
     return out
+
+
+def _rows(mask: np.ndarray) -> tuple[np.ndarray | slice, int]:
+    """The rows where mask [M] holds, as an index (a slice when they are all rows: no gathering)
+    and their count."""
+    if len(mask) == 1:  # one agent (the per-agent form): no counting
+        return (slice(None), 1) if mask[0] else (_NO_ROWS, 0)
+    count = int(np.count_nonzero(mask))
+    if count == len(mask):
+        return slice(None), count
+    return (np.flatnonzero(mask) if count else _NO_ROWS), count
+
+
+_NO_ROWS = np.zeros(0, dtype=np.int64)
