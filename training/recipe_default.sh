@@ -71,6 +71,6 @@ relabel_n8 runs/m1-dagger6n/held 803 120 0.3 40 16 0.0 data/dagger_r8_n16
 relabel_n8 runs/m1-dagger6n/held 804 200 0.3 50 4 0.95 data/dagger_r8_n4drop
 train training/configs/stage8.yaml runs/m1-dagger7
 echo "done: runs/m1-dagger7/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/m1-dagger7/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
-# stage 9 (relabelled, not trained for the shipped checkpoint): the same from runs/m1-dagger7/final with
+# stage 9 (tried, not shipped: it bought nothing on the validation seeds; model card): the same from runs/m1-dagger7/final with
 #   seeds 901 (300 eps, nc 0.8, 4 agents), 903 (160, nc 0.3, 16 agents), 902 (250, nc 0.5, 8 agents)
 #   -> data/dagger_r9_n4nc, _n16, _n8; then: commgen-swarm train training/configs/stage9.yaml
