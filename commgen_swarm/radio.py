@@ -47,6 +47,10 @@ shorter than ``exempt_below_bytes`` (handshake
 and keep-alive frames) are never dropped. Settings can change while running (a
 :data:`~commgen_swarm.wire.Keys.radio_control` message, or :meth:`Relay.update`); per-link
 counters are published on :data:`~commgen_swarm.wire.Keys.radio_stats`.
+
+Why one file of ~800 lines: the radio plane's socket side (relay, router links, delivery) and
+its loss decisions (:class:`LossDecider`, socket-free and tested alone) are one data path whose
+counters must agree; they are kept together so one datagram's fate is read in one place.
 """
 
 from __future__ import annotations

@@ -72,6 +72,9 @@ wrong array size, NaN/inf, an agent id out of range or different from the key's,
 :class:`RejectCounter` and carry on. The radio payload is padded to at least
 ``RADIO_MIN_PAYLOAD`` bytes so its datagram is never mistaken for a handshake/keep-alive frame by
 the relay's size exemption either.
+
+Why one file of ~900 lines: it is the runtime's whole wire format, one validator per message
+kind with the schema above; a reader checking what the network may carry reads one file.
 """
 
 from __future__ import annotations

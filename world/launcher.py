@@ -52,6 +52,10 @@ host (:mod:`world.join`), which reads ``<out>/join/host<k>.json``; the world wai
 Exit code: 0 every agent reached its goal; 1 the run completed but some agent did not; 2 the run
 itself failed (bad input, start-up, a process that died: the launcher prints which and how, and
 outcome.json's ``failed_processes`` names it); 130 interrupted (SIGINT), 143 terminated (SIGTERM).
+
+Why one file of ~1,000 lines: the launch is one sequence (spec, credentials, routers, relay,
+world, agents, recorder, supervision, the table), and every part shares the run's process
+records and its shutdown order; split, the order would live in several places.
 """
 
 from __future__ import annotations

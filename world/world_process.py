@@ -32,6 +32,9 @@ time-out horizon), or on SIGINT/SIGTERM; the world then publishes ``world/end`` 
 and writes ``outcome.json`` and the compact trajectory log ``trajectory.npz`` into ``out_dir``.
 
 ``python -m commgen_swarm.world.world_process --spec run.json [zenoh flags]``
+
+Why one file of ~700 lines: the world's tick (collect actions, step, publish) and its
+supervision of agents (liveliness, lost agents, the outcome) share the tick's state.
 """
 
 from __future__ import annotations
