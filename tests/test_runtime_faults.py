@@ -366,16 +366,40 @@ def test_a_radio_session_the_world_never_sees_is_reopened(tmp_path, monkeypatch)
     """Start-up: agent 1's first radio token never reaches the world (as when a declaration is
     lost to an overflowing UDP buffer); the world asks it to reopen its radio session, and the run
     starts and completes with every message delivered."""
+    import zenoh
+
     from commgen_swarm.agents.agent_process import AgentProcess
 
     opened = AgentProcess._open_radio
 
+    class _NoToken:
+        def undeclare(self):
+            pass
+
+    class _TokenLost:
+        """A radio session whose liveliness token never leaves the process (the declaration lost on
+        the way), everything else the real session's. Declaring and at once undeclaring a real token
+        instead races the world, which may see it come and go before it checks."""
+
+        def __init__(self, session):
+            self._session = session
+
+        def __getattr__(self, name):
+            return getattr(self._session, name)
+
+        def liveliness(self):
+            return type("Liveliness", (), {"declare_token": lambda _self, key: _NoToken()})()
+
     def first_token_lost(self):
-        opened(self)
         self.opens = getattr(self, "opens", 0) + 1
-        if self.index == 1 and self.opens == 1:
-            self._radio_token.undeclare()
-            self._radio_token = None
+        if self.index != 1 or self.opens != 1:
+            return opened(self)
+        real_open = zenoh.open
+        zenoh.open = lambda *a, **kw: _TokenLost(real_open(*a, **kw))  # this child process, this call only
+        try:
+            opened(self)
+        finally:
+            zenoh.open = real_open
 
     monkeypatch.setattr(AgentProcess, "_open_radio", first_token_lost)  # the launcher forks: children see it
     spec = make_spec(lanes(3), ["echo"] * 3, tmp_path / "run", runtime={"max_steps": 8, "startup_timeout_s": 30})
