@@ -116,6 +116,18 @@ def local_observations(
     )
 
 
+POSE_DIM = 5
+"""``ModelConfig.message_pose``: an agent's pose in a frame all agents share."""
+
+
+def shared_pose(positions: np.ndarray, headings: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    """An agent's pose in the shared (world) frame, beyond the paper's observation (for
+    ``ModelConfig.message_pose``: what a robot with a common positioning system knows of itself):
+    [..., N, 5] = [p_x, p_y, heading, v_x, v_y] (the first five columns of a dataset's ``state``)."""
+    return np.concatenate([np.asarray(positions, dtype=np.float64), np.asarray(headings, dtype=np.float64)[..., None],
+                           np.asarray(velocities, dtype=np.float64)], axis=-1)
+
+
 def global_reference(positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """Privileged teacher input g_i (paper Eq. 12): [..., N, 4] = [p_x, p_y, goal_x, goal_y]."""
     return np.concatenate([np.asarray(positions), np.asarray(goals)], axis=-1)

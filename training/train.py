@@ -78,6 +78,7 @@ class SceneTensors:
                 if arr is None and key == "expert":  # datasets without non-cooperative agents
                     arr = np.ones(part.active.shape, dtype=bool)
                 arrays[key].append(np.asarray(arr))
+            arrays.setdefault("pose", []).append(np.asarray(part.state[..., :5]))  # shared_pose's layout
             first_only = (getattr(part, "meta", None) or {}).get("labels") == "first_action"
             full_plan.append(np.full(part.obs.shape[0], not first_only))
         tensors = {}
@@ -150,7 +151,8 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
         if config.link_dropout > 0:
             keep = torch.rand(b, n, n, generator=generator, device=device) >= config.link_dropout
             comm_mask = comm_mask & keep
-        features, m_bar, has_message = model.encode(obs, comm_mask)    # [B,N,F], [B,N,d_c], [B,N]
+        inputs = torch.cat([obs, batch["pose"]], dim=-1) if model.config.message_pose else obs
+        features, m_bar, has_message = model.encode(inputs, comm_mask)  # [B,N,F], [B,N,d_c], [B,N]
     else:  # ablation: nobody hears anybody, so the communication module never runs
         features = model.normalizer.observations(obs)
 

@@ -34,11 +34,31 @@ from commgen_swarm.model.normalization import FEATURE_DIM
 
 RAW_DIM = 8
 PAIR_FEATURE_DIM = 13
+POSE_DIM = 5
+"""``ModelConfig.message_pose``: the sender's pose in a frame every agent shares,
+``[p_x, p_y, heading, v_x, v_y]`` (commgen_swarm.observation.shared_pose), after its raw observation."""
+POSE_FEATURE_DIM = 9
+
+
+def raw_dim(config: ModelConfig) -> int:
+    """Width of the raw input a message carries after its learned part: 0, 8 (pair geometry) or
+    13 (pair geometry and the shared-frame pose)."""
+    if not config.pair_geometry:
+        return 0
+    return RAW_DIM + (POSE_DIM if config.message_pose else 0)
+
+
+def pair_feature_dim(config: ModelConfig) -> int:
+    """Pair features I and alpha see besides the two learned messages."""
+    if not config.pair_geometry:
+        return 0
+    return PAIR_FEATURE_DIM + (POSE_FEATURE_DIM if config.message_pose else 0)
 
 
 def pair_geometry(o_i, o_j):
     """Features of the ordered pair (receiver i, sender j) from their raw observations [..., 8]
-    (broadcastable; NumPy arrays, torch tensors, or one pair as two 8-float lists) -> [..., 13]:
+    (broadcastable; NumPy arrays, torch tensors, or one pair as two 8-float lists) -> [..., 13]
+    (with the shared-frame pose after each observation, [..., 13] -> [..., 22]: :func:`pose_geometry`):
 
     ``[|p_i| - |p_j|, |v_i| - |v_j|, |v_i + R v_j|, cos t, sin t, cos(t + phi_j), sin(t + phi_j),
     g_x / 5, g_y / 5, r_j, v_pref_j, d_j / 5, |p_i| / 5]``
@@ -47,8 +67,9 @@ def pair_geometry(o_i, o_j):
     j's ego frame to i's (exact if they are mutual nearest neighbours, then the first three are
     0), and g = p_i + d_j (cos t, sin t) j's goal in i's frame."""
     xp = ops_of(o_i)
-    _, _, _, _, p_ix, p_iy, v_ix, v_iy = xp.columns(o_i)
-    d_j, phi_j, v_pref_j, r_j, p_jx, p_jy, v_jx, v_jy = xp.columns(o_j)
+    cols_i, cols_j = xp.columns(o_i), xp.columns(o_j)
+    _, _, _, _, p_ix, p_iy, v_ix, v_iy = cols_i[:RAW_DIM]
+    d_j, phi_j, v_pref_j, r_j, p_jx, p_jy, v_jx, v_jy = cols_j[:RAW_DIM]
     dist_i, dist_j = xp.norm2(p_ix, p_iy), xp.norm2(p_jx, p_jy)
     t = xp.atan2(p_iy, p_ix) - xp.atan2(-p_jy, -p_jx)
     c, s = xp.cos(t), xp.sin(t)
@@ -56,11 +77,41 @@ def pair_geometry(o_i, o_j):
     rv_y = s * v_jx + c * v_jy
     v_res = xp.sqrt((v_ix + rv_x) ** 2 + (v_iy + rv_y) ** 2)
     heading_j = t + phi_j
-    return xp.stack([
+    features = [
         dist_i - dist_j, xp.norm2(v_ix, v_iy) - xp.norm2(v_jx, v_jy), v_res,
         c, s, xp.cos(heading_j), xp.sin(heading_j), (p_ix + d_j * c) / 5.0, (p_iy + d_j * s) / 5.0,
         r_j, v_pref_j, d_j / 5.0, dist_i / 5.0,
-    ])
+    ]
+    if len(cols_i) > RAW_DIM:
+        features += pose_geometry(xp, cols_i, cols_j)
+    return xp.stack(features)
+
+
+def pose_geometry(xp, cols_i, cols_j) -> list:
+    """``ModelConfig.message_pose`` (beyond the paper): the pair's exact geometry from the two
+    shared-frame poses, in i's ego frame (x-axis to i's goal), 9 columns:
+
+    ``[dp_par / 5, dp_perp / 5, dv_par, dv_perp, cos h, sin h, g_par / 5, g_perp / 5, s / 5]``
+
+    dp = p_j - p_i, dv = v_j - v_i, h = j's heading, g = j's goal relative to p_i, s = the surface
+    distance |dp| - r_i - r_j. Only differences of poses enter: the features do not depend on
+    where the shared frame's origin is or how it is turned."""
+    _, phi_i, _, r_i = cols_i[:4]
+    d_j, phi_j, _, r_j = cols_j[:4]
+    x_i, y_i, h_i, vx_i, vy_i = cols_i[RAW_DIM:RAW_DIM + POSE_DIM]
+    x_j, y_j, h_j, vx_j, vy_j = cols_j[RAW_DIM:RAW_DIM + POSE_DIM]
+    frame = h_i - phi_i                      # world angle of i's goal direction
+    c, s = xp.cos(frame), xp.sin(frame)
+    dx, dy = x_j - x_i, y_j - y_i
+    dvx, dvy = vx_j - vx_i, vy_j - vy_i
+    goal_angle = h_j - phi_j                 # world angle of j's goal direction
+    gx, gy = dx + d_j * xp.cos(goal_angle), dy + d_j * xp.sin(goal_angle)
+    rel_heading = h_j - frame
+    return [
+        (c * dx + s * dy) / 5.0, (c * dy - s * dx) / 5.0, c * dvx + s * dvy, c * dvy - s * dvx,
+        xp.cos(rel_heading), xp.sin(rel_heading), (c * gx + s * gy) / 5.0, (c * gy - s * gx) / 5.0,
+        (xp.norm2(dx, dy) - r_i - r_j) / 5.0,
+    ]
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -79,12 +130,17 @@ class MessageEncoder(nn.Module):
         super().__init__()
         h = config.comm_hidden
         self.pair_geometry = config.pair_geometry
+        self.raw_dim = raw_dim(config)
         self.net = mlp([FEATURE_DIM, h, h, config.message_dim])
 
     def forward(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None) -> torch.Tensor:
         learned = self.net(obs_features)
         if not self.pair_geometry:
             return learned
+        if obs is None or obs.shape[-1] != self.raw_dim:
+            raise ValueError(f"messages carry a raw input of {self.raw_dim} numbers (8 observed"
+                             f"{' + 5 of shared-frame pose' if self.raw_dim > RAW_DIM else ''}), got "
+                             f"{None if obs is None else obs.shape[-1]}")
         return torch.cat([learned, obs.to(learned.dtype)], dim=-1)
 
 
@@ -95,7 +151,7 @@ class InteractionEncoder(nn.Module):
         super().__init__()
         h, d = config.comm_hidden, config.message_dim
         self.message_dim, self.pair_geometry = d, config.pair_geometry
-        width = 2 * d + (PAIR_FEATURE_DIM if config.pair_geometry else 0)
+        width = 2 * d + pair_feature_dim(config)
         self.interaction = mlp([width, h, h, config.comm_dim])
         self.compatibility = mlp([width, h, 1])
 

@@ -8,7 +8,7 @@ fallback).
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from commgen_swarm.agent_model import ACTION_DIM
 from commgen_swarm.observation import GLOBAL_REF_DIM, OBS_DIM
@@ -29,6 +29,9 @@ class ModelConfig(BaseModel):
     comm_hidden: int = Field(128, gt=0, description="hidden width of M, I and alpha")
     pair_geometry: bool = Field(True, description="messages carry the raw observation and I, alpha see "
                                 "the pair's frame-invariant geometry (communication.pair_geometry)")
+    message_pose: bool = Field(False, description="beyond the paper: a message also carries the sender's pose "
+                               "in a frame all agents share (position, heading, velocity), and I, alpha see the "
+                               "pair's exact relative geometry from the two poses (needs pair_geometry)")
     field_hidden: int = Field(256, gt=0, description="hidden width of the velocity field u")
     field_layers: int = Field(3, ge=1, description="residual blocks of the velocity field")
     tau_embed_dim: int = Field(32, gt=0, description="sinusoidal embedding of tau (even)")
@@ -36,6 +39,18 @@ class ModelConfig(BaseModel):
     teacher_layers: int = Field(2, ge=1)
     teacher_heads: int = Field(4, ge=1)
     decoder_hidden: int = Field(128, gt=0, description="hidden width of the decoder D")
+
+    @model_validator(mode="after")
+    def _pose_needs_pair_geometry(self) -> "ModelConfig":
+        if self.message_pose and not self.pair_geometry:
+            raise ValueError("message_pose needs pair_geometry: the pose travels beside the raw observation")
+        return self
+
+    @property
+    def input_dim(self) -> int:
+        """Numbers an agent's policy reads each step: the 8 observed, and its shared-frame pose
+        (5) with ``message_pose``."""
+        return self.obs_dim + (5 if self.message_pose else 0)
 
 
 class InferenceConfig(BaseModel):

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from commgen_swarm.model.communication import pair_geometry
+from commgen_swarm.model.communication import PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM, pair_geometry
 from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
@@ -82,7 +82,7 @@ def _one_receiver_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
     evaluated on plain floats (float64, then rounded): for the per-agent form's few senders that is
     a fifth of the time of NumPy's per-call overhead on [k]-long arrays."""
     mine = o_i.tolist()
-    return np.array([pair_geometry(mine, theirs) for theirs in o_j.tolist()], dtype=np.float32).reshape(-1, 13)
+    return np.array([pair_geometry(mine, theirs) for theirs in o_j.tolist()], dtype=np.float32).reshape(len(o_j), PAIR_FEATURE_DIM + (POSE_FEATURE_DIM if len(mine) > RAW_DIM else 0))
 
 
 class FastNetwork:

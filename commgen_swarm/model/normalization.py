@@ -32,7 +32,7 @@ def featurize_observation(obs):
     [..., 11] features (before standardisation), same backend and dtype
     ``[d_goal, min(d_goal, 2), cos phi, sin phi, v_pref, r, p_par, p_perp, |p|, v_par, v_perp]``."""
     xp = ops_of(obs)
-    d_goal, phi, v_pref, radius, p_par, p_perp, v_par, v_perp = xp.columns(obs)
+    d_goal, phi, v_pref, radius, p_par, p_perp, v_par, v_perp = xp.columns(obs)[:8]  # (a pose may follow)
     dist = xp.sqrt(p_par * p_par + p_perp * p_perp)
     return xp.stack([d_goal, xp.at_most(d_goal, 2.0), xp.cos(phi), xp.sin(phi), v_pref, radius,
                      p_par, p_perp, dist, v_par, v_perp])

@@ -42,6 +42,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from commgen_swarm.agent_model import AgentLimits
+from commgen_swarm.model.communication import raw_dim
 from commgen_swarm.model.config import InferenceConfig, ModelConfig
 from commgen_swarm.model.fast import plan_step as fast_plan_step
 from commgen_swarm.model.network import CommGenModel
@@ -97,7 +98,13 @@ class SwarmPolicy:
     def message_dim(self) -> int:
         """Size of a broadcast message (the learned part, plus the raw observation with pair geometry)."""
         c = self.model.config
-        return c.message_dim + (8 if c.pair_geometry else 0)
+        return c.message_dim + raw_dim(c)
+
+    @property
+    def input_dim(self) -> int:
+        """Numbers per agent :meth:`act` reads: the 8 observed (+ the shared-frame pose, 5, when
+        the model has ``message_pose``: :func:`commgen_swarm.observation.policy_inputs`)."""
+        return self.model.config.input_dim
 
     # ----------------------------------------------------------------- checkpoints
     @classmethod
@@ -306,7 +313,7 @@ class AgentController:
     def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """obs [8] -> (obs [8] float64, features [1, F], message [1, d_m]), cached per observation
         (its bytes: message() and act() of one tick encode the same observation once)."""
-        obs = np.asarray(observation, dtype=np.float64).reshape(8)
+        obs = np.asarray(observation, dtype=np.float64).reshape(self.policy.input_dim)
         key = obs.tobytes()
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1:]

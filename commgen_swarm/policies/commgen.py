@@ -26,7 +26,7 @@ import numpy as np
 from commgen_swarm.episode import blackout_steps, episode_horizon
 from commgen_swarm.model.noise import link_uniforms
 from commgen_swarm.model.policy import SwarmPolicy
-from commgen_swarm.observation import local_observations
+from commgen_swarm.observation import local_observations, shared_pose
 from commgen_swarm.resources import shipped_checkpoint
 from commgen_swarm.simulator import SimConfig, WorldState
 
@@ -104,5 +104,7 @@ class CommgenPolicy:
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
         obs = local_observations(state.position, state.velocity, state.heading, state.goal,
                                  state.radius, state.pref_speed)
+        if self.swarm.model.config.message_pose:
+            obs = np.concatenate([obs, shared_pose(state.position, state.heading, state.velocity)], axis=-1)
         mask = self.comm_mask(state, controlled)
         return self.swarm.act_batch(obs, mask, controlled & state.active)

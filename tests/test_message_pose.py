@@ -1,0 +1,112 @@
+"""``ModelConfig.message_pose`` (beyond the paper): messages carry the sender's shared-frame pose and
+I, alpha see the pair's exact geometry. The features are frame-free, exact for every pair (not only
+mutual nearest neighbours), one function on both backends, and every form of the policy agrees."""
+
+import numpy as np
+import pytest
+import torch
+
+from _commgen_fixtures import TINY, random_observations, tiny_model
+from commgen_swarm.model.communication import pair_geometry
+from commgen_swarm.model.config import InferenceConfig, ModelConfig
+from commgen_swarm.model.policy import SwarmPolicy
+from commgen_swarm.observation import ego_basis, local_observations, shared_pose
+
+POSE_TINY = TINY.model_copy(update={"message_pose": True})
+
+
+def _scene(rng, n=5, turn=0.0, shift=(0.0, 0.0)):
+    pos = rng.uniform(-4, 4, (n, 2))
+    vel = rng.uniform(-1, 1, (n, 2))
+    heading = rng.uniform(-np.pi, np.pi, n)
+    goal = rng.uniform(-4, 4, (n, 2))
+    c, s = np.cos(turn), np.sin(turn)
+    rot = np.array([[c, -s], [s, c]])
+    pos, vel, goal = pos @ rot.T + shift, vel @ rot.T, goal @ rot.T + shift
+    heading = heading + turn
+    radii, speeds = rng.uniform(0.2, 0.5, n), rng.uniform(0.8, 1.5, n)
+    obs = local_observations(pos, vel, heading, goal, radii, speeds)
+    return np.concatenate([obs, shared_pose(pos, heading, vel)], -1), (pos, vel, heading, goal, radii)
+
+
+def test_pose_geometry_is_exact_for_every_pair_and_free_of_the_shared_frame():
+    inputs, (pos, vel, heading, goal, radii) = _scene(np.random.default_rng(0))
+    f = pair_geometry(inputs[:, None], inputs[None])                     # [N, N, 22]
+    assert f.shape == (5, 5, 22)
+    e_par, e_perp, _ = ego_basis(pos, heading, goal)
+    for i in range(5):
+        for j in range(5):
+            if i == j:
+                continue
+            dp, dv, dg = pos[j] - pos[i], vel[j] - vel[i], goal[j] - pos[i]
+            np.testing.assert_allclose(f[i, j, 13:15] * 5, [dp @ e_par[i], dp @ e_perp[i]], atol=1e-9)
+            np.testing.assert_allclose(f[i, j, 15:17], [dv @ e_par[i], dv @ e_perp[i]], atol=1e-9)
+            np.testing.assert_allclose(f[i, j, 19:21] * 5, [dg @ e_par[i], dg @ e_perp[i]], atol=1e-9)
+            surface = np.linalg.norm(dp) - radii[i] - radii[j]
+            np.testing.assert_allclose(f[i, j, 21] * 5, surface, atol=1e-9)
+    moved, _ = _scene(np.random.default_rng(0), turn=1.1, shift=(30.0, -7.0))  # the same scene, another frame
+    np.testing.assert_allclose(pair_geometry(moved[:, None], moved[None]), f, atol=1e-9)
+    np.testing.assert_allclose(f[..., :13], pair_geometry(inputs[:, None, :8], inputs[None, :, :8]), atol=1e-12)
+
+
+@pytest.mark.parametrize("senders", [1, 9])
+def test_pose_geometry_is_the_same_on_numpy_torch_and_floats(senders):
+    from commgen_swarm.model.fast import _one_receiver_geometry
+
+    inputs, _ = _scene(np.random.default_rng(senders), n=senders + 1)
+    o_i, o_j = inputs[0].astype(np.float32), inputs[1:].astype(np.float32)
+    want = pair_geometry(torch.as_tensor(o_i).expand(senders, 13), torch.as_tensor(o_j)).numpy()
+    np.testing.assert_allclose(pair_geometry(o_i[None], o_j), want, atol=1e-5)
+    np.testing.assert_allclose(_one_receiver_geometry(o_i, o_j), want, atol=1e-5)
+
+
+def test_pose_needs_pair_geometry_and_messages_need_the_pose():
+    with pytest.raises(ValueError, match="needs pair_geometry"):
+        ModelConfig(pair_geometry=False, message_pose=True)
+    model = tiny_model(config=POSE_TINY)
+    obs = torch.as_tensor(random_observations(np.random.default_rng(0), 1, 3), dtype=torch.float32)
+    with pytest.raises(ValueError, match="13 numbers"):
+        model.encode(obs)
+
+
+def test_per_agent_form_equals_swarm_form_with_the_pose():
+    policy = SwarmPolicy(tiny_model(config=POSE_TINY), InferenceConfig(euler_steps=1, guidance_weight=2.0,
+                                                                      message_hold=3))
+    assert policy.input_dim == 13 and policy.message_dim == 8 + 13
+    n, seed, rng = 4, 3, np.random.default_rng(2)
+    policy.reset(n, seed=seed)
+    controllers = [policy.agent_controller(i, seed) for i in range(n)]
+    for t in range(5):
+        inputs, _ = _scene(rng, n=n)
+        mask = rng.uniform(size=(n, n)) > 0.4
+        swarm = policy.act(inputs, mask)
+        messages = np.stack([c.message(o) for c, o in zip(controllers, inputs)])
+        per_agent = []
+        for i, c in enumerate(controllers):
+            senders = [j for j in range(n) if j != i and mask[i, j]]
+            per_agent.append(c.act(inputs[i], messages[senders], senders=senders))
+        np.testing.assert_allclose(np.stack(per_agent), swarm, atol=1e-5, rtol=1e-5)
+    with torch.no_grad():  # and the NumPy network's aggregation is the torch module's
+        x = torch.as_tensor(inputs, dtype=torch.float32)[None]
+        _, m_bar, _ = policy.model.encode(x, torch.as_tensor(mask)[None])
+    net = policy.fast_network()
+    msgs = net.messages(net.features(inputs[None]), inputs[None])
+    rows = np.arange(n)
+    received = mask & ~np.eye(n, dtype=bool)
+    got, has = net.aggregate_all(msgs, np.zeros(n, dtype=np.int64), rows, received)
+    np.testing.assert_allclose(got[has], m_bar[0].numpy()[has], atol=1e-5, rtol=1e-5)
+
+
+def test_pose_init_starts_from_the_same_function(tmp_path):
+    from commgen_swarm.training.pose_init import main
+
+    source = SwarmPolicy(tiny_model(), InferenceConfig(euler_steps=1, guidance_weight=2.0))
+    source.save_pretrained(tmp_path / "src")
+    assert main([str(tmp_path / "src"), str(tmp_path / "pose")]) == 0
+    assert main([str(tmp_path / "pose"), str(tmp_path / "again")]) == 2   # one line, no traceback
+    grown = SwarmPolicy.from_pretrained(tmp_path / "pose")
+    assert grown.model.config.message_pose and grown.input_dim == 13
+    inputs, _ = _scene(np.random.default_rng(5), n=4)
+    for policy, x in ((source, inputs[:, :8]), (grown, inputs)):
+        policy.reset(4, seed=1)
+    np.testing.assert_allclose(grown.act(inputs), source.act(inputs[:, :8]), atol=1e-6)

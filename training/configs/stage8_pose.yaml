@@ -1,0 +1,39 @@
+# Shared-frame pose in messages (beyond the paper: ModelConfig.message_pose): stage 8's weights
+# (runs/m1-dagger7/final) with the pose's 9 extra pair-feature columns of I and alpha started at
+# zero (the same function at step 0), fine-tuned 3000 steps on stage 8's data (the datasets'
+# state holds every agent's pose):
+#   python -m commgen_swarm.training.pose_init runs/m1-dagger7/final runs/pose-init/final
+#   commgen-swarm train training/configs/stage8_pose.yaml
+data: [data/cadrl_4agents_margin010, data/dagger_n4_a, data/dagger_n4_drop, data/dagger_n8_a, data/dagger_n16_a,
+       data/dagger_r8_n4nc, data/dagger_r8_n8, data/dagger_r8_n16, data/dagger_r8_n4drop]
+data_weights: [0.25, 0.1, 0.05, 0.1, 0.1, 0.12, 0.12, 0.1, 0.06]
+init_checkpoint: runs/pose-init/final
+output_dir: runs/pose1
+model:
+  horizon: 8
+  message_dim: 32
+  comm_dim: 64
+  comm_hidden: 128
+  pair_geometry: true
+  message_pose: true
+  field_hidden: 256
+  field_layers: 2
+inference:
+  euler_steps: 1
+  guidance_weight: 2.0
+  refine_without_messages: true
+  message_hold: 20
+lambda_1: 0.5
+lambda_2: 0.5
+link_dropout: 0.0
+lr: 3.0e-4
+batch_scenes: 128
+steps: 3000
+warmup_steps: 100
+eval_every: 0
+checkpoint_every: 1000
+eval_agent_counts: [4, 8]
+eval_episodes: 40
+seed: 8
+device: cpu
+num_threads: 2
