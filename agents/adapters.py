@@ -107,6 +107,7 @@ class CommgenAdapter:
 
     def __init__(self, controller) -> None:
         self.ctrl = controller
+        self.needs_pose = bool(controller.policy.model.config.message_pose)  # obs [8] + own pose [5]
 
     @property
     def plan(self):

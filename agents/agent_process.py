@@ -41,12 +41,12 @@ import numpy as np
 import zenoh
 
 from commgen_swarm.agents.adapters import make_adapter
-from commgen_swarm import wire
+from commgen_swarm.runtime import wire
 from commgen_swarm.compute import one_thread_per_process
-from commgen_swarm.foreign_threads import kept
-from commgen_swarm.priority import lower_other_threads
-from commgen_swarm.runtime_config import RunSpec, in_radio_range, radio_listen_range
-from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
+from commgen_swarm.runtime.foreign_threads import kept
+from commgen_swarm.runtime.priority import lower_other_threads
+from commgen_swarm.runtime.config import RunSpec, in_radio_range, radio_listen_range
+from commgen_swarm.runtime.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
 _DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the agent's log
 
@@ -91,7 +91,7 @@ class AgentProcess:
         self._radio_pub = self._radio_token = self._radio_all = None
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
         # a direct callback on Zenoh's receive thread: keep that thread's Python state (see
-        # commgen_swarm.foreign_threads: otherwise every message makes and frees one)
+        # commgen_swarm.runtime.foreign_threads: otherwise every message makes and frees one)
         self._radio_cb = kept(self.rejected.guard("radio", self._on_radio))
         poll_ms = spec.runtime.radio_poll_ms
         self._poll_s = None if poll_ms is None else poll_ms * 1e-3  # None: a callback per message
@@ -400,7 +400,7 @@ class AgentProcess:
         the window). Also subtracting how late timed waits wake up on a loaded machine was tried:
         it cost delivered messages and did not reduce late actions."""
         # lockstep: the window is counted in messages (every peer's message or its tombstone,
-        # see commgen_swarm.radio), so only the world's deadline bounds it, never the wall clock
+        # see commgen_swarm.runtime.radio), so only the world's deadline bounds it, never the wall clock
         end = t_recv + self.window if self.spec.runtime.mode != "lockstep" else float("inf")
         if m.budget is not None:
             left = m.budget
@@ -410,14 +410,25 @@ class AgentProcess:
             end = min(end, t_recv + left - guard - 1.5 * self._act_s)
         return end
 
+    def _policy_inputs(self, m: wire.Obs) -> np.ndarray:
+        """What the adapter reads: the observation [8], and the agent's own shared-frame pose [5]
+        after it for a policy that sends its pose (``ModelConfig.message_pose``)."""
+        if not getattr(self.adapter, "needs_pose", False):
+            return m.obs
+        if m.pose is None:
+            raise RuntimeError("this checkpoint sends its pose (message_pose) but the world's "
+                               "observation carries none")
+        return np.concatenate([m.obs, m.pose])
+
     def _tick(self, m: wire.Obs, act_pub, tel_pub, radio_pub) -> None:
         t0 = time.perf_counter()
         t_recv = self._t_recv
         a = self.adapter
         received = np.zeros((0, 1), dtype=np.float32)
         heard: list[int] = []
+        inputs = self._policy_inputs(m)
         if radio_pub is not None:
-            msg = a.message(m.obs)
+            msg = a.message(inputs)
             radio_pub.put(wire.encode_radio(wire.Radio(m.tick, self.index, msg), self.spec.network.radio_dtype))
             if m.near is not None and self._radio is not None and self.spec.network.radio_range_m is not None:
                 self._sync_radio_subs(m.near)
@@ -427,7 +438,7 @@ class AgentProcess:
         t_act = time.monotonic()
         if m.active:
             state = m.state.to_world_state() if (a.privileged and m.state is not None) else None
-            action = np.asarray(a.act(m.obs, received, state, heard), dtype=np.float64).reshape(2)
+            action = np.asarray(a.act(inputs, received, state, heard), dtype=np.float64).reshape(2)
             act_pub.put(wire.encode_act(wire.Act(m.tick, self.index, action)))
             took = time.monotonic() - t_act
             self._act_s = took if self.ticks == 0 else max(took, 0.8 * self._act_s + 0.2 * took)

@@ -61,7 +61,7 @@ def _router(listen, connect=(), radio=True, low_latency=False, tls=None):
     def body():
         import zenoh
 
-        from commgen_swarm.zenoh_config import router_config
+        from commgen_swarm.runtime.zenoh_config import router_config
 
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -73,7 +73,7 @@ def _router(listen, connect=(), radio=True, low_latency=False, tls=None):
 
 def _relay(upstream: int, port: int):
     def body():
-        from commgen_swarm.radio import Relay
+        from commgen_swarm.runtime.radio import Relay
 
         relay = Relay(("127.0.0.1", upstream), [port], arm_after_s=0.0)
         signal.signal(signal.SIGTERM, lambda *_: relay.stop())
@@ -85,7 +85,7 @@ def _relay(upstream: int, port: int):
 def _session(connect, radio: bool, tls):
     import zenoh
 
-    from commgen_swarm.zenoh_config import session_config
+    from commgen_swarm.runtime.zenoh_config import session_config
 
     return zenoh.open(session_config(connect=connect, radio=radio, low_latency=not radio, tls=tls))
 
@@ -136,8 +136,8 @@ def _pinger(connect, radio: bool, tls, count: int, out: Path):
 
 
 def latency(hosts, count: int, work: Path) -> dict:
-    from commgen_swarm.tls import make_run_tls, write_issued
-    from commgen_swarm.zenoh_config import free_ports
+    from commgen_swarm.runtime.tls import make_run_tls, write_issued
+    from commgen_swarm.runtime.zenoh_config import free_ports
 
     files, issued, _ = make_run_tls(work / "creds", "bench", _netns.A_ADDR, 1)
     router_tls = files.as_dict()

@@ -25,8 +25,8 @@ import numpy as np
 
 
 def _relay_child(upstream: int, ports: list[int], coalesce_ms: float | None = None) -> None:
-    from commgen_swarm.radio import Relay
-    from commgen_swarm.runtime_config import NetworkSection
+    from commgen_swarm.runtime.radio import Relay
+    from commgen_swarm.runtime.config import NetworkSection
 
     net = NetworkSection() if coalesce_ms is None else NetworkSection(coalesce_ms=coalesce_ms)
     relay = Relay(("127.0.0.1", upstream), ports, net)
@@ -39,7 +39,7 @@ def _relay_child(upstream: int, ports: list[int], coalesce_ms: float | None = No
 def measure(endpoints_a, endpoints_b, radio: bool, count: int, low_latency: bool = False) -> np.ndarray:
     import zenoh
 
-    from commgen_swarm.zenoh_config import session_config
+    from commgen_swarm.runtime.zenoh_config import session_config
 
     a = zenoh.open(session_config(connect=endpoints_a, radio=radio, low_latency=low_latency))
     b = zenoh.open(session_config(connect=endpoints_b, radio=radio, low_latency=low_latency))
@@ -80,14 +80,14 @@ def main(argv=None) -> int:
     ap.add_argument("--count", type=int, default=1000)
     ap.add_argument("--json", default=None)
     ns = ap.parse_args(argv)
-    from commgen_swarm.zenoh_config import free_ports
+    from commgen_swarm.runtime.zenoh_config import free_ports
 
     tcp, udp, ra, rb, ra0, rb0, tcp_ll = free_ports(7)
     pid = os.fork()
     if pid == 0:
         import zenoh
 
-        from commgen_swarm.zenoh_config import router_config
+        from commgen_swarm.runtime.zenoh_config import router_config
 
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     if llpid == 0:  # the runtime's sensing router: low-latency transport
         import zenoh
 
-        from commgen_swarm.zenoh_config import router_config
+        from commgen_swarm.runtime.zenoh_config import router_config
 
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -21,7 +21,7 @@ because a host stall the world saw moved the deadline (``runtime.stall_grace``; 
 ticks/ms``: how many ticks' deadlines moved, by how much in all). ``overload``: the fraction of
 the expected messages lost to the machine rather than to the configured loss model (the outcome's
 ``radio_losses``; a warning follows when it passes 2%). After the table, each run's CPU per
-agent-tick by role and thread kind (``commgen_swarm.cpu_cost``, two snapshots of ``/proc`` while
+agent-tick by role and thread kind (``commgen_swarm.runtime.cpu_cost``, two snapshots of ``/proc`` while
 the run is steady; docs/RUNTIME_COST.md).
 """
 
@@ -42,9 +42,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
 from _runtime_helpers import lanes, make_spec  # noqa: E402
-from commgen_swarm import cpu_cost  # noqa: E402
-from commgen_swarm.radio_losses import describe, overloaded  # noqa: E402
-from commgen_swarm.runtime_config import STARTED_FILE  # noqa: E402
+from commgen_swarm.runtime import cpu_cost  # noqa: E402
+from commgen_swarm.runtime.radio_losses import describe, overloaded  # noqa: E402
+from commgen_swarm.runtime.config import STARTED_FILE  # noqa: E402
 from commgen_swarm.scenario import DEFAULT_CHECKPOINT  # noqa: E402
 from commgen_swarm.world.launcher import Launcher  # noqa: E402
 
@@ -99,7 +99,7 @@ class StallProbe:
 
 
 class CpuWindow:
-    """Two CPU snapshots of the run's processes (:mod:`commgen_swarm.cpu_cost`), taken while it
+    """Two CPU snapshots of the run's processes (:mod:`commgen_swarm.runtime.cpu_cost`), taken while it
     is steady: 1.5 s after every process is up (the world's ``started`` file) and 1.5 s before
     the run's last tick is due (``run_s`` of wall time after that)."""
 

@@ -44,8 +44,8 @@ def _monitor(spec) -> int:
     to ``<out>/soak_monitor.json`` after every change (it may be stopped at any moment)."""
     import zenoh
 
-    from commgen_swarm import wire
-    from commgen_swarm.zenoh_config import session_config
+    from commgen_swarm.runtime import wire
+    from commgen_swarm.runtime.zenoh_config import session_config
 
     keys = wire.Keys(spec.run_id)
     path = Path(spec.out_dir) / "soak_monitor.json"

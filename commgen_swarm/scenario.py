@@ -33,7 +33,7 @@ from commgen_swarm.agent_model import AgentLimits
 from commgen_swarm.generators import generate
 from commgen_swarm.policies.registry import SCENARIO_POLICIES as POLICY_NAMES
 from commgen_swarm.resources import scenario_file
-from commgen_swarm.runtime_config import NetworkSection, RuntimeSection
+from commgen_swarm.runtime.config import NetworkSection, RuntimeSection
 from commgen_swarm.shield import ShieldConfig, shield_setting
 from commgen_swarm.simulator import Cases, SimConfig
 

@@ -106,7 +106,7 @@ def echo_spec(n: int, out: str, remote: list[str], network: dict, runtime: dict,
     sys.path.insert(0, str(REPO / "tests"))
     from _runtime_helpers import lanes, make_spec
 
-    from commgen_swarm.multihost import agent_hosts, parse_agents
+    from commgen_swarm.runtime.multihost import agent_hosts, parse_agents
 
     spec = make_spec(lanes(n, length=length), ["echo"] * n, out, network=network, runtime=runtime,
                      security=security)
@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
     import json
 
-    from commgen_swarm.multihost import parse_endpoint
+    from commgen_swarm.runtime.multihost import parse_endpoint
     from commgen_swarm.world.launcher import Launcher
 
     ap = argparse.ArgumentParser(description="launch echo agents on lanes (namespace host A)")

@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-from commgen_swarm.runtime_config import NetworkSection, RunSpec, RuntimeSection
+from commgen_swarm.runtime.config import NetworkSection, RunSpec, RuntimeSection
 from commgen_swarm.simulator import Cases, SimConfig
 from commgen_swarm.world.launcher import new_run_id
 

@@ -8,8 +8,8 @@ import time
 
 import zenoh
 
-from commgen_swarm.foreign_threads import kept
-from commgen_swarm.zenoh_config import free_ports
+from commgen_swarm.runtime.foreign_threads import kept
+from commgen_swarm.runtime.zenoh_config import free_ports
 
 
 def _sessions():
@@ -64,7 +64,7 @@ def _in_a_fresh_process(wrap: str) -> list[str]:
     import sys
 
     code = ("import sys; sys.path.insert(0, %r)\n"
-            "from commgen_swarm.foreign_threads import kept\n"
+            "from commgen_swarm.runtime.foreign_threads import kept\n"
             "from test_foreign_threads import _calls_seeing_earlier_state\n"
             "print(*_calls_seeing_earlier_state(%s))\n") % (os.path.dirname(__file__), wrap)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

@@ -127,7 +127,7 @@ def test_loss_is_p_per_receiver_across_hosts(hosts, tmp_path):
 
 _ATTACKS = r"""
 import json, sys, zenoh
-from commgen_swarm.tls import RunCA, write_issued
+from commgen_swarm.runtime.tls import RunCA, write_issued
 from pathlib import Path
 jf, here = json.loads(Path(sys.argv[1]).read_text()), Path(sys.argv[2])
 here.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ pytestmark = pytest.mark.slow
 
 
 def test_missing_remote_agents_are_named_with_their_host(tmp_path, capsys):
-    from commgen_swarm.zenoh_config import free_ports
+    from commgen_swarm.runtime.zenoh_config import free_ports
 
     (port,) = free_ports(1)
     code = launcher.main(["scenarios/expert_random_4.yaml", "--listen", f"tls/127.0.0.1:{port}",
@@ -35,9 +35,9 @@ def test_join_gives_up_in_one_line_when_no_router_admits_it(tmp_path, capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _runtime_helpers import lanes, make_spec
 
-    from commgen_swarm import multihost, security
-    from commgen_swarm.tls import make_run_tls
-    from commgen_swarm.zenoh_config import free_ports
+    from commgen_swarm.runtime import multihost, security
+    from commgen_swarm.runtime.tls import make_run_tls
+    from commgen_swarm.runtime.zenoh_config import free_ports
     from commgen_swarm.world import join
 
     (port,) = free_ports(1)

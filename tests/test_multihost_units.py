@@ -16,10 +16,10 @@ from cryptography.x509.oid import ExtensionOID
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _runtime_helpers import lanes, make_spec  # noqa: E402
 
-from commgen_swarm import multihost, security, wire  # noqa: E402
-from commgen_swarm.radio import DELIVER, DROP, EXEMPT, EXPIRED, OUT_OF_RANGE, STALE, LossDecider  # noqa: E402
-from commgen_swarm.runtime_config import NetworkSection  # noqa: E402
-from commgen_swarm.tls import RunCA, make_run_tls  # noqa: E402
+from commgen_swarm.runtime import multihost, security, wire  # noqa: E402
+from commgen_swarm.runtime.radio import DELIVER, DROP, EXEMPT, EXPIRED, OUT_OF_RANGE, STALE, LossDecider  # noqa: E402
+from commgen_swarm.runtime.config import NetworkSection  # noqa: E402
+from commgen_swarm.runtime.tls import RunCA, make_run_tls  # noqa: E402
 from commgen_swarm.world import launcher  # noqa: E402
 
 

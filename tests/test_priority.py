@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from commgen_swarm.priority import idle_process, lower_process
+from commgen_swarm.runtime.priority import idle_process, leave_idle_class, lower_process
 
 needs_linux = pytest.mark.skipif(not hasattr(os, "SCHED_IDLE") or not os.path.isdir("/proc/self/task"),
                                  reason="Linux scheduling classes and /proc")
@@ -38,6 +38,10 @@ def test_idle_process_moves_every_thread_to_the_idle_class_and_keeps_lowering():
         assert idle_process(child.pid) == len(tids)
         assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_IDLE}
         assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {min(before + 2, 19)}
+        if os.geteuid() == 0:  # unprivileged users may only where RLIMIT_NICE allows
+            assert leave_idle_class(child.pid) == len(tids)  # asked to stop: back to the normal class
+            assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_OTHER}
+            assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {min(before + 2, 19)}
     finally:
         child.communicate("")
     assert child.returncode == 0
@@ -47,4 +51,5 @@ def test_priority_helpers_on_a_gone_process_do_nothing():
     child = subprocess.Popen([sys.executable, "-c", "pass"])
     child.wait()
     assert idle_process(child.pid) == 0
+    assert leave_idle_class(child.pid) == 0
     assert lower_process(child.pid, 3) == 0

@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from commgen_swarm import cpu_cost
-from commgen_swarm.radio_losses import describe, overloaded, radio_losses
+from commgen_swarm.runtime import cpu_cost
+from commgen_swarm.runtime.radio_losses import describe, overloaded, radio_losses
 
 
 def test_overload_is_what_neither_the_window_nor_the_model_accounts_for():

@@ -19,7 +19,7 @@ import pytest
 
 import rerun as rr
 
-from commgen_swarm import wire
+from commgen_swarm.runtime import wire
 from commgen_swarm.simulator import ARRIVED, COLLIDED, Cases, SimConfig, Simulator
 from commgen_swarm.world.recorder import (
     Recorder,
@@ -302,7 +302,7 @@ def test_recorder_process_over_zenoh(tmp_path, ending):
 
     import zenoh
 
-    from commgen_swarm.zenoh_config import free_ports, session_config
+    from commgen_swarm.runtime.zenoh_config import free_ports, session_config
 
     (port,) = free_ports(1)
     endpoint = f"tcp/127.0.0.1:{port}"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from _runtime_helpers import child_pids, lanes, make_spec
-from commgen_swarm import security, wire
+from commgen_swarm.runtime import security, wire
 from commgen_swarm.world.launcher import Launcher
 
 
@@ -21,7 +21,7 @@ def _open(connect, credential=None, radio=False, timeout_ms=3000):
     """A client session that gives up after ``timeout_ms`` (raises) instead of retrying forever."""
     import zenoh
 
-    from commgen_swarm.zenoh_config import _set, session_config
+    from commgen_swarm.runtime.zenoh_config import _set, session_config
 
     conf = session_config(connect=connect, credential=credential, radio=radio)
     _set(conf, "connect/timeout_ms", timeout_ms)

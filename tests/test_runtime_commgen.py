@@ -18,7 +18,11 @@ def _xdg(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
 
 
-def test_commgen_lockstep_matches_batched_mask_model(tmp_path):
+@pytest.mark.parametrize("message_pose", [False, True])
+def test_commgen_lockstep_matches_batched_mask_model(tmp_path, message_pose):
+    """With ``message_pose`` the world's observation carries each talker's own pose and the
+    messages carry it on: the same trajectory as the harness, which appends the pose itself."""
+    from _commgen_fixtures import TINY
     from commgen_swarm.evaluation import rollout
     from commgen_swarm.generators import generate
     from commgen_swarm.model.policy import SwarmPolicy
@@ -26,7 +30,7 @@ def test_commgen_lockstep_matches_batched_mask_model(tmp_path):
     from commgen_swarm.simulator import SimConfig, Simulator
 
     ckpt = tmp_path / "ckpt"
-    SwarmPolicy(tiny_model(0)).save_pretrained(ckpt)
+    SwarmPolicy(tiny_model(0, TINY.model_copy(update={"message_pose": message_pose}))).save_pretrained(ckpt)
     cases = generate("random", 4, 1, 2)
     spec = make_spec(cases, ["commgen"] * 4, tmp_path / "run", seed=5,
                      # a long comm window costs nothing without loss (an agent acts once every peer is
@@ -56,7 +60,7 @@ def test_blackout_schedule_is_the_mask_models(dropout, seed):
     from commgen_swarm.generators import generate
     from commgen_swarm.model.policy import SwarmPolicy
     from commgen_swarm.policies.commgen import CommgenPolicy
-    from commgen_swarm.runtime_config import blackout_schedule
+    from commgen_swarm.runtime.config import blackout_schedule
     from commgen_swarm.simulator import SimConfig, Simulator
 
     cases = generate("random", 4, 1, seed)
@@ -80,7 +84,7 @@ def test_runtime_commgen_agent_uses_the_runs_command_limits(tmp_path):
     from commgen_swarm.agents.adapters import make_adapter
     from commgen_swarm.agent_model import AgentLimits
     from commgen_swarm.model.policy import SwarmPolicy
-    from commgen_swarm.runtime_config import RunSpec
+    from commgen_swarm.runtime.config import RunSpec
     from commgen_swarm.simulator import SimConfig
 
     SwarmPolicy(tiny_model(0)).save_pretrained(tmp_path / "ckpt")

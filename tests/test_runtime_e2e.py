@@ -184,7 +184,7 @@ def test_a_remote_viewer_receives_the_served_recording(tmp_path):
 
     import rerun as rr
 
-    from commgen_swarm.zenoh_config import free_ports
+    from commgen_swarm.runtime.zenoh_config import free_ports
 
     port, client_port = free_ports(2)
     rerun_cli = str(Path(sys.executable).with_name("rerun"))

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from _runtime_helpers import alive, child_pids, descendants, in_child, lanes, make_spec
-from commgen_swarm import wire
-from commgen_swarm.radio import LinkModel, merge_frames
-from commgen_swarm.runtime_config import NetworkSection, blackout_schedule
+from commgen_swarm.runtime import wire
+from commgen_swarm.runtime.radio import LinkModel, merge_frames
+from commgen_swarm.runtime.config import NetworkSection, blackout_schedule
 from commgen_swarm.world.launcher import Launcher
 
 REPO = Path(__file__).resolve().parent.parent
@@ -60,7 +60,7 @@ def _inject(spec) -> int:
     """A hostile process: garbage on every key of the run, for a few seconds."""
     import zenoh
 
-    from commgen_swarm.zenoh_config import session_config
+    from commgen_swarm.runtime.zenoh_config import session_config
 
     k, n = wire.Keys(spec.run_id), spec.n
     keys = [k.meta, k.state, k.events, k.outcome, k.end, k.radio_stats, k.radio_control]
@@ -135,7 +135,7 @@ def test_relay_merges_a_receivers_radio_frames_and_nothing_else():
 def test_relay_merges_only_whole_frames():
     """A Zenoh Fragment (id 0x06) reads to its datagram's end, so one ending in a radio trailer
     must never be merged with the frames after it; a Frame (0x05) may be."""
-    from commgen_swarm.radio import Relay
+    from commgen_swarm.runtime.radio import Relay
 
     relay = Relay(("127.0.0.1", 9), [0, 0], NetworkSection())
     try:
@@ -152,7 +152,7 @@ def test_relay_merges_only_whole_frames():
 def test_relay_holds_a_message_until_its_ticks_positions_decide_the_range():
     """Radio range: a message of a tick whose state has not reached the relay waits for it (with
     its link's later datagrams, in order); after STATE_WAIT_S the latest positions decide."""
-    from commgen_swarm.radio import STATE_WAIT_S, Relay
+    from commgen_swarm.runtime.radio import STATE_WAIT_S, Relay
 
     far, near = np.array([[0.0, 0.0], [9.0, 0.0]]), np.array([[0.0, 0.0], [4.0, 0.0]])
     frame = lambda tick, sender: bytes([0x05, 0, 0]) + wire.encode_radio(wire.Radio(tick, sender, np.ones(4)))  # noqa: E731
@@ -180,7 +180,7 @@ def test_relay_drops_a_message_past_its_lifetime_and_counts_it():
     """A message older than its lifetime (from its tick's state reaching the relay) is dropped and
     counted ``expired``, not delivered and not a loss of the loss model; a message of a tick whose
     state the relay has not seen is never judged expired."""
-    from commgen_swarm.radio import Relay
+    from commgen_swarm.runtime.radio import Relay
 
     net = NetworkSection(comm_window_ms=40.0)
     assert net.lifetime_s() == pytest.approx(0.065)
@@ -222,7 +222,7 @@ def test_agent_decodes_a_ticks_messages_by_number_format_and_rejects_the_bad_one
 
 
 def test_relay_settings_change_while_running():
-    from commgen_swarm.radio import Relay
+    from commgen_swarm.runtime.radio import Relay
 
     relay = Relay(("127.0.0.1", 9), [0, 0], NetworkSection(loss=0.1))
     try:
@@ -242,8 +242,8 @@ def _relay_between_two_radio_sessions(settings: NetworkSection, **relay_kw):
 
     import zenoh
 
-    from commgen_swarm.radio import Relay
-    from commgen_swarm.zenoh_config import free_ports, router_config, session_config
+    from commgen_swarm.runtime.radio import Relay
+    from commgen_swarm.runtime.zenoh_config import free_ports, router_config, session_config
 
     (udp,) = free_ports(1)
     router = zenoh.open(router_config([f"udp/127.0.0.1:{udp}"]))
@@ -299,8 +299,8 @@ def _relay_merge_probe() -> dict:
     merged into a few datagrams near the limit."""
     import zenoh
 
-    from commgen_swarm import radio
-    from commgen_swarm.zenoh_config import RADIO_RX_BUFFER_BYTES
+    from commgen_swarm.runtime import radio
+    from commgen_swarm.runtime.zenoh_config import RADIO_RX_BUFFER_BYTES
 
     sent_sizes = []
     merge = radio.merge_frames

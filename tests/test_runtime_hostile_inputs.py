@@ -12,8 +12,8 @@ import pytest
 from _runtime_helpers import child_pids, lanes, make_spec
 from commgen_swarm.agents.adapters import EchoAdapter
 from commgen_swarm.agents.agent_process import AgentProcess
-from commgen_swarm import wire
-from commgen_swarm.radio import CLIENTS_PER_LINK, Relay
+from commgen_swarm.runtime import wire
+from commgen_swarm.runtime.radio import CLIENTS_PER_LINK, Relay
 from commgen_swarm.world.launcher import Launcher
 from commgen_swarm.world.world_process import TELEMETRY_KEEP_TICKS, WorldProcess
 
@@ -129,7 +129,7 @@ def test_relay_and_recorder_reject_a_state_far_in_the_future():
 def test_relay_bounds_its_sockets_per_link_and_reaps_quiet_clients():
     """A flood from many source ports opens at most CLIENTS_PER_LINK upstream sockets per link;
     the rest is dropped and counted; clients the router never answered are reaped."""
-    import commgen_swarm.radio as radio
+    import commgen_swarm.runtime.radio as radio
 
     upstream = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     upstream.bind(("127.0.0.1", 0))
@@ -159,7 +159,7 @@ def _attacker(spec) -> int:
 
     import zenoh
 
-    from commgen_swarm.zenoh_config import session_config
+    from commgen_swarm.runtime.zenoh_config import session_config
 
     k = wire.Keys(spec.run_id)
     seen = []

@@ -9,9 +9,9 @@ import pytest
 
 from _runtime_helpers import child_pids, lanes, make_spec
 from commgen_swarm.agents.agent_process import AgentProcess
-from commgen_swarm import wire
-from commgen_swarm.radio import Relay
-from commgen_swarm.runtime_config import NetworkSection
+from commgen_swarm.runtime import wire
+from commgen_swarm.runtime.radio import Relay
+from commgen_swarm.runtime.config import NetworkSection
 from commgen_swarm.world.launcher import Launcher
 
 

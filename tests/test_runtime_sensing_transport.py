@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from _runtime_helpers import child_pids, lanes, make_spec
-from commgen_swarm import wire
-from commgen_swarm.zenoh_config import LOW_LATENCY_MAX_BYTES, free_ports, router_config, session_config
+from commgen_swarm.runtime import wire
+from commgen_swarm.runtime.zenoh_config import LOW_LATENCY_MAX_BYTES, free_ports, router_config, session_config
 from commgen_swarm.world.launcher import Launcher
 
 

@@ -6,7 +6,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from commgen_swarm import wire
+from commgen_swarm.runtime import wire
 
 N = 4
 

@@ -1,5 +1,5 @@
 """Property-based fuzz of every wire decoder and key parser (hypothesis): whatever the bytes or the
-key, a receiver sees a value or a :class:`~commgen_swarm.wire.WireError`, never another exception.
+key, a receiver sees a value or a :class:`~commgen_swarm.runtime.wire.WireError`, never another exception.
 
 Sized for CI (a few hundred examples per property, a few seconds in all); the long run is
 ``benchmarks/fuzz_wire.py``."""
@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from commgen_swarm import wire
+from commgen_swarm.runtime import wire
 from test_runtime_wire import N, _valid
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -26,10 +26,10 @@ import sys
 import time
 from pathlib import Path
 
-from commgen_swarm.multihost import (EndpointError, JoinFile, RADIO_PORT_OFFSET, endpoint, format_agents,
+from commgen_swarm.runtime.multihost import (EndpointError, JoinFile, RADIO_PORT_OFFSET, endpoint, format_agents,
                                      parse_agents, parse_endpoint)
-from commgen_swarm.priority import idle_process, lower_process
-from commgen_swarm.runtime_config import STARTED_FILE, RunSpec
+from commgen_swarm.runtime.priority import idle_process, lower_process
+from commgen_swarm.runtime.config import STARTED_FILE, RunSpec
 from commgen_swarm.world.launcher import (ROUTER_GRACE_S, Child, LaunchError, _one_line, _Parser, _wait_file, describe_exit,
                             fork_child, run_agent, run_relay, run_router)
 
@@ -80,7 +80,7 @@ def host_spec(jf: JoinFile, out: Path, sensing: str, relay_ports: list[int]) -> 
     update: dict = {"sensing_connect": [sensing], "out_dir": str(out)}
     folder = out / "credentials"
     if jf.credentials:
-        from commgen_swarm.security import write_credentials
+        from commgen_swarm.runtime.security import write_credentials
 
         update["credentials_dir"] = str(write_credentials(folder, dict(jf.credentials)))
     if jf.tls is not None:
@@ -104,7 +104,7 @@ def radio_security(spec: RunSpec, jf: JoinFile) -> dict | None:
     shows the launching host's radio router (None with security off)."""
     if not spec.security:
         return None
-    from commgen_swarm import security
+    from commgen_swarm.runtime import security
 
     return {"dictionary_file": str(Path(spec.credentials_dir) / security.DICTIONARY_FILE),
             "access_control": security.radio_acl(spec.run_id, spec.n, agents=jf.agents, upstream="tls"),
@@ -116,7 +116,7 @@ def probe_session(spec: RunSpec, name: str, timeout_s: float) -> int:
     (TLS and credential checked at its handshake); 0 when it opened within ``timeout_s``."""
     import zenoh
 
-    from commgen_swarm.zenoh_config import session_config
+    from commgen_swarm.runtime.zenoh_config import session_config
 
     conf = session_config(**spec.session_kwargs(name))
     conf.insert_json5("connect/timeout_ms", json.dumps(int(timeout_s * 1000)))
@@ -188,7 +188,7 @@ class Joiner:
                 signal.signal(s, h)
 
     def _run(self) -> int:
-        from commgen_swarm.zenoh_config import free_ports
+        from commgen_swarm.runtime.zenoh_config import free_ports
 
         jf = self.jf
         udp, *relay_ports = free_ports(1 + len(jf.agents))
@@ -200,7 +200,7 @@ class Joiner:
         preload(spec)  # heavy imports and weights once, before any fork
         import commgen_swarm.agents.agent_process  # noqa: F401
 
-        from commgen_swarm.security import host_relay
+        from commgen_swarm.runtime.security import host_relay
 
         probe = fork_child("probe", "probe", lambda: probe_session(spec, host_relay(jf.host), self.connect_timeout_s),
                            str(logs / "probe.log"))

@@ -14,7 +14,7 @@ here, then every child is forked; Zenoh sessions are opened only after the fork)
 
 Security (on unless ``--insecure``; docs/SECURITY.md): fresh credentials per run in
 ``<out>/credentials/`` (0600), user/password authentication on both routers and access-control
-rules by role (:mod:`commgen_swarm.security`).
+rules by role (:mod:`commgen_swarm.runtime.security`).
     relay    lossy UDP relay: one port per agent -> radio router UDP
     recorder world/recorder.py (Rerun .rrd + trajectory log)            [unless --no-record]
     world    world/world_process.py
@@ -45,7 +45,7 @@ launcher leaves no orphan.
 
 Across hosts (``--listen tls/ADDR:PORT --remote-agents 8-15``; docs/RUNTIME.md, "Across hosts"):
 the routers also listen on ``tls/ADDR:PORT`` (sensing) and ``PORT+1`` (radio), mutual TLS with a
-per-run CA (:mod:`commgen_swarm.tls`); those agents are left to ``commgen-swarm join`` on their
+per-run CA (:mod:`commgen_swarm.runtime.tls`); those agents are left to ``commgen-swarm join`` on their
 host (:mod:`world.join`), which reads ``<out>/join/host<k>.json``; the world waits for them
 (``--join-timeout``) and a remote agent whose liveliness token leaves is reported and fails the run.
 
@@ -73,11 +73,11 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from commgen_swarm.priority import idle_process, lower_own_priority, lower_process
-from commgen_swarm.radio_losses import describe as describe_radio_losses
-from commgen_swarm.radio_losses import radio_losses
-from commgen_swarm.runtime_config import STARTED_FILE, NetworkSection, RunSpec, RuntimeSection
-from commgen_swarm.zenoh_config import free_ports
+from commgen_swarm.runtime.priority import idle_process, leave_idle_class, lower_own_priority, lower_process
+from commgen_swarm.runtime.radio_losses import describe as describe_radio_losses
+from commgen_swarm.runtime.radio_losses import radio_losses
+from commgen_swarm.runtime.config import STARTED_FILE, NetworkSection, RunSpec, RuntimeSection
+from commgen_swarm.runtime.zenoh_config import free_ports
 
 _PR_SET_PDEATHSIG = 1
 LOST_FILE = "lost_agents.json"  # the world lists agents whose liveliness token left mid-run
@@ -169,16 +169,16 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
     """A Zenoh router until SIGTERM/SIGINT; ``radio_plane=False`` for the sensing router (not the
     radio plane's small buffers: it carries whole-swarm observations and states); ``low_latency``:
     Zenoh's low-latency transport with 32 KiB batches, see
-    :func:`commgen_swarm.zenoh_config.sensing_transport`; ``ready``: a file written once it
-    listens; ``security``: :func:`~commgen_swarm.zenoh_config.router_config`'s
+    :func:`commgen_swarm.runtime.zenoh_config.sensing_transport`; ``ready``: a file written once it
+    listens; ``security``: :func:`~commgen_swarm.runtime.zenoh_config.router_config`'s
     ``dictionary_file``, ``access_control`` and ``credential``; ``lockstep``: the radio plane's
     queues hold messages rather than drop them; ``tls``: the TLS files of a router serving (or
-    dialling) ``tls/`` endpoints (:func:`commgen_swarm.zenoh_config.tls_settings`)."""
+    dialling) ``tls/`` endpoints (:func:`commgen_swarm.runtime.zenoh_config.tls_settings`)."""
     import threading
 
     import zenoh
 
-    from commgen_swarm.zenoh_config import router_config
+    from commgen_swarm.runtime.zenoh_config import router_config
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -199,7 +199,7 @@ def router_security(spec: RunSpec, plane: str) -> dict | None:
     (None with security off)."""
     if not spec.security:
         return None
-    from commgen_swarm import security
+    from commgen_swarm.runtime import security
 
     folder = Path(spec.credentials_dir)
     if plane == "sensing":
@@ -235,7 +235,7 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
     """The lossy relay of this host's agents (``agents``, default all; ``name``: its credential;
     ``host``: a joining host's index, whose relay answers the world's ``host/<k>`` query and
     leaves the recorder's link counters to the launching host's relay)."""
-    from commgen_swarm.radio import Relay, serve
+    from commgen_swarm.runtime.radio import Relay, serve
 
     relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon(),
                   max_tick=spec.max_tick(), tombstones=spec.runtime.mode == "lockstep", agents=agents)
@@ -363,7 +363,7 @@ class Launcher:
         gRPC on that port, all interfaces (a remote viewer: ``rerun rerun+http://HOST:PORT/proxy``);
         viewer_url: it also streams to a viewer or server already running there; listen:
         (protocol, host, port) the routers also serve for joining hosts (sensing on port, radio
-        on port + 1; :mod:`commgen_swarm.multihost`), needed when the spec leaves agents to them."""
+        on port + 1; :mod:`commgen_swarm.runtime.multihost`), needed when the spec leaves agents to them."""
         if spec.remote_hosts() and listen is None:
             raise ValueError("agents on other hosts need --listen (the address they join)")
         if (serve_port is not None or viewer_url) and not record:
@@ -427,6 +427,10 @@ class Launcher:
         SIGKILL what is left."""
         for role in roles:
             group = self._running(role)
+            if self.spec.runtime.radio_idle:  # the idle class may not get the CPU to exit on a busy machine
+                for c in group:
+                    if c.name in ("radio_router", "relay"):
+                        leave_idle_class(c.pid)
             self._signal(group, sig)
             deadline = time.monotonic() + timeout
             while any(c.rc is None for c in group) and time.monotonic() < deadline:
@@ -470,7 +474,7 @@ class Launcher:
                 "expect_recorder": self.record, "telemetry_plans": self.record,
             })
             if spec.security:  # fresh credentials per run (0600 files in the run folder)
-                from commgen_swarm.security import make_credentials
+                from commgen_swarm.runtime.security import make_credentials
 
                 spec = spec.model_copy(update={"credentials_dir": str(make_credentials(
                     out, spec.n, spec.remote_hosts()))})
@@ -548,14 +552,14 @@ class Launcher:
         and {"sensing": [...], "radio": [...], "notes": [lines to print]}."""
         if self.listen is None:
             return spec, {"sensing": [], "radio": [], "notes": []}
-        from commgen_swarm import multihost
+        from commgen_swarm.runtime import multihost
 
         proto, host, port = self.listen
         sensing = multihost.endpoint(proto, host, port)
         radio = multihost.endpoint(proto, host, port + multihost.RADIO_PORT_OFFSET)
         host_tls = ca_pem = None
         if proto == "tls":
-            from commgen_swarm.tls import make_run_tls
+            from commgen_swarm.runtime.tls import make_run_tls
 
             folder = spec.credentials_dir or str(out / "credentials")
             files, host_tls, ca_pem = make_run_tls(folder, spec.run_id, host, spec.remote_hosts())
@@ -922,7 +926,7 @@ def parse_listen(ns) -> tuple[str, str, int] | None:
         if ns.remote_agents:
             raise LaunchError("--remote-agents needs --listen tls/ADDR:PORT (the address the other hosts join)")
         return None
-    from commgen_swarm.multihost import EndpointError, parse_endpoint
+    from commgen_swarm.runtime.multihost import EndpointError, parse_endpoint
 
     try:
         proto, host, port = parse_endpoint(ns.listen, ns.insecure)
@@ -952,7 +956,7 @@ def check_listen_port(host: str, port: int, flag_value: str) -> None:
 
 def _remote_spec(spec: RunSpec, ns) -> RunSpec:
     """The spec with ``--remote-agents`` groups (one remote host each) and ``--join-timeout``."""
-    from commgen_swarm.multihost import EndpointError, agent_hosts, parse_agents
+    from commgen_swarm.runtime.multihost import EndpointError, agent_hosts, parse_agents
 
     try:
         groups = [parse_agents(text, spec.n) for text in ns.remote_agents or []]
@@ -972,7 +976,7 @@ JOIN_TIMEOUT_S = 300.0  # a run with remote agents waits this long for them by d
 
 def main(argv: list[str] | None = None) -> int:
     """``commgen-swarm launch SCENARIO.yaml [--view] [--loss P] [--blackout D] ...``"""
-    from commgen_swarm.zenoh_config import add_zenoh_config_arg
+    from commgen_swarm.runtime.zenoh_config import add_zenoh_config_arg
 
     ap = _Parser(prog="commgen-swarm launch", description="run a scenario through the Zenoh swarm runtime")
     ap.add_argument("scenario", help="scenario YAML file")

@@ -6,7 +6,7 @@ Four modules, so the drawing code does not depend on the transport:
   strings) and logs them to a Rerun recording (a ``.rrd`` file always; a spawned viewer and/or a
   gRPC server for a remote viewer on request) and to the trajectory log;
 * :mod:`.trajectory_log` -- the JSON-lines trajectory log, written incrementally, and its reader;
-* :mod:`.recorder_node` -- :class:`RecorderNode` decodes each sample with ``commgen_swarm.wire``'s
+* :mod:`.recorder_node` -- :class:`RecorderNode` decodes each sample with ``commgen_swarm.runtime.wire``'s
   validators and calls the :class:`Recorder`;
 * this module -- the process entry point :func:`main` (``python -m commgen_swarm.world.recorder``):
   it opens a Zenoh session with the usual flags, subscribes to the runtime's topics and feeds the
@@ -112,7 +112,7 @@ def write_rejects(path: str | Path, counts: dict[str, int]) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from commgen_swarm.zenoh_config import add_zenoh_args
+    from commgen_swarm.runtime.zenoh_config import add_zenoh_args
 
     p = argparse.ArgumentParser(
         prog="python -m commgen_swarm.world.recorder",
@@ -151,8 +151,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import zenoh
 
-    from commgen_swarm import wire
-    from commgen_swarm.zenoh_config import session_config, zenoh_args_from
+    from commgen_swarm.runtime import wire
+    from commgen_swarm.runtime.zenoh_config import session_config, zenoh_args_from
 
     args = build_parser().parse_args(argv)
     if not log.handlers:  # a forked child may inherit a configured root logger: log to stderr anyway
@@ -192,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     node = RecorderNode(recorder, keys)
     credential = None
     if args.credential:
-        from commgen_swarm.security import load_credential
+        from commgen_swarm.runtime.security import load_credential
 
         try:
             credential = load_credential(Path(args.credential).parent, Path(args.credential).stem)

@@ -1,5 +1,5 @@
 """The recorder's node: turns the runtime's wire messages (key, payload) into :class:`Recorder`
-calls, validating each with :mod:`commgen_swarm.wire` and counting what it rejects; no Zenoh in here.
+calls, validating each with :mod:`commgen_swarm.runtime.wire` and counting what it rejects; no Zenoh in here.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from commgen_swarm.world.rerun_sink import Recorder
 class RecorderNode:
     """Turns the runtime's wire messages into :class:`Recorder` calls (no Zenoh in here).
 
-    ``handle_sample(key, payload)`` takes one sample of the keys in :class:`commgen_swarm.wire.Keys`
+    ``handle_sample(key, payload)`` takes one sample of the keys in :class:`commgen_swarm.runtime.wire.Keys`
     and returns True if it was recorded. Invalid messages (every ``WireError``, an agent id that
     differs from the key's, a tick far from the world's) are counted in :attr:`rejected` and
     dropped. Until the world's Meta has arrived (it gives N, dt, goals), other samples are held
@@ -31,7 +31,7 @@ class RecorderNode:
     KEEP_TICKS = 64
 
     def __init__(self, recorder: Recorder, keys, max_pending: int = 20000) -> None:
-        from commgen_swarm import wire
+        from commgen_swarm.runtime import wire
 
         self.wire = wire
         self.recorder = recorder

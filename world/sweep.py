@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from commgen_swarm.radio_losses import OVERLOAD_WARN_FRACTION
+from commgen_swarm.runtime.radio_losses import OVERLOAD_WARN_FRACTION
 from commgen_swarm.world.launcher import Launcher, add_run_args, new_run_id, overrides_from, spec_from_scenario
 
 
@@ -130,7 +130,7 @@ def sweep(scenario: str, losses, blackouts, runs: int, out: Path, network: dict,
 
 def overload_warning(row: dict, configured) -> str | None:
     """A warning when a level's delivered fraction is below what its configured loss explains:
-    more than :data:`~commgen_swarm.radio_losses.OVERLOAD_WARN_FRACTION` of the expected messages
+    more than :data:`~commgen_swarm.runtime.radio_losses.OVERLOAD_WARN_FRACTION` of the expected messages
     lost to overload (``configured``: each run's fraction the loss model dropped)."""
     over = row.get("overload")
     if over is None or over <= OVERLOAD_WARN_FRACTION:

@@ -52,12 +52,13 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from commgen_swarm import wire
-from commgen_swarm.foreign_threads import kept
+from commgen_swarm.runtime import wire
+from commgen_swarm.runtime.foreign_threads import kept
+from commgen_swarm.observation import shared_pose
 from commgen_swarm.policies.registry import COMMUNICATING_POLICIES, PRIVILEGED_POLICIES
-from commgen_swarm.runtime_config import STARTED_FILE, RunSpec, in_radio_range, radio_listen_range
+from commgen_swarm.runtime.config import STARTED_FILE, RunSpec, in_radio_range, radio_listen_range
 from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, STATUS_NAMES, TIMED_OUT, Simulator
-from commgen_swarm.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
+from commgen_swarm.runtime.zenoh_config import add_zenoh_args, session_config, zenoh_args_from
 
 _DEBUG = bool(os.environ.get("COMMGEN_DEBUG_TIMING"))  # per-tick timing lines in the world's log
 RADIO_REJOIN_S = 3.0  # start-up: a radio session unseen this long after the last arrival is reopened
@@ -413,7 +414,7 @@ class WorldProcess:
         """``[8, 9] (host0: 8-9)``: agents, and which joining host each belongs to."""
         if not self.spec.remote_hosts():
             return str(agents)
-        from commgen_swarm.multihost import format_agents
+        from commgen_swarm.runtime.multihost import format_agents
 
         by: dict[str, list[int]] = {}
         for i in agents:
@@ -493,6 +494,7 @@ class WorldProcess:
                 self.awaited = 0
             self._publish_state(state_pub)
             obs = sim.observations()[0]
+            pose = shared_pose(sim.state.position[0], sim.state.heading[0], sim.state.velocity[0])  # talkers' own
             active = sim.state.active[0]
             priv = wire.Privileged.from_world_state(sim.state) if self.expert.any() else None
             on_grid = not lockstep and t != first_tick  # realtime: the grid starts once everyone acted once
@@ -517,7 +519,8 @@ class WorldProcess:
                         t, i, obs[i], bool(active[i]), priv if (self.expert[i] and active[i]) else None,
                         budget=budget, deadline=wall_deadline,
                         peers=np.flatnonzero(hears[i]).tolist() if ranged else None,
-                        near=np.flatnonzero(near[i]).tolist() if (ranged and near is not None) else None))))
+                        near=np.flatnonzero(near[i]).tolist() if (ranged and near is not None) else None,
+                        pose=pose[i] if self.talker[i] else None))))
             for i, payload in msgs:
                 obs_pubs[i].put(payload)
             t_obs_done = time.monotonic()

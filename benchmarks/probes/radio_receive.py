@@ -43,7 +43,7 @@ def _cpu_s(pid: int) -> float:
 def _router(port: int, stop) -> None:
     import zenoh
 
-    from commgen_swarm.zenoh_config import router_config
+    from commgen_swarm.runtime.zenoh_config import router_config
 
     with zenoh.open(router_config([f"udp/127.0.0.1:{port}"])):
         stop.wait()
@@ -52,8 +52,8 @@ def _router(port: int, stop) -> None:
 def _subscriber(port: int, mode: str, ready, stop, result) -> None:
     import zenoh
 
-    from commgen_swarm import wire
-    from commgen_swarm.zenoh_config import session_config
+    from commgen_swarm.runtime import wire
+    from commgen_swarm.runtime.zenoh_config import session_config
 
     ses = zenoh.open(session_config(radio=True, connect=[f"udp/127.0.0.1:{port}"]))
     count = [0]
@@ -92,8 +92,8 @@ def _publisher(port: int, bursts: int) -> None:
     import numpy as np
     import zenoh
 
-    from commgen_swarm import wire
-    from commgen_swarm.zenoh_config import session_config
+    from commgen_swarm.runtime import wire
+    from commgen_swarm.runtime.zenoh_config import session_config
 
     ses = zenoh.open(session_config(radio=True, connect=[f"udp/127.0.0.1:{port}"]))
     pubs = [ses.declare_publisher(f"t/radio/{j}", reliability=zenoh.Reliability.BEST_EFFORT, express=True)
@@ -110,7 +110,7 @@ def _publisher(port: int, bursts: int) -> None:
 
 def measure(mode: str, bursts: int) -> tuple[int, float]:
     """(messages received, subscriber CPU seconds while the publisher ran)."""
-    from commgen_swarm.zenoh_config import free_ports
+    from commgen_swarm.runtime.zenoh_config import free_ports
 
     port = free_ports(1)[0]
     stop, ready, result = mp.Event(), mp.Event(), mp.Queue()

@@ -1,5 +1,5 @@
 """Probe: what a direct Zenoh callback costs per message with and without keeping the receive
-thread's Python state (commgen_swarm.foreign_threads).
+thread's Python state (commgen_swarm.runtime.foreign_threads).
 
     .venv/bin/python benchmarks/probes/thread_state.py          # both, alternately, twice
 
@@ -19,7 +19,7 @@ PORT = 17448
 def _one(keep: bool) -> float:
     import zenoh
 
-    from commgen_swarm.foreign_threads import keep_thread_state
+    from commgen_swarm.runtime.foreign_threads import keep_thread_state
 
     def conf(**kw):
         c = zenoh.Config()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from commgen_swarm.runtime_config import RunSpec
+from commgen_swarm.runtime.config import RunSpec
 
 JOIN_DIR = "join"
 JOIN_VERSION = 1
@@ -153,7 +153,7 @@ def write_join_files(spec: RunSpec, out_dir: str | Path, sensing: str, radio: st
         agents = spec.agents_on(k)
         creds = {}
         if spec.security:
-            from commgen_swarm import security
+            from commgen_swarm.runtime import security
 
             for name in [*(f"agent{i}" for i in agents), *security.host_names(k)]:
                 creds[name] = spec.credential(name)[1]

@@ -10,12 +10,12 @@ off) and the router's UDP endpoint::
 Each agent gets its own relay port, so link ``i`` *is* agent ``i``: the per-link counters name the
 agent. One upstream socket is kept per (port, client address), so a reconnecting client gets a
 fresh Zenoh link. Exactly what "loss p" means is documented in
-:mod:`commgen_swarm.runtime_config`: the loss model applies to the router -> receiver leg, one
+:mod:`commgen_swarm.runtime.config`: the loss model applies to the router -> receiver leg, one
 datagram per (message, receiver), so p is the per-receiver loss.
 
-A radio datagram is recognised by the trailer of its payload (:func:`commgen_swarm.wire.radio_trailer`:
+A radio datagram is recognised by the trailer of its payload (:func:`commgen_swarm.runtime.wire.radio_trailer`:
 the payload ends the datagram), which carries the message's tick and sender: blackouts are decided
-by that tick (:func:`~commgen_swarm.runtime_config.blackout_schedule`, computed once per setting,
+by that tick (:func:`~commgen_swarm.runtime.config.blackout_schedule`, computed once per setting,
 the mask model's definition), and the radio range by the sender's and receiver's positions at that
 tick (from the world's state). The world publishes a tick's state before its observations, but
 on the sensing plane, so a message can reach the relay first: with a radio range on, a datagram
@@ -45,8 +45,8 @@ open handshake (4 small datagrams, sent once) fails under loss, so none is dropp
 relay is *armed* (the world's first tick, or ``arm_after_s`` for standalone use), and those
 shorter than ``exempt_below_bytes`` (handshake
 and keep-alive frames) are never dropped. Settings can change while running (a
-:data:`~commgen_swarm.wire.Keys.radio_control` message, or :meth:`Relay.update`); per-link
-counters are published on :data:`~commgen_swarm.wire.Keys.radio_stats`.
+:data:`~commgen_swarm.runtime.wire.Keys.radio_control` message, or :meth:`Relay.update`); per-link
+counters are published on :data:`~commgen_swarm.runtime.wire.Keys.radio_stats`.
 
 Why one file of ~800 lines: the radio plane's socket side (relay, router links, delivery) and
 its loss decisions (:class:`LossDecider`, socket-free and tested alone) are one data path whose
@@ -68,10 +68,10 @@ import time
 
 import numpy as np
 
-from commgen_swarm import wire
-from commgen_swarm.runtime_config import NetworkSection, blackout_schedule, in_radio_range
+from commgen_swarm.runtime import wire
+from commgen_swarm.runtime.config import NetworkSection, blackout_schedule, in_radio_range
 from commgen_swarm.seeding import mix_seed
-from commgen_swarm.zenoh_config import RADIO_KEEP_ALIVE, RADIO_LEASE_MS, RADIO_RX_BUFFER_BYTES
+from commgen_swarm.runtime.zenoh_config import RADIO_KEEP_ALIVE, RADIO_LEASE_MS, RADIO_RX_BUFFER_BYTES
 
 _RECV = 65535
 KEEPALIVE_S = RADIO_LEASE_MS / RADIO_KEEP_ALIVE / 1000.0  # Zenoh's own keep-alive interval here
@@ -662,7 +662,7 @@ def merge_frames(items: list, limit: int) -> list[tuple[bytes, object]]:
     wakes up for (one per burst instead of one per message), not which messages it gets.
     Anything else (handshake, keep-alive, a fragment of a large message, foreign datagrams) goes
     out alone, unchanged. Every receiver must read datagrams of ``limit`` bytes: the radio
-    sessions' receive buffer is set to it (:data:`~commgen_swarm.zenoh_config.RADIO_RX_BUFFER_BYTES`);
+    sessions' receive buffer is set to it (:data:`~commgen_swarm.runtime.zenoh_config.RADIO_RX_BUFFER_BYTES`);
     a receiver configured with a smaller one would cut merged datagrams short."""
     out: list[tuple[bytes, object]] = []
     run: list[bytes] = []
@@ -695,7 +695,7 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
     if run_id is not None:
         import zenoh
 
-        from commgen_swarm.zenoh_config import session_config
+        from commgen_swarm.runtime.zenoh_config import session_config
 
         keys = wire.Keys(run_id)
         session = zenoh.open(session_config(**(zenoh_kwargs or {})))
@@ -744,8 +744,8 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m commgen_swarm.radio --upstream 127.0.0.1:7448 --ports 9000,9001 ...``"""
-    from commgen_swarm.zenoh_config import add_zenoh_args, zenoh_args_from
+    """``python -m commgen_swarm.runtime.radio --upstream 127.0.0.1:7448 --ports 9000,9001 ...``"""
+    from commgen_swarm.runtime.zenoh_config import add_zenoh_args, zenoh_args_from
 
     ap = argparse.ArgumentParser(prog="commgen-swarm-relay", description=__doc__.split("\n")[0])
     ap.add_argument("--upstream", required=True, help="router UDP endpoint host:port")

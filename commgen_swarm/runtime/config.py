@@ -29,7 +29,7 @@ Blackouts (the paper's dropout experiment) remove *every* radio message of exact
 horizon (:func:`episode_horizon`); which ticks is drawn once per run from ``blackout_seed``
 (:func:`blackout_schedule`) -- the same definition and the same draws as the batched simulator's
 mask model (``CommgenPolicy(dropout=d, seed=blackout_seed)``, first episode). The relay decides by
-the tick carried in each message (its trailer, see :mod:`commgen_swarm.wire`), never by the last
+the tick carried in each message (its trailer, see :mod:`commgen_swarm.runtime.wire`), never by the last
 tick it saw, so a message is blacked out exactly when its own tick is.
 
 Radio range (``radio_range_m``, off by default): a message is delivered only to receivers whose
@@ -280,7 +280,7 @@ class RunSpec(BaseModel):
         "(the runtime's own settings override it: see docs/SECURITY.md)")
     tls: dict[str, str] | None = Field(
         None, description="this host's TLS files for a run across hosts: {ca, cert, key} paths "
-        "(commgen_swarm.tls); None on one host")
+        "(commgen_swarm.runtime.tls); None on one host")
     agent_hosts: list[int] = Field(
         default_factory=list, description="[N] where each agent runs: -1 the launching host, k "
         "remote host k (a `join`); empty: every agent on the launching host")
@@ -298,7 +298,7 @@ class RunSpec(BaseModel):
                                self.timeout_ratio, self.dt)
 
     def session_kwargs(self, name: str, radio_agent: int | None = None) -> dict:
-        """The :func:`~commgen_swarm.zenoh_config.session_config` keywords of process ``name``
+        """The :func:`~commgen_swarm.runtime.zenoh_config.session_config` keywords of process ``name``
         (world, agent<i>, recorder, relay, operator): the sensing router, or with ``radio_agent``
         agent i's radio endpoint (its relay port); the run's Zenoh config file; the process's
         credential (security on)."""
@@ -324,7 +324,7 @@ class RunSpec(BaseModel):
         run's security is off)."""
         if not self.security or self.credentials_dir is None:
             return None
-        from commgen_swarm.security import load_credential
+        from commgen_swarm.runtime.security import load_credential
 
         return load_credential(self.credentials_dir, name)
 
@@ -339,10 +339,10 @@ class RunSpec(BaseModel):
     def sensing_low_latency(self) -> bool:
         """Whether this run's sensing sessions ask for Zenoh's low-latency transport: asked for
         (``runtime.low_latency``) and every message fits (the largest for N agents,
-        :func:`commgen_swarm.wire.sensing_payload_bound`, below
-        :data:`~commgen_swarm.zenoh_config.LOW_LATENCY_MAX_BYTES`, the transport does not fragment)."""
-        from commgen_swarm.wire import sensing_payload_bound
-        from commgen_swarm.zenoh_config import LOW_LATENCY_MAX_BYTES
+        :func:`commgen_swarm.runtime.wire.sensing_payload_bound`, below
+        :data:`~commgen_swarm.runtime.zenoh_config.LOW_LATENCY_MAX_BYTES`, the transport does not fragment)."""
+        from commgen_swarm.runtime.wire import sensing_payload_bound
+        from commgen_swarm.runtime.zenoh_config import LOW_LATENCY_MAX_BYTES
 
         return self.runtime.low_latency and sensing_payload_bound(self.n) <= LOW_LATENCY_MAX_BYTES
 

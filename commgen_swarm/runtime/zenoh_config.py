@@ -112,8 +112,8 @@ def session_config(
 ) -> zenoh.Config:
     """A Zenoh config: loopback-friendly, no scouting, no shared memory, no timestamps.
     ``credential``: (user, password) this session authenticates with (a run's, see
-    :mod:`commgen_swarm.security`); ``tls``: the run's CA and this host's certificate and key
-    (``{"ca", "cert", "key"}`` paths, :mod:`commgen_swarm.tls`) for its ``tls/`` links.
+    :mod:`commgen_swarm.runtime.security`); ``tls``: the run's CA and this host's certificate and key
+    (``{"ca", "cert", "key"}`` paths, :mod:`commgen_swarm.runtime.tls`) for its ``tls/`` links.
 
     radio=True adds the radio-plane transport settings (batching off, lease 10 s, 10 keep-alives
     per lease); low_latency=True (sensing sessions only) Zenoh's low-latency transport
@@ -175,7 +175,7 @@ def sensing_transport(conf: zenoh.Config) -> zenoh.Config:
     busy cores that thread hop was most of an action's trip: at 64 agents, from an agent's put to
     the world's callback, p50 7.5 -> 0.6 ms, p99 28 -> 12 ms; at 16 agents p50 1.4 -> 0.3 ms.
     It does not fragment: batches of :data:`LOW_LATENCY_BATCH_BYTES`, every message of a run below
-    :data:`LOW_LATENCY_MAX_BYTES` (:meth:`commgen_swarm.runtime_config.RunSpec.sensing_low_latency`
+    :data:`LOW_LATENCY_MAX_BYTES` (:meth:`commgen_swarm.runtime.config.RunSpec.sensing_low_latency`
     checks a run's). A link whose other end does not ask for it uses Zenoh's usual transport."""
     _set(conf, "transport/unicast/lowlatency", True)
     _set(conf, "transport/unicast/qos/enabled", False)
@@ -216,7 +216,7 @@ def router_config(listen, radio: bool = True, config_file: str | None = None, co
         raise ValueError("only the sensing router (radio_buffers=False) may use the low-latency transport")
     conf = session_config("router", listen=listen, connect=connect, config_file=config_file,
                           low_latency=low_latency, credential=credential, tls=tls)
-    # authentication and access control (a run's: commgen_swarm.security); a session without a
+    # authentication and access control (a run's: commgen_swarm.runtime.security); a session without a
     # credential in the dictionary is refused, every message filtered by its sender's role
     if dictionary_file is not None:
         _set(conf, "transport/auth/usrpwd/dictionary_file", str(dictionary_file))

@@ -91,7 +91,7 @@ import msgpack
 import numpy as np
 
 from commgen_swarm.episode import STATUS_NAMES
-from commgen_swarm.observation import OBS_DIM
+from commgen_swarm.observation import OBS_DIM, POSE_DIM
 
 PROTOCOL_VERSION = 1
 MAX_AGENTS = 1024
@@ -120,7 +120,7 @@ def limits(n: int = MAX_AGENTS) -> dict[str, int]:
         "outcome": 1024 + n * 16,
         "end": 256,
         "rejoin": 64 + n * 3,
-        "obs": 320 + _state_limit(n) + n * 3,
+        "obs": 384 + _state_limit(n) + n * 3,  # 64 of it for the optional pose
         "act": 128,
         "telemetry": 512 + MAX_PLAN * 8 + n * 3,
         "radio": 64 + MAX_MESSAGE_DIM * 4 + RADIO_MIN_PAYLOAD,
@@ -625,6 +625,7 @@ class Obs:
     deadline: float | None = None  # that deadline on the world's wall clock (time.time())
     peers: list[int] | None = None  # radio range on: the peers in range this tick
     near: list[int] | None = None  # radio range on: the peers to subscribe to (listen range)
+    pose: np.ndarray | None = None  # [5] the agent's own shared-frame pose (observation.shared_pose)
 
 
 def encode_obs(m: Obs) -> bytes:
@@ -639,13 +640,15 @@ def encode_obs(m: Obs) -> bytes:
     for name in ("peers", "near"):
         if getattr(m, name) is not None:
             body[name] = [int(j) for j in getattr(m, name)]
+    if m.pose is not None:
+        body["pose"] = _bin(m.pose, "f8")
     return _pack("obs", body)
 
 
 def decode_obs(payload, n: int, key_agent: int | None = None) -> Obs:
     n = _n(n)
     o = _unpack(payload, "obs", {"tick", "agent", "obs", "active"},
-                {"state", "budget", "deadline", "peers", "near"})
+                {"state", "budget", "deadline", "peers", "near", "pose"})
     agent = _int(o, "agent", 0, n - 1)
     _agent_matches(agent, key_agent)
     lists = {}
@@ -659,7 +662,8 @@ def decode_obs(payload, n: int, key_agent: int | None = None) -> Obs:
                active=_bool(o, "active"),
                state=_decode_priv(o["state"], n) if "state" in o else None,
                budget=_float(o, "budget", -3600.0, 3600.0) if "budget" in o else None,
-               deadline=_float(o, "deadline", 0.0) if "deadline" in o else None, **lists)
+               deadline=_float(o, "deadline", 0.0) if "deadline" in o else None,
+               pose=_arr(o, "pose", "f8", (POSE_DIM,)) if "pose" in o else None, **lists)
 
 
 @dataclass

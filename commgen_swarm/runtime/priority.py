@@ -71,3 +71,18 @@ def idle_process(pid: int) -> int:
     if policy is None:
         return 0
     return _for_each_thread(pid, lambda tid: os.sched_setscheduler(tid, policy, os.sched_param(0)))
+
+
+def leave_idle_class(pid: int) -> int:
+    """Move every thread of ``pid`` from ``SCHED_IDLE`` back to the normal class, keeping its
+    nice value, so that a process asked to stop gets the CPU to do it while the machine is
+    saturated (an idle-class process may wait for seconds). Linux lets an unprivileged user do
+    this only within its ``RLIMIT_NICE``; elsewhere nothing changes. Returns how many threads moved."""
+    if getattr(os, "SCHED_IDLE", None) is None:
+        return 0
+
+    def normal(tid: int) -> None:
+        if os.sched_getscheduler(tid) == os.SCHED_IDLE:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+    return _for_each_thread(pid, normal)
