@@ -59,8 +59,13 @@ def _scene(num_agents: int, seed: int, warm_steps: int = 5):
 
 def time_commgen_decision(policy, num_agents: int, decisions: int, seed: int = 0) -> np.ndarray:
     """Seconds per decision of agent 0 given the messages of the other agents: [decisions]."""
+    from commgen_swarm.observation import shared_pose
+
     sim = _scene(num_agents, seed)
     obs = sim.observations()[0]
+    if policy.input_dim > obs.shape[-1]:  # a message_pose model: each agent's own shared-frame pose too
+        st = sim.state
+        obs = policy.inputs(obs, shared_pose(st.position[0], st.heading[0], st.velocity[0]))
     ctrl = policy.agent_controller(0, seed)
     peers = [policy.agent_controller(j, seed) for j in range(1, num_agents)]
     received = np.stack([p.message(obs[j + 1]) for j, p in enumerate(peers)])

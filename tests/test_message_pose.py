@@ -69,9 +69,10 @@ def test_pose_needs_pair_geometry_and_messages_need_the_pose():
         model.encode(obs)
 
 
-def test_per_agent_form_equals_swarm_form_with_the_pose():
+@pytest.mark.parametrize("shield", [None, {}])  # the filter reads the observation only
+def test_per_agent_form_equals_swarm_form_with_the_pose(shield):
     policy = SwarmPolicy(tiny_model(config=POSE_TINY), InferenceConfig(euler_steps=1, guidance_weight=2.0,
-                                                                      message_hold=3))
+                                                                      message_hold=3, shield=shield))
     assert policy.input_dim == 13 and policy.message_dim == 8 + 13
     n, seed, rng = 4, 3, np.random.default_rng(2)
     policy.reset(n, seed=seed)
@@ -86,6 +87,8 @@ def test_per_agent_form_equals_swarm_form_with_the_pose():
             senders = [j for j in range(n) if j != i and mask[i, j]]
             per_agent.append(c.act(inputs[i], messages[senders], senders=senders))
         np.testing.assert_allclose(np.stack(per_agent), swarm, atol=1e-5, rtol=1e-5)
+    if shield is not None:
+        assert policy.shield_interventions == sum(c.shield_interventions for c in controllers)
     with torch.no_grad():  # and the NumPy network's aggregation is the torch module's
         x = torch.as_tensor(inputs, dtype=torch.float32)[None]
         _, m_bar, _ = policy.model.encode(x, torch.as_tensor(mask)[None])

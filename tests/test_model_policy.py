@@ -216,10 +216,19 @@ def test_shipped_checkpoint_loads_and_acts():
 
     policy = SwarmPolicy.from_pretrained(shipped_checkpoint())
     obs = random_observations(np.random.default_rng(0), 1, 6)[0]
+    pose = np.random.default_rng(1).uniform(-3, 3, (6, 5))
     policy.reset(6, seed=0)
-    a = policy.act(obs)
+    if policy.input_dim > 8:  # the shipped default's messages carry the pose: asked for in one line
+        with pytest.raises(ValueError, match="pass pose="):
+            policy.act(obs)
+    a = policy.act(obs, pose=pose if policy.input_dim > 8 else None)
     assert a.shape == (6, 2) and np.all(np.isfinite(a))
     assert np.all(a[:, 0] >= 0) and np.all(a[:, 0] <= obs[:, 2] + 1e-9)
+    local = SwarmPolicy.from_pretrained(shipped_checkpoint("commgen-local"))  # observations only
+    local.reset(6, seed=0)
+    assert local.input_dim == 8 and np.all(np.isfinite(local.act(obs)))
+    with pytest.raises(ValueError, match="does not use"):
+        local.act(obs, pose=pose)
 
 
 def test_agent_controllers_share_one_numpy_network_until_the_weights_change():

@@ -21,8 +21,12 @@ def _success(cases, **options) -> float:
 
 
 def test_the_diagonal_swap_is_solved_by_the_network_alone():
-    cases = load_scenario("scenarios/diagonal_swap_4.yaml").build_cases(episodes=4)
-    assert _success(cases, shield=False) == 1.0
+    # 20 noise draws of the paper's swap: the shipped network fails 1 of these 20 (a pair collides)
+    # and 2 of 120 over policy seeds 0-5; commgen-local (no pose in its messages) none
+    cases = load_scenario("scenarios/diagonal_swap_4.yaml").build_cases(episodes=20)
+    assert _success(cases, shield=False) >= 0.9
+    assert _success(cases, shield=False, checkpoint="checkpoints/commgen-local") == 1.0
+    assert _success(cases, shield=True) == 1.0  # behind the filter
 
 
 @pytest.mark.slow

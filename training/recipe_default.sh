@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The whole recipe of checkpoints/commgen-default, start to end (CPU, about 55 min on 2 cores):
+# The whole recipe of checkpoints/commgen-default (and, on the way, commgen-local), start to end
+# (CPU, about 1 h 40 min on 2 cores):
 #   bash training/recipe_default.sh            # then ship it with training/ship_checkpoint.py (last line)
 # Every step skips what already exists, so a killed run picks up where it stopped (training
 # itself resumes from its output_dir/latest). Run nothing else heavy meanwhile: two torch jobs on
@@ -70,7 +71,27 @@ relabel_n8 runs/m1-dagger6n/held 802 200 0.5 50 8 0.0 data/dagger_r8_n8
 relabel_n8 runs/m1-dagger6n/held 803 120 0.3 40 16 0.0 data/dagger_r8_n16
 relabel_n8 runs/m1-dagger6n/held 804 200 0.3 50 4 0.95 data/dagger_r8_n4drop
 train training/configs/stage8.yaml runs/m1-dagger7
-echo "done: runs/m1-dagger7/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/m1-dagger7/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
+# stage 8 ships as checkpoints/commgen-local (messages of observations only):
+#   python -m commgen_swarm.training.ship_checkpoint runs/m1-dagger7/final checkpoints/commgen-local --refine-without-messages --message-hold 20 --noise-scale 0.5
+# the shared-frame pose in the messages (beyond the paper: ModelConfig.message_pose): stage 8 with the
+# pose's new input columns at zero, a fine-tune on stage 8's data, then two DAgger rounds in which the
+# pose network alone (noise 0.5, held messages) drove
+ship() { have "$2" || "$PY" -m commgen_swarm.training.ship_checkpoint "$1" "$2" --refine-without-messages --message-hold 20 --noise-scale 0.5; }
+have runs/pose-init/final || "$PY" -m commgen_swarm.training.pose_init runs/m1-dagger7/final runs/pose-init/final
+train training/configs/stage8_pose.yaml runs/pose1
+ship runs/pose1/final runs/pose1/ns05
+relabel_n8 runs/pose1/ns05 1101 300 0.8 50 4 0.0 data/dagger_p1_n4nc
+relabel_n8 runs/pose1/ns05 1103 120 0.3 40 16 0.0 data/dagger_p1_n16
+relabel_n8 runs/pose1/ns05 1102 200 0.5 50 8 0.0 data/dagger_p1_n8
+relabel_n8 runs/pose1/ns05 1104 200 0.3 50 4 0.95 data/dagger_p1_n4drop
+train training/configs/stage8_pose2.yaml runs/pose2
+ship runs/pose2/final runs/pose2/ns05
+relabel_n8 runs/pose2/ns05 1201 300 0.8 50 4 0.0 data/dagger_p2_n4nc
+relabel_n8 runs/pose2/ns05 1203 160 0.3 40 16 0.0 data/dagger_p2_n16
+relabel_n8 runs/pose2/ns05 1202 250 0.5 50 8 0.0 data/dagger_p2_n8
+relabel_n8 runs/pose2/ns05 1204 150 0.3 50 4 0.95 data/dagger_p2_n4drop
+train training/configs/stage8_pose3.yaml runs/pose3
+echo "done: runs/pose3/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/pose3/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
 # stage 9 (tried, not shipped: it bought nothing on the validation seeds; model card): the same from runs/m1-dagger7/final with
 #   seeds 901 (300 eps, nc 0.8, 4 agents), 903 (160, nc 0.3, 16 agents), 902 (250, nc 0.5, 8 agents)
 #   -> data/dagger_r9_n4nc, _n16, _n8; then: commgen-swarm train training/configs/stage9.yaml

@@ -160,22 +160,41 @@ class SwarmPolicy:
             self._held = self._held[index]
 
     def act(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
-            active: np.ndarray | None = None) -> np.ndarray:
+            active: np.ndarray | None = None, pose: np.ndarray | None = None) -> np.ndarray:
         """Swarm form. observations [N, 8]; comm_mask [N, N] bool or None; active [N] bool or None
-        (inactive agents keep their plan and get zeros) -> actions [N, 2] float64."""
+        (inactive agents keep their plan and get zeros); pose [N, 5] the agents' shared-frame
+        poses, needed by a ``message_pose`` model (:meth:`inputs`) -> actions [N, 2] float64."""
         obs = np.asarray(observations)[None]
         mask = None if comm_mask is None else np.asarray(comm_mask, dtype=bool)[None]
         act = None if active is None else np.asarray(active, dtype=bool)[None]
-        return self.act_batch(obs, mask, act)[0]
+        return self.act_batch(obs, mask, act, None if pose is None else np.asarray(pose)[None])[0]
+
+    def inputs(self, observations: np.ndarray, pose: np.ndarray | None = None) -> np.ndarray:
+        """What the network reads per agent: observations [..., 8], and for a ``message_pose``
+        model the shared-frame poses [..., 5] (``observation.shared_pose``: x, y, heading, v_x,
+        v_y) after them; inputs that already have the pose ([..., 13]) pass as they are."""
+        observations = np.asarray(observations, dtype=np.float64)
+        width = observations.shape[-1]
+        if width == self.input_dim and pose is None:
+            return observations
+        if width == 8 and self.input_dim > 8:
+            if pose is None:
+                raise ValueError("this checkpoint's messages carry the sender's pose (message_pose): pass "
+                                 "pose=[..., 5] ([x, y, heading, v_x, v_y] in a frame all agents share), or "
+                                 "use checkpoints/commgen-local, whose messages need none")
+            return np.concatenate([observations, np.asarray(pose, dtype=np.float64)], axis=-1)
+        raise ValueError(f"observations must be [..., 8]{' (+ pose [..., 5])' if self.input_dim > 8 else ''}, "
+                         f"got [..., {width}]{' and a pose this checkpoint does not use' if pose is not None else ''}")
 
     def act_batch(self, observations: np.ndarray, comm_mask: np.ndarray | None = None,
-                  active: np.ndarray | None = None) -> np.ndarray:
+                  active: np.ndarray | None = None, pose: np.ndarray | None = None) -> np.ndarray:
         """Batched form. observations [B, N, 8]; comm_mask [B, N, N] bool or None (all links);
-        active [B, N] bool or None (all) -> actions [B, N, 2] float64 (zeros where inactive).
+        active [B, N] bool or None (all); pose [B, N, 5] (a ``message_pose`` model's; :meth:`inputs`)
+        -> actions [B, N, 2] float64 (zeros where inactive).
         Every agent, active or not, sends its message (done agents are still obstacles); only the
         episodes with an active agent are computed, and the aggregation only for active agents.
         Runs on the NumPy network (:meth:`fast_network`), the per-agent form's."""
-        observations = np.asarray(observations, dtype=np.float64)
+        observations = self.inputs(observations, pose)
         b, n, _ = observations.shape
         if self._plans is None or self._plans.shape[:2] != (b, n):
             self.reset(n, self._seed, b)
@@ -321,16 +340,24 @@ class AgentController:
         self._cache = (key, obs.copy(), features, self._net.messages(features, obs[None]))
         return self._cache[1:]
 
-    def message(self, observation: np.ndarray) -> np.ndarray:
-        """obs [8] -> message m_i [d_m] float32."""
-        return self._encode(observation)[2][0].copy()
+    def message(self, observation: np.ndarray, pose: np.ndarray | None = None) -> np.ndarray:
+        """obs [8] (and the agent's shared-frame pose [5] for a ``message_pose`` model, or the
+        two as one [13]) -> message m_i [d_m] float32."""
+        return self._encode(self._inputs(observation, pose))[2][0].copy()
 
-    def act(self, observation: np.ndarray, received: np.ndarray | None = None, senders=None) -> np.ndarray:
-        """obs [8], received [k, d_m] messages of the peers heard this step (k may be 0, or None),
-        senders [k] their agent indices (needed with ``message_hold``) -> action [2] float64 within
-        the agent model's limits. The swarm form's decision (:func:`decide`) for one row."""
+    def _inputs(self, observation, pose):
+        if pose is None and np.size(observation) == self.policy.input_dim:
+            return observation  # the common case, without a copy
+        return self.policy.inputs(np.asarray(observation, dtype=np.float64).reshape(-1), pose)
+
+    def act(self, observation: np.ndarray, received: np.ndarray | None = None, senders=None,
+            pose: np.ndarray | None = None) -> np.ndarray:
+        """obs [8] (+ pose [5], as in :meth:`message`), received [k, d_m] messages of the peers
+        heard this step (k may be 0, or None), senders [k] their agent indices (needed with
+        ``message_hold``) -> action [2] float64 within the agent model's limits. The swarm form's
+        decision (:func:`decide`) for one row."""
         net, inference = self._net, self.policy.inference
-        obs, features, own = self._encode(observation)
+        obs, features, own = self._encode(self._inputs(observation, pose))
         rec = np.zeros((0, own.shape[1]), np.float32) if received is None else \
             np.asarray(received, dtype=np.float32).reshape(-1, own.shape[1])
         if inference.message_hold > 0:
@@ -382,7 +409,7 @@ def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.nd
     if len(obs) == 1 and command_is_safe(obs[0], commands[0, 0], commands[0, 1], float(last_speed[0]),
                                          inference.shield):
         return plans, commands, np.zeros(1, dtype=bool)  # the filter's test in plain floats
-    commands, replaced = shield_commands(obs, commands, last_speed, limits, inference.shield)
+    commands, replaced = shield_commands(obs[:, :8], commands, last_speed, limits, inference.shield)  # (no pose)
     return plans, commands, replaced
 
 
