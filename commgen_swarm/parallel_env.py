@@ -8,7 +8,9 @@
 
 Observations are the paper's 8-number local observations; actions are ``[speed, heading
 change]`` (clipped by the agent model). Rewards follow the reference environment: +1 on arrival,
--0.25 on collision, 0 otherwise. ``infos[agent]["global_reference"]`` carries the privileged g_i.
+-0.25 on collision, 0 otherwise. ``infos[agent]["global_reference"]`` carries the privileged g_i,
+``infos[agent]["pose"]`` the agent's own shared-frame pose (what ``checkpoints/commgen-default``'s
+messages carry: ``SwarmPolicy.act(obs, mask, pose=...)``).
 Spaces are Gymnasium ``Box`` es: observations unbounded float32 [8]; actions
 ``[0, max_speed] x [-max_heading_change, max_heading_change]`` (a command above an agent's own
 v_pref is clipped by the simulator). Needs the ``env`` extra (pettingzoo, gymnasium); passes
@@ -24,6 +26,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from commgen_swarm.generators import generate
+from commgen_swarm.observation import shared_pose
 from commgen_swarm.simulator import ACTIVE, ARRIVED, COLLIDED, TIMED_OUT, SimConfig, Simulator
 
 REWARD_AT_GOAL = 1.0
@@ -94,4 +97,7 @@ class SwarmParallelEnv(ParallelEnv):
 
     def _infos(self, agents: list[str]) -> dict:
         g = self.sim.global_reference()[0]
-        return {a: {"global_reference": g[i]} for i, a in enumerate(self.possible_agents) if a in agents}
+        st = self.sim.state
+        pose = shared_pose(st.position[0], st.heading[0], st.velocity[0])
+        return {a: {"global_reference": g[i], "pose": pose[i]}
+                for i, a in enumerate(self.possible_agents) if a in agents}

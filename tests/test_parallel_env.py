@@ -42,3 +42,26 @@ def test_pettingzoo_parallel_api():
     env.reset(seed=1)
     assert env.observation_space("agent_0").shape == (8,)
     assert env.action_space("agent_2").contains(np.array([1.0, 0.1], np.float32))
+
+
+def test_the_shipped_policy_drives_the_env_with_the_pose_from_infos():
+    """``infos[agent]["pose"]`` is what the shipped network's messages carry: with it, the
+    shipped policy solves the head-on swap that go-to-goal crashes in."""
+    from commgen_swarm.model.policy import SwarmPolicy
+
+    env = SwarmParallelEnv("pair_swap", 2, distance=6.0)
+    obs, infos = env.reset(seed=0)
+    policy = SwarmPolicy.from_pretrained("checkpoints/commgen-default")
+    policy.reset(2, seed=0)
+    total = {a: 0.0 for a in env.possible_agents}
+    for _ in range(300):
+        if not env.agents:
+            break
+        names = env.possible_agents
+        o = np.stack([obs.get(a, np.zeros(8, np.float32)) for a in names])
+        pose = np.stack([infos[a]["pose"] if a in infos else np.zeros(5) for a in names])
+        actions = policy.act(o, pose=pose, active=np.array([a in env.agents for a in names]))
+        obs, rewards, _, _, infos = env.step({a: actions[i] for i, a in enumerate(names) if a in env.agents})
+        for a, r in rewards.items():
+            total[a] += r
+    assert total == {"agent_0": 1.0, "agent_1": 1.0}

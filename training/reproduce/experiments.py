@@ -129,8 +129,10 @@ METHODS = [
            eval_options={"guidance_weight": 0.0}, trained_as="proposed"),
     Method("paper", "Proposed, the paper's configuration to the letter (checkpoints/commgen-paper, 1 training "
            "seed, not retrained here)", "shipped", checkpoint="commgen-paper", paper="Proposed"),
-    Method("shipped", "Proposed, shipped checkpoint (+ DAgger, not retrained here)", "shipped",
-           eval_options={"shield": False}),
+    Method("shipped", "Proposed, shipped checkpoint (+ DAgger beyond 4 agents, the pose in its messages; not "
+           "retrained here)", "shipped", eval_options={"shield": False}),
+    Method("shipped_local", "Proposed, commgen-local (the shipped recipe without the pose; not retrained here)",
+           "shipped", checkpoint="commgen-local", eval_options={"shield": False}),
     Method("shipped_shield", "Proposed, shipped checkpoint + local safety filter (beyond the paper)", "shipped",
            eval_options={"shield": True}),
     Method("bc", "Decentralized BC", "bc", train={"kind": "decentralized"}, paper="Decentralized BC"),
