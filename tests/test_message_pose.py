@@ -113,3 +113,49 @@ def test_pose_init_starts_from_the_same_function(tmp_path):
     for policy, x in ((source, inputs[:, :8]), (grown, inputs)):
         policy.reset(4, seed=1)
     np.testing.assert_allclose(grown.act(inputs), source.act(inputs[:, :8]), atol=1e-6)
+
+
+def test_relay_places_the_senders_nearest_neighbour_exactly():
+    from commgen_swarm.observation import nearest_neighbours
+
+    inputs, (pos, vel, heading, goal, radii) = _scene(np.random.default_rng(7), n=6)
+    f = pair_geometry(inputs[:, None], inputs[None], relay=True)          # [N, N, 27]
+    assert f.shape == (6, 6, 27)
+    np.testing.assert_allclose(f[..., :22], pair_geometry(inputs[:, None], inputs[None]), atol=1e-12)
+    nearest, _, _ = nearest_neighbours(pos, radii)
+    e_par, e_perp, _ = ego_basis(pos, heading, goal)
+    for i in range(6):
+        for j in range(6):
+            k = nearest[j]
+            q, w = pos[k] - pos[i], vel[k] - vel[i]
+            np.testing.assert_allclose(f[i, j, 22:24] * 5, [q @ e_par[i], q @ e_perp[i]], atol=1e-9)
+            np.testing.assert_allclose(f[i, j, 24:26], [w @ e_par[i], w @ e_perp[i]], atol=1e-9)
+    moved, _ = _scene(np.random.default_rng(7), n=6, turn=-0.7, shift=(-12.0, 40.0))
+    np.testing.assert_allclose(pair_geometry(moved[:, None], moved[None], relay=True), f, atol=1e-9)
+    with pytest.raises(ValueError, match="needs message_pose"):
+        ModelConfig(relay_neighbours=True)
+
+
+def test_relay_forms_agree(tmp_path):
+    from commgen_swarm.training.pose_init import main
+
+    config = POSE_TINY.model_copy(update={"relay_neighbours": True})
+    policy = SwarmPolicy(tiny_model(config=config), InferenceConfig(euler_steps=1, guidance_weight=2.0))
+    n, rng = 4, np.random.default_rng(9)
+    policy.reset(n, seed=2)
+    controllers = [policy.agent_controller(i, 2) for i in range(n)]
+    for _ in range(3):
+        inputs, _ = _scene(rng, n=n)
+        swarm = policy.act(inputs)
+        messages = np.stack([c.message(o) for c, o in zip(controllers, inputs)])
+        per_agent = [c.act(inputs[i], messages[[j for j in range(n) if j != i]]) for i, c in enumerate(controllers)]
+        np.testing.assert_allclose(np.stack(per_agent), swarm, atol=1e-5, rtol=1e-5)
+    # a pose checkpoint grows the relay's columns at zero: the same function
+    source = SwarmPolicy(tiny_model(config=POSE_TINY), InferenceConfig(euler_steps=1))
+    source.save_pretrained(tmp_path / "pose")
+    assert main([str(tmp_path / "pose"), str(tmp_path / "relay"), "--relay"]) == 0
+    grown = SwarmPolicy.from_pretrained(tmp_path / "relay")
+    assert grown.model.config.relay_neighbours
+    for p in (source, grown):
+        p.reset(n, seed=1)
+    np.testing.assert_allclose(grown.act(inputs), source.act(inputs), atol=1e-6)

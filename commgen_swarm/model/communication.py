@@ -38,6 +38,7 @@ POSE_DIM = 5
 """``ModelConfig.message_pose``: the sender's pose in a frame every agent shares,
 ``[p_x, p_y, heading, v_x, v_y]`` (commgen_swarm.observation.shared_pose), after its raw observation."""
 POSE_FEATURE_DIM = 9
+RELAY_FEATURE_DIM = 5
 
 
 def raw_dim(config: ModelConfig) -> int:
@@ -52,13 +53,15 @@ def pair_feature_dim(config: ModelConfig) -> int:
     """Pair features I and alpha see besides the two learned messages."""
     if not config.pair_geometry:
         return 0
-    return PAIR_FEATURE_DIM + (POSE_FEATURE_DIM if config.message_pose else 0)
+    return (PAIR_FEATURE_DIM + (POSE_FEATURE_DIM if config.message_pose else 0)
+            + (RELAY_FEATURE_DIM if config.relay_neighbours else 0))
 
 
-def pair_geometry(o_i, o_j):
+def pair_geometry(o_i, o_j, relay: bool = False):
     """Features of the ordered pair (receiver i, sender j) from their raw observations [..., 8]
     (broadcastable; NumPy arrays, torch tensors, or one pair as two 8-float lists) -> [..., 13]
-    (with the shared-frame pose after each observation, [..., 13] -> [..., 22]: :func:`pose_geometry`):
+    (with the shared-frame pose after each observation, [..., 13] -> [..., 22]: :func:`pose_geometry`;
+    and ``relay``, [..., 27]: :func:`relay_geometry`):
 
     ``[|p_i| - |p_j|, |v_i| - |v_j|, |v_i + R v_j|, cos t, sin t, cos(t + phi_j), sin(t + phi_j),
     g_x / 5, g_y / 5, r_j, v_pref_j, d_j / 5, |p_i| / 5]``
@@ -84,7 +87,33 @@ def pair_geometry(o_i, o_j):
     ]
     if len(cols_i) > RAW_DIM:
         features += pose_geometry(xp, cols_i, cols_j)
+        if relay:
+            features += relay_geometry(xp, cols_i, cols_j)
     return xp.stack(features)
+
+
+def relay_geometry(xp, cols_i, cols_j) -> list:
+    """``ModelConfig.relay_neighbours`` (beyond the paper): where the sender's nearest neighbour
+    is, from the sender's observation of it and the two poses, in i's ego frame, 5 columns:
+
+    ``[q_par / 5, q_perp / 5, w_par, w_perp, (|q| - r_i) / 5]``
+
+    q = (p_j + R_j p_nb) - p_i the neighbour's position relative to i, w = (v_j + R_j v_nb) - v_i
+    its velocity relative to i, with R_j the rotation of j's ego frame into the shared one. This
+    tells i about agents j sees, whether or not they talk (non-cooperative agents). A sender with
+    no neighbour relays a point 20 m behind itself."""
+    _, phi_i, _, r_i = cols_i[:4]
+    _, phi_j, _, _, nb_x, nb_y, nv_x, nv_y = cols_j[:RAW_DIM]
+    x_i, y_i, h_i, vx_i, vy_i = cols_i[RAW_DIM:RAW_DIM + POSE_DIM]
+    x_j, y_j, h_j, vx_j, vy_j = cols_j[RAW_DIM:RAW_DIM + POSE_DIM]
+    frame_j = h_j - phi_j
+    cj, sj = xp.cos(frame_j), xp.sin(frame_j)
+    qx, qy = x_j + cj * nb_x - sj * nb_y - x_i, y_j + sj * nb_x + cj * nb_y - y_i
+    wx, wy = vx_j + cj * nv_x - sj * nv_y - vx_i, vy_j + sj * nv_x + cj * nv_y - vy_i
+    frame_i = h_i - phi_i
+    c, s = xp.cos(frame_i), xp.sin(frame_i)
+    return [(c * qx + s * qy) / 5.0, (c * qy - s * qx) / 5.0, c * wx + s * wy, c * wy - s * wx,
+            (xp.norm2(qx, qy) - r_i) / 5.0]
 
 
 def pose_geometry(xp, cols_i, cols_j) -> list:
@@ -151,6 +180,7 @@ class InteractionEncoder(nn.Module):
         super().__init__()
         h, d = config.comm_hidden, config.message_dim
         self.message_dim, self.pair_geometry = d, config.pair_geometry
+        self.relay = config.relay_neighbours
         width = 2 * d + pair_feature_dim(config)
         self.interaction = mlp([width, h, h, config.comm_dim])
         self.compatibility = mlp([width, h, 1])
@@ -161,7 +191,7 @@ class InteractionEncoder(nn.Module):
         d = self.message_dim
         parts = [m_i[..., :d], m_j[..., :d]]
         if self.pair_geometry:
-            parts.append(pair_geometry(m_i[..., d:], m_j[..., d:]))
+            parts.append(pair_geometry(m_i[..., d:], m_j[..., d:], self.relay))
         pair = torch.cat(parts, dim=-1)
         return self.interaction(pair), self.compatibility(pair)[..., 0]
 
@@ -244,7 +274,7 @@ class CommunicationModule(nn.Module):
             pre = own_part[:, :, None, :] + peer_part[:, None, :, :]   # [B, N, N, 2h]
             if enc.pair_geometry:
                 raw = messages[..., d:]
-                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[:, :, None, :], raw[:, None, :, :])) @ w_first[:, 2 * d:].T
+                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[:, :, None, :], raw[:, None, :, :]), enc.relay) @ w_first[:, 2 * d:].T
         else:
             bi, ni = receivers
             received = ~eye[ni]                                         # [M, N]
@@ -253,7 +283,7 @@ class CommunicationModule(nn.Module):
             pre = own_part[bi, ni][:, None, :] + peer_part[bi]           # [M, N, 2h]
             if enc.pair_geometry:
                 raw = messages[..., d:]
-                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[bi, ni][:, None, :], raw[bi])) @ w_first[:, 2 * d:].T
+                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[bi, ni][:, None, :], raw[bi]), enc.relay) @ w_first[:, 2 * d:].T
         return enc.pooled(torch.nn.functional.silu(pre), received)
 
     def forward(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None,

@@ -32,6 +32,9 @@ class ModelConfig(BaseModel):
     message_pose: bool = Field(False, description="beyond the paper: a message also carries the sender's pose "
                                "in a frame all agents share (position, heading, velocity), and I, alpha see the "
                                "pair's exact relative geometry from the two poses (needs pair_geometry)")
+    relay_neighbours: bool = Field(False, description="beyond the paper: I and alpha also see where the sender's "
+                                   "nearest neighbour is relative to the receiver (from the sender's observation "
+                                   "and the two poses; communication.relay_geometry; needs message_pose)")
     field_hidden: int = Field(256, gt=0, description="hidden width of the velocity field u")
     field_layers: int = Field(3, ge=1, description="residual blocks of the velocity field")
     tau_embed_dim: int = Field(32, gt=0, description="sinusoidal embedding of tau (even)")
@@ -44,6 +47,8 @@ class ModelConfig(BaseModel):
     def _pose_needs_pair_geometry(self) -> "ModelConfig":
         if self.message_pose and not self.pair_geometry:
             raise ValueError("message_pose needs pair_geometry: the pose travels beside the raw observation")
+        if self.relay_neighbours and not self.message_pose:
+            raise ValueError("relay_neighbours needs message_pose: the sender's neighbour is placed through the poses")
         return self
 
     @property

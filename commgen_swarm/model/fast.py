@@ -23,7 +23,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from commgen_swarm.model.communication import PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM, pair_geometry
+from commgen_swarm.model.communication import (PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM, RELAY_FEATURE_DIM,
+                                               pair_geometry)
 from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
@@ -77,12 +78,14 @@ def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) 
 _FLOATS_BELOW = 9  # one receiver with fewer senders: its pair geometry in plain floats
 
 
-def _one_receiver_geometry(o_i: np.ndarray, o_j: np.ndarray) -> np.ndarray:
+def _one_receiver_geometry(o_i: np.ndarray, o_j: np.ndarray, relay: bool = False) -> np.ndarray:
     """:func:`pair_geometry` of one receiver o_i [8] and k senders o_j [k, 8] -> [k, 13] float32,
     evaluated on plain floats (float64, then rounded): for the per-agent form's few senders that is
     a fifth of the time of NumPy's per-call overhead on [k]-long arrays."""
     mine = o_i.tolist()
-    return np.array([pair_geometry(mine, theirs) for theirs in o_j.tolist()], dtype=np.float32).reshape(len(o_j), PAIR_FEATURE_DIM + (POSE_FEATURE_DIM if len(mine) > RAW_DIM else 0))
+    width = PAIR_FEATURE_DIM + ((POSE_FEATURE_DIM + (RELAY_FEATURE_DIM if relay else 0)) if len(mine) > RAW_DIM else 0)
+    return np.array([pair_geometry(mine, theirs, relay) for theirs in o_j.tolist()],
+                    dtype=np.float32).reshape(len(o_j), width)
 
 
 class FastNetwork:
@@ -96,6 +99,7 @@ class FastNetwork:
         comm = model.communication
         self.message_dim = model.config.message_dim
         self.pair = model.config.pair_geometry
+        self.relay = model.config.relay_neighbours
         self.message = _mlp_weights(comm.message_encoder.net)
         self.interaction = _mlp_weights(comm.interaction_encoder.interaction)
         self.compatibility = _mlp_weights(comm.interaction_encoder.compatibility)
@@ -141,7 +145,7 @@ class FastNetwork:
         w_first, _, _ = self._pair_first_stacked()
         pre = (messages[..., :d] @ w_first[d:2 * d])[li]                    # [M, N, 2h]
         if self.pair:
-            pre += pair_geometry(messages[li, ni][:, None, d:], messages[li][..., d:]) @ w_first[2 * d:]
+            pre += pair_geometry(messages[li, ni][:, None, d:], messages[li][..., d:], self.relay) @ w_first[2 * d:]
         return self._aggregate(messages[li, ni], pre, received)
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray,
@@ -154,9 +158,9 @@ class FastNetwork:
         x = peers[..., :d]
         if self.pair:
             if own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
-                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:])[None]
+                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay)[None]
             else:
-                geometry = pair_geometry(own[:, None, d:], peers[..., d:])
+                geometry = pair_geometry(own[:, None, d:], peers[..., d:], self.relay)
             x = np.concatenate([x, geometry], axis=-1)
         return self._aggregate(own, x @ w_first[d:], received)
 
