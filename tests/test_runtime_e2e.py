@@ -155,8 +155,10 @@ def test_cpu_priorities_serve_the_world_first_then_the_agents_then_the_radio(tmp
                     seen[c.name] = os.getpriority(os.PRIO_PROCESS, c.pid)
                     classes[c.name] = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{c.pid}/task")}
                     if c.role == "agent":
-                        io_threads[c.name] = {os.getpriority(os.PRIO_PROCESS, int(t))
-                                              for t in os.listdir(f"/proc/{c.pid}/task") if int(t) != c.pid}
+                        others = {os.getpriority(os.PRIO_PROCESS, int(t))
+                                  for t in os.listdir(f"/proc/{c.pid}/task") if int(t) != c.pid}
+                        if others:  # (an agent shutting down may have closed its Zenoh threads already)
+                            io_threads[c.name] = others
                 except OSError:
                     pass
 
