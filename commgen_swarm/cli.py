@@ -153,7 +153,7 @@ def cmd_eval(args) -> int:
                        "dropout": dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
                        "euler_steps": args.euler_steps, "warm_start": args.warm_start,
                        "warm_start_tau": args.warm_start_tau, "message_hold": args.message_hold,
-                       "rereference_plans": args.rereference_plans,
+                       "rereference_plans": args.rereference_plans, "held_pose_dt": args.held_pose_dt,
                        "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages}
             if options["shield"] is None and sc is not None:  # the flags win over the scenario file
                 options["shield"] = sc.commgen_options().get("shield")
@@ -287,6 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--message-hold", type=int, default=None,
                    help="commgen: steps a peer's last message stands in for it when no newer one arrives "
                    "(0: only this step's, the paper; default: the checkpoint's)")
+    p.add_argument("--held-pose-dt", type=float, default=None,
+                   help="commgen, message_pose: a held message's position moves on by its velocity x age x this "
+                   "many seconds (0: kept as sent; default: the checkpoint's)")
     p.add_argument("--warm-start-tau", type=float, default=None,
                    help="commgen: tau the warm start refines from (default: the checkpoint's, else alpha = 1 - 1/S)")
     p.add_argument("--rereference-plans", action=argparse.BooleanOptionalAction, default=None,

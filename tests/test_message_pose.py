@@ -69,10 +69,11 @@ def test_pose_needs_pair_geometry_and_messages_need_the_pose():
         model.encode(obs)
 
 
-@pytest.mark.parametrize("shield", [None, {}])  # the filter reads the observation only
-def test_per_agent_form_equals_swarm_form_with_the_pose(shield):
+@pytest.mark.parametrize("shield, held_pose_dt", [(None, 0.0), ({}, 0.0), (None, 0.1)])  # the filter reads the observation only
+def test_per_agent_form_equals_swarm_form_with_the_pose(shield, held_pose_dt):
     policy = SwarmPolicy(tiny_model(config=POSE_TINY), InferenceConfig(euler_steps=1, guidance_weight=2.0,
-                                                                      message_hold=3, shield=shield))
+                                                                      message_hold=3, shield=shield,
+                                                                      held_pose_dt=held_pose_dt))
     assert policy.input_dim == 13 and policy.message_dim == 8 + 13
     n, seed, rng = 4, 3, np.random.default_rng(2)
     policy.reset(n, seed=seed)
@@ -159,3 +160,17 @@ def test_relay_forms_agree(tmp_path):
     for p in (source, grown):
         p.reset(n, seed=1)
     np.testing.assert_allclose(grown.act(inputs), source.act(inputs), atol=1e-6)
+
+
+def test_held_poses_move_on_at_their_velocity():
+    from commgen_swarm.model.communication import extrapolate_held
+
+    d = 4
+    m = np.zeros((2, 3, d + 13), dtype=np.float32)
+    m[..., d + 8:d + 13] = [1.0, 2.0, 0.5, 0.3, -0.2]      # x, y, heading, v_x, v_y
+    ages = np.array([[0, 5, 20], [1, 0, 2]])
+    out = extrapolate_held(m.copy(), ages, d, 0.1)
+    np.testing.assert_allclose(out[..., d + 8], 1.0 + 0.3 * ages * 0.1, atol=1e-6)
+    np.testing.assert_allclose(out[..., d + 9], 2.0 - 0.2 * ages * 0.1, atol=1e-6)
+    np.testing.assert_array_equal(out[..., :d + 8], m[..., :d + 8])       # nothing else moves
+    np.testing.assert_array_equal(out[..., d + 10:], m[..., d + 10:])

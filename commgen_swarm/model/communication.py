@@ -92,6 +92,15 @@ def pair_geometry(o_i, o_j, relay: bool = False):
     return xp.stack(features)
 
 
+def extrapolate_held(messages, ages, message_dim: int, dt: float):
+    """``InferenceConfig.held_pose_dt``: held messages [..., k, d_m] (float32, changed in place) of
+    ages [..., k] steps have their shared-frame position moved on by their velocity x age x dt
+    (constant velocity); the same arithmetic in the batched and the per-agent forms."""
+    at = message_dim + RAW_DIM  # the pose: [x, y, heading, v_x, v_y]
+    messages[..., at:at + 2] += messages[..., at + 3:at + 5] * (ages * dt)[..., None]
+    return messages
+
+
 def relay_geometry(xp, cols_i, cols_j) -> list:
     """``ModelConfig.relay_neighbours`` (beyond the paper): where the sender's nearest neighbour
     is, from the sender's observation of it and the two poses, in i's ego frame, 5 columns:

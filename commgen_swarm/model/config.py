@@ -93,6 +93,10 @@ class InferenceConfig(BaseModel):
         0, ge=0, description="a peer's last message stands in for it for up to this many steps when no newer "
         "one arrives (0: the paper, only this step's messages; beyond the paper)"
     )
+    held_pose_dt: float = Field(
+        0.0, ge=0.0, description="message_pose with message_hold: a held message's position is moved on by its "
+        "velocity x its age in steps x this many seconds (constant velocity; 0: kept as it was sent; beyond the paper)"
+    )
     refine_without_messages: bool = Field(
         True, description="no message received: refine the warm-started plan with the unconditioned field "
         "(False: execute the shifted plan as is)"

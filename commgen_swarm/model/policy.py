@@ -42,7 +42,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from commgen_swarm.agent_model import AgentLimits
-from commgen_swarm.model.communication import raw_dim
+from commgen_swarm.model.communication import extrapolate_held, raw_dim
 from commgen_swarm.model.config import InferenceConfig, ModelConfig
 from commgen_swarm.model.fast import plan_step as fast_plan_step
 from commgen_swarm.model.network import CommGenModel
@@ -243,7 +243,11 @@ class SwarmPolicy:
         self._held_age[bi[rows], ri[rows], senders] = 0
         usable = self._held_age[bi, ri] <= self.inference.message_hold
         usable[np.arange(len(ri)), ri] = False
-        return net.aggregate_pairs(messages[li, ri], self._held[bi, ri], usable)
+        held = self._held[bi, ri]                                   # [M, N, d_m] (a copy)
+        if self.inference.held_pose_dt > 0 and self.model.config.message_pose:
+            extrapolate_held(held, np.where(usable, self._held_age[bi, ri], 0), self.model.config.message_dim,
+                             self.inference.held_pose_dt)
+        return net.aggregate_pairs(messages[li, ri], held, usable)
 
     def _draw_noise(self, bi: np.ndarray, ri: np.ndarray, draw: np.ndarray) -> np.ndarray:
         """Starting noise [M, K, 2] float32 of the rows (episode bi, agent ri) that draw (zeros
@@ -327,7 +331,13 @@ class AgentController:
         self._held = {j: e for j, e in self._held.items() if e[1] <= hold and j != self.agent_index}
         if not self._held:
             return received[:0]
-        return np.stack([self._held[j][0] for j in sorted(self._held)])
+        order = sorted(self._held)
+        held = np.stack([self._held[j][0] for j in order])
+        dt = self.policy.inference.held_pose_dt
+        if dt > 0 and self.policy.model.config.message_pose:
+            ages = np.array([self._held[j][1] for j in order], dtype=np.int64)
+            extrapolate_held(held, ages, self.policy.model.config.message_dim, dt)
+        return held
 
     def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """obs [8] -> (obs [8] float64, features [1, F], message [1, d_m]), cached per observation
