@@ -19,7 +19,7 @@ import pytest
 from _runtime_helpers import alive, child_pids, descendants, in_child, lanes, make_spec
 from commgen_swarm.runtime import wire
 from commgen_swarm.runtime.radio import LinkModel, merge_frames
-from commgen_swarm.runtime.config import NetworkSection, blackout_schedule
+from commgen_swarm.runtime.config import STARTED_FILE, NetworkSection, blackout_schedule
 from commgen_swarm.world.launcher import Launcher
 
 REPO = Path(__file__).resolve().parent.parent
@@ -73,6 +73,10 @@ def _inject(spec) -> int:
                 wire.encode_radio(wire.Radio(10_000, 0, np.ones(16))),
                 wire.encode_radio_control({"loss": 2.0}), wire.encode_radio_control({"bogus": 1}),
                 msgpack.packb({"v": 1, "t": "end", "tick": "x", "reason": 1})]
+    started = Path(spec.out_dir) / STARTED_FILE  # the world writes it once every process is up
+    t_wait = time.monotonic() + 60.0
+    while not started.exists() and time.monotonic() < t_wait:  # (a slow start-up used to eat the window)
+        time.sleep(0.05)
     with zenoh.open(session_config(connect=spec.sensing_connect)) as ses:
         time.sleep(1.0)  # tick 0 is over: the stale action can no longer be taken for real
         t_end = time.monotonic() + 2.0
