@@ -174,3 +174,56 @@ def test_ship_checkpoint_copies_weights_and_the_filter_stays_outside(tmp_path):
         ship_main([str(tmp_path / "ship"), str(tmp_path / "bad"), "--noise-scale", "-1"])
     with pytest.raises(SystemExit, match="not a checkpoint folder"):
         ship_main([str(tmp_path / "nothing"), str(tmp_path / "x")])
+
+
+def test_weight_average_follows_its_closed_form():
+    from commgen_swarm.training.train import WeightAverage
+    from _commgen_fixtures import tiny_model
+
+    model = tiny_model()
+    start = [p.detach().clone() for p in model.parameters()]
+    average = WeightAverage(model, decay=0.9)
+    targets = []
+    for k in range(3):  # move the weights, then average: d_k = min(0.9, (1 + k) / (10 + k))
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(1.0)
+        targets.append([p.detach().clone() for p in model.parameters()])
+        average.update(model)
+    expected = start
+    for k, weights in enumerate(targets):
+        d = min(0.9, (1 + k) / (10 + k))
+        expected = [d * e + (1 - d) * w for e, w in zip(expected, weights)]
+    for got, want in zip(average.shadow.parameters(), expected):
+        torch.testing.assert_close(got, want)
+    assert not any(p.requires_grad for p in average.shadow.parameters())
+
+
+def test_weight_average_is_what_is_saved_and_resumes_exactly(tmp_path, data):
+    full = tiny_config(tmp_path / "a", steps=40, checkpoint_every=20, ema_decay=0.95)
+    train(full, data=data, progress=False)
+    plain = tiny_config(tmp_path / "p", steps=40, checkpoint_every=20)
+    train(plain, data=data, progress=False)
+    a = load_file(str(tmp_path / "a" / "run" / "final" / "model.safetensors"))
+    p = load_file(str(tmp_path / "p" / "run" / "final" / "model.safetensors"))
+    # the same optimisation (same seed): the average lags the plain weights it averages
+    raw = {k[4:]: v for k, v in load_file(str(tmp_path / "a" / "run" / "latest" / "trainer_state.safetensors")).items()
+           if k.startswith("raw.")}
+    for k in p:
+        torch.testing.assert_close(raw[k], p[k], atol=1e-6, rtol=1e-5)
+    moved = [k for k in p if k.startswith("velocity_field.") and not torch.allclose(a[k], p[k])]
+    assert moved, "the saved weights are the plain ones, not their average"
+    # resumed after step 20 with the average: the same final average
+    import shutil
+
+    (tmp_path / "b" / "run").mkdir(parents=True)
+    shutil.copytree(tmp_path / "a" / "run" / "checkpoints" / "step_0000020", tmp_path / "b" / "run" / "latest")
+    train(tiny_config(tmp_path / "b", steps=40, checkpoint_every=20, ema_decay=0.95), data=data, progress=False)
+    b = load_file(str(tmp_path / "b" / "run" / "final" / "model.safetensors"))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=1e-6, rtol=1e-5)
+    # a plain checkpoint cannot silently resume as an averaged run, nor the reverse
+    (tmp_path / "c" / "run").mkdir(parents=True)
+    shutil.copytree(tmp_path / "p" / "run" / "checkpoints" / "step_0000020", tmp_path / "c" / "run" / "latest")
+    with pytest.raises(ValueError, match="without a weight average"):
+        train(tiny_config(tmp_path / "c", steps=40, ema_decay=0.95), data=data, progress=False)

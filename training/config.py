@@ -57,6 +57,9 @@ class TrainConfig(RunConfig):
     link_dropout: float = Field(0.0, ge=0.0, lt=1.0, description="train-time probability that a message "
                                 "is lost (per link); the paper trains with 0")
     eval_every: int = Field(2000, ge=0, description="closed-loop evaluation period in steps (0: off)")
+    ema_decay: float = Field(0.0, ge=0.0, lt=1.0, description="exponential moving average of the weights "
+                             "(beyond the paper; e.g. 0.999): evaluations and checkpoints use the average. "
+                             "0: off, the paper's plain weights")
 
     @model_validator(mode="after")
     def _check(self) -> "TrainConfig":

@@ -10,7 +10,8 @@ Reads top to bottom like the method:
    next K actions of every active expert agent;
 4. the privileged teacher ``h = T({(o_i, g_i)})`` and ``L_intent`` (Eq. 13); ``L_aux`` (Eq. 14)
    pulls ``m_bar`` through the frozen decoder towards ``o^(t+1)``;
-5. ``L_total`` (Eq. 15), AdamW, cosine schedule;
+5. ``L_total`` (Eq. 15), AdamW, cosine schedule; optionally (``ema_decay`` > 0, beyond the paper)
+   an exponential moving average of the weights, which is what evaluations and checkpoints use;
 6. every ``eval_every`` steps, closed-loop success/collision on random 4/6/8-agent cases.
 
 Outputs in ``output_dir``: ``metrics.jsonl`` (one JSON object per line, ``"kind": "train"`` or
@@ -22,6 +23,7 @@ for resuming), and ``final/``.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import shutil
@@ -207,6 +209,28 @@ def closed_loop_eval(model: CommGenModel, config: TrainConfig, step: int) -> dic
     return record
 
 
+# --------------------------------------------------------------------------- weight average
+class WeightAverage:
+    """Exponential moving average of a model's parameters (``TrainConfig.ema_decay``; beyond the
+    paper, as diffusion and flow policies commonly train): after every optimiser step
+    ``shadow <- d shadow + (1 - d) weights`` with ``d = min(decay, (1 + k) / (10 + k))`` at the
+    k-th update (a short warm-up, so early weights do not linger). ``shadow`` is a full model
+    (buffers such as the normalisation copied from the start) used for evaluation and saving."""
+
+    def __init__(self, model: CommGenModel, decay: float) -> None:
+        self.decay = float(decay)
+        self.updates = 0
+        self.shadow = copy.deepcopy(model).eval()
+        for p in self.shadow.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: CommGenModel) -> None:
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        torch._foreach_lerp_(list(self.shadow.parameters()), [p.detach() for p in model.parameters()], 1.0 - d)
+        self.updates += 1
+
+
 # --------------------------------------------------------------------------- checkpoints
 def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict, dict]:
     state = optimizer.state_dict()
@@ -221,19 +245,35 @@ def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict, dict]:
 
 
 def save_training_state(folder: Path, model: CommGenModel, optimizer, step: int,
-                        generator: torch.Generator, config: TrainConfig) -> None:
-    save_checkpoint(model, folder, config.inference, extra={"training": {"step": step, "data": config.data}})
+                        generator: torch.Generator, config: TrainConfig,
+                        average: WeightAverage | None = None) -> None:
+    """A resumable checkpoint. ``model.safetensors`` holds the weights to use (the average when
+    there is one); the optimised weights then go to the trainer state as ``raw.*``."""
+    extra = {"training": {"step": step, "data": config.data, "ema_decay": config.ema_decay}}
+    save_checkpoint(average.shadow if average else model, folder, config.inference, extra=extra)
     tensors, scalars = _optimizer_tensors(optimizer)
     tensors["generator_state"] = generator.get_state()
+    if average is not None:
+        tensors.update({f"raw.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()})
     save_file(tensors, str(folder / "trainer_state.safetensors"))
-    (folder / "trainer_state.json").write_text(json.dumps({"step": step, "optimizer": scalars}))
+    meta = {"step": step, "optimizer": scalars, "ema_updates": average.updates if average else None}
+    (folder / "trainer_state.json").write_text(json.dumps(meta))
 
 
 def load_training_state(folder: Path, model: CommGenModel, optimizer, generator: torch.Generator,
-                        device: str) -> int:
-    model.load_state_dict(load_file(str(folder / "model.safetensors"), device=device))
+                        device: str, average: WeightAverage | None = None) -> int:
+    weights = load_file(str(folder / "model.safetensors"), device=device)
     tensors = load_file(str(folder / "trainer_state.safetensors"))
     meta = json.loads((folder / "trainer_state.json").read_text())
+    raw = {k[len("raw."):]: v.to(device) for k, v in tensors.items() if k.startswith("raw.")}
+    if average is not None:
+        if not raw:
+            raise ValueError(f"{folder} was saved without a weight average; resume with ema_decay: 0")
+        average.shadow.load_state_dict(weights)
+        average.updates = int(meta.get("ema_updates") or 0)
+    elif raw:
+        raise ValueError(f"{folder} was saved with a weight average (ema_decay > 0); resume with the same setting")
+    model.load_state_dict(raw or weights)
     state = {"param_groups": meta["optimizer"]["param_groups"], "state": {}}
     for key, value in tensors.items():
         if key.startswith("optimizer."):
@@ -292,11 +332,12 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator(device=device)
     generator.manual_seed(config.seed)
+    average = WeightAverage(model, config.ema_decay) if config.ema_decay > 0 else None
 
     start = 0
     latest = out / "latest"
     if config.resume and (latest / "trainer_state.json").exists():
-        start = load_training_state(latest, model, optimizer, generator, device)
+        start = load_training_state(latest, model, optimizer, generator, device, average)
     metrics_file = (out / "metrics.jsonl").open("a")
 
     def log(record: dict) -> None:
@@ -319,6 +360,8 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
         optimizer.step()
+        if average is not None:
+            average.update(model)
         for k, v in losses.items():
             running[k] = running.get(k, 0.0) + float(v.detach())
         done = step + 1
@@ -336,19 +379,20 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
             bar.set_postfix(loss=f"{last['loss_total']:.4f}", cfm=f"{last['loss_cfm']:.4f}",
                             steps_s=f"{last['steps_per_s']:.1f}")
         if config.eval_every and (done % config.eval_every == 0 or done == config.steps):
-            record = closed_loop_eval(model, config, done)
+            record = closed_loop_eval(average.shadow if average else model, config, done)
             log(record)
             last = {**last, **record, "kind": "train+eval"}
             bar.write(" ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
         if done % config.checkpoint_every == 0 or done == config.steps:
             folder = out / "checkpoints" / f"step_{done:07d}"
-            save_training_state(folder, model, optimizer, done, generator, config)
+            save_training_state(folder, model, optimizer, done, generator, config, average)
             publish_latest(folder, latest)
         if done % config.log_every == 0 or done == config.steps:
             window_start, window_steps = time.perf_counter(), 0
     bar.close()
-    save_checkpoint(model.to("cpu"), out / "final", config.inference,
-                    extra={"training": {"step": config.steps, "data": config.data}})
+    final = average.shadow if average else model
+    save_checkpoint(final.to("cpu"), out / "final", config.inference,
+                    extra={"training": {"step": config.steps, "data": config.data, "ema_decay": config.ema_decay}})
     metrics_file.close()
     return last
 
