@@ -8,6 +8,9 @@
   simulator's step; with and without the safety filter) at N = 4 and N = 8, B episodes at once,
   in agent-steps per second: one process with 1 thread and with 2 BLAS threads, and the evaluator's two
   worker processes (``run_episodes_parallel``, what ``eval`` and ``reproduce`` use);
+* **matrix products alone**: the multiply-adds of one agent-step of the batched form and the
+  agent-steps/s its matrix products alone would allow on one thread (a ceiling the evaluation
+  cannot pass: element-wise work, the simulator and the tail of long episodes come on top);
 * **training**: optimiser steps per second of the training loop (batch of 128 scenes of 4 agents,
   the default model), 2 threads.
 
@@ -183,6 +186,45 @@ def training_throughput(steps: int = 30, threads: int = 2, batch_scenes: int = 1
             "batch_scenes": batch_scenes, "agents": n, "threads": threads, "steps": steps}
 
 
+def matrix_product_ceiling(policy, num_agents: int, episodes: int, repeats: int = 5) -> dict:
+    """What the network's matrix products alone allow: every product one agent-step of the batched
+    form computes (the message encoder once per agent, the pair layers once per (receiver, sender)
+    pair, the velocity field once per row: two rows per agent with guidance w not 0 or 1), timed on
+    the shapes of ``episodes`` x ``num_agents`` agents at once, 1 thread. Returns the multiply-adds
+    per agent-step, the products' GFLOP/s, and the agent-steps/s they cap the evaluation at (the
+    element-wise work, the simulator and the tail of long episodes come on top)."""
+    from commgen_swarm.model.fast import FastNetwork
+
+    net = FastNetwork(policy.model)
+    m = episodes * num_agents                      # agents deciding at once
+    pairs = m * (num_agents - 1)
+    w = float(policy.inference.guidance_weight)
+    rows = m * (1 if w in (0.0, 1.0) else 2)
+    shapes = [(m, w_.shape[0], w_.shape[1]) for w_, _ in net.message]
+    w_first, _, _ = net.pair_first
+    d = net.message_dim
+    shapes += [(m, d, w_first.shape[1]), (m, d, w_first.shape[1])]          # sender's and receiver's parts
+    shapes += [(pairs, w_first.shape[0] - 2 * d, w_first.shape[1])]         # the pair geometry's part
+    shapes += [(pairs, w_.shape[0], w_.shape[1]) for w_, _ in net.interaction[1:-1] + net.compatibility[1:]]
+    shapes += [(m, net.interaction[-1][0].shape[0], net.interaction[-1][0].shape[1])]
+    shapes += [(rows, net.inp[0].shape[0], net.inp[0].shape[1])]
+    for _, _, w1, _, w2, _ in net.blocks:
+        shapes += [(rows, w1.shape[0], w1.shape[1]), (rows, w2.shape[0], w2.shape[1])]
+    shapes += [(rows, net.out[2].shape[0], net.out[2].shape[1])]
+    rng = np.random.default_rng(0)
+    operands = [(rng.standard_normal((r, k), dtype=np.float32), rng.standard_normal((k, n), dtype=np.float32))
+                for r, k, n in shapes]
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for a, b in operands:
+            a @ b
+        best = min(best, time.perf_counter() - t0)
+    macs = sum(r * k * n for r, k, n in shapes)
+    return {"agents": num_agents, "episodes": episodes, "macs_per_agent_step": macs / m,
+            "gflops": 2 * macs / best / 1e9, "ceiling_agent_steps_per_s": m / best}
+
+
 def _stats(samples: np.ndarray | None) -> dict | None:
     if samples is None:
         return None
@@ -257,6 +299,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  N={n} {'filter on ' if shield else 'filter off'}  {how:<22} {r['agent_steps_per_s']:>8.0f}"
                       f"   ({r['agent_steps']} agent-steps in {r['seconds']:.1f} s; success {r['success']:.3f};"
                       f" {1e3 * per_step_ms:.0f} us per agent-step{ratio(per_step_ms)})")
+    ceilings = []
+    print("matrix products alone (1 thread; every product of one step of the batched form at full batch):")
+    for n in _int_list(args.eval_agents):
+        c = matrix_product_ceiling(bare, n, args.episodes)
+        ceilings.append(c)
+        print(f"  N={n}  {c['macs_per_agent_step'] / 1e6:.2f} M multiply-adds per agent-step at {c['gflops']:.0f} GFLOP/s:"
+              f" at most {c['ceiling_agent_steps_per_s']:.0f} agent-steps/s per thread")
     train = None
     if args.train_steps:
         train = training_throughput(args.train_steps)
@@ -274,6 +323,7 @@ def main(argv: list[str] | None = None) -> int:
             "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} CPUs",
             "commgen_decision_unshielded": unshielded, "commgen_decision": commgen,
             "shield_replacement": replacement, "cadrl_decision": cadrl, "batched_evaluation": runs,
+            "matrix_product_ceiling": ceilings,
             "training": train}, indent=2))
     return 0
 

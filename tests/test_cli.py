@@ -80,3 +80,19 @@ def test_bench_prints_decision_times_with_and_without_the_filter(tmp_path, capsy
     # the same episodes give the same outcome in one process and over two workers
     assert len({(r["shield"], r["success"]) for r in runs}) == 2
     assert report["training"]["steps_per_s"] > 0
+    assert report["matrix_product_ceiling"][0]["agents"] == 3 and "N=3  " in text
+
+
+def test_matrix_product_ceiling_counts_pairs_and_guidance_rows():
+    from commgen_swarm.bench import _load_policy, matrix_product_ceiling
+    from commgen_swarm.model.policy import SwarmPolicy
+
+    policy, _ = _load_policy(None)  # the default model's shapes
+    policy = SwarmPolicy(policy.model, policy.inference.model_copy(update={"guidance_weight": 2.0}))
+    macs = {n: matrix_product_ceiling(policy, n, episodes=2, repeats=1)["macs_per_agent_step"] for n in (3, 4, 5)}
+    # the pair layers run once per (receiver, sender): one more sender adds the same work each time
+    assert macs[5] - macs[4] == macs[4] - macs[3] > 0
+    unguided = SwarmPolicy(policy.model, policy.inference.model_copy(update={"guidance_weight": 1.0}))
+    one_row = matrix_product_ceiling(unguided, 4, episodes=2, repeats=1)
+    field = macs[4] - one_row["macs_per_agent_step"]  # w = 1 evaluates the field once per agent, w = 2 twice
+    assert field > 0.5 * one_row["macs_per_agent_step"] and one_row["ceiling_agent_steps_per_s"] > 0
