@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The whole recipe of checkpoints/commgen-default (and, on the way, commgen-local), start to end
-# (CPU, about 2 h 40 min on 2 cores):
+# (CPU, about 3 h on 2 cores):
 #   bash training/recipe_default.sh            # then ship it with training/ship_checkpoint.py (last line)
 # Every step skips what already exists, so a killed run picks up where it stopped (training
 # itself resumes from its output_dir/latest). Run nothing else heavy meanwhile: two torch jobs on
@@ -110,7 +110,15 @@ relabel_n8 runs/pose4-ema/ns05 1404 150 0.3 50 4 0.95 data/dagger_p4_n4drop
 train training/configs/stage8_pose5.yaml runs/pose5
 # pose 6: 8,000 more steps on the same data (no new round)
 train training/configs/stage8_pose6.yaml runs/pose6
-echo "done: runs/pose5/final and runs/pose6/final (ship one: python -m commgen_swarm.training.ship_checkpoint runs/poseK/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
+ship runs/pose6/final runs/pose6/ns05
+# pose 7: a fifth round, pose 6 driving, now also 8 agents with 95% of steps silent
+relabel_n8 runs/pose6/ns05 1501 300 0.8 50 4 0.0 data/dagger_p5_n4nc
+relabel_n8 runs/pose6/ns05 1503 200 0.3 40 16 0.0 data/dagger_p5_n16
+relabel_n8 runs/pose6/ns05 1502 300 0.5 50 8 0.0 data/dagger_p5_n8
+relabel_n8 runs/pose6/ns05 1504 150 0.3 50 4 0.95 data/dagger_p5_n4drop
+relabel_n8 runs/pose6/ns05 1505 150 0.3 50 8 0.95 data/dagger_p5_n8drop
+train training/configs/stage8_pose7.yaml runs/pose7
+echo "done: runs/pose7/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/pose7/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
 # stage 9 (tried, not shipped: it bought nothing on the validation seeds; model card): the same from runs/m1-dagger7/final with
 #   seeds 901 (300 eps, nc 0.8, 4 agents), 903 (160, nc 0.3, 16 agents), 902 (250, nc 0.5, 8 agents)
 #   -> data/dagger_r9_n4nc, _n16, _n8; then: commgen-swarm train training/configs/stage9.yaml
