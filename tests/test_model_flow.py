@@ -22,6 +22,7 @@ class FieldNet:
         self.null = np.zeros(3, dtype=np.float32)
 
     def velocities(self, plans, features, tau, conditions):
+        tau = np.broadcast_to(np.asarray(tau, dtype=np.float32), (len(plans),))  # one float for every row, or [R]
         return self.field(plans, tau[:, None, None], conditions[:, :1, None]).astype(np.float32)
 
 

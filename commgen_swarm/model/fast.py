@@ -20,12 +20,15 @@ Batched shapes: L episodes, N agents, M acting agents (receivers), R rows of the
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
 from commgen_swarm.model.communication import (PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM, RELAY_FEATURE_DIM,
                                                pair_geometry)
 from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
+from commgen_swarm.model.graph import aggregate_session, field_session
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
 
@@ -117,6 +120,23 @@ class FastNetwork:
         ln, _, lin = vf.output
         self.out = (f32(ln.weight), f32(ln.bias), f32(lin.weight).T.copy(), f32(lin.bias))
         self.freqs = tau_frequencies(self.tau_dim, np.zeros(0, np.float32))
+        self._eps = float(ln.eps)
+        self._build_sessions()
+        self._tau_rows: dict[float, np.ndarray] = {}
+        self._heard = np.ones((0, 0), dtype=bool)  # the all-true mask of the last per-agent shape
+
+    def __getstate__(self) -> dict:  # the ONNX Runtime sessions do not pickle: rebuilt from the weights
+        return {k: v for k, v in self.__dict__.items() if k not in ("_field", "_aggregation")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._build_sessions()
+
+    def _build_sessions(self) -> None:
+        self._aggregation = None if self.pair_first is None else aggregate_session(
+            (self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
+            self.pair_first[2])
+        self._field = field_session(self.inp, self.blocks, self.out, eps=self._eps)
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         """[..., 8] raw -> standardised [..., F] float32 (normalization.featurize_observation;
@@ -149,10 +169,10 @@ class FastNetwork:
         return self._aggregate(messages[li, ni], pre, received)
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray,
-                        received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                        received: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`aggregate_all` with a message per (receiver, sender) pair: own [M, d_m],
-        peers [M, N, d_m] (what each receiver holds from each sender), received [M, N] bool.
-        The sender's part and the geometry's go through the first layer as one product."""
+        peers [M, N, d_m] (what each receiver holds from each sender), received [M, N] bool
+        (None: every pair). The sender's part and the geometry's go through the first layer as one product."""
         d = self.message_dim
         w_first, _, _ = self._pair_first_stacked()
         x = peers[..., :d]
@@ -165,63 +185,75 @@ class FastNetwork:
         return self._aggregate(own, x @ w_first[d:], received)
 
     def _aggregate(self, own_msg, pre, received):
-        """own_msg [M, d_m]; pre [M, N, 2h] the pairs' first layer less the receiver's part
-        (added here, with the bias); received [M, N] -> (m_bar [M, d_c], has_message [M])."""
-        d = self.message_dim
-        w_first, b_first, split = self._pair_first_stacked()
-        if received.shape[1] == 0:  # no senders at all: nothing received
-            return np.zeros((len(own_msg), self.null.shape[0]), np.float32), np.zeros(len(own_msg), dtype=bool)
-        pre += (own_msg[:, :d] @ w_first[:d] + b_first)[:, None, :]
-        hidden = _silu(pre)
-        z_hidden = hidden[..., :split]
-        for w, b in self.interaction[1:-1]:
-            z_hidden = _silu(z_hidden @ w + b)
-        alpha = _run_mlp(self.compatibility[1:], hidden[..., split:])[..., 0]   # [M, N]
-        if received.all():  # every pair heard (the per-agent form): the masks change nothing
-            has = received[:, 0]
-            weights = np.exp(alpha - alpha.max(axis=-1)[:, None])
-            weights /= weights.sum(axis=-1)[:, None]
+        """own_msg [M, d_m]; pre [M, N, 2h] the pairs' first layer less the receiver's part;
+        received [M, N] -> (m_bar [M, d_c], has_message [M]). The rest of I and alpha, the softmax
+        over the received pairs and the weighted sum run as one ONNX Runtime graph
+        (:func:`~commgen_swarm.model.graph.aggregate_session`), on the receivers that heard someone."""
+        d, m = self.message_dim, len(own_msg)
+        self._pair_first_stacked()
+        if pre.shape[1] == 0:  # no senders at all: nothing received
+            return np.zeros((m, self.null.shape[0]), np.float32), np.zeros(m, dtype=bool)
+        if received is None:  # every pair heard (the per-agent form)
+            received = self._all_heard(pre.shape[:2])
+            has = np.ones(len(own_msg), dtype=bool)
         else:
             has = received.any(axis=-1)
-            scores = np.where(received, alpha, -np.inf)
-            scores = scores - np.where(has, scores.max(axis=-1), 0.0)[:, None]
-            weights = np.where(received, np.exp(scores), 0.0)
-            weights /= np.where(has, weights.sum(axis=-1), 1.0)[:, None]
-        pooled = np.einsum("mn,mnh->mh", weights.astype(np.float32), z_hidden)
-        w_last, b_last = self.interaction[-1]
-        return (pooled @ w_last + b_last * has[:, None].astype(np.float32)).astype(np.float32), has
+        rows = slice(None) if received is self._heard or has.all() else np.flatnonzero(has)
+        if not isinstance(rows, slice):
+            own_msg, pre, received = own_msg[rows], pre[rows], received[rows]
+        m_bar = self._aggregation.run(None, {"own": np.ascontiguousarray(own_msg[:, :d]), "pre": pre,
+                                             "received": np.ascontiguousarray(received)})[0]
+        if isinstance(rows, slice):
+            return m_bar, has
+        out = np.zeros((m, m_bar.shape[1]), np.float32)
+        out[rows] = m_bar
+        return out, has
+
+    def _all_heard(self, shape) -> np.ndarray:
+        if self._heard.shape != shape:
+            self._heard = np.ones(shape, dtype=bool)
+        return self._heard
 
     def _pair_first_stacked(self):
         if self.pair_first is None:
             raise ValueError("the interaction encoder needs two layers or more for the batched form")
         return self.pair_first
 
-    def velocities(self, plans: np.ndarray, features: np.ndarray, tau: np.ndarray,
-                        conditions: np.ndarray) -> np.ndarray:
-        """plans [R, K, 2], features [R, F], tau [R], conditions [R, d_c] -> u [R, K, 2]."""
+    def velocities(self, plans: np.ndarray, features: np.ndarray, tau: np.ndarray | float,
+                   conditions: np.ndarray) -> np.ndarray:
+        """plans [R, K, 2], features [R, F], tau [R] (or one float for every row), conditions
+        [R, d_c] -> u [R, K, 2]. The field's layers run as one ONNX Runtime graph
+        (:func:`field_session`)."""
         r = plans.shape[0]
-        embedded = tau_embedding(np.asarray(tau, dtype=np.float32).reshape(r), self.tau_dim, self.freqs)
-        x = np.concatenate([plans.reshape(r, -1), features, embedded, conditions],
-                           axis=1).astype(np.float32, copy=False)
-        w_in, b_in = self.inp
-        h = x @ w_in
-        h += b_in
-        for nw, nb, w1, b1, w2, b2 in self.blocks:  # h + fc2(silu(fc1(silu(norm(h))))), in place
-            t = _silu(_layer_norm(h, nw, nb)) @ w1
-            t += b1
-            t = _silu(t) @ w2
-            t += b2
-            h += t
-        nw, nb, w, b = self.out
-        out = _silu(_layer_norm(h, nw, nb)) @ w
-        out += b
-        return out.reshape(r, self.horizon, 2)
+        k, f = plans.shape[1] * plans.shape[2], features.shape[1]
+        x = np.empty((r, k + f + self.tau_dim + conditions.shape[1]), dtype=np.float32)
+        x[:, :k] = plans.reshape(r, k)
+        x[:, k:k + f] = features
+        if isinstance(tau, float):  # one tau for every row (an Euler step): its embedding computed once
+            x[:, k + f:k + f + self.tau_dim] = self._tau_row(tau)
+        else:
+            x[:, k + f:k + f + self.tau_dim] = tau_embedding(np.asarray(tau, dtype=np.float32).reshape(r),
+                                                             self.tau_dim, self.freqs)
+        x[:, k + f + self.tau_dim:] = conditions
+        return self._field.run(None, {"x": x})[0].reshape(r, self.horizon, 2)
+
+    def _tau_row(self, tau: float) -> np.ndarray:
+        row = self._tau_rows.get(tau)
+        if row is None:
+            row = self._tau_rows[tau] = tau_embedding(np.full(1, tau, np.float32), self.tau_dim, self.freqs)[0]
+        return row
 
     def first_actions(self, plans: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Standardised plans [M, K, 2], raw obs [M, 8] -> first commands [M, 2] float64
         [speed, heading change] (unclipped)."""
         o = np.asarray(obs, dtype=np.float64)
         return denormalize_plan(plans[:, :1], self.action_mean, self.action_std, o[:, 2], o[:, 1])[:, 0]
+
+    def first_action_one(self, plan: np.ndarray, pref_speed: float, phi: float) -> tuple[float, float]:
+        """:meth:`first_actions` of one agent in plain floats (the per-agent hot path): its
+        standardised plan [K, 2] and observation's v_pref and phi -> (speed, heading change)."""
+        speed, psi = (plan[0] * self.action_std + self.action_mean).tolist()  # float32 arithmetic, as the arrays'
+        return speed * pref_speed, (psi - phi + math.pi) % (2 * math.pi) - math.pi
 
     def plans_in_units(self, plans: np.ndarray, obs_ref: np.ndarray) -> np.ndarray:
         """Standardised plans [..., K, 2] and their observations' (v_pref, phi) [..., 2] ->
@@ -256,11 +288,8 @@ def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.nda
         f = features[rows]
         gather = lambda a: a[rows]  # noqa: E731
 
-    taus = np.empty(nc + nu, dtype=np.float32)
-
     def u(a: np.ndarray, tau: float) -> np.ndarray:
-        taus.fill(tau)
-        v = net.velocities(gather(a), f, taus, conditions)
+        v = net.velocities(gather(a), f, float(np.float32(tau)), conditions)
         if nc == 0 or (w == 1.0 and nu == 0):
             return v
         if nc == r:  # every row conditioned, then every row null

@@ -80,24 +80,33 @@ def link_uniforms(seed: int, episodes, step: int, num_agents: int) -> np.ndarray
 
 class NoiseStream:
     """One agent's decisions' noise, drawn a block at a time (the per-agent form's source):
-    ``next()`` -> [K, 2] float32, the same as :func:`plan_noise` for that agent and counter."""
+    ``next()`` -> [K, 2] float32, the same as :func:`plan_noise` for that agent and counter, times
+    ``scale`` (the block is scaled as it is drawn: the same float32 products as scaling each row)."""
 
     BLOCK = 64
 
-    def __init__(self, seed: int, episode: int, agent: int, horizon: int, action_dim: int = 2) -> None:
+    def __init__(self, seed: int, episode: int, agent: int, horizon: int, action_dim: int = 2,
+                 scale: float = 1.0) -> None:
         self.key = agent_keys(seed, [episode], [agent])[0, 0]
         self.horizon, self.action_dim = int(horizon), int(action_dim)
+        self.scale = None if scale == 1.0 else np.float32(scale)
         self.count = 0
         self._block = np.empty((0, self.horizon, self.action_dim), np.float32)
         self._block_start = 0
 
-    def next(self) -> np.ndarray:
+    def next_row(self) -> np.ndarray:
+        """The next draw as a [1, K, 2] view (one row of a batch)."""
         offset = self.count - self._block_start
         if offset >= len(self._block):
             self._block_start = self.count
             counters = np.arange(self.count, self.count + self.BLOCK)
             self._block = plan_noise(np.full(self.BLOCK, self.key, dtype=np.uint64), counters,
                                      self.horizon, self.action_dim)
+            if self.scale is not None:
+                self._block *= self.scale
             offset = 0
         self.count += 1
-        return self._block[offset]
+        return self._block[offset:offset + 1]
+
+    def next(self) -> np.ndarray:
+        return self.next_row()[0]

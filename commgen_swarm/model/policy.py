@@ -307,14 +307,16 @@ class AgentController:
         self.reset()
 
     def reset(self) -> None:
-        self._plan = np.zeros((self.policy.horizon, 2), dtype=np.float32)
-        self._has_plan = False
-        self._noise = NoiseStream(self.seed, self.episode, self.agent_index, self.policy.horizon)
+        self._plan = np.zeros((1, self.policy.horizon, 2), dtype=np.float32)  # [1, K, 2]: one row of the swarm form
+        self._has_plan = np.zeros(1, dtype=bool)
+        self._noise = NoiseStream(self.seed, self.episode, self.agent_index, self.policy.horizon,
+                                  scale=self.policy.inference.noise_scale)
         self._obs = np.zeros(8)
-        self._last_speed = 0.0  # the speed executed last step (the shield's own velocity)
+        self._last_speed = np.zeros(1)  # the speed executed last step (the shield's own velocity)
         self.shield_interventions = 0
         self._cache: tuple | None = None  # (obs bytes, obs, features, message)
-        self._held: dict[int, list] = {}  # sender -> [message, steps since it arrived] (message_hold)
+        self._held: dict[int, tuple] = {}  # sender -> (message, the step it arrived) (message_hold)
+        self._step = 0
 
     def _with_held(self, received: np.ndarray, senders) -> np.ndarray:
         """``inference.message_hold``: this step's messages replace what was held from their
@@ -324,20 +326,26 @@ class AgentController:
             raise ValueError("message_hold needs the senders of the received messages (act(..., senders=...))")
         if len(senders) != received.shape[0]:
             raise ValueError(f"{received.shape[0]} messages but {len(senders)} senders")
-        for entry in self._held.values():
-            entry[1] += 1
+        self._step = step = self._step + 1
+        held = self._held
         for j, m in zip(senders, received):
-            self._held[int(j)] = [m, 0]
-        self._held = {j: e for j, e in self._held.items() if e[1] <= hold and j != self.agent_index}
-        if not self._held:
+            held[int(j)] = (m, step)
+        held.pop(self.agent_index, None)
+        if len(held) > len(senders):  # some held messages did not arrive this step: drop the stale ones
+            self._held = held = {j: e for j, e in held.items() if step - e[1] <= hold}
+        if not held:
             return received[:0]
-        order = sorted(self._held)
-        held = np.stack([self._held[j][0] for j in order])
+        if len(held) == len(senders) and all(a < b for a, b in zip(senders, senders[1:])):
+            return received  # every held message arrived this step, in sender order: nothing to gather
+        order = sorted(held)
+        out = np.empty((len(order), received.shape[1]), dtype=np.float32)
+        for row, j in enumerate(order):
+            out[row] = held[j][0]
         dt = self.policy.inference.held_pose_dt
         if dt > 0 and self.policy.model.config.message_pose:
-            ages = np.array([self._held[j][1] for j in order], dtype=np.int64)
-            extrapolate_held(held, ages, self.policy.model.config.message_dim, dt)
-        return held
+            ages = np.array([step - held[j][1] for j in order], dtype=np.int64)
+            extrapolate_held(out, ages, self.policy.model.config.message_dim, dt)
+        return out
 
     def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """obs [8] -> (obs [8] float64, features [1, F], message [1, d_m]), cached per observation
@@ -372,27 +380,28 @@ class AgentController:
             np.asarray(received, dtype=np.float32).reshape(-1, own.shape[1])
         if inference.message_hold > 0:
             rec = self._with_held(rec, [] if received is None and senders is None else senders)
-        m_bar, has_message = net.aggregate_pairs(own, rec[None], np.ones((1, rec.shape[0]), dtype=bool))
+        m_bar, has_message = net.aggregate_pairs(own, rec[None])
         plans, commands, replaced = decide(
-            net, inference, self.policy.limits, features, m_bar, has_message, self._plan[None],
-            np.array([self._has_plan]), obs[None], np.array([self._last_speed]), self._draw_noise)
+            net, inference, self.policy.limits, features, m_bar, has_message, self._plan, self._has_plan,
+            obs[None], self._last_speed, self._draw_noise)
         self.shield_interventions += int(replaced[0])
-        self._plan, self._has_plan, self._obs = plans[0], True, obs
-        self._last_speed = float(commands[0, 0])
+        self._plan, self._obs = plans, obs
+        self._has_plan[0] = True
+        self._last_speed[0] = commands[0, 0]
         return commands[0]
 
     def _draw_noise(self, draw: np.ndarray) -> np.ndarray:
         """[1] bool -> this decision's starting noise [1, K, 2] (zeros when it draws none)."""
         if not draw[0]:
             return np.zeros((1, self.policy.horizon, 2), dtype=np.float32)
-        return (self._noise.next() * np.float32(self.policy.inference.noise_scale))[None]
+        return self._noise.next_row()
 
     @property
     def plan(self) -> np.ndarray:
         """Current plan [K, 2] in physical units (before clipping; zeros before the first act)."""
-        if not self._has_plan:
+        if not self._has_plan[0]:
             return np.zeros((self.policy.horizon, 2))
-        return self._net.plans_in_units(self._plan, self._obs[[2, 1]])
+        return self._net.plans_in_units(self._plan[0], self._obs[[2, 1]])
 
 
 def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.ndarray, m_bar: np.ndarray,
@@ -409,11 +418,11 @@ def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.nd
     keep = has_plan & ~has_message & (not inference.refine_without_messages)
     noise = draw_noise(~keep)
     plans = fast_plan_step(net, inference, features, m_bar, has_message, previous, has_plan, noise, keep, obs[:, 1])
-    first = net.first_actions(plans, obs)
-    if len(obs) == 1:  # the per-agent form: the same clip in plain floats
-        commands = limits.clip_one(first[0, 0], first[0, 1], obs[0, 2])[None]
+    if len(obs) == 1:  # the per-agent form: the same arithmetic in plain floats
+        commands = limits.clip_one(*net.first_action_one(plans[0], float(obs[0, 2]), float(obs[0, 1])),
+                                   float(obs[0, 2]))[None]
     else:
-        commands = limits.clip(first, obs[:, 2])
+        commands = limits.clip(net.first_actions(plans, obs), obs[:, 2])
     if inference.shield is None:
         return plans, commands, np.zeros(len(obs), dtype=bool)
     if len(obs) == 1 and command_is_safe(obs[0], commands[0, 0], commands[0, 1], float(last_speed[0]),

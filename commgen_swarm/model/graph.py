@@ -1,0 +1,207 @@
+"""The velocity field's layers as one ONNX Runtime graph: the execution form of every decision.
+
+The field (input layer, residual blocks, output head of
+:class:`~commgen_swarm.model.flow.VelocityField`) is most of a decision's arithmetic. Run as
+NumPy calls it is ~45 small operations, each paying NumPy's per-call overhead; run as one graph
+(ONNX Runtime's fused kernels, one call from Python) it takes half the time at every batch size
+(2 rows: 59 vs 113 us; 512 rows: 2.8 vs 5.6 ms, one thread; docs/BENCHMARKS.md). The graph is built
+here from the weights :class:`~commgen_swarm.model.fast.FastNetwork` copies out of the torch
+modules (nothing written beside them) in a few milliseconds, with the modules' own operations:
+``Gemm`` for a linear layer, ``LayerNormalization``, and SiLU as ``x * Sigmoid(x)``.
+
+A row's result does not depend on how many rows share the call (each row's products and
+normalisation are computed alone), which the batched evaluator's equality tests rely on
+(tests/test_fast_evaluation.py); one intra-op thread, since the callers parallelise over
+processes.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+# --- the ONNX model format, written directly -----------------------------------------------
+# A model is a protobuf message (onnx.proto). The few message kinds these graphs need are
+# encoded here, so that a process builds its graphs without importing the ``onnx`` package
+# (0.7 s of start-up in every agent process); tests/test_graph.py checks the bytes with onnx's
+# own checker where it is installed. Field numbers are onnx.proto's.
+
+_FLOAT, _INT64, _BOOL = 1, 7, 9  # TensorProto.DataType
+_NUMPY_TYPES = {np.dtype(np.float32): _FLOAT, np.dtype(np.int64): _INT64, np.dtype(np.bool_): _BOOL}
+_ATTR_FLOAT, _ATTR_INT, _ATTR_INTS = 1, 2, 7  # AttributeProto.AttributeType
+IR_VERSION, OPSET = 8, 17
+
+
+def _varint(n: int) -> bytes:
+    n &= (1 << 64) - 1  # negative int64s as their two's complement
+    out = bytearray()
+    while True:
+        byte, n = n & 0x7F, n >> 7
+        out.append(byte | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def _field_int(number: int, value: int) -> bytes:
+    return _varint(number << 3) + _varint(int(value))
+
+
+def _field_bytes(number: int, payload: bytes | str) -> bytes:
+    payload = payload.encode() if isinstance(payload, str) else payload
+    return _varint(number << 3 | 2) + _varint(len(payload)) + payload
+
+
+def _field_float(number: int, value: float) -> bytes:
+    return _varint(number << 3 | 5) + struct.pack("<f", value)
+
+
+def _tensor(name: str, value: np.ndarray) -> bytes:
+    """TensorProto: dims 1, data_type 2, name 8, raw_data 9 (little-endian)."""
+    out = b"".join(_field_int(1, d) for d in value.shape) + _field_int(2, _NUMPY_TYPES[value.dtype])
+    return out + _field_bytes(8, name) + _field_bytes(9, value.astype(value.dtype.newbyteorder("<")).tobytes())
+
+
+def _attribute(name: str, value: int | float | list) -> bytes:
+    """AttributeProto: name 1, f 2, i 3, ints 8, type 20."""
+    if isinstance(value, list):
+        return _field_bytes(1, name) + b"".join(_field_int(8, v) for v in value) + _field_int(20, _ATTR_INTS)
+    if isinstance(value, float):
+        return _field_bytes(1, name) + _field_float(2, value) + _field_int(20, _ATTR_FLOAT)
+    return _field_bytes(1, name) + _field_int(3, value) + _field_int(20, _ATTR_INT)
+
+
+def _node(op: str, inputs: list[str], output: str, attrs: dict) -> bytes:
+    """NodeProto: input 1, output 2, name 3, op_type 4, attribute 5."""
+    out = b"".join(_field_bytes(1, x) for x in inputs) + _field_bytes(2, output) + _field_bytes(3, output)
+    return out + _field_bytes(4, op) + b"".join(_field_bytes(5, _attribute(k, v)) for k, v in attrs.items())
+
+
+def value_info(name: str, elem_type: int, shape: list) -> bytes:
+    """ValueInfoProto (name 1, type 2) of a tensor: TypeProto.tensor_type 1 -> elem_type 1,
+    shape 2 -> dim 1 -> dim_value 1 (an int) or dim_param 2 (a name: a dynamic axis)."""
+    dims = b"".join(_field_bytes(1, _field_bytes(2, d) if isinstance(d, str) else _field_int(1, d)) for d in shape)
+    tensor_type = _field_int(1, elem_type) + _field_bytes(2, dims)
+    return _field_bytes(1, name) + _field_bytes(2, _field_bytes(1, tensor_type))
+
+
+class _Graph:
+    """A small ONNX graph under construction: constant weights, nodes, and the helpers for the
+    modules' layers (a linear layer, SiLU, layer normalisation)."""
+
+    def __init__(self) -> None:
+        self.inits, self.nodes = [], []
+
+    def const(self, name: str, value, dtype=np.float32) -> str:
+        self.inits.append(_tensor(name, np.ascontiguousarray(value, dtype=dtype)))
+        return name
+
+    def node(self, op: str, inputs: list[str], name: str, **attrs) -> str:
+        self.nodes.append(_node(op, inputs, name, attrs))
+        return name
+
+    def linear(self, x: str, w: np.ndarray, b: np.ndarray, name: str, matrix: bool = True) -> str:
+        """x [..., in] @ w [in, out] + b [out]: ``Gemm`` on a matrix, ``MatMul`` + ``Add`` on more axes."""
+        if matrix:  # (the weight stored [out, in], as torch's; MLAS's product ran faster so on this machine)
+            return self.node("Gemm", [x, self.const(f"{name}.w", np.asarray(w).T), self.const(f"{name}.b", b)], name,
+                             transB=1)
+        return self.node("Add", [self.node("MatMul", [x, self.const(f"{name}.w", w)], f"{name}.mm"),
+                                 self.const(f"{name}.b", b)], name)
+
+    def silu(self, x: str, name: str) -> str:
+        return self.node("Mul", [x, self.node("Sigmoid", [x], f"{name}.sig")], name)
+
+    def norm(self, x: str, w: np.ndarray, b: np.ndarray, eps: float, name: str) -> str:
+        return self.node("LayerNormalization", [x, self.const(f"{name}.w", w), self.const(f"{name}.b", b)], name,
+                         axis=-1, epsilon=float(eps))
+
+    def serialise(self, name: str, inputs: list[bytes], outputs: list[bytes]) -> bytes:
+        """ModelProto (ir_version 1, opset_import 8 -> version 2, graph 7) around a GraphProto
+        (node 1, name 2, initializer 5, input 11, output 12)."""
+        graph = (b"".join(_field_bytes(1, n) for n in self.nodes) + _field_bytes(2, name)
+                 + b"".join(_field_bytes(5, t) for t in self.inits)
+                 + b"".join(_field_bytes(11, v) for v in inputs) + b"".join(_field_bytes(12, v) for v in outputs))
+        return _field_int(1, IR_VERSION) + _field_bytes(8, _field_int(2, OPSET)) + _field_bytes(7, graph)
+
+
+def _field_model(inp, blocks, out, eps: float) -> bytes:
+    """Serialised ONNX model ``x [R, IN] -> y [R, K * 2]`` of the field's layers: inp = (w [IN, W],
+    b [W]); blocks = [(norm w, norm b, w1 [W, W], b1, w2 [W, W], b2)]; out = (norm w, norm b,
+    w [W, K * 2], b)."""
+    g = _Graph()
+    h = g.linear("x", *inp, "input")
+    for k, (nw, nb, w1, b1, w2, b2) in enumerate(blocks):
+        t = g.linear(g.silu(g.norm(h, nw, nb, eps, f"b{k}.norm"), f"b{k}.s1"), w1, b1, f"b{k}.fc1")
+        t = g.linear(g.silu(t, f"b{k}.s2"), w2, b2, f"b{k}.fc2")
+        h = g.node("Add", [h, t], f"b{k}.out")
+    nw, nb, w, b = out
+    g.node("Identity", [g.linear(g.silu(g.norm(h, nw, nb, eps, "out.norm"), "out.s"), w, b, "out.fc")], "y")
+    return g.serialise("velocity_field", [value_info("x", _FLOAT, ["rows", int(inp[0].shape[0])])],
+                       [value_info("y", _FLOAT, ["rows", int(w.shape[1])])])
+
+
+def _aggregate_model(own_first, interaction, compatibility, split: int) -> bytes:
+    """Serialised ONNX model of the aggregation after the pairs' first layer (the factored form of
+    :meth:`~commgen_swarm.model.communication.CommunicationModule.aggregate`)::
+
+        own [M, d], pre [M, N, 2h], received [M, N] bool -> m_bar [M, d_c]
+
+    pre is the first layer of I and alpha (stacked) less the receiver's part, which is added here
+    (own_first = (w [d, 2h], b [2h])); then SiLU, I's hidden layers on the first ``split`` columns,
+    alpha's layers on the rest, the softmax over the received pairs, the weighted sum, and I's
+    last layer. Every row must have received something (the caller handles the others)."""
+    g = _Graph()
+    axis1 = g.const("axis1", [1], np.int64)
+    axis2 = g.const("axis2", [2], np.int64)
+    own = g.linear("own", *own_first, "own_part")
+    pre = g.node("Add", ["pre", g.node("Unsqueeze", [own, axis1], "own_part3")], "pre_all")
+    hidden = g.silu(pre, "hidden")
+    width = int(own_first[0].shape[1])
+    starts = [g.const("z.start", [0], np.int64), g.const("c.start", [split], np.int64)]
+    ends = [g.const("z.end", [split], np.int64), g.const("c.end", [width], np.int64)]
+    z = g.node("Slice", [hidden, starts[0], ends[0], axis2], "z0")
+    c = g.node("Slice", [hidden, starts[1], ends[1], axis2], "c0")
+    for k, (w, b) in enumerate(interaction[1:-1]):
+        z = g.silu(g.linear(z, w, b, f"i{k}", matrix=False), f"i{k}.s")
+    layers = compatibility[1:]
+    for k, (w, b) in enumerate(layers):
+        c = g.linear(c, w, b, f"a{k}", matrix=False)
+        if k < len(layers) - 1:
+            c = g.silu(c, f"a{k}.s")
+    alpha = g.node("Squeeze", [c, axis2], "alpha")
+    scores = g.node("Where", ["received", alpha, g.const("minus_inf", -np.inf)], "scores")
+    shifted = g.node("Sub", [scores, g.node("ReduceMax", [scores], "max", axes=[1], keepdims=1)], "shifted")
+    e = g.node("Exp", [shifted], "e")
+    weights = g.node("Div", [e, g.node("ReduceSum", [e, axis1], "sum", keepdims=1)], "weights")
+    pooled = g.node("MatMul", [g.node("Unsqueeze", [weights, axis1], "weights3"), z], "pooled3")
+    pooled = g.node("Squeeze", [pooled, axis1], "pooled")
+    w_last, b_last = interaction[-1]
+    g.node("Identity", [g.linear(pooled, w_last, b_last, "i_last")], "m_bar")
+    return g.serialise(
+        "aggregate",
+        [value_info("own", _FLOAT, ["rows", int(own_first[0].shape[0])]),
+         value_info("pre", _FLOAT, ["rows", "peers", width]), value_info("received", _BOOL, ["rows", "peers"])],
+        [value_info("m_bar", _FLOAT, ["rows", int(w_last.shape[1])])])
+
+
+def _session(model: bytes):
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.log_severity_level = 3
+    return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
+
+
+def aggregate_session(own_first, interaction, compatibility, split: int):
+    """An ONNX Runtime session of :func:`_aggregate_model`: ``session.run(None, {"own": own,
+    "pre": pre, "received": received})[0]`` -> m_bar [M, d_c] float32."""
+    return _session(_aggregate_model(own_first, interaction, compatibility, split))
+
+
+def field_session(inp, blocks, out, eps: float = 1e-5):
+    """An ONNX Runtime session of the field's layers (arguments as :func:`_field_model`):
+    ``session.run(None, {"x": x [R, IN] float32})[0]`` -> [R, K * 2] float32."""
+    return _session(_field_model(inp, blocks, out, eps))

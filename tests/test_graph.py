@@ -1,0 +1,79 @@
+"""The ONNX Runtime graphs of the execution network (commgen_swarm/model/graph.py) and the
+per-agent form's plain-float steps: a row's numbers do not depend on the rows beside it, and the
+one-agent shortcuts give the batched functions' numbers exactly."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from _commgen_fixtures import tiny_model
+from commgen_swarm.model.fast import FastNetwork
+from commgen_swarm.model.noise import NoiseStream, agent_keys, plan_noise
+
+
+def test_a_rows_field_does_not_depend_on_its_batch():
+    net = FastNetwork(tiny_model(5))
+    rng = np.random.default_rng(0)
+    width = net.inp[0].shape[0]
+    x = rng.standard_normal((300, width)).astype(np.float32)
+    whole = net._field.run(None, {"x": x})[0]
+    for rows in ([0], [7, 8], list(range(120, 151))):
+        part = net._field.run(None, {"x": x[rows]})[0]
+        np.testing.assert_array_equal(part, whole[rows])
+
+
+def test_a_receivers_aggregate_does_not_depend_on_its_batch():
+    net = FastNetwork(tiny_model(6))
+    rng = np.random.default_rng(1)
+    width = net.pair_first[0].shape[1]
+    own = rng.standard_normal((200, net.pair_first[0].shape[0])).astype(np.float32)
+    pre = rng.standard_normal((200, 6, width)).astype(np.float32)
+    received = rng.uniform(size=(200, 6)) < 0.5
+    received[:50] = False  # receivers that heard nobody: zeros, has_message False
+    whole, has = net._aggregate(own, pre.copy(), received)
+    assert not has[:50].any() and (whole[:50] == 0).all()
+    for rows in ([60], [0, 99], list(range(40, 90))):
+        part, part_has = net._aggregate(own[rows], pre[rows].copy(), received[rows])
+        np.testing.assert_array_equal(part, whole[rows])
+        np.testing.assert_array_equal(part_has, has[rows])
+    # None (the per-agent form: every pair heard) is the all-true mask
+    a, _ = net._aggregate(own[:3, :], pre[:3].copy(), None)
+    b, _ = net._aggregate(own[:3, :], pre[:3].copy(), np.ones((3, 6), dtype=bool))
+    np.testing.assert_array_equal(a, b)
+
+
+def test_one_agents_first_action_in_floats_is_the_batched_one():
+    net = FastNetwork(tiny_model(7))
+    rng = np.random.default_rng(2)
+    plans = (rng.standard_normal((500, net.horizon, 2)) * 3).astype(np.float32)
+    obs = np.zeros((500, 8))
+    obs[:, 1] = rng.uniform(-math.pi, math.pi, 500)  # phi
+    obs[:, 2] = rng.uniform(0.5, 1.5, 500)  # v_pref
+    batched = net.first_actions(plans, obs)
+    for r in range(500):
+        speed, turn = net.first_action_one(plans[r], float(obs[r, 2]), float(obs[r, 1]))
+        assert (speed, turn) == (batched[r, 0], batched[r, 1])
+
+
+def test_a_scaled_noise_stream_is_the_scaled_batch_draw():
+    stream = NoiseStream(3, 1, 2, 8, scale=0.5)
+    key = agent_keys(3, [1], [2])[0, 0]
+    for c in range(70):  # past the first block
+        expected = plan_noise(np.array([key]), np.array([c]), 8) * np.float32(0.5)
+        np.testing.assert_array_equal(stream.next_row(), expected)
+
+
+def test_the_graphs_are_valid_onnx_models():
+    """The bytes graph.py writes itself (no onnx import at run time) pass onnx's own checker,
+    shapes inferred through every node."""
+    onnx = pytest.importorskip("onnx")
+    from commgen_swarm.model.graph import _aggregate_model, _field_model
+
+    net = FastNetwork(tiny_model(8))
+    for model in (_field_model(net.inp, net.blocks, net.out, net._eps),
+                  _aggregate_model((net.pair_first[0][:net.message_dim], net.pair_first[1]), net.interaction,
+                                   net.compatibility, net.pair_first[2])):
+        onnx.checker.check_model(onnx.load_from_string(model), full_check=True)
