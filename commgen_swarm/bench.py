@@ -74,11 +74,14 @@ def time_commgen_decision(policy, num_agents: int, decisions: int, seed: int = 0
     received = np.stack([p.message(obs[j + 1]) for j, p in enumerate(peers)])
     senders = list(range(1, num_agents))
     ctrl.act(obs[0], received, senders)  # the first decision integrates S steps from noise; time the rest
+    # two observations in turn, a millimetre apart: every decision encodes its own (as every tick does)
+    mine = [obs[0], obs[0] + np.eye(obs.shape[1])[0] * 1e-3]
     out = np.empty(decisions)
     for k in range(decisions):
+        o = mine[k % 2]
         t0 = time.perf_counter()
-        ctrl.message(obs[0])
-        ctrl.act(obs[0], received, senders)
+        ctrl.message(o)
+        ctrl.act(o, received, senders)
         out[k] = time.perf_counter() - t0
     return out
 

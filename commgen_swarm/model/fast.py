@@ -1,15 +1,16 @@
-"""The execution-time network in NumPy and the one receding-horizon step every form runs.
+"""The execution-time network and the one receding-horizon step every form runs.
 
 Inference runs here, not in torch: one decision of the per-agent form (message, aggregation over
 k received messages, one guided flow step) is a few dozen small matrix products, and torch's
-per-op overhead (5-20 us a call on this machine against NumPy's 2-5) dominates at that size; a
-batch of a thousand agents is faster here too (NumPy's matrix product ran 1.3-1.7x torch's on
-[64-2048, 256] x [256, 256] float32, one thread). The weights are copied out of the torch
-modules (:class:`FastNetwork`), never written beside them; the input and output transforms
-(featurizer, pair geometry, tau embedding, plan denormalisation) are the torch modules' own
-functions, run on NumPy arrays (:mod:`.arrays`); the layers' arithmetic is the modules'
-(float32), in the factored form of :meth:`CommunicationModule.aggregate`, so every form matches
-the torch modules to float rounding; the tests check it.
+per-op overhead (5-20 us a call on this machine) dominates at that size. The weights are copied
+out of the torch modules (:class:`FastNetwork`), never written beside them. The layers of the
+velocity field and of the aggregation after the pairs' first layer run as two ONNX Runtime graphs
+built from those copies (:mod:`.graph`: one call each instead of ~45 and ~25 NumPy calls; half
+the field's time at every batch size); the input and output transforms (featurizer, pair
+geometry, tau embedding, plan denormalisation) are the torch modules' own functions, run on
+NumPy arrays or plain floats (:mod:`.arrays`); the aggregation is the factored form of
+:meth:`CommunicationModule.aggregate`. Every form matches the torch modules to float rounding,
+and a row's numbers do not depend on the rows beside it; the tests check both.
 
 :func:`plan_step` is the receding-horizon step (paper Eqs. 16-18) of every form of the policy:
 the batched harness and the swarm form run it on many rows, the per-agent form
@@ -28,54 +29,15 @@ import torch
 from commgen_swarm.model.communication import (PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM, RELAY_FEATURE_DIM,
                                                pair_geometry)
 from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
-from commgen_swarm.model.graph import aggregate_session, field_session
+from commgen_swarm.model.graph import aggregate_session, field_session, mlp_session
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
 
 
-# Element-wise steps stay in NumPy at every size. Switching to torch's fused kernels above a size
-# (as an earlier version did) made an episode's last bits depend on how many episodes shared its
-# batch -- the two libraries round differently -- and, through the chaotic closed loop, its
-# outcome (tests/test_fast_evaluation.py); it bought nothing measurable at N=8 (64 episodes,
-# one thread: 11.3k / 12.2k agent-steps/s with it, 11.9k / 11.6k without, run alternately).
-
-
-def _silu(x: np.ndarray) -> np.ndarray:
-    t = np.negative(x)  # x / (1 + exp(-x)) in one buffer
-    np.exp(t, out=t)
-    t += 1.0
-    return np.divide(x, t, out=t)
-
-
 def _mlp_weights(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The Linear layers of a Sequential as (w [in, out], b [out]) float32 arrays."""
     return [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy())
             for m in seq if isinstance(m, torch.nn.Linear)]
-
-
-def _run_mlp(layers, x: np.ndarray) -> np.ndarray:
-    for i, (w, b) in enumerate(layers):
-        x = x @ w
-        x += b
-        if i < len(layers) - 1:
-            x = _silu(x)
-    return x
-
-
-def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float = 1e-5) -> np.ndarray:
-    n = x.shape[-1]
-    # add.reduce / n is what ndarray.mean computes, without its Python-level wrapper (a third of
-    # this function's time at these sizes); the centred values are computed once
-    # (in place where it can be: the same operations in the same order, fewer temporaries)
-    mean = np.add.reduce(x, axis=-1, keepdims=True)
-    mean /= n
-    centred = x - mean
-    var = np.add.reduce(centred * centred, axis=-1, keepdims=True)
-    var /= n
-    var += eps
-    centred /= np.sqrt(var, out=var)
-    centred *= w
-    centred += b
-    return centred
 
 
 _FLOATS_BELOW = 9  # one receiver with fewer senders: its pair geometry in plain floats
@@ -126,7 +88,7 @@ class FastNetwork:
         self._heard = np.ones((0, 0), dtype=bool)  # the all-true mask of the last per-agent shape
 
     def __getstate__(self) -> dict:  # the ONNX Runtime sessions do not pickle: rebuilt from the weights
-        return {k: v for k, v in self.__dict__.items() if k not in ("_field", "_aggregation")}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_field", "_aggregation", "_message")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -137,6 +99,7 @@ class FastNetwork:
             (self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
             self.pair_first[2])
         self._field = field_session(self.inp, self.blocks, self.out, eps=self._eps)
+        self._message = mlp_session(self.message)
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         """[..., 8] raw -> standardised [..., F] float32 (normalization.featurize_observation;
@@ -150,7 +113,8 @@ class FastNetwork:
 
     def messages(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """features [..., F], raw obs [..., 8] -> messages [..., d_m (+ 8)] float32."""
-        learned = _run_mlp(self.message, features).astype(np.float32)
+        f = np.asarray(features, dtype=np.float32)
+        learned = self._message.run(None, {"x": f.reshape(-1, f.shape[-1])})[0].reshape(*f.shape[:-1], -1)
         if not self.pair:
             return learned
         return np.concatenate([learned, np.asarray(obs, dtype=np.float32)], axis=-1)

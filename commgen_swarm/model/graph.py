@@ -184,6 +184,25 @@ def _aggregate_model(own_first, interaction, compatibility, split: int) -> bytes
         [value_info("m_bar", _FLOAT, ["rows", int(w_last.shape[1])])])
 
 
+def _mlp_model(layers) -> bytes:
+    """Serialised ONNX model ``x [R, in] -> y [R, out]`` of an MLP (layers = [(w [in, h], b [h]), ...],
+    SiLU between them), as :func:`~commgen_swarm.model.communication.mlp` builds it."""
+    g = _Graph()
+    h = "x"
+    for k, (w, b) in enumerate(layers):
+        h = g.linear(h, w, b, f"l{k}")
+        if k < len(layers) - 1:
+            h = g.silu(h, f"l{k}.s")
+    g.node("Identity", [h], "y")
+    return g.serialise("mlp", [value_info("x", _FLOAT, ["rows", int(layers[0][0].shape[0])])],
+                       [value_info("y", _FLOAT, ["rows", int(layers[-1][0].shape[1])])])
+
+
+def mlp_session(layers):
+    """An ONNX Runtime session of :func:`_mlp_model`: ``session.run(None, {"x": x})[0]``."""
+    return _session(_mlp_model(layers))
+
+
 def _session(model: bytes):
     import onnxruntime as ort
 
