@@ -193,7 +193,7 @@ class SwarmPolicy:
         -> actions [B, N, 2] float64 (zeros where inactive).
         Every agent, active or not, sends its message (done agents are still obstacles); only the
         episodes with an active agent are computed, and the aggregation only for active agents.
-        Runs on the NumPy network (:meth:`fast_network`), the per-agent form's."""
+        Runs on the execution network (:meth:`fast_network`), the per-agent form's."""
         observations = self.inputs(observations, pose)
         b, n, _ = observations.shape
         if self._plans is None or self._plans.shape[:2] != (b, n):
@@ -270,7 +270,7 @@ class SwarmPolicy:
         return np.where(self._has_plan[..., None, None], plans, 0.0)
 
     def fast_network(self):
-        """The NumPy copy of the execution-time network (:class:`commgen_swarm.model.fast.FastNetwork`,
+        """The execution-time copy of the network (:class:`commgen_swarm.model.fast.FastNetwork`,
         ~1.5 MB of float32 weights), built once and shared by every :class:`AgentController` of
         this policy; built before a fork (the launcher's preload), by every agent process too: one
         copy of the weights in memory and in the CPU caches instead of one per process. Rebuilt
@@ -296,7 +296,7 @@ class SwarmPolicy:
 class AgentController:
     """One agent's policy: ``message(obs)`` to broadcast, then ``act(obs, received)``.
 
-    Runs the swarm form's code on one row (:func:`decide` on the NumPy copy of the network,
+    Runs the swarm form's code on one row (:func:`decide` on the execution copy of the network,
     :mod:`commgen_swarm.model.fast`), so both forms give the same numbers; without torch's
     per-op overhead one decision takes a fraction of a millisecond on one core."""
 
