@@ -245,3 +245,27 @@ def test_agent_controllers_share_one_numpy_network_until_the_weights_change():
     later = policy.agent_controller(2)
     assert later._net is not first._net
     assert not np.allclose(later.message(obs), before)
+
+
+def test_raw_action_space_executes_the_plans_first_command_in_both_forms():
+    """The paper's action space: the plan's first entry is the command (up to the limits), and
+    the per-agent form still equals the swarm form through the warm start."""
+    from _commgen_fixtures import TINY
+
+    model = tiny_model(config=TINY.model_copy(update={"action_space": "raw"}))
+    with torch.no_grad():  # what fitting the raw space leaves
+        model.normalizer.action_mean.zero_()
+        model.normalizer.action_std.fill_(1.0)
+    policy = SwarmPolicy(model, InferenceConfig(euler_steps=5, guidance_weight=2.0))
+    n, rng = 4, np.random.default_rng(4)
+    policy.reset(n, seed=2)
+    controllers = [policy.agent_controller(i, 2) for i in range(n)]
+    for _ in range(4):
+        obs = random_observations(rng, 1, n)[0]
+        swarm = policy.act(obs)
+        first = policy.current_plans()[0, :, 0]                      # [N, 2] in units: the raw plan itself
+        np.testing.assert_allclose(policy.limits.clip(first, obs[:, 2]), swarm, atol=1e-6)
+        messages = np.stack([c.message(o) for c, o in zip(controllers, obs)])
+        per_agent = np.stack([c.act(obs[i], np.delete(messages, i, axis=0), senders=[j for j in range(n) if j != i])
+                              for i, c in enumerate(controllers)])
+        np.testing.assert_allclose(per_agent, swarm, atol=1e-5, rtol=1e-5)

@@ -8,6 +8,8 @@ fallback).
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from commgen_swarm.agent_model import ACTION_DIM
@@ -24,6 +26,10 @@ class ModelConfig(BaseModel):
     global_ref_dim: int = Field(GLOBAL_REF_DIM, description="privileged g_i of the teacher")
     action_dim: int = Field(ACTION_DIM, description="[speed, heading change]")
     horizon: int = Field(8, gt=0, description="K, actions per plan A: [K, 2]")
+    action_space: Literal["plan", "raw"] = Field(
+        "plan", description="where the flow lives (model.normalization): 'plan' (beyond the paper) "
+        "[speed / v_pref, heading from the goal direction after k steps], standardised; 'raw' the paper's "
+        "commands [speed m/s, heading change rad] as they are")
     message_dim: int = Field(32, gt=0, description="d_m, the broadcast message m_i")
     comm_dim: int = Field(64, gt=0, description="interaction token z_ij and aggregate m_bar_i")
     comm_hidden: int = Field(128, gt=0, description="hidden width of M, I and alpha")

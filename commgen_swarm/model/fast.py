@@ -61,6 +61,7 @@ class FastNetwork:
         f32 = lambda t: t.detach().numpy().astype(np.float32).copy()
         self.feature_mean, self.feature_std = f32(n.feature_mean), f32(n.feature_std)
         self.action_mean, self.action_std = f32(n.action_mean), f32(n.action_std)
+        self.raw_actions = n.raw  # ModelConfig.action_space == "raw": plans are the commands themselves
         comm = model.communication
         self.message_dim = model.config.message_dim
         self.pair = model.config.pair_geometry
@@ -211,12 +212,15 @@ class FastNetwork:
         """Standardised plans [M, K, 2], raw obs [M, 8] -> first commands [M, 2] float64
         [speed, heading change] (unclipped)."""
         o = np.asarray(obs, dtype=np.float64)
-        return denormalize_plan(plans[:, :1], self.action_mean, self.action_std, o[:, 2], o[:, 1])[:, 0]
+        return denormalize_plan(plans[:, :1], self.action_mean, self.action_std, o[:, 2], o[:, 1],
+                                self.raw_actions)[:, 0]
 
     def first_action_one(self, plan: np.ndarray, pref_speed: float, phi: float) -> tuple[float, float]:
         """:meth:`first_actions` of one agent in plain floats (the per-agent hot path): its
         standardised plan [K, 2] and observation's v_pref and phi -> (speed, heading change)."""
         speed, psi = (plan[0] * self.action_std + self.action_mean).tolist()  # float32 arithmetic, as the arrays'
+        if self.raw_actions:
+            return speed, psi  # already the command: psi is the heading change
         return speed * pref_speed, (psi - phi + math.pi) % (2 * math.pi) - math.pi
 
     def plans_in_units(self, plans: np.ndarray, obs_ref: np.ndarray) -> np.ndarray:
@@ -224,7 +228,7 @@ class FastNetwork:
         [..., K, 2] float64 [speed, heading change] (unclipped)."""
         ref = np.asarray(obs_ref, dtype=np.float64)
         return denormalize_plan(np.asarray(plans, dtype=np.float32), self.action_mean, self.action_std,
-                                ref[..., 0], ref[..., 1])
+                                ref[..., 0], ref[..., 1], self.raw_actions)
 
 
 def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.ndarray, m_bar: np.ndarray,
@@ -269,9 +273,10 @@ def shift_plans(net: FastNetwork, previous: np.ndarray, phi: np.ndarray | None =
     """The receding-horizon shift ``[a2..aK, aK]`` of standardised plans [M, K, 2]. With ``phi``
     [M] (the current observations' heading from the goal direction; ``InferenceConfig.rereference_plans``)
     the headings are re-expressed in the current ego frame: ``psi'_k = phi + (psi_(k+1) - psi_1)``,
-    the plan's turns kept relative to the heading the agent actually has now."""
+    the plan's turns kept relative to the heading the agent actually has now (nothing to do in the
+    ``"raw"`` action space, whose heading changes are relative already)."""
     shifted = np.concatenate([previous[:, 1:], previous[:, -1:]], axis=1)
-    if phi is None:
+    if phi is None or net.raw_actions:
         return shifted
     mean, std = net.action_mean[1], net.action_std[1]
     psi = shifted[..., 1] * std + mean                                   # [M, K] rad

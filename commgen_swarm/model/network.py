@@ -19,7 +19,7 @@ class CommGenModel(nn.Module):
     def __init__(self, config: ModelConfig | None = None) -> None:
         super().__init__()
         self.config = config or ModelConfig()
-        self.normalizer = Normalizer(self.config.global_ref_dim, self.config.action_dim)
+        self.normalizer = Normalizer(self.config.global_ref_dim, self.config.action_dim, self.config.action_space)
         self.communication = CommunicationModule(self.config)
         self.velocity_field = VelocityField(self.config)
         self.teacher = PrivilegedTeacher(self.config)
