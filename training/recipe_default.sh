@@ -119,6 +119,12 @@ relabel_n8 runs/pose6/ns05 1504 150 0.3 50 4 0.95 data/dagger_p5_n4drop
 relabel_n8 runs/pose6/ns05 1505 150 0.3 50 8 0.95 data/dagger_p5_n8drop
 train training/configs/stage8_pose7.yaml runs/pose7
 echo "done: runs/pose7/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/pose7/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
+# pose 8 (tried, not shipped: validation mean .874 against pose 7's .867, within noise; model card): a sixth round
+#   relabel_n8 runs/pose7/ns05 1601 300 0.8 50 4 0.0 data/dagger_p6_n4nc    (ship runs/pose7/final runs/pose7/ns05 first)
+#   relabel_n8 runs/pose7/ns05 1603 300 0.3 40 16 0.0 data/dagger_p6_n16
+#   relabel_n8 runs/pose7/ns05 1602 300 0.5 50 8 0.0 data/dagger_p6_n8
+#   relabel_n8 runs/pose7/ns05 1605 150 0.3 50 8 0.95 data/dagger_p6_n8drop
+#   train training/configs/stage8_pose8.yaml runs/pose8
 # stage 9 (tried, not shipped: it bought nothing on the validation seeds; model card): the same from runs/m1-dagger7/final with
 #   seeds 901 (300 eps, nc 0.8, 4 agents), 903 (160, nc 0.3, 16 agents), 902 (250, nc 0.5, 8 agents)
 #   -> data/dagger_r9_n4nc, _n16, _n8; then: commgen-swarm train training/configs/stage9.yaml
