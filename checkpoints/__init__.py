@@ -1,1 +1,1 @@
-"""Package data: the shipped checkpoints (commgen-default, commgen-paper), found through importlib.resources."""
+"""Package data: the shipped checkpoints (commgen-default, commgen-local, commgen-paper, commgen-paper-plan), found through importlib.resources."""

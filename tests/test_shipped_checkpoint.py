@@ -55,3 +55,19 @@ def test_held_messages_help_when_messages_are_lost():
     not_held = _success(cases, shield=False, dropout=0.75, message_hold=0)
     assert held >= not_held + 0.1
     np.testing.assert_equal(_success(cases, shield=False), _success(cases, shield=False, message_hold=0))
+
+
+def test_the_paper_checkpoint_is_the_paper_method_and_its_raw_space_beats_the_plan_space_at_s5():
+    """commgen-paper keeps the paper's settings (raw commands, messages alone, S = 5 warm start,
+    w = 1, no held messages), and on these fixed cases it is ahead of the same recipe in the plan
+    space under that inference (measured on the benchmark seeds: N=4 .690 against .460)."""
+    from commgen_swarm.model.policy import SwarmPolicy
+
+    paper = SwarmPolicy.from_pretrained("checkpoints/commgen-paper")
+    cfg, inf = paper.model.config, paper.inference
+    assert (cfg.action_space, cfg.pair_geometry, cfg.message_pose) == ("raw", False, False)
+    assert (inf.euler_steps, inf.guidance_weight, inf.message_hold, inf.shield) == (5, 1.0, 0, None)
+    cases = generate("random", 4, 30, 4242)
+    raw = _success(cases, shield=False, checkpoint="checkpoints/commgen-paper")
+    plan = _success(cases, shield=False, checkpoint="checkpoints/commgen-paper-plan")
+    assert raw >= plan + 0.1

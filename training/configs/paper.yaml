@@ -1,13 +1,17 @@
 # The paper's method to the letter (Sec. III; issue 13's `paper` configuration):
 #   messages m_i = M(o_i) only (no pair geometry: I and alpha see the two learned messages),
-#   S = 5 Euler steps with the warm start of Eqs. 17-18 (alpha = 1 - 1/S = 0.8), guidance w = 1,
-#   no safety filter, trained on 4-agent SA-CADRL demonstrations only with the paper's losses
-#   (Eq. 15: L_CFM + l1 L_UFM + l2 L_aux + L_intent), no DAgger.
+#   the flow in the paper's action space, the commands [speed m/s, heading change rad/step] themselves
+#   (Sec. II-C: a_i = [v_i, dtheta_i], A in R^{K x 2}; model.action_space: raw, neither rescaled nor
+#   standardised), S = 5 Euler steps with the warm start of Eqs. 17-18 (alpha = 1 - 1/S = 0.8),
+#   guidance w = 1, no safety filter, trained on 4-agent SA-CADRL demonstrations only with the paper's
+#   losses (Eq. 15: L_CFM + l1 L_UFM + l2 L_aux + L_intent), no DAgger.
+#   paper_plan.yaml: the same in this project's plan space (checkpoints/commgen-paper-plan).
 #   commgen-swarm train training/configs/paper.yaml
 data: data/cadrl_4agents_margin010
 output_dir: runs/paper
 model:
   horizon: 8
+  action_space: raw
   message_dim: 32
   comm_dim: 64
   comm_hidden: 128

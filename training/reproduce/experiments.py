@@ -129,6 +129,8 @@ METHODS = [
            eval_options={"guidance_weight": 0.0}, trained_as="proposed"),
     Method("paper", "Proposed, the paper's configuration to the letter (checkpoints/commgen-paper, 1 training "
            "seed, not retrained here)", "shipped", checkpoint="commgen-paper", paper="Proposed"),
+    Method("paper_plan", "Proposed, the paper's configuration in this project's plan space (checkpoints/"
+           "commgen-paper-plan, 1 training seed, not retrained here)", "shipped", checkpoint="commgen-paper-plan"),
     Method("shipped", "Proposed, shipped checkpoint (+ DAgger beyond 4 agents, the pose in its messages; not "
            "retrained here)", "shipped", eval_options={"shield": False}),
     Method("shipped_local", "Proposed, commgen-local (the shipped recipe without the pose; not retrained here)",
