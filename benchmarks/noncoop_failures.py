@@ -7,8 +7,11 @@ For every cooperative agent that did not arrive: a time-out, or a collision with
 agent, with a cooperative one, or with an agent already at its goal (done agents stay where they
 stopped); and for collisions, whether the agent it hit was the neighbour its own 8-number
 observation showed the step before (the learner sees one neighbour) and whether it came from
-behind (outside the agent's front half-plane). ``commgen`` is the shipped network alone.
-Prints one table; the rates are over cooperative agents.
+behind (outside the agent's front half-plane). ``commgen`` is the shipped network alone;
+``commgen-talk`` is the counterfactual where the non-cooperative agents also broadcast the
+network's message of their own observation and pose (they still act non-cooperatively): what
+the cooperative agents would do if the silent agents were not silent. Prints one table; the
+rates are over cooperative agents.
 """
 
 from __future__ import annotations
@@ -22,13 +25,25 @@ from commgen_swarm.evaluation import rollout
 from commgen_swarm.generators import generate
 from commgen_swarm.observation import nearest_neighbours
 from commgen_swarm.policies import make_policies
+from commgen_swarm.policies.commgen import CommgenPolicy
 from commgen_swarm.simulator import Simulator
 
 
+class _EveryoneTalks(CommgenPolicy):
+    """The learned policy, hearing every agent's message, its own or not (a counterfactual probe)."""
+
+    def comm_mask(self, state, controlled):
+        return super().comm_mask(state, np.ones_like(controlled))
+
+
 def classify(policy: str, n: int, k: int, seed: int, episodes: int) -> dict[str, int]:
+    talk = policy == "commgen-talk"
+    policy = "commgen" if talk else policy
     names = np.array([policy] * (n - k) + ["noncooperative"] * k)
     options = {"checkpoint": "checkpoints/commgen-default", "seed": seed, "shield": False} if policy == "commgen" else {}
     policies = make_policies(tuple(sorted(set(names))), **options)
+    if talk:
+        policies["commgen"] = _EveryoneTalks.from_options(**options)
     sim = Simulator(generate("random", n, episodes, seed))
     assignment = np.broadcast_to(names, (episodes, n))
     coop = assignment != "noncooperative"
