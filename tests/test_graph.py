@@ -19,9 +19,9 @@ def test_a_rows_field_does_not_depend_on_its_batch():
     rng = np.random.default_rng(0)
     width = net.inp[0].shape[0]
     x = rng.standard_normal((300, width)).astype(np.float32)
-    whole = net._field.run(None, {"x": x})[0]
+    whole = net._field(x=x)
     for rows in ([0], [7, 8], list(range(120, 151))):
-        part = net._field.run(None, {"x": x[rows]})[0]
+        part = net._field(x=x[rows])
         np.testing.assert_array_equal(part, whole[rows])
 
 

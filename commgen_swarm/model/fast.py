@@ -40,7 +40,8 @@ def _mlp_weights(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]
             for m in seq if isinstance(m, torch.nn.Linear)]
 
 
-_FLOATS_BELOW = 9  # one receiver with fewer senders: its pair geometry in plain floats
+_FLOATS_BELOW = 22  # one receiver with fewer senders: its pair geometry in plain floats (~4 us a pair;
+# NumPy's ~100 calls on [k]-long arrays take ~85 us whatever k, bench of 2026-12-21)
 
 
 def _one_receiver_geometry(o_i: np.ndarray, o_j: np.ndarray, relay: bool = False) -> np.ndarray:
@@ -115,7 +116,7 @@ class FastNetwork:
     def messages(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """features [..., F], raw obs [..., 8] -> messages [..., d_m (+ 8)] float32."""
         f = np.asarray(features, dtype=np.float32)
-        learned = self._message.run(None, {"x": f.reshape(-1, f.shape[-1])})[0].reshape(*f.shape[:-1], -1)
+        learned = self._message(x=f.reshape(-1, f.shape[-1])).reshape(*f.shape[:-1], -1)
         if not self.pair:
             return learned
         return np.concatenate([learned, np.asarray(obs, dtype=np.float32)], axis=-1)
@@ -160,14 +161,14 @@ class FastNetwork:
             return np.zeros((m, self.null.shape[0]), np.float32), np.zeros(m, dtype=bool)
         if received is None:  # every pair heard (the per-agent form)
             received = self._all_heard(pre.shape[:2])
-            has = np.ones(len(own_msg), dtype=bool)
+            has = np.ones(m, dtype=bool)
         else:
             has = received.any(axis=-1)
         rows = slice(None) if received is self._heard or has.all() else np.flatnonzero(has)
         if not isinstance(rows, slice):
             own_msg, pre, received = own_msg[rows], pre[rows], received[rows]
-        m_bar = self._aggregation.run(None, {"own": np.ascontiguousarray(own_msg[:, :d]), "pre": pre,
-                                             "received": np.ascontiguousarray(received)})[0]
+        m_bar = self._aggregation(own=np.ascontiguousarray(own_msg[:, :d]), pre=pre,
+                                  received=np.ascontiguousarray(received))
         if isinstance(rows, slice):
             return m_bar, has
         out = np.zeros((m, m_bar.shape[1]), np.float32)
@@ -200,7 +201,7 @@ class FastNetwork:
             x[:, k + f:k + f + self.tau_dim] = tau_embedding(np.asarray(tau, dtype=np.float32).reshape(r),
                                                              self.tau_dim, self.freqs)
         x[:, k + f + self.tau_dim:] = conditions
-        return self._field.run(None, {"x": x})[0].reshape(r, self.horizon, 2)
+        return self._field(x=x).reshape(r, self.horizon, 2)
 
     def _tau_row(self, tau: float) -> np.ndarray:
         row = self._tau_rows.get(tau)
@@ -239,7 +240,7 @@ def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.nda
     the agents differ in whether they received a message)."""
     w = float(guidance_weight)
     r = features.shape[0]
-    nc = int(np.count_nonzero(has_message)) if w != 0.0 else 0
+    nc = 0 if w == 0.0 else int(has_message[0]) if r == 1 else int(np.count_nonzero(has_message))
     nu = r - nc if w == 1.0 else r
     conditions = np.empty((nc + nu, net.null.shape[0]), dtype=np.float32)
     conditions[nc:] = net.null
@@ -303,12 +304,19 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
     alpha = warm_start_alpha(steps, inference.warm_start_tau)
     if not inference.warm_start:  # every refined decision starts from noise
         has_plan = has_plan & keep
-    shifted = shift_plans(net, previous, phi if inference.rereference_plans else None)
-    cold, n_cold = _rows(~has_plan)
-    warm, n_warm = _rows(has_plan & ~keep) if n_cold < len(has_plan) else (_NO_ROWS, 0)
-    kept, n_kept = _rows(keep) if n_cold + n_warm < len(has_plan) else (_NO_ROWS, 0)
+    if len(has_plan) == 1:  # one agent (the per-agent form): its one kind of row, from plain bools
+        kind = 0 if not has_plan[0] else (2 if keep[0] else 1)
+        (cold, n_cold), (warm, n_warm), (kept, n_kept) = [(slice(None), 1) if kind == k else (_NO_ROWS, 0)
+                                                          for k in range(3)]
+    else:
+        cold, n_cold = _rows(~has_plan)
+        warm, n_warm = _rows(has_plan & ~keep) if n_cold < len(has_plan) else (_NO_ROWS, 0)
+        kept, n_kept = _rows(keep) if n_cold + n_warm < len(has_plan) else (_NO_ROWS, 0)
+    # (with alpha = 0, S = 1, a refined decision starts from the noise alone: no shift needed)
+    shifted = shift_plans(net, previous, phi if inference.rereference_plans else None) \
+        if n_kept or (n_warm and alpha != 0.0) else None
     w, m = inference.guidance_weight, len(previous)
-    out = None if m in (n_cold, n_warm, n_kept) else np.empty_like(shifted)  # None: one kind of row
+    out = None if m in (n_cold, n_warm, n_kept) else np.empty_like(previous)  # None: one kind of row
     if n_cold:
         u = guided_velocities(net, w, features[cold], m_bar[cold], has_message[cold])
         a, dt = noise[cold], 1.0 / steps
@@ -319,7 +327,8 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
         out[cold] = a
     if n_warm:
         u = guided_velocities(net, w, features[warm], m_bar[warm], has_message[warm])
-        start = np.float32(alpha) * shifted[warm] + np.float32(1.0 - alpha) * noise[warm]
+        start = noise[warm] if alpha == 0.0 else \
+            np.float32(alpha) * shifted[warm] + np.float32(1.0 - alpha) * noise[warm]
         refined = start + np.float32(1.0 - alpha) * u(start, alpha)
         if out is None:
             return refined
@@ -333,8 +342,6 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
 def _rows(mask: np.ndarray) -> tuple[np.ndarray | slice, int]:
     """The rows where mask [M] holds, as an index (a slice when they are all rows: no gathering)
     and their count."""
-    if len(mask) == 1:  # one agent (the per-agent form): no counting
-        return (slice(None), 1) if mask[0] else (_NO_ROWS, 0)
     count = int(np.count_nonzero(mask))
     if count == len(mask):
         return slice(None), count

@@ -198,9 +198,25 @@ def _mlp_model(layers) -> bytes:
                        [value_info("y", _FLOAT, ["rows", int(layers[-1][0].shape[1])])])
 
 
-def mlp_session(layers):
-    """An ONNX Runtime session of :func:`_mlp_model`: ``session.run(None, {"x": x})[0]``."""
-    return _session(_mlp_model(layers))
+class Compiled:
+    """One graph in an ONNX Runtime session, called with its inputs by name -> its one output.
+
+    ``InferenceSession.run`` checks the feed's names and looks up the output names on every call
+    (3-4 us of Python, a tenth of a per-agent decision's graph time); the graphs here are built
+    with known names, so the call goes to the session's own ``run`` directly."""
+
+    def __init__(self, model: bytes, output: str) -> None:
+        self.session = _session(model)
+        self.output = [output]
+        self._run = getattr(self.session, "_sess", self.session).run  # the bound C++ method (ORT 1.x)
+
+    def __call__(self, **feeds: np.ndarray) -> np.ndarray:
+        return self._run(self.output, feeds, None)[0]
+
+
+def mlp_session(layers) -> Compiled:
+    """:func:`_mlp_model` compiled: ``graph(x=x [R, in])`` -> y [R, out] float32."""
+    return Compiled(_mlp_model(layers), "y")
 
 
 def _session(model: bytes):
@@ -214,13 +230,13 @@ def _session(model: bytes):
     return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
 
 
-def aggregate_session(own_first, interaction, compatibility, split: int):
-    """An ONNX Runtime session of :func:`_aggregate_model`: ``session.run(None, {"own": own,
-    "pre": pre, "received": received})[0]`` -> m_bar [M, d_c] float32."""
-    return _session(_aggregate_model(own_first, interaction, compatibility, split))
+def aggregate_session(own_first, interaction, compatibility, split: int) -> Compiled:
+    """:func:`_aggregate_model` compiled: ``graph(own=own, pre=pre, received=received)`` -> m_bar
+    [M, d_c] float32."""
+    return Compiled(_aggregate_model(own_first, interaction, compatibility, split), "m_bar")
 
 
-def field_session(inp, blocks, out, eps: float = 1e-5):
-    """An ONNX Runtime session of the field's layers (arguments as :func:`_field_model`):
-    ``session.run(None, {"x": x [R, IN] float32})[0]`` -> [R, K * 2] float32."""
-    return _session(_field_model(inp, blocks, out, eps))
+def field_session(inp, blocks, out, eps: float = 1e-5) -> Compiled:
+    """The field's layers compiled (arguments as :func:`_field_model`): ``graph(x=x [R, IN]
+    float32)`` -> [R, K * 2] float32."""
+    return Compiled(_field_model(inp, blocks, out, eps), "y")

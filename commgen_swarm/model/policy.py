@@ -415,7 +415,7 @@ def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.nd
     standardised plans; obs [M, 8] raw (float64); last_speed [M]; draw_noise: keep [M] bool ->
     the starting noise [M, K, 2] of the rows marked (scaled; zeros elsewhere). Returns
     (plans [M, K, 2] float32, commands [M, 2] float64, replaced [M] bool)."""
-    keep = has_plan & ~has_message & (not inference.refine_without_messages)
+    keep = np.zeros_like(has_plan) if inference.refine_without_messages else has_plan & ~has_message
     noise = draw_noise(~keep)
     plans = fast_plan_step(net, inference, features, m_bar, has_message, previous, has_plan, noise, keep, obs[:, 1])
     if len(obs) == 1:  # the per-agent form: the same arithmetic in plain floats
