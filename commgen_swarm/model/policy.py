@@ -404,6 +404,10 @@ class AgentController:
         return self._net.plans_in_units(self._plan[0], self._obs[[2, 1]])
 
 
+_ONE_TRUE, _ONE_FALSE = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)
+_ONE_TRUE.flags.writeable = _ONE_FALSE.flags.writeable = False
+
+
 def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.ndarray, m_bar: np.ndarray,
            has_message: np.ndarray, previous: np.ndarray, has_plan: np.ndarray, obs: np.ndarray,
            last_speed: np.ndarray, draw_noise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -415,8 +419,13 @@ def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.nd
     standardised plans; obs [M, 8] raw (float64); last_speed [M]; draw_noise: keep [M] bool ->
     the starting noise [M, K, 2] of the rows marked (scaled; zeros elsewhere). Returns
     (plans [M, K, 2] float32, commands [M, 2] float64, replaced [M] bool)."""
-    keep = np.zeros_like(has_plan) if inference.refine_without_messages else has_plan & ~has_message
-    noise = draw_noise(~keep)
+    if len(obs) == 1:  # the per-agent form: its one row's kind from plain bools
+        kept = bool(has_plan[0]) and not inference.refine_without_messages and not bool(has_message[0])
+        keep, draw = (_ONE_TRUE, _ONE_FALSE) if kept else (_ONE_FALSE, _ONE_TRUE)
+    else:
+        keep = np.zeros_like(has_plan) if inference.refine_without_messages else has_plan & ~has_message
+        draw = ~keep
+    noise = draw_noise(draw)
     plans = fast_plan_step(net, inference, features, m_bar, has_message, previous, has_plan, noise, keep, obs[:, 1])
     if len(obs) == 1:  # the per-agent form: the same arithmetic in plain floats
         commands = limits.clip_one(*net.first_action_one(plans[0], float(obs[0, 2]), float(obs[0, 1])),
@@ -424,10 +433,10 @@ def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.nd
     else:
         commands = limits.clip(net.first_actions(plans, obs), obs[:, 2])
     if inference.shield is None:
-        return plans, commands, np.zeros(len(obs), dtype=bool)
+        return plans, commands, _ONE_FALSE if len(obs) == 1 else np.zeros(len(obs), dtype=bool)
     if len(obs) == 1 and command_is_safe(obs[0], commands[0, 0], commands[0, 1], float(last_speed[0]),
                                          inference.shield):
-        return plans, commands, np.zeros(1, dtype=bool)  # the filter's test in plain floats
+        return plans, commands, _ONE_FALSE  # the filter's test in plain floats
     commands, replaced = shield_commands(obs[:, :8], commands, last_speed, limits, inference.shield)  # (no pose)
     return plans, commands, replaced
 
