@@ -174,3 +174,52 @@ def test_held_poses_move_on_at_their_velocity():
     np.testing.assert_allclose(out[..., d + 9], 2.0 - 0.2 * ages * 0.1, atol=1e-6)
     np.testing.assert_array_equal(out[..., :d + 8], m[..., :d + 8])       # nothing else moves
     np.testing.assert_array_equal(out[..., d + 10:], m[..., d + 10:])
+
+
+def test_the_match_tells_the_observed_neighbour_from_every_other_sender():
+    from commgen_swarm.observation import nearest_neighbours
+
+    inputs, (pos, vel, heading, goal, radii) = _scene(np.random.default_rng(11), n=6)
+    f = pair_geometry(inputs[:, None], inputs[None], match=True)          # [N, N, 24]
+    assert f.shape == (6, 6, 24)
+    np.testing.assert_allclose(f[..., :22], pair_geometry(inputs[:, None], inputs[None]), atol=1e-12)
+    nearest, _, _ = nearest_neighbours(pos, radii)
+    for i in range(6):
+        for j in range(6):
+            distance = 5 * f[i, j, 22]                                    # |p_obs - (p_j - p_i)| in m
+            if j == nearest[i]:
+                assert distance < 1e-9 and f[i, j, 23] == pytest.approx(1.0)
+            else:  # another agent: as far from the observed one as the two are apart
+                np.testing.assert_allclose(distance, np.linalg.norm(pos[j] - pos[nearest[i]]), atol=1e-9)
+    moved, _ = _scene(np.random.default_rng(11), n=6, turn=1.3, shift=(25.0, -8.0))
+    np.testing.assert_allclose(pair_geometry(moved[:, None], moved[None], match=True), f, atol=1e-9)
+    both = pair_geometry(inputs[:, None], inputs[None], relay=True, match=True)  # relay first, then the match
+    np.testing.assert_allclose(both[..., 27:], f[..., 22:], atol=1e-12)
+    with pytest.raises(ValueError, match="needs message_pose"):
+        ModelConfig(neighbour_match=True)
+
+
+def test_match_forms_agree_and_grow_from_a_pose_checkpoint(tmp_path):
+    from commgen_swarm.training.pose_init import main
+
+    config = POSE_TINY.model_copy(update={"neighbour_match": True})
+    policy = SwarmPolicy(tiny_model(config=config), InferenceConfig(euler_steps=1, guidance_weight=2.0))
+    n, rng = 4, np.random.default_rng(13)
+    policy.reset(n, seed=2)
+    controllers = [policy.agent_controller(i, 2) for i in range(n)]
+    for _ in range(3):
+        inputs, _ = _scene(rng, n=n)
+        swarm = policy.act(inputs)
+        messages = np.stack([c.message(o) for c, o in zip(controllers, inputs)])
+        per_agent = [c.act(inputs[i], messages[[j for j in range(n) if j != i]]) for i, c in enumerate(controllers)]
+        np.testing.assert_allclose(np.stack(per_agent), swarm, atol=1e-5, rtol=1e-5)
+    source = SwarmPolicy(tiny_model(config=POSE_TINY), InferenceConfig(euler_steps=1))
+    source.save_pretrained(tmp_path / "pose")
+    assert main([str(tmp_path / "pose"), str(tmp_path / "match"), "--match"]) == 0
+    assert main([str(tmp_path / "match"), str(tmp_path / "again"), "--match"]) == 2  # already has it
+    assert main([str(tmp_path / "match"), str(tmp_path / "relay"), "--relay"]) == 2  # its columns would not be last
+    grown = SwarmPolicy.from_pretrained(tmp_path / "match")
+    assert grown.model.config.neighbour_match
+    for p in (source, grown):
+        p.reset(n, seed=1)
+    np.testing.assert_allclose(grown.act(inputs), source.act(inputs), atol=1e-6)

@@ -39,6 +39,7 @@ POSE_DIM = 5
 ``[p_x, p_y, heading, v_x, v_y]`` (commgen_swarm.observation.shared_pose), after its raw observation."""
 POSE_FEATURE_DIM = 9
 RELAY_FEATURE_DIM = 5
+MATCH_FEATURE_DIM = 2
 
 
 def raw_dim(config: ModelConfig) -> int:
@@ -54,14 +55,15 @@ def pair_feature_dim(config: ModelConfig) -> int:
     if not config.pair_geometry:
         return 0
     return (PAIR_FEATURE_DIM + (POSE_FEATURE_DIM if config.message_pose else 0)
-            + (RELAY_FEATURE_DIM if config.relay_neighbours else 0))
+            + (RELAY_FEATURE_DIM if config.relay_neighbours else 0)
+            + (MATCH_FEATURE_DIM if config.neighbour_match else 0))
 
 
-def pair_geometry(o_i, o_j, relay: bool = False):
+def pair_geometry(o_i, o_j, relay: bool = False, match: bool = False):
     """Features of the ordered pair (receiver i, sender j) from their raw observations [..., 8]
     (broadcastable; NumPy arrays, torch tensors, or one pair as two 8-float lists) -> [..., 13]
     (with the shared-frame pose after each observation, [..., 13] -> [..., 22]: :func:`pose_geometry`;
-    and ``relay``, [..., 27]: :func:`relay_geometry`):
+    and ``relay``, 5 more: :func:`relay_geometry`; ``match``, 2 more: :func:`match_geometry`):
 
     ``[|p_i| - |p_j|, |v_i| - |v_j|, |v_i + R v_j|, cos t, sin t, cos(t + phi_j), sin(t + phi_j),
     g_x / 5, g_y / 5, r_j, v_pref_j, d_j / 5, |p_i| / 5]``
@@ -89,7 +91,30 @@ def pair_geometry(o_i, o_j, relay: bool = False):
         features += pose_geometry(xp, cols_i, cols_j)
         if relay:
             features += relay_geometry(xp, cols_i, cols_j)
+        if match:
+            features += match_geometry(xp, cols_i, cols_j)
     return xp.stack(features)
+
+
+def match_geometry(xp, cols_i, cols_j) -> list:
+    """``ModelConfig.neighbour_match`` (beyond the paper): is the sender j the neighbour the
+    receiver i observes? 2 columns from i's observation and the two poses:
+
+    ``[e / 5, exp(-10 e)]``, e = |p_obs - dp| (m)
+
+    p_obs the observed neighbour's position (o_i's ``p_par, p_perp``) and dp = p_j - p_i in i's ego
+    frame: e is 0 when j is the agent i sees (up to sensing noise), so a receiver that sees a
+    neighbour none of whose senders match knows it does not talk (a non-cooperative agent, or a
+    lost message)."""
+    _, phi_i = cols_i[:2]
+    p_x, p_y = cols_i[4:6]
+    x_i, y_i, h_i = cols_i[RAW_DIM:RAW_DIM + 3]
+    x_j, y_j = cols_j[RAW_DIM:RAW_DIM + 2]
+    frame = h_i - phi_i
+    c, s = xp.cos(frame), xp.sin(frame)
+    dx, dy = x_j - x_i, y_j - y_i
+    e = xp.norm2(p_x - (c * dx + s * dy), p_y - (c * dy - s * dx))
+    return [e / 5.0, xp.exp(-10.0 * e)]
 
 
 def extrapolate_held(messages, ages, message_dim: int, dt: float):
@@ -189,7 +214,7 @@ class InteractionEncoder(nn.Module):
         super().__init__()
         h, d = config.comm_hidden, config.message_dim
         self.message_dim, self.pair_geometry = d, config.pair_geometry
-        self.relay = config.relay_neighbours
+        self.relay, self.match = config.relay_neighbours, config.neighbour_match
         width = 2 * d + pair_feature_dim(config)
         self.interaction = mlp([width, h, h, config.comm_dim])
         self.compatibility = mlp([width, h, 1])
@@ -200,7 +225,7 @@ class InteractionEncoder(nn.Module):
         d = self.message_dim
         parts = [m_i[..., :d], m_j[..., :d]]
         if self.pair_geometry:
-            parts.append(pair_geometry(m_i[..., d:], m_j[..., d:], self.relay))
+            parts.append(pair_geometry(m_i[..., d:], m_j[..., d:], self.relay, self.match))
         pair = torch.cat(parts, dim=-1)
         return self.interaction(pair), self.compatibility(pair)[..., 0]
 
@@ -283,7 +308,7 @@ class CommunicationModule(nn.Module):
             pre = own_part[:, :, None, :] + peer_part[:, None, :, :]   # [B, N, N, 2h]
             if enc.pair_geometry:
                 raw = messages[..., d:]
-                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[:, :, None, :], raw[:, None, :, :]), enc.relay) @ w_first[:, 2 * d:].T
+                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[:, :, None, :], raw[:, None, :, :]), enc.relay, enc.match) @ w_first[:, 2 * d:].T
         else:
             bi, ni = receivers
             received = ~eye[ni]                                         # [M, N]
@@ -292,7 +317,7 @@ class CommunicationModule(nn.Module):
             pre = own_part[bi, ni][:, None, :] + peer_part[bi]           # [M, N, 2h]
             if enc.pair_geometry:
                 raw = messages[..., d:]
-                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[bi, ni][:, None, :], raw[bi]), enc.relay) @ w_first[:, 2 * d:].T
+                pre = pre + pair_geometry(*torch.broadcast_tensors(raw[bi, ni][:, None, :], raw[bi]), enc.relay, enc.match) @ w_first[:, 2 * d:].T
         return enc.pooled(torch.nn.functional.silu(pre), received)
 
     def forward(self, obs_features: torch.Tensor, obs: torch.Tensor | None = None,

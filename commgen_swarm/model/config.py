@@ -41,6 +41,10 @@ class ModelConfig(BaseModel):
     relay_neighbours: bool = Field(False, description="beyond the paper: I and alpha also see where the sender's "
                                    "nearest neighbour is relative to the receiver (from the sender's observation "
                                    "and the two poses; communication.relay_geometry; needs message_pose)")
+    neighbour_match: bool = Field(False, description="beyond the paper: I and alpha also see how far the sender "
+                                  "is from the neighbour the receiver observes (is it the agent I see?), so a "
+                                  "silent observed neighbour, e.g. a non-cooperative one, is told apart from a "
+                                  "talking one; communication.match_geometry; needs message_pose")
     field_hidden: int = Field(256, gt=0, description="hidden width of the velocity field u")
     field_layers: int = Field(3, ge=1, description="residual blocks of the velocity field")
     tau_embed_dim: int = Field(32, gt=0, description="sinusoidal embedding of tau (even)")
@@ -55,6 +59,8 @@ class ModelConfig(BaseModel):
             raise ValueError("message_pose needs pair_geometry: the pose travels beside the raw observation")
         if self.relay_neighbours and not self.message_pose:
             raise ValueError("relay_neighbours needs message_pose: the sender's neighbour is placed through the poses")
+        if self.neighbour_match and not self.message_pose:
+            raise ValueError("neighbour_match needs message_pose: the sender is placed through the poses")
         return self
 
     @property

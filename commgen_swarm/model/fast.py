@@ -26,8 +26,8 @@ import math
 import numpy as np
 import torch
 
-from commgen_swarm.model.communication import (PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM, RELAY_FEATURE_DIM,
-                                               pair_geometry)
+from commgen_swarm.model.communication import (MATCH_FEATURE_DIM, PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM,
+                                               RELAY_FEATURE_DIM, pair_geometry)
 from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
 from commgen_swarm.model.graph import aggregate_session, field_session, mlp_session
 from commgen_swarm.model.network import CommGenModel
@@ -44,13 +44,14 @@ _FLOATS_BELOW = 22  # one receiver with fewer senders: its pair geometry in plai
 # NumPy's ~100 calls on [k]-long arrays take ~85 us whatever k, bench of 2026-12-21)
 
 
-def _one_receiver_geometry(o_i: np.ndarray, o_j: np.ndarray, relay: bool = False) -> np.ndarray:
+def _one_receiver_geometry(o_i: np.ndarray, o_j: np.ndarray, relay: bool = False, match: bool = False) -> np.ndarray:
     """:func:`pair_geometry` of one receiver o_i [8] and k senders o_j [k, 8] -> [k, 13] float32,
     evaluated on plain floats (float64, then rounded): for the per-agent form's few senders that is
     a fifth of the time of NumPy's per-call overhead on [k]-long arrays."""
     mine = o_i.tolist()
-    width = PAIR_FEATURE_DIM + ((POSE_FEATURE_DIM + (RELAY_FEATURE_DIM if relay else 0)) if len(mine) > RAW_DIM else 0)
-    return np.array([pair_geometry(mine, theirs, relay) for theirs in o_j.tolist()],
+    extra = POSE_FEATURE_DIM + (RELAY_FEATURE_DIM if relay else 0) + (MATCH_FEATURE_DIM if match else 0)
+    width = PAIR_FEATURE_DIM + (extra if len(mine) > RAW_DIM else 0)
+    return np.array([pair_geometry(mine, theirs, relay, match) for theirs in o_j.tolist()],
                     dtype=np.float32).reshape(len(o_j), width)
 
 
@@ -66,7 +67,7 @@ class FastNetwork:
         comm = model.communication
         self.message_dim = model.config.message_dim
         self.pair = model.config.pair_geometry
-        self.relay = model.config.relay_neighbours
+        self.relay, self.match = model.config.relay_neighbours, model.config.neighbour_match
         self.message = _mlp_weights(comm.message_encoder.net)
         self.interaction = _mlp_weights(comm.interaction_encoder.interaction)
         self.compatibility = _mlp_weights(comm.interaction_encoder.compatibility)
@@ -131,7 +132,7 @@ class FastNetwork:
         w_first, _, _ = self._pair_first_stacked()
         pre = (messages[..., :d] @ w_first[d:2 * d])[li]                    # [M, N, 2h]
         if self.pair:
-            pre += pair_geometry(messages[li, ni][:, None, d:], messages[li][..., d:], self.relay) @ w_first[2 * d:]
+            pre += pair_geometry(messages[li, ni][:, None, d:], messages[li][..., d:], self.relay, self.match) @ w_first[2 * d:]
         return self._aggregate(messages[li, ni], pre, received)
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray,
@@ -144,9 +145,9 @@ class FastNetwork:
         x = peers[..., :d]
         if self.pair:
             if own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
-                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay)[None]
+                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)[None]
             else:
-                geometry = pair_geometry(own[:, None, d:], peers[..., d:], self.relay)
+                geometry = pair_geometry(own[:, None, d:], peers[..., d:], self.relay, self.match)
             x = np.concatenate([x, geometry], axis=-1)
         return self._aggregate(own, x @ w_first[d:], received)
 
