@@ -25,6 +25,11 @@ class FieldNet:
         tau = np.broadcast_to(np.asarray(tau, dtype=np.float32), (len(plans),))  # one float for every row, or [R]
         return self.field(plans, tau[:, None, None], conditions[:, :1, None]).astype(np.float32)
 
+    def euler_rows(self, a, features, tau, conditions, coef, mix=None):  # FastNetwork's, from velocities
+        r = len(a)
+        v = self.velocities(np.concatenate([a] * (len(features) // r)), features, tau, conditions)
+        return a + coef * (v if mix is None else mix[0] * v[r:] + mix[1] * v[:r])
+
 
 def decide_once(field, start, steps=5, **inference):
     """plan_step's first decision (has_plan False) of M rows from the noise ``start`` [M, K, 2]."""
@@ -142,3 +147,25 @@ def test_the_numpy_network_is_the_torch_modules():
                        m_bar.numpy().reshape(10, -1))
     np.testing.assert_allclose(v, u.numpy().reshape(10, -1, 2), atol=1e-4)
     np.testing.assert_allclose(net.plans_in_units(plans.numpy(), obs[..., [2, 1]]), units.numpy(), atol=1e-5)
+
+
+def test_the_one_graph_step_of_alike_rows_equals_the_numpy_step_of_mixed_rows():
+    """A batch whose rows differ (some heard a message) runs the field, the guidance mix and the
+    Euler step in NumPy; rows all alike run them as one graph: the same rows give the same plans."""
+    from commgen_swarm.model.fast import FastNetwork
+
+    net = FastNetwork(tiny_model())
+    rng = np.random.default_rng(4)
+    m, f = 5, net.feature_mean.shape[0]
+    features = rng.standard_normal((m, f)).astype(np.float32)
+    m_bar = rng.standard_normal((m, net.null.shape[0])).astype(np.float32)
+    noise = rng.standard_normal((m, net.horizon, 2)).astype(np.float32)
+    has = np.array([True, True, False, True, False])
+    none = np.zeros(m, dtype=bool)
+    for steps, w in ((1, 2.0), (3, 2.0), (1, 1.0), (2, 0.0)):
+        inference = InferenceConfig(euler_steps=steps, guidance_weight=w)
+        mixed = plan_step(net, inference, features, m_bar, has, np.zeros_like(noise), none, noise, none)
+        for rows in (np.flatnonzero(has), np.flatnonzero(~has)):
+            alike = plan_step(net, inference, features[rows], m_bar[rows], has[rows], np.zeros_like(noise[rows]),
+                              none[rows], noise[rows], none[rows])
+            np.testing.assert_array_equal(alike, mixed[rows])

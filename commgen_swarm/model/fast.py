@@ -29,7 +29,7 @@ import torch
 from commgen_swarm.model.communication import (MATCH_FEATURE_DIM, PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM,
                                                RELAY_FEATURE_DIM, pair_geometry)
 from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
-from commgen_swarm.model.graph import aggregate_session, field_session, mlp_session
+from commgen_swarm.model.graph import aggregate_session, euler_session, field_session, mlp_session
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
 
@@ -91,7 +91,7 @@ class FastNetwork:
         self._heard = np.ones((0, 0), dtype=bool)  # the all-true mask of the last per-agent shape
 
     def __getstate__(self) -> dict:  # the ONNX Runtime sessions do not pickle: rebuilt from the weights
-        return {k: v for k, v in self.__dict__.items() if k not in ("_field", "_aggregation", "_message")}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_field", "_aggregation", "_message", "_euler")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -103,6 +103,7 @@ class FastNetwork:
             self.pair_first[2])
         self._field = field_session(self.inp, self.blocks, self.out, eps=self._eps)
         self._message = mlp_session(self.message)
+        self._euler = {}  # guided -> the Euler step's graph (euler_rows), built when first used
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         """[..., 8] raw -> standardised [..., F] float32 (normalization.featurize_observation;
@@ -204,6 +205,32 @@ class FastNetwork:
         x[:, k + f + self.tau_dim:] = conditions
         return self._field(x=x).reshape(r, self.horizon, 2)
 
+    def euler_rows(self, a: np.ndarray, features: np.ndarray, tau: float, conditions: np.ndarray,
+                   coef: np.ndarray, mix: np.ndarray | None = None) -> np.ndarray:
+        """One Euler step of R plans whose rows are all alike: a [R, K, 2]; features [C R, F] and
+        conditions [C R, d_c] the field's rows (C = 1; or C = 2, the conditioned rows then the null
+        ones, mixed as ``mix[0] u_null + mix[1] u_cond``, mix = (1 - w, w) float32 [2]); tau one
+        float; coef float32 [1] -> a + coef u [R, K, 2]. The field's layers, the mix and the
+        step run as one graph (:func:`~commgen_swarm.model.graph.euler_session`)."""
+        r, k = a.shape[0], a.shape[1] * a.shape[2]
+        f, c = features.shape[1], features.shape[0] // max(r, 1)
+        flat = a.reshape(r, k)
+        x = np.empty((c * r, k + f + self.tau_dim + conditions.shape[1]), dtype=np.float32)
+        x[:r, :k] = flat
+        if c == 2:
+            x[r:, :k] = flat
+        x[:, k:k + f] = features
+        x[:, k + f:k + f + self.tau_dim] = self._tau_row(float(np.float32(tau)))
+        x[:, k + f + self.tau_dim:] = conditions
+        guided = mix is not None
+        graph = self._euler.get(guided)
+        if graph is None:
+            graph = self._euler[guided] = euler_session(self.inp, self.blocks, self.out, eps=self._eps, guided=guided)
+        feeds = {"x": x, "a": np.ascontiguousarray(flat), "coef": coef}
+        if guided:
+            feeds["mix"] = mix
+        return graph(**feeds).reshape(a.shape)
+
     def _tau_row(self, tau: float) -> np.ndarray:
         row = self._tau_rows.get(tau)
         if row is None:
@@ -233,12 +260,14 @@ class FastNetwork:
                                 ref[..., 0], ref[..., 1], self.raw_actions)
 
 
-def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.ndarray, m_bar: np.ndarray,
-                      has_message: np.ndarray):
-    """The guided field of R agents as a closure (A [R, K, 2], tau float) -> [R, K, 2]:
-    ``(1 - w) u_uncond + w u_cond`` where a message was received, ``u_uncond`` elsewhere; the
-    conditioned and unconditioned evaluations of a step run as one batch (rows gathered only when
-    the agents differ in whether they received a message)."""
+def guided_step(net: FastNetwork, guidance_weight: float, features: np.ndarray, m_bar: np.ndarray,
+                has_message: np.ndarray):
+    """One Euler step of the guided field for R agents, as a closure (A [R, K, 2], tau float, coef
+    float32 [1]) -> A + coef u(A, tau) [R, K, 2], with ``u = (1 - w) u_uncond + w u_cond`` where a
+    message was received and ``u_uncond`` elsewhere. The conditioned and unconditioned
+    evaluations run as one batch. Rows all alike (every agent heard someone, or none did, or w is
+    0) run as one graph with the mix and the step inside (:meth:`FastNetwork.euler_rows`); rows
+    that differ are gathered and mixed here, in the same float32 operations."""
     w = float(guidance_weight)
     r = features.shape[0]
     nc = 0 if w == 0.0 else int(has_message[0]) if r == 1 else int(np.count_nonzero(has_message))
@@ -247,28 +276,23 @@ def guided_velocities(net: FastNetwork, guidance_weight: float, features: np.nda
     conditions[nc:] = net.null
     if nc in (0, r):  # every row alike: the rows are all conditioned, all null, or both in turn
         conditions[:nc] = m_bar[:nc]  # all rows or none
-        copies = (nc > 0) + (nu > 0)
-        f = features if copies == 1 else np.concatenate([features, features])
-        gather = (lambda a: a) if copies == 1 else (lambda a: np.concatenate([a, a]))
-    else:
-        cond_rows = np.flatnonzero(has_message)
-        uncond_rows = np.flatnonzero(~has_message) if w == 1.0 else np.arange(r)
-        conditions[:nc] = m_bar[cond_rows]
-        rows = np.concatenate([cond_rows, uncond_rows])
-        f = features[rows]
-        gather = lambda a: a[rows]  # noqa: E731
+        both = nc > 0 and nu > 0
+        f = np.concatenate([features, features]) if both else features
+        mix = np.array([1.0 - w, w], dtype=np.float32) if both else None
+        return lambda a, tau, coef: net.euler_rows(a, f, tau, conditions, coef, mix)
+    cond_rows = np.flatnonzero(has_message)
+    uncond_rows = np.flatnonzero(~has_message) if w == 1.0 else np.arange(r)
+    conditions[:nc] = m_bar[cond_rows]
+    rows = np.concatenate([cond_rows, uncond_rows])
+    f = features[rows]
 
-    def u(a: np.ndarray, tau: float) -> np.ndarray:
-        v = net.velocities(gather(a), f, float(np.float32(tau)), conditions)
-        if nc == 0 or (w == 1.0 and nu == 0):
-            return v
-        if nc == r:  # every row conditioned, then every row null
-            return (1.0 - w) * v[nc:] + w * v[:nc]
-        out = np.empty_like(a)
-        out[uncond_rows] = v[nc:]
-        out[cond_rows] = v[:nc] if w == 1.0 else (1.0 - w) * out[cond_rows] + w * v[:nc]
-        return out
-    return u
+    def step(a: np.ndarray, tau: float, coef: np.ndarray) -> np.ndarray:
+        v = net.velocities(a[rows], f, float(np.float32(tau)), conditions)
+        u = np.empty_like(a)
+        u[uncond_rows] = v[nc:]
+        u[cond_rows] = v[:nc] if w == 1.0 else (1.0 - w) * u[cond_rows] + w * v[:nc]
+        return a + coef * u
+    return step
 
 
 def shift_plans(net: FastNetwork, previous: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
@@ -319,18 +343,19 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
     w, m = inference.guidance_weight, len(previous)
     out = None if m in (n_cold, n_warm, n_kept) else np.empty_like(previous)  # None: one kind of row
     if n_cold:
-        u = guided_velocities(net, w, features[cold], m_bar[cold], has_message[cold])
+        step = guided_step(net, w, features[cold], m_bar[cold], has_message[cold])
         a, dt = noise[cold], 1.0 / steps
+        coef = np.full(1, dt, dtype=np.float32)
         for k in range(steps):
-            a = a + np.float32(dt) * u(a, k * dt)
+            a = step(a, k * dt, coef)
         if out is None:
             return a
         out[cold] = a
     if n_warm:
-        u = guided_velocities(net, w, features[warm], m_bar[warm], has_message[warm])
+        step = guided_step(net, w, features[warm], m_bar[warm], has_message[warm])
         start = noise[warm] if alpha == 0.0 else \
             np.float32(alpha) * shifted[warm] + np.float32(1.0 - alpha) * noise[warm]
-        refined = start + np.float32(1.0 - alpha) * u(start, alpha)
+        refined = step(start, alpha, np.full(1, 1.0 - alpha, dtype=np.float32))
         if out is None:
             return refined
         out[warm] = refined

@@ -124,20 +124,51 @@ class _Graph:
         return _field_int(1, IR_VERSION) + _field_bytes(8, _field_int(2, OPSET)) + _field_bytes(7, graph)
 
 
-def _field_model(inp, blocks, out, eps: float) -> bytes:
-    """Serialised ONNX model ``x [R, IN] -> y [R, K * 2]`` of the field's layers: inp = (w [IN, W],
-    b [W]); blocks = [(norm w, norm b, w1 [W, W], b1, w2 [W, W], b2)]; out = (norm w, norm b,
-    w [W, K * 2], b)."""
-    g = _Graph()
+def _field_layers(g: _Graph, inp, blocks, out, eps: float) -> str:
     h = g.linear("x", *inp, "input")
     for k, (nw, nb, w1, b1, w2, b2) in enumerate(blocks):
         t = g.linear(g.silu(g.norm(h, nw, nb, eps, f"b{k}.norm"), f"b{k}.s1"), w1, b1, f"b{k}.fc1")
         t = g.linear(g.silu(t, f"b{k}.s2"), w2, b2, f"b{k}.fc2")
         h = g.node("Add", [h, t], f"b{k}.out")
     nw, nb, w, b = out
-    g.node("Identity", [g.linear(g.silu(g.norm(h, nw, nb, eps, "out.norm"), "out.s"), w, b, "out.fc")], "y")
+    return g.linear(g.silu(g.norm(h, nw, nb, eps, "out.norm"), "out.s"), w, b, "out.fc")
+
+
+def _field_model(inp, blocks, out, eps: float) -> bytes:
+    """Serialised ONNX model ``x [R, IN] -> y [R, K * 2]`` of the field's layers: inp = (w [IN, W],
+    b [W]); blocks = [(norm w, norm b, w1 [W, W], b1, w2 [W, W], b2)]; out = (norm w, norm b,
+    w [W, K * 2], b)."""
+    g = _Graph()
+    g.node("Identity", [_field_layers(g, inp, blocks, out, eps)], "y")
     return g.serialise("velocity_field", [value_info("x", _FLOAT, ["rows", int(inp[0].shape[0])])],
-                       [value_info("y", _FLOAT, ["rows", int(w.shape[1])])])
+                       [value_info("y", _FLOAT, ["rows", int(out[2].shape[1])])])
+
+
+def _euler_model(inp, blocks, out, eps: float, guided: bool) -> bytes:
+    """Serialised ONNX model of one Euler step of the (guided) field, the rows all alike::
+
+        x [C * R, IN], a [R, K * 2], coef [1], mix [2] -> a + coef * u [R, K * 2]
+
+    x the field's input rows (C = 1: u = y; ``guided``, C = 2: the R conditioned rows, then the
+    R null rows, and u = mix[0] * y_null + mix[1] * y_cond with mix = (1 - w, w)), a the plans
+    being integrated. The same float32 operations, in the same order, as the NumPy form of
+    :func:`~commgen_swarm.model.fast.guided_step` on rows that differ."""
+    g = _Graph()
+    y = _field_layers(g, inp, blocks, out, eps)
+    if guided:
+        zero, one, two = (g.const(f"i{k}", [k], np.int64) for k in range(3))
+        rows = g.node("Slice", [g.node("Shape", ["a"], "a.shape"), zero, one], "rows")
+        big = g.const("end", [2 ** 62], np.int64)
+        y_cond = g.node("Slice", [y, zero, rows, zero], "y.cond")
+        y_null = g.node("Slice", [y, rows, big, zero], "y.null")
+        w_null = g.node("Slice", ["mix", zero, one], "mix.null")
+        w_cond = g.node("Slice", ["mix", one, two], "mix.cond")
+        y = g.node("Add", [g.node("Mul", [w_null, y_null], "u.null"), g.node("Mul", [w_cond, y_cond], "u.cond")], "u")
+    g.node("Add", ["a", g.node("Mul", ["coef", y], "step")], "next")
+    k2 = int(out[2].shape[1])
+    inputs = [value_info("x", _FLOAT, ["rows", int(inp[0].shape[0])]), value_info("a", _FLOAT, ["plans", k2]),
+              value_info("coef", _FLOAT, [1])] + ([value_info("mix", _FLOAT, [2])] if guided else [])
+    return g.serialise("euler_step", inputs, [value_info("next", _FLOAT, ["plans", k2])])
 
 
 def _aggregate_model(own_first, interaction, compatibility, split: int) -> bytes:
@@ -234,6 +265,12 @@ def aggregate_session(own_first, interaction, compatibility, split: int) -> Comp
     """:func:`_aggregate_model` compiled: ``graph(own=own, pre=pre, received=received)`` -> m_bar
     [M, d_c] float32."""
     return Compiled(_aggregate_model(own_first, interaction, compatibility, split), "m_bar")
+
+
+def euler_session(inp, blocks, out, eps: float = 1e-5, guided: bool = True) -> Compiled:
+    """:func:`_euler_model` compiled: ``graph(x=x, a=a, coef=coef, mix=mix)`` (``mix`` only when
+    ``guided``) -> the plans after one Euler step [R, K * 2] float32."""
+    return Compiled(_euler_model(inp, blocks, out, eps, guided), "next")
 
 
 def field_session(inp, blocks, out, eps: float = 1e-5) -> Compiled:
