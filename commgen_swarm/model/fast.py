@@ -163,7 +163,7 @@ class FastNetwork:
             return np.zeros((m, self.null.shape[0]), np.float32), np.zeros(m, dtype=bool)
         if received is None:  # every pair heard (the per-agent form)
             received = self._all_heard(pre.shape[:2])
-            has = np.ones(m, dtype=bool)
+            has = _HEARD_ONE if m == 1 else np.ones(m, dtype=bool)
         else:
             has = received.any(axis=-1)
         rows = slice(None) if received is self._heard or has.all() else np.flatnonzero(has)
@@ -375,3 +375,5 @@ def _rows(mask: np.ndarray) -> tuple[np.ndarray | slice, int]:
 
 
 _NO_ROWS = np.zeros(0, dtype=np.int64)
+_HEARD_ONE = np.ones(1, dtype=bool)  # the per-agent form's "heard someone" (read-only: shared)
+_HEARD_ONE.flags.writeable = False

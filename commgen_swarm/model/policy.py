@@ -304,6 +304,7 @@ class AgentController:
         self.policy = policy
         self.agent_index, self.seed, self.episode = int(agent_index), int(seed), int(episode)
         self._net = policy.fast_network()
+        self._input_dim = policy.input_dim
         self.reset()
 
     def reset(self) -> None:
@@ -350,12 +351,13 @@ class AgentController:
     def _encode(self, observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """obs [8] -> (obs [8] float64, features [1, F], message [1, d_m]), cached per observation
         (its bytes: message() and act() of one tick encode the same observation once)."""
-        obs = np.asarray(observation, dtype=np.float64).reshape(self.policy.input_dim)
+        obs = np.asarray(observation, dtype=np.float64).reshape(self._input_dim)
         key = obs.tobytes()
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1:]
-        features = self._net.features(obs[None])
-        self._cache = (key, obs.copy(), features, self._net.messages(features, obs[None]))
+        row = obs[None].astype(np.float32)  # the network reads float32: converted once for both
+        features = self._net.features(row)
+        self._cache = (key, obs.copy(), features, self._net.messages(features, row))
         return self._cache[1:]
 
     def message(self, observation: np.ndarray, pose: np.ndarray | None = None) -> np.ndarray:
@@ -364,7 +366,7 @@ class AgentController:
         return self._encode(self._inputs(observation, pose))[2][0].copy()
 
     def _inputs(self, observation, pose):
-        if pose is None and np.size(observation) == self.policy.input_dim:
+        if pose is None and np.size(observation) == self._input_dim:
             return observation  # the common case, without a copy
         return self.policy.inputs(np.asarray(observation, dtype=np.float64).reshape(-1), pose)
 
