@@ -103,7 +103,9 @@ class FastNetwork:
             self.pair_first[2])
         self._field = field_session(self.inp, self.blocks, self.out, eps=self._eps)
         self._message = mlp_session(self.message)
-        self._euler = {}  # guided -> the Euler step's graph (euler_rows), built when first used
+        # the Euler step's graphs (euler_rows), guided or not: built here, not at an agent's first tick
+        self._euler = {guided: euler_session(self.inp, self.blocks, self.out, eps=self._eps, guided=guided)
+                       for guided in (True, False)}
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         """[..., 8] raw -> standardised [..., F] float32 (normalization.featurize_observation;
@@ -222,14 +224,10 @@ class FastNetwork:
         x[:, k:k + f] = features
         x[:, k + f:k + f + self.tau_dim] = self._tau_row(float(np.float32(tau)))
         x[:, k + f + self.tau_dim:] = conditions
-        guided = mix is not None
-        graph = self._euler.get(guided)
-        if graph is None:
-            graph = self._euler[guided] = euler_session(self.inp, self.blocks, self.out, eps=self._eps, guided=guided)
         feeds = {"x": x, "a": np.ascontiguousarray(flat), "coef": coef}
-        if guided:
+        if mix is not None:
             feeds["mix"] = mix
-        return graph(**feeds).reshape(a.shape)
+        return self._euler[mix is not None](**feeds).reshape(a.shape)
 
     def _tau_row(self, tau: float) -> np.ndarray:
         row = self._tau_rows.get(tau)
