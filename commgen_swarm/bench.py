@@ -260,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--agents", type=int, default=4, help="agents in the timed scene (k = agents - 1 messages)")
     p.add_argument("--decisions", type=int, default=2000)
     p.add_argument("--cadrl-decisions", type=int, default=300)
+    p.add_argument("--rounds", type=int, default=5, help="alternating rounds the decisions are split into")
     p.add_argument("--episodes", type=int, default=128, help="episodes of each batched-evaluation run")
     p.add_argument("--eval-agents", default="4,8", help="agent counts of the batched-evaluation runs")
     p.add_argument("--train-steps", type=int, default=30, help="optimiser steps timed (0: skip)")
@@ -274,16 +275,32 @@ def main(argv: list[str] | None = None) -> int:
 
     bare = SwarmPolicy(policy.model, policy.inference.model_copy(update={"shield": None}), policy.limits)
     shielded = SwarmPolicy(policy.model, policy.inference.model_copy(update={"shield": ShieldConfig()}), policy.limits)
-    unshielded = _stats(time_commgen_decision(bare, args.agents, args.decisions, args.seed))
-    commgen = _stats(time_commgen_decision(shielded, args.agents, args.decisions, args.seed))
+    # the learned decision and SA-CADRL's in alternating rounds: the VM's speed drifts within a minute,
+    # so the ratio is taken round by round (the median of the rounds' ratios) as well as overall
+    rounds = max(1, args.rounds)
+    samples: dict[str, list] = {"bare": [], "shielded": [], "cadrl": []}
+    round_ratios = []
+    for _ in range(rounds):
+        samples["bare"].append(time_commgen_decision(bare, args.agents, max(1, args.decisions // rounds), args.seed))
+        samples["shielded"].append(time_commgen_decision(shielded, args.agents, max(1, args.decisions // rounds),
+                                                         args.seed))
+        expert = time_cadrl_decision(args.agents, max(1, args.cadrl_decisions // rounds), args.seed)
+        if expert is not None:
+            samples["cadrl"].append(expert)
+            round_ratios.append(float(np.median(samples["bare"][-1]) / np.median(expert)))
+    unshielded = _stats(np.concatenate(samples["bare"]))
+    commgen = _stats(np.concatenate(samples["shielded"]))
     replacement = _stats(time_shield_replacement(max(200, args.decisions // 4)))
-    cadrl = _stats(time_cadrl_decision(args.agents, args.cadrl_decisions, args.seed))
+    cadrl = _stats(np.concatenate(samples["cadrl"])) if samples["cadrl"] else None
     ref = cadrl["median_ms"] if cadrl else None
     ratio = lambda ms: f" ({ms / ref:.2f} x SA-CADRL's decision)" if ref else ""
     print(f"model: {source}")
     print(f"decision, 1 thread, {args.agents} agents ({args.agents - 1} messages received):")
     print(f"  commgen (network alone)  median {unshielded['median_ms']:.3f} ms   p99 {unshielded['p99_ms']:.3f} ms"
           f"   (n={unshielded['n']}){ratio(unshielded['median_ms'])}")
+    if round_ratios:
+        print(f"    ratio to SA-CADRL's decision round by round ({rounds} alternating rounds): median "
+              f"{np.median(round_ratios):.2f} ({', '.join(f'{r:.2f}' for r in round_ratios)})")
     print(f"  commgen + the safety filter's check  median {commgen['median_ms']:.3f} ms   p99 {commgen['p99_ms']:.3f} ms")
     print(f"  filter replacing a command (full candidate search, added when it intervenes)  median "
           f"{replacement['median_ms']:.3f} ms   p99 {replacement['p99_ms']:.3f} ms")
@@ -325,7 +342,9 @@ def main(argv: list[str] | None = None) -> int:
             "model": source, "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} CPUs",
             "commgen_decision_unshielded": unshielded, "commgen_decision": commgen,
-            "shield_replacement": replacement, "cadrl_decision": cadrl, "batched_evaluation": runs,
+            "shield_replacement": replacement, "cadrl_decision": cadrl,
+            "decision_ratio_by_round": round_ratios,
+            "decision_ratio": float(np.median(round_ratios)) if round_ratios else None, "batched_evaluation": runs,
             "matrix_product_ceiling": ceilings,
             "training": train}, indent=2))
     return 0
