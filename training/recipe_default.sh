@@ -125,6 +125,17 @@ echo "done: runs/pose7/final (ship it: python -m commgen_swarm.training.ship_che
 #   relabel_n8 runs/pose7/ns05 1602 300 0.5 50 8 0.0 data/dagger_p6_n8
 #   relabel_n8 runs/pose7/ns05 1605 150 0.3 50 8 0.95 data/dagger_p6_n8drop
 #   train training/configs/stage8_pose8.yaml runs/pose8
+# after pose 7 (tried, not shipped; docs/POLICY.md): one round with pose 7 driving, then three 3,000-step
+# fine-tunes of pose 7 on the 4-agent demonstrations and that round only: the control, the neighbour match
+# (nothing), train-time message loss 0.5 / 0.3 (a trade: +.05 at N=4 with non-cooperative agents, -.01-.03 at 8-16)
+#   relabel_n8 runs/pose7/ns05 1701 300 0.8 50 4 0.0 data/dagger_p7_n4nc    (ship runs/pose7/final runs/pose7/ns05 first)
+#   relabel_n8 runs/pose7/ns05 1702 300 0.5 50 8 0.0 data/dagger_p7_n8
+#   relabel_n8 runs/pose7/ns05 1703 200 0.3 40 16 0.0 data/dagger_p7_n16
+#   relabel_n8 runs/pose7/ns05 1704 150 0.3 50 4 0.95 data/dagger_p7_n4drop
+#   train training/configs/stage8_match_control.yaml runs/match-control
+#   python -m commgen_swarm.training.pose_init runs/pose7/final runs/match-init/final --match
+#   train training/configs/stage8_match.yaml runs/match
+#   train training/configs/stage8_linkdrop.yaml runs/linkdrop; train training/configs/stage8_linkdrop03.yaml runs/linkdrop03
 # stage 9 (tried, not shipped: it bought nothing on the validation seeds; model card): the same from runs/m1-dagger7/final with
 #   seeds 901 (300 eps, nc 0.8, 4 agents), 903 (160, nc 0.3, 16 agents), 902 (250, nc 0.5, 8 agents)
 #   -> data/dagger_r9_n4nc, _n16, _n8; then: commgen-swarm train training/configs/stage9.yaml

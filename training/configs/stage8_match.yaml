@@ -2,7 +2,7 @@
 # sender is from the neighbour the receiver observes, so a silent observed neighbour (non-cooperative, or
 # its message lost) is told apart from a talking one. An A/B against stage8_match_control.yaml (the same
 # data, steps and seed, without the match): from the shipped network (pose 7) with the match's 2 input
-# columns at zero (python -m commgen_swarm.training.pose_init checkpoints/commgen-default
+# columns at zero (python -m commgen_swarm.training.pose_init runs/pose7/final
 # runs/match-init/final --match), 3000 steps on the 4-agent demonstrations and a DAgger round that the
 # shipped network alone drove (SA-CADRL labelled; seeds 1701-1704): 4 agents with non-cooperative agents
 # in 80% of episodes (300), 8 agents (300), 16 agents (200), 4 agents with 95% of steps silent (150).

@@ -3,7 +3,7 @@
 #   commgen-swarm train training/configs/stage8_match_control.yaml
 data: [data/cadrl_4agents_margin010, data/dagger_p7_n4nc, data/dagger_p7_n8, data/dagger_p7_n16, data/dagger_p7_n4drop]
 data_weights: [0.3, 0.3, 0.15, 0.15, 0.1]
-init_checkpoint: checkpoints/commgen-default
+init_checkpoint: runs/pose7/final  # (measured from checkpoints/commgen-default at ee67e8e: the same weights)
 output_dir: runs/match-control
 model: {horizon: 8, message_dim: 32, comm_dim: 64, comm_hidden: 128, pair_geometry: true, message_pose: true,
   field_hidden: 256, field_layers: 2}
