@@ -227,3 +227,24 @@ def test_weight_average_is_what_is_saved_and_resumes_exactly(tmp_path, data):
     shutil.copytree(tmp_path / "p" / "run" / "checkpoints" / "step_0000020", tmp_path / "c" / "run" / "latest")
     with pytest.raises(ValueError, match="without a weight average"):
         train(tiny_config(tmp_path / "c", steps=40, ema_decay=0.95), data=data, progress=False)
+
+
+def test_link_dropout_loses_messages_only_in_the_scenes_it_is_meant_for(tmp_path, data):
+    """link_dropout changes the losses of a 3-agent batch; with link_dropout_max_agents 2 the
+    same batch is trained as without it (the messages of larger scenes all arrive)."""
+    from commgen_swarm.model.network import CommGenModel
+    from commgen_swarm.training.train import SceneTensors, compute_losses, fit_normalizer
+
+    scenes = SceneTensors([data])
+    model = CommGenModel(TINY)
+    fit_normalizer(model, scenes)
+
+    def losses(**kw):
+        config = tiny_config(tmp_path, **kw)
+        batch = scenes.sample(16, torch.Generator().manual_seed(1))
+        return compute_losses(model, batch, config, torch.Generator().manual_seed(2))["cfm"].item()
+
+    plain = losses()
+    assert losses(link_dropout=0.9) != plain
+    assert losses(link_dropout=0.9, link_dropout_max_agents=2) == plain
+    assert losses(link_dropout=0.9, link_dropout_max_agents=3) != plain

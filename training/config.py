@@ -56,6 +56,8 @@ class TrainConfig(RunConfig):
                                 "needs inference.guidance_weight 0)")
     link_dropout: float = Field(0.0, ge=0.0, lt=1.0, description="train-time probability that a message "
                                 "is lost (per link); the paper trains with 0")
+    link_dropout_max_agents: int | None = Field(None, ge=2, description="link_dropout only in scenes of at "
+                                                "most this many agents (None: every scene)")
     eval_every: int = Field(2000, ge=0, description="closed-loop evaluation period in steps (0: off)")
     ema_decay: float = Field(0.0, ge=0.0, lt=1.0, description="exponential moving average of the weights "
                              "(beyond the paper; e.g. 0.999): evaluations and checkpoints use the average. "

@@ -150,7 +150,7 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
     if config.communication:
         # who hears whom: agents that run the policy send; optional train-time link loss
         comm_mask = expert[:, None, :].expand(b, n, n)
-        if config.link_dropout > 0:
+        if config.link_dropout > 0 and (config.link_dropout_max_agents is None or n <= config.link_dropout_max_agents):
             keep = torch.rand(b, n, n, generator=generator, device=device) >= config.link_dropout
             comm_mask = comm_mask & keep
         inputs = torch.cat([obs, batch["pose"]], dim=-1) if model.config.message_pose else obs

@@ -1,0 +1,27 @@
+# Train-time message loss alone (TrainConfig.link_dropout, beyond the paper): stage8_match_control.yaml
+# (pose 7 fine-tuned 3000 steps on the 4-agent demonstrations and one DAgger round the shipped network
+# drove) with every message of every training scene lost with probability 0.5, in 4-agent scenes only
+#   commgen-swarm train training/configs/stage8_linkdrop4.yaml
+data: [data/cadrl_4agents_margin010, data/dagger_p7_n4nc, data/dagger_p7_n8, data/dagger_p7_n16, data/dagger_p7_n4drop]
+data_weights: [0.3, 0.3, 0.15, 0.15, 0.1]
+init_checkpoint: runs/pose7/final  # (measured from checkpoints/commgen-default at ee67e8e: the same weights)
+output_dir: runs/linkdrop4
+model: {horizon: 8, message_dim: 32, comm_dim: 64, comm_hidden: 128, pair_geometry: true, message_pose: true,
+  field_hidden: 256, field_layers: 2}
+inference: {euler_steps: 1, guidance_weight: 2.0, refine_without_messages: true, message_hold: 20}
+lambda_1: 0.5
+lambda_2: 0.5
+link_dropout: 0.5
+link_dropout_max_agents: 4
+lr: 0.0003
+batch_scenes: 128
+steps: 3000
+warmup_steps: 100
+eval_every: 0
+checkpoint_every: 1000
+eval_agent_counts: [4, 8]
+eval_episodes: 40
+seed: 12
+device: cpu
+num_threads: 2
+ema_decay: 0.999
