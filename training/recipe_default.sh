@@ -136,6 +136,7 @@ echo "done: runs/pose7/final (ship it: python -m commgen_swarm.training.ship_che
 #   python -m commgen_swarm.training.pose_init runs/pose7/final runs/match-init/final --match
 #   train training/configs/stage8_match.yaml runs/match
 #   train training/configs/stage8_linkdrop.yaml runs/linkdrop; train training/configs/stage8_linkdrop03.yaml runs/linkdrop03
+#   train training/configs/stage8_linkdrop4.yaml runs/linkdrop4    (the loss in 4-agent scenes only)
 # stage 9 (tried, not shipped: it bought nothing on the validation seeds; model card): the same from runs/m1-dagger7/final with
 #   seeds 901 (300 eps, nc 0.8, 4 agents), 903 (160, nc 0.3, 16 agents), 902 (250, nc 0.5, 8 agents)
 #   -> data/dagger_r9_n4nc, _n16, _n8; then: commgen-swarm train training/configs/stage9.yaml
