@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -86,3 +88,79 @@ def test_masked_entries_do_not_count(setup):
 def test_total_loss_is_eq_15():
     parts = [torch.tensor(v) for v in (1.0, 2.0, 3.0, 4.0)]
     assert float(total_loss(*parts, lambda_1=0.5, lambda_2=0.25)) == 1.0 + 1.0 + 0.75 + 4.0
+
+
+def _pose(positions, velocities):
+    """[N, 2] positions and velocities -> [1, N, 5] poses (heading 0)."""
+    p = torch.tensor(positions, dtype=torch.float32)
+    v = torch.tensor(velocities, dtype=torch.float32)
+    return torch.cat([p, torch.zeros(len(p), 1), v], dim=-1)[None]
+
+
+def _clearance(speed, heading, pose, learner=(True, False), goals=((5.0, 0.0), (-5.0, 0.0)), k=8):
+    from commgen_swarm.model.losses import plan_clearance_loss
+    speeds = torch.full((1, 2, k), float(speed))
+    headings = torch.full((1, 2, k), float(heading))
+    return plan_clearance_loss(speeds, headings, pose, torch.tensor([goals]), torch.full((1, 2), 0.2),
+                               torch.tensor([learner]), dt=0.1, margin=0.05)
+
+
+def test_plan_clearance_penalises_a_plan_into_a_standing_disc_and_not_one_away_from_it():
+    pose = _pose([[0.0, 0.0], [0.5, 0.0]], [[0.0, 0.0], [0.0, 0.0]])  # 0.5 m apart, 0.45 m needed
+    into = _clearance(1.0, 0.0, pose)            # heads for its goal, through the other disc
+    assert into > 0
+    assert _clearance(1.0, math.pi / 2, pose) == 0  # turns away at once: never within 0.45 m
+    assert _clearance(0.0, 0.0, pose) == 0          # stands: 0.5 m stays 0.5 m
+    # headings are measured from each agent's own goal direction: agent 1's goal lies at -x, so
+    # its heading 0 leads through agent 0, its heading pi away from it
+    assert _clearance(1.0, 0.0, pose, learner=(False, True)) > 0
+    assert _clearance(1.0, math.pi, pose, learner=(False, True)) == 0
+
+
+def test_plan_clearance_extrapolates_the_others_at_their_velocity():
+    # the other agent is 2 m ahead and closing at 2 m/s: after 0.8 s it is 0.4 m away
+    closing = _pose([[0.0, 0.0], [2.0, 0.0]], [[0.0, 0.0], [-2.0, 0.0]])
+    assert _clearance(0.0, 0.0, closing) > 0
+    assert _clearance(0.0, 0.0, closing, k=4) == 0  # after 0.4 s it is still 1.2 m away
+    leaving = _pose([[0.0, 0.0], [0.5, 0.0]], [[0.0, 0.0], [2.0, 0.0]])
+    assert _clearance(1.0, 0.0, leaving) == 0  # runs after an agent that runs faster
+
+
+def test_plan_clearance_gradient_slows_or_turns_the_plan():
+    from commgen_swarm.model.losses import plan_clearance_loss
+    pose = _pose([[0.0, 0.0], [0.5, 0.0]], [[0.0, 0.0], [0.0, 0.0]])
+    speeds = torch.full((1, 2, 8), 0.5, requires_grad=True)  # approaches for all 8 steps
+    headings = torch.full((1, 2, 8), 0.1, requires_grad=True)
+    loss = plan_clearance_loss(speeds, headings, pose, torch.tensor([[(5.0, 0.0), (-5.0, 0.0)]]),
+                               torch.full((1, 2), 0.2), torch.tensor([[True, False]]), dt=0.1, margin=0.05)
+    loss.backward()
+    assert (speeds.grad[0, 0] >= 0).all() and speeds.grad[0, 0].sum() > 0  # slower is clearer
+    assert headings.grad[0, 0].sum() < 0  # turning further to the left (+) is clearer
+    assert speeds.grad[0, 1].abs().sum() == 0  # not a learner
+
+
+def test_one_step_decision_is_the_runtime_s1_decision():
+    """The differentiable decision the clearance loss judges is the one the run-time step takes
+    (S = 1, guidance w = 2, with and without messages) from the same noise."""
+    from commgen_swarm.model.config import InferenceConfig
+    from commgen_swarm.model.fast import plan_step
+    from commgen_swarm.model.losses import one_step_decision
+    from commgen_swarm.model.policy import SwarmPolicy
+
+    model = tiny_model()
+    policy = SwarmPolicy(model, InferenceConfig(euler_steps=1, guidance_weight=2.0))
+    obs = torch.as_tensor(random_observations(np.random.default_rng(3), 1, 4), dtype=torch.float32)
+    mask = torch.ones(1, 4, 4, dtype=torch.bool)
+    mask[0, :, 2] = False  # agent 2 sends nothing...
+    mask[0, 2, :] = False  # ... and hears nothing
+    with torch.no_grad():
+        features, m_bar, has_message = model.encode(obs, mask)
+        noise = 0.5 * torch.randn(1, 4, model.config.horizon, 2, generator=torch.Generator().manual_seed(4))
+        expected = one_step_decision(model.velocity_field, noise, features, m_bar, has_message, 2.0)[0].numpy()
+    assert has_message[0].tolist() == [True, True, False, True]
+    f, mb, hm = features[0].numpy(), m_bar[0].numpy(), has_message[0].numpy()
+    m = len(hm)
+    got = plan_step(policy.fast_network(), policy.inference, f, mb, hm,
+                    np.zeros((m, model.config.horizon, 2), np.float32), np.zeros(m, bool), noise[0].numpy(),
+                    np.zeros(m, bool), obs[0, :, 1].numpy())
+    np.testing.assert_allclose(got, expected, atol=1e-5)

@@ -248,3 +248,32 @@ def test_link_dropout_loses_messages_only_in_the_scenes_it_is_meant_for(tmp_path
     assert losses(link_dropout=0.9) != plain
     assert losses(link_dropout=0.9, link_dropout_max_agents=2) == plain
     assert losses(link_dropout=0.9, link_dropout_max_agents=3) != plain
+
+
+def test_clearance_loss_is_an_option_of_the_s1_policy_and_adds_its_term(tmp_path, data):
+    """clearance_weight (beyond the paper) needs the S = 1 inference; on a batch it adds
+    weight x the clearance term to Eq. (15)'s total and leaves the paper's terms as they were,
+    and its gradient reaches the field and the messages."""
+    from commgen_swarm.model.network import CommGenModel
+    from commgen_swarm.training.train import SceneTensors, compute_losses, fit_normalizer
+
+    with pytest.raises(ValueError, match="euler_steps 1"):
+        tiny_config(tmp_path, clearance_weight=1.0, inference={"euler_steps": 5})
+    scenes = SceneTensors([data])
+    model = CommGenModel(TINY)
+    fit_normalizer(model, scenes)
+    s1 = {"euler_steps": 1, "guidance_weight": 2.0, "noise_scale": 0.5}
+
+    def losses(**kw):
+        batch = scenes.sample(16, torch.Generator().manual_seed(1))
+        return compute_losses(model, batch, tiny_config(tmp_path, inference=s1, **kw), torch.Generator().manual_seed(2))
+
+    plain, judged = losses(), losses(clearance_weight=10.0, clearance_margin=1.0)
+    assert "clearance" not in plain and judged["clearance"] > 0  # a 1 m margin: the plans come that close
+    for term in ("cfm", "ufm", "aux", "intent"):
+        assert judged[term].item() == plain[term].item()
+    assert judged["total"].item() == pytest.approx(plain["total"].item() + 10.0 * judged["clearance"].item(), rel=1e-5)
+    model.zero_grad(set_to_none=True)
+    judged["clearance"].backward()
+    for part in (model.velocity_field, model.communication):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())

@@ -58,6 +58,12 @@ class TrainConfig(RunConfig):
                                 "is lost (per link); the paper trains with 0")
     link_dropout_max_agents: int | None = Field(None, ge=2, description="link_dropout only in scenes of at "
                                                 "most this many agents (None: every scene)")
+    clearance_weight: float = Field(0.0, ge=0.0, description="beyond the paper: weight of the plan-clearance "
+                                    "loss (losses.plan_clearance_loss) on the S = 1 decision the network takes "
+                                    "from noise: how deep its plan cuts into the other agents' discs when they "
+                                    "keep their velocity. 0: off (the paper's losses only)")
+    clearance_margin: float = Field(0.05, ge=0.0, description="clearance beyond the two radii that the "
+                                    "plan-clearance loss asks for (m)")
     eval_every: int = Field(2000, ge=0, description="closed-loop evaluation period in steps (0: off)")
     ema_decay: float = Field(0.0, ge=0.0, lt=1.0, description="exponential moving average of the weights "
                              "(beyond the paper; e.g. 0.999): evaluations and checkpoints use the average. "
@@ -72,6 +78,10 @@ class TrainConfig(RunConfig):
         if not self.communication and self.inference.guidance_weight != 0.0:
             raise ValueError("communication: false trains no conditioned field; set inference.guidance_weight: 0 "
                              f"(got {self.inference.guidance_weight})")
+        if self.clearance_weight > 0 and (self.inference.euler_steps != 1 or not self.communication):
+            raise ValueError("clearance_weight shapes the S = 1 decision of the communicating policy: it needs "
+                             f"inference.euler_steps 1 and communication true (got {self.inference.euler_steps}, "
+                             f"{self.communication})")
         if any(n < 1 for n in self.eval_agent_counts):
             raise ValueError(f"eval_agent_counts must be positive, got {self.eval_agent_counts=}")
         return self

@@ -39,11 +39,14 @@ from commgen_swarm.model.losses import (
     conditional_flow_matching_loss,
     distillation_loss,
     intent_loss,
+    one_step_decision,
+    plan_clearance_loss,
     total_loss,
     unconditional_flow_matching_loss,
 )
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.policy import SwarmPolicy, save_checkpoint
+from commgen_swarm.simulator import SimConfig
 from commgen_swarm.training.config import RunConfig, TrainConfig
 
 SCENE_FIELDS = ("obs", "next_obs", "actions", "action_mask", "global_ref", "active", "expert")
@@ -182,7 +185,28 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
     l_intent = intent_loss(model.decoder, h, next_features, active[..., None])
     l_aux = distillation_loss(model.decoder, m_bar, next_features, (learn & has_message)[..., None])
     l_total = total_loss(l_cfm, l_ufm, l_aux, l_intent, config.lambda_1, config.lambda_2)
-    return {"total": l_total, "cfm": l_cfm, "ufm": l_ufm, "aux": l_aux, "intent": l_intent}
+    out = {"total": l_total, "cfm": l_cfm, "ufm": l_ufm, "aux": l_aux, "intent": l_intent}
+    if config.clearance_weight > 0:  # beyond the paper: the plan the network would execute, kept clear
+        out["clearance"] = clearance_term(model, batch, features, m_bar, has_message, learn, config, generator)
+        out["total"] = l_total + config.clearance_weight * out["clearance"]
+    return out
+
+
+def clearance_term(model: CommGenModel, batch: dict[str, torch.Tensor], features: torch.Tensor,
+                   m_bar: torch.Tensor, has_message: torch.Tensor, learn: torch.Tensor, config: TrainConfig,
+                   generator: torch.Generator) -> torch.Tensor:
+    """The plan-clearance loss on the decision the network takes at run time (S = 1, the
+    checkpoint's guidance weight and sampling temperature) from fresh noise, for every imitated
+    agent, whether or not its expert label covers the whole plan (DAgger rows too)."""
+    obs = batch["obs"]
+    shape = (*obs.shape[:2], model.config.horizon, model.config.action_dim)
+    noise = torch.randn(shape, generator=generator, device=obs.device) * config.inference.noise_scale
+    plans = one_step_decision(model.velocity_field, noise, features, m_bar, has_message,
+                              config.inference.guidance_weight)
+    speeds, headings = model.normalizer.speeds_and_headings(plans, obs[..., 2], obs[..., 1])
+    speeds = torch.minimum(speeds.clamp(min=0.0), obs[..., 2:3])   # as the agent model executes them
+    return plan_clearance_loss(speeds, headings, batch["pose"], batch["global_ref"][..., 2:4], obs[..., 3],
+                               learn, SimConfig().dt, config.clearance_margin)
 
 
 # --------------------------------------------------------------------------- evaluation

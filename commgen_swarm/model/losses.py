@@ -67,6 +67,48 @@ def distillation_loss(decoder: IntentDecoder, m_bar: torch.Tensor, next_features
     return _masked_mean((decoder.frozen(m_bar) - next_features) ** 2, valid)
 
 
+def one_step_decision(velocity_field: VelocityField, noise: torch.Tensor, obs_features: torch.Tensor,
+                      m_bar: torch.Tensor, has_message: torch.Tensor, guidance_weight: float) -> torch.Tensor:
+    """The decision of the S = 1 inference, differentiable: one Euler step of the guided field
+    from tau = 0, ``A = eps + (1 - w) u(eps, null) + w u(eps, m_bar)`` where a message was heard
+    and ``eps + u(eps, null)`` elsewhere (the no-message refinement), as
+    :func:`commgen_swarm.model.fast.plan_step` computes it at run time.
+
+    noise [B, N, K, 2] (already scaled by the sampling temperature); obs_features [B, N, F];
+    m_bar [B, N, d_c]; has_message [B, N] bool -> plans [B, N, K, 2] (standardised)."""
+    tau = noise.new_zeros(noise.shape[:-2])
+    u_null = velocity_field(noise, obs_features, tau, None)
+    u_cond = velocity_field(noise, obs_features, tau, m_bar)
+    guided = (1.0 - guidance_weight) * u_null + guidance_weight * u_cond
+    return noise + torch.where(has_message[..., None, None], guided, u_null)
+
+
+def plan_clearance_loss(speeds: torch.Tensor, headings: torch.Tensor, pose: torch.Tensor, goals: torch.Tensor,
+                        radii: torch.Tensor, learner: torch.Tensor, dt: float, margin: float) -> torch.Tensor:
+    """Beyond the paper: how deep the plans of the learners cut into the other agents' discs
+    when those keep their velocity (the safety filter's test, as a loss on the plan itself).
+
+    speeds, headings [B, N, K] (m/s as executed, i.e. clipped; heading after each step from the
+    goal direction); pose
+    [B, N, 5] world frame ``[p_x, p_y, heading, v_x, v_y]``; goals [B, N, 2]; radii [B, N];
+    learner [B, N] bool (whose plans are judged). Each learner i walks its plan from p_i; every
+    other agent j moves on at its velocity; the penalty is ``relu(r_i + r_j + margin - |x_ik -
+    y_jk|)^2`` summed over j, averaged over the K steps and the learners."""
+    goal_dir = torch.atan2(goals[..., 1] - pose[..., 1], goals[..., 0] - pose[..., 0])   # [B, N]
+    angle = goal_dir[..., None] + headings                                               # [B, N, K]
+    steps = torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1) * (speeds * dt)[..., None]
+    own = pose[..., None, :2] + torch.cumsum(steps, dim=-2)                              # [B, N, K, 2]
+    k = torch.arange(1, speeds.shape[-1] + 1, device=speeds.device, dtype=speeds.dtype) * dt
+    others = pose[..., None, :2] + k[:, None] * pose[..., None, 3:5]                    # [B, N, K, 2]
+    gap = (own[:, :, None] - others[:, None]).norm(dim=-1)                              # [B, i, j, K]
+    reach = (radii[:, :, None] + radii[:, None, :] + margin)[..., None]
+    depth = torch.relu(reach - gap) ** 2
+    n = radii.shape[1]
+    depth = depth * (~torch.eye(n, dtype=torch.bool, device=radii.device))[None, :, :, None]
+    per_agent = depth.sum(dim=2).mean(dim=-1)                                            # [B, N]
+    return _masked_mean(per_agent, learner)
+
+
 def total_loss(l_cfm: torch.Tensor, l_ufm: torch.Tensor, l_aux: torch.Tensor, l_intent: torch.Tensor,
                lambda_1: float, lambda_2: float) -> torch.Tensor:
     """Eq. (15): ``L_total = L_CFM + lambda_1 L_UFM + lambda_2 L_aux + L_intent``."""

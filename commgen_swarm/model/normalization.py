@@ -118,6 +118,15 @@ class Normalizer(nn.Module):
             return actions.clone()
         return (self._scale_actions(actions, pref_speed, phi) - self.action_mean) / self.action_std
 
+    def speeds_and_headings(self, plan: torch.Tensor, pref_speed: torch.Tensor, phi: torch.Tensor):
+        """A standardised plan [..., K, 2] -> (speeds [..., K] in m/s, psi [..., K]: the heading
+        after each step measured from the current goal direction, unwrapped); pref_speed, phi
+        [...]. Differentiable (the plan-clearance loss walks the plan with it)."""
+        if self.raw:
+            return plan[..., 0], phi[..., None] + torch.cumsum(plan[..., 1], dim=-1)
+        scaled = plan * self.action_std + self.action_mean
+        return scaled[..., 0] * pref_speed[..., None], scaled[..., 1]
+
     def denormalize_actions(self, plan: torch.Tensor, pref_speed: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
         """Inverse of :meth:`normalize_actions` (no clipping): plan [..., K, 2]; pref_speed, phi [...]
         -> [..., K, 2] [speed, heading change], heading changes wrapped to [-pi, pi)."""
