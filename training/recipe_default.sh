@@ -118,20 +118,24 @@ relabel_n8 runs/pose6/ns05 1502 300 0.5 50 8 0.0 data/dagger_p5_n8
 relabel_n8 runs/pose6/ns05 1504 150 0.3 50 4 0.95 data/dagger_p5_n4drop
 relabel_n8 runs/pose6/ns05 1505 150 0.3 50 8 0.95 data/dagger_p5_n8drop
 train training/configs/stage8_pose7.yaml runs/pose7
-echo "done: runs/pose7/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/pose7/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
+ship runs/pose7/final runs/pose7/ns05
+# clear 1 (shipped; beyond the paper): one round with pose 7 driving, then 3,000 steps from pose 7 with
+# the plan-clearance loss (clearance_weight 20) on the 4-agent demonstrations and that round
+relabel_n8 runs/pose7/ns05 1701 300 0.8 50 4 0.0 data/dagger_p7_n4nc
+relabel_n8 runs/pose7/ns05 1702 300 0.5 50 8 0.0 data/dagger_p7_n8
+relabel_n8 runs/pose7/ns05 1703 200 0.3 40 16 0.0 data/dagger_p7_n16
+relabel_n8 runs/pose7/ns05 1704 150 0.3 50 4 0.95 data/dagger_p7_n4drop
+train training/configs/stage8_clearance.yaml runs/clearance
+echo "done: runs/clearance/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/clearance/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
 # pose 8 (tried, not shipped: validation mean .874 against pose 7's .867, within noise; model card): a sixth round
 #   relabel_n8 runs/pose7/ns05 1601 300 0.8 50 4 0.0 data/dagger_p6_n4nc    (ship runs/pose7/final runs/pose7/ns05 first)
 #   relabel_n8 runs/pose7/ns05 1603 300 0.3 40 16 0.0 data/dagger_p6_n16
 #   relabel_n8 runs/pose7/ns05 1602 300 0.5 50 8 0.0 data/dagger_p6_n8
 #   relabel_n8 runs/pose7/ns05 1605 150 0.3 50 8 0.95 data/dagger_p6_n8drop
 #   train training/configs/stage8_pose8.yaml runs/pose8
-# after pose 7 (tried, not shipped; docs/POLICY.md): one round with pose 7 driving, then three 3,000-step
-# fine-tunes of pose 7 on the 4-agent demonstrations and that round only: the control, the neighbour match
-# (nothing), train-time message loss 0.5 / 0.3 (a trade: +.05 at N=4 with non-cooperative agents, -.01-.03 at 8-16)
-#   relabel_n8 runs/pose7/ns05 1701 300 0.8 50 4 0.0 data/dagger_p7_n4nc    (ship runs/pose7/final runs/pose7/ns05 first)
-#   relabel_n8 runs/pose7/ns05 1702 300 0.5 50 8 0.0 data/dagger_p7_n8
-#   relabel_n8 runs/pose7/ns05 1703 200 0.3 40 16 0.0 data/dagger_p7_n16
-#   relabel_n8 runs/pose7/ns05 1704 150 0.3 50 4 0.95 data/dagger_p7_n4drop
+# the other fine-tunes of pose 7 on the same data (tried, not shipped; docs/POLICY.md): the control, the
+# neighbour match (nothing), train-time message loss 0.5 / 0.3 (a trade: +.05 at N=4 with non-cooperative
+# agents, -.01-.03 at 8-16), and with the clearance loss: message loss 0.5 on top (worse), weight 5
 #   train training/configs/stage8_match_control.yaml runs/match-control
 #   python -m commgen_swarm.training.pose_init runs/pose7/final runs/match-init/final --match
 #   train training/configs/stage8_match.yaml runs/match
