@@ -67,12 +67,13 @@ def _inject(spec) -> int:
     keys += [f(i) for i in (0, n - 1) for f in (k.obs, k.act, k.radio, k.telemetry)]
     keys += [k.act(999), f"{k.prefix}/act/x"]
     stale = wire.encode_act(wire.Act(0, 0, np.array([0.0, 3.0])))
-    payloads = [b"", b"\xc1", b"\x00" * 200_000, msgpack.packb([1, 2]), msgpack.packb({"v": 1, "t": "act"}),
+    payloads = [b"", b"\xc1", msgpack.packb([1, 2]), msgpack.packb({"v": 1, "t": "act"}),
                 wire.encode_act(wire.Act(5, 9, np.zeros(2))), stale,
                 msgpack.packb({"v": 1, "t": "act", "tick": 1, "agent": 0, "action": np.array([np.nan, 0]).tobytes()}),
                 wire.encode_radio(wire.Radio(10_000, 0, np.ones(16))),
                 wire.encode_radio_control({"loss": 2.0}), wire.encode_radio_control({"bogus": 1}),
-                msgpack.packb({"v": 1, "t": "end", "tick": "x", "reason": 1})]
+                msgpack.packb({"v": 1, "t": "end", "tick": "x", "reason": 1}),
+                b"\x00" * 200_000]  # the oversized one last: its bulk must not crowd out the small ones
     started = Path(spec.out_dir) / STARTED_FILE  # the world writes it once every process is up
     t_wait = time.monotonic() + 60.0
     while not started.exists() and time.monotonic() < t_wait:  # (a slow start-up used to eat the window)
@@ -81,8 +82,8 @@ def _inject(spec) -> int:
         time.sleep(1.0)  # tick 0 is over: the stale action can no longer be taken for real
         t_end = time.monotonic() + 2.0
         while time.monotonic() < t_end:
-            for key in keys:
-                for p in payloads:
+            for p in payloads:  # every key gets each kind before the next (Zenoh may drop under the flood)
+                for key in keys:
                     ses.put(key, p)
             time.sleep(0.05)
     return 0
@@ -92,17 +93,17 @@ def test_hostile_messages_are_rejected_and_the_run_completes(tmp_path):
     # access control off: the decoders themselves are under test (test_runtime_access_control.py
     # shows the same injector refused when it is on)
     spec = make_spec(lanes(4), ["echo"] * 4, tmp_path / "run", network={"loss": 0.2},
-                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": 40}, security=False)
+                     runtime={"mode": "realtime", "speed": 1.0, "max_steps": 60}, security=False)
     result = Launcher(spec, record=True, quiet=True, wall_timeout_s=60,
                       extra_children=[("injector", _inject)]).launch()
     assert all(rc == 0 for rc in result.children.values()), result.children
     out = result.outcome
-    assert out["reason"] == "max_steps" and out["steps"] == 40
+    assert out["reason"] == "max_steps" and out["steps"] == 60  # 6 s: the 2 s of garbage fall inside
     assert out["rejected"].get("act:malformed", 0) > 0 and out["rejected"].get("act:agent", 0) > 0
     assert out["rejected"].get("act:stale", 0) > 0 and out["rejected"].get("telemetry:malformed", 0) > 0
     # the physics was not touched: every agent drove straight along its lane
     traj = np.load(tmp_path / "run" / "trajectory.npz")
-    np.testing.assert_allclose(traj["position"][:, :, 1], np.broadcast_to(traj["position"][0, :, 1], (41, 4)), atol=1e-9)
+    np.testing.assert_allclose(traj["position"][:, :, 1], np.broadcast_to(traj["position"][0, :, 1], (61, 4)), atol=1e-9)
     assert child_pids() == []
 
 

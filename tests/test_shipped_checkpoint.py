@@ -1,8 +1,8 @@
 """Behaviour of the shipped checkpoint (a regression guard for its weights and settings): the
 paper's diagonal swap is solved, and fixed random cases keep their success, with the network
 alone, with its messages lost, and behind the filter. Seeded: the same numbers every run (the
-floors sit below the figures measured on these cases: N=4 .958, 75% silent .892, held messages
-.95 against .75 without)."""
+floors sit below the figures measured on these cases with clear 1: N=4 .975, 75% silent .983,
+N=8 95% silent with held messages .875 against .763 without)."""
 
 from __future__ import annotations
 
@@ -56,8 +56,21 @@ def test_held_messages_help_when_messages_are_lost():
     held = _success(cases, shield=False, dropout=0.95)
     not_held = _success(cases, shield=False, dropout=0.95, message_hold=0)
     assert held >= not_held + 0.07
-    cases = generate("random", 4, 30, 4244)
-    np.testing.assert_equal(_success(cases, shield=False), _success(cases, shield=False, message_hold=0))
+    # without loss the held messages are never used: fed the same states, holding and not holding
+    # decide alike (to float rounding: the two aggregation paths sum in different orders, which the
+    # closed loop can amplify into a different episode, so outcomes are not compared here)
+    from commgen_swarm.observation import shared_pose
+    from commgen_swarm.simulator import Simulator
+    sim = Simulator(generate("random", 4, 30, 4244))
+    held, plain = (CommgenPolicy.from_options(seed=0, shield=False, message_hold=h).swarm for h in (20, 0))
+    for swarm in (held, plain):
+        swarm.reset(4, seed=0, batch_size=30)
+    for _ in range(40):
+        s = sim.state
+        pose = shared_pose(s.position, s.heading, s.velocity)
+        a = held.act_batch(sim.observations(), None, s.active, pose=pose)
+        np.testing.assert_allclose(plain.act_batch(sim.observations(), None, s.active, pose=pose), a, atol=1e-4)
+        sim.step(a)
 
 
 def test_the_paper_checkpoint_is_the_paper_method_and_its_raw_space_beats_the_plan_space_at_s5():

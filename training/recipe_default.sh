@@ -135,7 +135,7 @@ echo "done: runs/clearance/final (ship it: python -m commgen_swarm.training.ship
 #   train training/configs/stage8_pose8.yaml runs/pose8
 # the other fine-tunes of pose 7 on the same data (tried, not shipped; docs/POLICY.md): the control, the
 # neighbour match (nothing), train-time message loss 0.5 / 0.3 (a trade: +.05 at N=4 with non-cooperative
-# agents, -.01-.03 at 8-16), and with the clearance loss: message loss 0.5 on top (worse), weight 5;
+# agents, -.01-.03 at 8-16), and with the clearance loss: message loss 0.5 on top (worse);
 # clear 2 (level with clear 1): a round with clear 1 driving, then stage8_clearance2.yaml
 #   ship runs/clearance/final runs/clearance/ns05
 #   relabel_n8 runs/clearance/ns05 1801 300 0.8 50 4 0.0 data/dagger_c1_n4nc
