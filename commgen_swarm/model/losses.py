@@ -1,4 +1,6 @@
-"""Training objectives of Section III, one function per term (Eqs. 11, 12, 13, 14, 15).
+"""Training objectives of Section III, one function per term (Eqs. 11, 12, 13, 14, 15), and one
+beyond the paper: the plan clearance of the S = 1 decision (:func:`one_step_decision`,
+:func:`plan_clearance_loss`; ``TrainConfig.clearance_weight``, 0 in the paper's configuration).
 
 Shapes: scenes B, agents N, horizon K. ``valid`` masks are float/bool, broadcastable to the
 per-element errors; every loss is the mean squared error over the valid elements.

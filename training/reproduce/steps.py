@@ -198,7 +198,7 @@ def step_train(ctx: Context) -> None:
             else:
                 config = bc_config(ctx, method, seed)
                 trainer = train_baseline
-            params = config.model_dump(mode="json")
+            params = training_params(config)
             final = Path(config.output_dir) / "final"
 
             def run(config=config, trainer=trainer, final=final):
@@ -266,6 +266,20 @@ def step_table(ctx: Context) -> list[dict]:
                     records.append({"method": method.key, "seed": seed, "eval_seed": es, "n": n,
                                     "noncooperative": k, **summ})
     return records
+
+
+# Options added after units were cached: switched off they change nothing, so they stay out of a
+# training unit's hash, and finished units survive the options' arrival.
+_LATER_OPTIONS = ("clearance_weight", "clearance_margin")
+
+
+def training_params(config) -> dict:
+    """What identifies a training unit: the config's dump, less the later options while they are off."""
+    params = config.model_dump(mode="json")
+    if not params.get("clearance_weight"):
+        for key in _LATER_OPTIONS:
+            params.pop(key, None)
+    return params
 
 
 @functools.lru_cache(maxsize=4)
