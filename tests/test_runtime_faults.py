@@ -73,18 +73,22 @@ def _inject(spec) -> int:
                 wire.encode_radio(wire.Radio(10_000, 0, np.ones(16))),
                 wire.encode_radio_control({"loss": 2.0}), wire.encode_radio_control({"bogus": 1}),
                 msgpack.packb({"v": 1, "t": "end", "tick": "x", "reason": 1}),
-                b"\x00" * 200_000]  # the oversized one last: its bulk must not crowd out the small ones
+                b"\x00" * 200_000]  # the oversized one last
     started = Path(spec.out_dir) / STARTED_FILE  # the world writes it once every process is up
     t_wait = time.monotonic() + 60.0
     while not started.exists() and time.monotonic() < t_wait:  # (a slow start-up used to eat the window)
         time.sleep(0.05)
+    outcome = Path(spec.out_dir) / "outcome.json"  # the world writes it when the run is over
     with zenoh.open(session_config(connect=spec.sensing_connect)) as ses:
-        time.sleep(1.0)  # tick 0 is over: the stale action can no longer be taken for real
-        t_end = time.monotonic() + 2.0
-        while time.monotonic() < t_end:
-            for p in payloads:  # every key gets each kind before the next (Zenoh may drop under the flood)
+        time.sleep(0.5)  # tick 0 is over: the stale action can no longer be taken for real
+        t_end, cycle = time.monotonic() + 8.0, 0
+        while time.monotonic() < t_end and not outcome.exists():  # garbage for as long as the run lasts
+            # every key gets each small kind before the next; the oversized one every tenth cycle
+            # (its bulk made Zenoh drop the small ones, and a slow start-up could miss a short window)
+            for p in payloads if cycle % 10 == 0 else payloads[:-1]:
                 for key in keys:
                     ses.put(key, p)
+            cycle += 1
             time.sleep(0.05)
     return 0
 
