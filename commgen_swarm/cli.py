@@ -124,10 +124,10 @@ def _shield_options(args) -> bool | dict | None:
     """The eval flags' shield setting: None (not given: the scenario's, else off), False (off), True
     (the defaults) or ShieldConfig fields."""
     fields = {"horizon_s": args.shield_horizon, "margin": args.shield_margin,
-              "neighbour_radius": args.shield_radius}
+              "neighbour_radius": args.shield_radius, "messages": args.shield_messages}
     given = {k: v for k, v in fields.items() if v is not None}
     if given and args.shield is False:
-        raise SystemExit("--shield-horizon/--shield-margin/--shield-radius contradict --no-shield")
+        raise SystemExit("--shield-horizon/--shield-margin/--shield-radius/--shield-messages contradict --no-shield")
     if given:
         return given
     return None if args.shield is None else bool(args.shield)
@@ -306,6 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shield-margin", type=float, default=None, help="shield clearance beyond the radii (m)")
     p.add_argument("--shield-radius", type=float, default=None,
                    help="neighbour radius the shield assumes (m; default: the agent's own)")
+    p.add_argument("--shield-messages", choices=("off", "senders", "seen"), default=None,
+                   help="shield: also keep clear of the agents heard this step (senders) and of the neighbours "
+                   "they observe (seen), placed by the poses their messages carry (default off: the observed "
+                   "neighbour only)")
     p.add_argument("--refine-without-messages", action=argparse.BooleanOptionalAction, default=None,
                    help="commgen, no message received: refine the warm-started plan with the unconditioned "
                    "field, or execute it as is (default: the checkpoint's setting)")

@@ -9,6 +9,15 @@ its velocity (a velocity-obstacle test, the same test ORCA and classic VO planne
 The replacement is the safe candidate command whose velocity is nearest the policy's; when no
 candidate is safe, the one whose closest approach is largest.
 
+With ``messages`` set (a further option, for checkpoints whose messages carry the sender's pose:
+``ModelConfig.message_pose``) the same test runs against more discs than the observed neighbour:
+``"senders"`` adds every agent heard this step, at the position and velocity its message carries
+(its radius from the observation in it); ``"seen"`` adds, besides, the nearest neighbour each
+sender observes (its observation's neighbour block, placed by the sender's pose; radius unknown,
+taken as ``neighbour_radius``), so a silent agent one peer sees is avoided by all who hear that
+peer. Only what was heard this step counts (a held message's pose is old). Messages are the
+learned network's wire format ``[M(o_j) (d), o_j (8), pose_j (5)]``: :func:`message_obstacles`.
+
 What the observation gives (ego frame, :mod:`commgen_swarm.observation`): the neighbour's relative
 position ``p`` and relative velocity ``v_j - v_i``. The agent's own velocity ``v_i`` is its last
 executed command (speed along the heading phi), which every agent knows; so the neighbour's
@@ -26,6 +35,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from commgen_swarm.agent_model import AgentLimits
@@ -45,6 +56,9 @@ class ShieldConfig(BaseModel):
     speed_fractions: tuple[float, ...] = Field((1.0, 0.5, 0.0), min_length=1, description="candidate "
                                                "speeds as fractions of v_pref, each in [0, 1] (0: stop, "
                                                "keeping the policy's heading change)")
+    messages: Literal["off", "senders", "seen"] = Field(
+        "off", description="also test against the agents heard this step ('senders', at the pose their "
+        "messages carry) and the neighbours those agents observe ('seen'); needs a message_pose checkpoint")
 
     @field_validator("speed_fractions")
     @classmethod
@@ -133,10 +147,31 @@ def command_is_safe(obs: np.ndarray, speed: float, turn: float, last_speed: floa
     return math.hypot(p_x + w_x * t, p_y + w_y * t) >= reach
 
 
+def _room(p: np.ndarray, v: np.ndarray, reach: np.ndarray, valid: np.ndarray, v_cand: np.ndarray,
+          horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """The collision test of every candidate against J discs: p [M, J, 2] their positions relative
+    to the agent, v [M, J, 2] their velocities, reach [M, J] radii sum + margin, valid [M, J]
+    (False: no disc there); v_cand [M, C, 2] the candidates' velocities, all in the agent's ego
+    frame -> (safe [M, C] bool: safe from every disc, room [M, C]: the smallest closest approach
+    minus reach over the discs, +inf with none)."""
+    w = v[:, :, None, :] - v_cand[:, None, :, :]                           # [M, J, C, 2]
+    pj = p[:, :, None, :]
+    pw = np.sum(pj * w, axis=-1)                                           # [M, J, C]
+    t = np.clip(-pw / np.maximum(np.sum(w * w, axis=-1), 1e-12), 0.0, horizon)
+    approach = np.linalg.norm(pj + w * t[..., None], axis=-1)
+    inside = (np.linalg.norm(p, axis=-1) < reach)[..., None]               # [M, J, 1]
+    safe = np.where(inside, pw >= 0.0, approach >= reach[..., None]) | ~valid[..., None]
+    room = np.where(valid[..., None], approach - reach[..., None], np.inf)
+    return safe.all(axis=1), room.min(axis=1)
+
+
 def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarray, limits: AgentLimits,
-                    config: ShieldConfig) -> tuple[np.ndarray, np.ndarray]:
+                    config: ShieldConfig, others: tuple[np.ndarray, ...] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Filter commands. obs [M, 8]; commands [M, 2] (within limits); last_speed [M] (the speed
-    executed last step) -> (commands [M, 2], replaced [M] bool)."""
+    executed last step); others: further discs to keep clear of, (p [M, J, 2], v [M, J, 2],
+    radius [M, J], valid [M, J]) in each agent's ego frame (:func:`message_obstacles`), or None
+    -> (commands [M, 2], replaced [M] bool)."""
     obs = np.asarray(obs, dtype=np.float64).reshape(-1, 8)
     commands = np.asarray(commands, dtype=np.float64).reshape(-1, 2)
     if len(obs) == 0:
@@ -144,22 +179,73 @@ def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarra
     # the filter tests commands as the simulator will execute them
     commands = limits.clip(commands, obs[:, 2])
     p = obs[:, None, 4:6]
-    v_neighbour = obs[:, 6:8] + own_velocity(obs, np.asarray(last_speed, dtype=np.float64).reshape(-1))
+    v = (obs[:, 6:8] + own_velocity(obs, np.asarray(last_speed, dtype=np.float64).reshape(-1)))[:, None]
     r_j = obs[:, 3] if config.neighbour_radius is None else np.full(len(obs), config.neighbour_radius)
-    reach = (obs[:, 3] + r_j + config.margin)[:, None]                    # [M, 1]
+    radius, valid = r_j[:, None], ~_alone(obs)[:, None]
+    if others is not None:
+        p, v, radius, valid = (np.concatenate([a, np.asarray(b, dtype=a.dtype)], axis=1)
+                               for a, b in zip((p, v, radius, valid), others))
+    reach = obs[:, 3, None] + radius + config.margin                       # [M, J]
     cand = candidate_commands(obs, commands, limits, config)               # [M, C, 2]
     v_cand = command_velocity(obs, cand)                                   # [M, C, 2]
-    w = v_neighbour[:, None, :] - v_cand
-    approach = closest_approach(p, w, config.horizon_s)                    # [M, C]
-    inside = np.linalg.norm(p, axis=-1) < reach                            # [M, 1]
-    receding = np.sum(p * w, axis=-1) >= 0.0                               # distance not shrinking
-    safe = np.where(inside, receding, approach >= reach) | _alone(obs)[:, None]
+    safe, room = _room(p, v, reach, valid, v_cand, config.horizon_s)
     if safe[:, 0].all():
         return commands.copy(), np.zeros(len(obs), dtype=bool)
     cost = np.sum((v_cand - v_cand[:, :1]) ** 2, axis=-1)
-    cost = np.where(safe, cost, 1e6 - approach)                            # unsafe: keep the most room
+    cost = np.where(safe, cost, 1e6 - room)                                # unsafe: keep the most room
     best = np.argmin(cost, axis=1)
     replaced = ~safe[:, 0]
     chosen = cand[np.arange(len(obs)), best]
     out = np.where(replaced[:, None], chosen, commands)
     return out, replaced
+
+
+def _to_ego(vectors: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """World-frame vectors [M, J, 2] into frames turned by angle [M] -> [M, J, 2]."""
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    x, y = vectors[..., 0], vectors[..., 1]
+    return np.stack([c * x + s * y, c * y - s * x], axis=-1)
+
+
+def _to_world(vectors: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`_to_ego`: vectors [M, J, 2] in frames turned by angle [M, J]."""
+    c, s = np.cos(angle), np.sin(angle)
+    x, y = vectors[..., 0], vectors[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
+
+
+def message_obstacles(own: np.ndarray, messages: np.ndarray, heard: np.ndarray, learned_dim: int,
+                      config: ShieldConfig) -> tuple[np.ndarray, ...] | None:
+    """The discs ``config.messages`` adds, from what each agent heard this step.
+
+    own [M, 13] the deciding agents' inputs (observation 8 + shared-frame pose 5: x, y, heading,
+    v_x, v_y); messages [M, J, learned_dim + 13] what they could hear, heard [M, J] bool which
+    they did -> (p [M, J', 2], v [M, J', 2], radius [M, J'], valid [M, J']) in each agent's ego
+    frame (x towards its goal), J' = J ("senders") or 2 J ("seen"); None when the option is off.
+    A seen neighbour that is the agent itself (within a quarter of its radius) is left out."""
+    if config.messages == "off":
+        return None
+    own = np.asarray(own, dtype=np.float64)
+    if own.shape[-1] != 13:
+        raise ValueError("the filter's messages option needs the shared-frame pose (a message_pose checkpoint)")
+    m = np.asarray(messages, dtype=np.float64)
+    heard = np.asarray(heard, dtype=bool)
+    obs_j, pose_j = m[..., learned_dim:learned_dim + 8], m[..., learned_dim + 8:learned_dim + 13]
+    frame = own[:, 8 + 2] - own[:, 1]                    # world angle of the agent's x axis (heading - phi)
+    p_i = own[:, None, 8:10]
+    p = _to_ego(pose_j[..., 0:2] - p_i, frame)
+    v = _to_ego(pose_j[..., 3:5], frame)
+    radius = obs_j[..., 3]
+    valid = heard
+    if config.messages == "seen":
+        frame_j = pose_j[..., 2] - obs_j[..., 1]         # each sender's own x axis in the world
+        at = pose_j[..., 0:2] + _to_world(obs_j[..., 4:6], frame_j)
+        vel = pose_j[..., 3:5] + _to_world(obs_j[..., 6:8], frame_j)
+        seen = heard & ~np.all(obs_j[..., 4:8] == NO_NEIGHBOUR, axis=-1)
+        seen &= np.linalg.norm(at - p_i, axis=-1) > 0.25 * own[:, None, 3]
+        r_seen = own[:, None, 3] if config.neighbour_radius is None else config.neighbour_radius
+        p = np.concatenate([p, _to_ego(at - p_i, frame)], axis=1)
+        v = np.concatenate([v, _to_ego(vel, frame)], axis=1)
+        radius = np.concatenate([radius, np.broadcast_to(r_seen, seen.shape)], axis=1)
+        valid = np.concatenate([valid, seen], axis=1)
+    return p, v, radius, valid

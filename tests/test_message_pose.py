@@ -69,7 +69,8 @@ def test_pose_needs_pair_geometry_and_messages_need_the_pose():
         model.encode(obs)
 
 
-@pytest.mark.parametrize("shield, held_pose_dt", [(None, 0.0), ({}, 0.0), (None, 0.1)])  # the filter reads the observation only
+@pytest.mark.parametrize("shield, held_pose_dt", [(None, 0.0), ({}, 0.0), (None, 0.1), ({"messages": "seen"}, 0.0),
+                                                 ({"messages": "senders", "horizon_s": 3.0}, 0.1)])
 def test_per_agent_form_equals_swarm_form_with_the_pose(shield, held_pose_dt):
     policy = SwarmPolicy(tiny_model(config=POSE_TINY), InferenceConfig(euler_steps=1, guidance_weight=2.0,
                                                                       message_hold=3, shield=shield,

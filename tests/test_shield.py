@@ -166,3 +166,73 @@ def test_scenario_shield_reaches_the_policy_in_every_form(tmp_path, value, on):
     assert unset["shield"] is False
     assert SwarmPolicy.from_pretrained(tmp_path / "c", **unset).inference.shield is None
     assert CommgenPolicy.from_options(str(tmp_path / "c")).swarm.inference.shield is None
+
+
+def _pose_scene():
+    """Three agents in the world frame: 0 drives east to its goal, 1 stands 1 m north of it (its
+    nearest neighbour), 2 comes at it head-on from 3 m east at 1.5 m/s; 2's own nearest neighbour
+    is 3, a silent agent. Returns (inputs [4, 13], messages [4, 8 + 13]) with an 8-number learned part."""
+    from commgen_swarm.observation import shared_pose
+
+    pos = np.array([[0.0, 0.0], [0.0, 1.05], [3.0, 0.0], [3.9, 0.6]])
+    vel = np.array([[1.0, 0.0], [0.0, 0.0], [-1.5, 0.0], [0.0, -0.5]])
+    heading = np.array([0.0, 0.3, np.pi, -np.pi / 2])
+    goal = np.array([[8.0, 0.0], [0.0, 6.0], [-5.0, 0.0], [3.9, -6.0]])
+    radii, speeds = np.full(4, 0.3), np.array([1.0, 1.0, 1.5, 0.5])
+    inputs = np.concatenate([local_observations(pos, vel, heading, goal, radii, speeds),
+                             shared_pose(pos, heading, vel)], -1)
+    messages = np.concatenate([np.zeros((4, 8)), inputs], -1).astype(np.float32)
+    return inputs, messages, pos, vel
+
+
+def test_message_obstacles_place_the_senders_and_what_they_see_in_the_receivers_frame():
+    from commgen_swarm.shield import message_obstacles
+
+    inputs, messages, pos, vel = _pose_scene()
+    heard = np.array([[False, True, True, False]])
+    p, v, radius, valid = message_obstacles(inputs[:1], messages[None], heard, 8, ShieldConfig(messages="seen"))
+    assert p.shape == (1, 8, 2) and valid.tolist() == [[False, True, True, False, False, False, True, False]]
+    # agent 0's ego frame is the world's (its goal lies east): the senders where they are, as they move
+    np.testing.assert_allclose(p[0, 1:3], pos[1:3], atol=1e-5)
+    np.testing.assert_allclose(v[0, 1:3], vel[1:3], atol=1e-5)
+    np.testing.assert_allclose(radius[0, 1:3], 0.3)
+    # what 1 sees is agent 0 itself (left out); what 2 sees is the silent agent 3, placed by 2's pose
+    np.testing.assert_allclose(p[0, 6], pos[3], atol=1e-5)
+    np.testing.assert_allclose(v[0, 6], vel[3], atol=1e-5)
+    assert message_obstacles(inputs[:1], messages[None], heard, 8, ShieldConfig()) is None
+    with pytest.raises(ValueError, match="pose"):
+        message_obstacles(inputs[:1, :8], messages[None], heard, 8, ShieldConfig(messages="senders"))
+
+
+def test_a_heard_sender_on_collision_course_is_avoided_only_with_the_messages_option():
+    from commgen_swarm.shield import message_obstacles
+
+    inputs, messages, _, _ = _pose_scene()
+    heard = np.array([[False, True, True, False]])
+    straight = np.array([[1.0, 0.0]])
+    config = ShieldConfig(horizon_s=2.0)
+    # the observed neighbour (1, standing beside the path) is no danger: the plain filter keeps the command
+    _, replaced = shield_commands(inputs[:1, :8], straight, np.array([1.0]), LIMITS, config)
+    assert replaced.tolist() == [False]
+    with_senders = config.model_copy(update={"messages": "senders"})
+    others = message_obstacles(inputs[:1], messages[None], heard, 8, with_senders)
+    out, replaced = shield_commands(inputs[:1, :8], straight, np.array([1.0]), LIMITS, with_senders, others)
+    assert replaced.tolist() == [True]
+    assert not np.allclose(out, straight)
+    # not heard this step: nothing to avoid beyond the observation
+    others = message_obstacles(inputs[:1], messages[None], np.zeros((1, 4), bool), 8, with_senders)
+    _, replaced = shield_commands(inputs[:1, :8], straight, np.array([1.0]), LIMITS, with_senders, others)
+    assert replaced.tolist() == [False]
+
+
+def test_the_messages_option_needs_a_checkpoint_whose_messages_carry_the_pose():
+    from _commgen_fixtures import tiny_model
+    from commgen_swarm.model.config import InferenceConfig
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.policies.noncooperative import NonCooperativePolicy
+    from commgen_swarm.policies.shielded import ShieldedPolicy
+
+    with pytest.raises(ValueError, match="message_pose"):
+        SwarmPolicy(tiny_model(), InferenceConfig(shield={"messages": "senders"}))
+    with pytest.raises(ValueError, match="sends no messages"):
+        ShieldedPolicy(NonCooperativePolicy(), ShieldConfig(messages="seen"))

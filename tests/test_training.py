@@ -277,3 +277,15 @@ def test_clearance_loss_is_an_option_of_the_s1_policy_and_adds_its_term(tmp_path
     judged["clearance"].backward()
     for part in (model.velocity_field, model.communication):
         assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
+    further = losses(clearance_weight=10.0, clearance_margin=1.0, clearance_hold_steps=12)
+    assert further["clearance"].item() != judged["clearance"].item()  # the walk goes on past the plan
+    for term in ("cfm", "ufm", "aux", "intent"):
+        assert further[term].item() == plain[term].item()
+
+
+def test_the_clearance_look_ahead_holds_the_plans_last_command():
+    from commgen_swarm.training.train import hold_last_command
+
+    x = torch.tensor([[1.0, 2.0, 3.0]])
+    assert hold_last_command(x, 0) is x
+    assert hold_last_command(x, 2).tolist() == [[1.0, 2.0, 3.0, 3.0, 3.0]]

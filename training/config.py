@@ -64,6 +64,9 @@ class TrainConfig(RunConfig):
                                     "keep their velocity. 0: off (the paper's losses only)")
     clearance_margin: float = Field(0.05, ge=0.0, description="clearance beyond the two radii that the "
                                     "plan-clearance loss asks for (m)")
+    clearance_hold_steps: int = Field(0, ge=0, le=64, description="the plan-clearance loss walks the plan's "
+                                      "last command on for this many more steps (a look-ahead beyond the "
+                                      "plan's K; 0: the plan only)")
     eval_every: int = Field(2000, ge=0, description="closed-loop evaluation period in steps (0: off)")
     ema_decay: float = Field(0.0, ge=0.0, lt=1.0, description="exponential moving average of the weights "
                              "(beyond the paper; e.g. 0.999): evaluations and checkpoints use the average. "

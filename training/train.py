@@ -197,7 +197,8 @@ def clearance_term(model: CommGenModel, batch: dict[str, torch.Tensor], features
                    generator: torch.Generator) -> torch.Tensor:
     """The plan-clearance loss on the decision the network takes at run time (S = 1, the
     checkpoint's guidance weight and sampling temperature) from fresh noise, for every imitated
-    agent, whether or not its expert label covers the whole plan (DAgger rows too)."""
+    agent, whether or not its expert label covers the whole plan (DAgger rows too); with
+    ``clearance_hold_steps`` the plan's last command is walked on beyond its K steps."""
     obs = batch["obs"]
     shape = (*obs.shape[:2], model.config.horizon, model.config.action_dim)
     noise = torch.randn(shape, generator=generator, device=obs.device) * config.inference.noise_scale
@@ -205,8 +206,18 @@ def clearance_term(model: CommGenModel, batch: dict[str, torch.Tensor], features
                               config.inference.guidance_weight)
     speeds, headings = model.normalizer.speeds_and_headings(plans, obs[..., 2], obs[..., 1])
     speeds = torch.minimum(speeds.clamp(min=0.0), obs[..., 2:3])   # as the agent model executes them
+    speeds, headings = hold_last_command(speeds, config.clearance_hold_steps), \
+        hold_last_command(headings, config.clearance_hold_steps)
     return plan_clearance_loss(speeds, headings, batch["pose"], batch["global_ref"][..., 2:4], obs[..., 3],
                                learn, SimConfig().dt, config.clearance_margin)
+
+
+def hold_last_command(x: torch.Tensor, steps: int) -> torch.Tensor:
+    """A plan's per-step quantity [..., K] walked on with its last value for ``steps`` more
+    steps -> [..., K + steps] (the clearance loss's look-ahead beyond the plan)."""
+    if steps == 0:
+        return x
+    return torch.cat([x, x[..., -1:].expand(*x.shape[:-1], steps)], dim=-1)
 
 
 # --------------------------------------------------------------------------- evaluation

@@ -48,7 +48,7 @@ from commgen_swarm.model.fast import plan_step as fast_plan_step
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.noise import NoiseStream, agent_keys, plan_noise
 from commgen_swarm.resources import checkpoint_folder
-from commgen_swarm.shield import command_is_safe, shield_commands, shield_setting
+from commgen_swarm.shield import command_is_safe, message_obstacles, shield_commands, shield_setting
 
 CHECKPOINT_FORMAT = "commgen-swarm/commgen-policy/v1"
 CONFIG_FILE = "config.json"
@@ -62,6 +62,10 @@ class SwarmPolicy:
                  limits: AgentLimits | None = None) -> None:
         self.model = model.eval()
         self.inference = inference or InferenceConfig()
+        if self.inference.shield is not None and self.inference.shield.messages != "off" and \
+                not model.config.message_pose:
+            raise ValueError("the filter's messages option reads the senders' poses: this checkpoint's "
+                             "messages carry none (message_pose is off)")
         self.limits = limits or AgentLimits()
         self._plans: np.ndarray | None = None        # [B, N, K, 2] float32 standardised
         self._has_plan: np.ndarray | None = None     # [B, N] bool
@@ -218,9 +222,12 @@ class SwarmPolicy:
         else:
             m_bar, has_message = net.aggregate_all(messages, li, ri, received)
         own = observations[bi, ri]
+        shield = self.inference.shield
+        heard = (messages[li], received) if shield is not None and shield.messages != "off" else None
         plans, commands, replaced = decide(
             net, self.inference, self.limits, features_all[li, ri], m_bar, has_message, self._plans[bi, ri],
-            self._has_plan[bi, ri], own, self._last_speed[bi, ri], lambda draw: self._draw_noise(bi, ri, draw))
+            self._has_plan[bi, ri], own, self._last_speed[bi, ri], lambda draw: self._draw_noise(bi, ri, draw),
+            heard)
         self.shield_interventions += int(replaced.sum())
         self._plans[bi, ri] = plans
         self._has_plan[bi, ri] = True
@@ -380,12 +387,14 @@ class AgentController:
         obs, features, own = self._encode(self._inputs(observation, pose))
         rec = np.zeros((0, own.shape[1]), np.float32) if received is None else \
             np.asarray(received, dtype=np.float32).reshape(-1, own.shape[1])
+        heard = None if inference.shield is None or inference.shield.messages == "off" else \
+            (rec[None], np.ones((1, len(rec)), dtype=bool))  # this step's messages, before any held ones
         if inference.message_hold > 0:
             rec = self._with_held(rec, [] if received is None and senders is None else senders)
         m_bar, has_message = net.aggregate_pairs(own, rec[None])
         plans, commands, replaced = decide(
             net, inference, self.policy.limits, features, m_bar, has_message, self._plan, self._has_plan,
-            obs[None], self._last_speed, self._draw_noise)
+            obs[None], self._last_speed, self._draw_noise, heard)
         self.shield_interventions += int(replaced[0])
         self._plan, self._obs = plans, obs
         self._has_plan[0] = True
@@ -412,14 +421,15 @@ _ONE_TRUE.flags.writeable = _ONE_FALSE.flags.writeable = False
 
 def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.ndarray, m_bar: np.ndarray,
            has_message: np.ndarray, previous: np.ndarray, has_plan: np.ndarray, obs: np.ndarray,
-           last_speed: np.ndarray, draw_noise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           last_speed: np.ndarray, draw_noise, heard=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One decision of M agents, the same for the swarm, batched and per-agent forms: the
     receding-horizon step (:func:`commgen_swarm.model.fast.plan_step`), the plan's first command
     clipped to the limits, then the safety filter if the inference asks for it.
 
     features [M, F]; m_bar [M, d_c]; has_message, has_plan [M] bool; previous [M, K, 2]
-    standardised plans; obs [M, 8] raw (float64); last_speed [M]; draw_noise: keep [M] bool ->
-    the starting noise [M, K, 2] of the rows marked (scaled; zeros elsewhere). Returns
+    standardised plans; obs [M, 8 (+ 5 pose)] raw (float64); last_speed [M]; draw_noise: keep [M]
+    bool -> the starting noise [M, K, 2] of the rows marked (scaled; zeros elsewhere); heard: for
+    the filter's ``messages`` option, (messages [M, J, d_m], heard [M, J] bool) this step's. Returns
     (plans [M, K, 2] float32, commands [M, 2] float64, replaced [M] bool)."""
     if len(obs) == 1:  # the per-agent form: its one row's kind from plain bools
         kept = bool(has_plan[0]) and not inference.refine_without_messages and not bool(has_message[0])
@@ -436,10 +446,13 @@ def decide(net, inference: InferenceConfig, limits: AgentLimits, features: np.nd
         commands = limits.clip(net.first_actions(plans, obs), obs[:, 2])
     if inference.shield is None:
         return plans, commands, _ONE_FALSE if len(obs) == 1 else np.zeros(len(obs), dtype=bool)
-    if len(obs) == 1 and command_is_safe(obs[0], commands[0, 0], commands[0, 1], float(last_speed[0]),
-                                         inference.shield):
+    others = None if heard is None else message_obstacles(obs, *heard, net.message_dim, inference.shield)
+    if others is None and inference.shield.messages != "off":
+        raise ValueError("the filter's messages option needs this step's messages (decide(..., heard=...))")
+    if len(obs) == 1 and others is None and command_is_safe(obs[0], commands[0, 0], commands[0, 1],
+                                                            float(last_speed[0]), inference.shield):
         return plans, commands, _ONE_FALSE  # the filter's test in plain floats
-    commands, replaced = shield_commands(obs[:, :8], commands, last_speed, limits, inference.shield)  # (no pose)
+    commands, replaced = shield_commands(obs[:, :8], commands, last_speed, limits, inference.shield, others)
     return plans, commands, replaced
 
 

@@ -20,6 +20,8 @@ class ShieldedPolicy:
     def __init__(self, policy, config: ShieldConfig | None = None) -> None:
         self.policy = policy
         self.config = config or ShieldConfig()
+        if self.config.messages != "off":
+            raise ValueError(f"{policy.name} sends no messages: the filter's messages option is the learned policy's")
         self.name = f"{policy.name}+shield"
         self.privileged = getattr(policy, "privileged", False)
         self.limits = SimConfig().limits
