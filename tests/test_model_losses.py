@@ -164,3 +164,13 @@ def test_one_step_decision_is_the_runtime_s1_decision():
                     np.zeros((m, model.config.horizon, 2), np.float32), np.zeros(m, bool), noise[0].numpy(),
                     np.zeros(m, bool), obs[0, :, 1].numpy())
     np.testing.assert_allclose(got, expected, atol=1e-5)
+    # the silent decision is the one an agent takes hearing nothing: agent 2's row above, for every agent
+    from commgen_swarm.model.losses import silent_decision
+
+    with torch.no_grad():
+        silent = silent_decision(model.velocity_field, noise, features)[0].numpy()
+    np.testing.assert_allclose(silent[2], expected[2], atol=1e-6)
+    got = plan_step(policy.fast_network(), policy.inference, f, mb, np.zeros(m, bool),
+                    np.zeros((m, model.config.horizon, 2), np.float32), np.zeros(m, bool), noise[0].numpy(),
+                    np.zeros(m, bool), obs[0, :, 1].numpy())
+    np.testing.assert_allclose(got, silent, atol=1e-5)

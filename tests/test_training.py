@@ -277,6 +277,16 @@ def test_clearance_loss_is_an_option_of_the_s1_policy_and_adds_its_term(tmp_path
     judged["clearance"].backward()
     for part in (model.velocity_field, model.communication):
         assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
+    silent = losses(clearance_weight=10.0, clearance_margin=1.0, clearance_silent_weight=5.0)
+    assert silent["clearance"].item() == judged["clearance"].item() and silent["clearance_silent"] > 0
+    assert silent["total"].item() == pytest.approx(judged["total"].item() + 5.0 * silent["clearance_silent"].item(),
+                                                   rel=1e-5)
+    model.zero_grad(set_to_none=True)
+    silent["clearance_silent"].backward()  # the unconditioned field alone: nothing reaches the messages
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.velocity_field.parameters())
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in model.communication.parameters())
+    with pytest.raises(ValueError, match="clearance_weight > 0"):
+        tiny_config(tmp_path, clearance_silent_weight=1.0, inference=s1)
     further = losses(clearance_weight=10.0, clearance_margin=1.0, clearance_hold_steps=12)
     assert further["clearance"].item() != judged["clearance"].item()  # the walk goes on past the plan
     for term in ("cfm", "ufm", "aux", "intent"):

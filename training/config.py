@@ -64,6 +64,10 @@ class TrainConfig(RunConfig):
                                     "keep their velocity. 0: off (the paper's losses only)")
     clearance_margin: float = Field(0.05, ge=0.0, description="clearance beyond the two radii that the "
                                     "plan-clearance loss asks for (m)")
+    clearance_silent_weight: float = Field(0.0, ge=0.0, description="beyond the paper: weight of the same "
+                                           "loss on the decision each agent would take hearing nothing (the "
+                                           "unconditioned field's, from the same noise), whatever it heard: "
+                                           "keeps the no-message behaviour safe. Needs clearance_weight > 0")
     clearance_hold_steps: int = Field(0, ge=0, le=64, description="the plan-clearance loss walks the plan's "
                                       "last command on for this many more steps (a look-ahead beyond the "
                                       "plan's K; 0: the plan only)")
@@ -85,6 +89,8 @@ class TrainConfig(RunConfig):
             raise ValueError("clearance_weight shapes the S = 1 decision of the communicating policy: it needs "
                              f"inference.euler_steps 1 and communication true (got {self.inference.euler_steps}, "
                              f"{self.communication})")
+        if self.clearance_silent_weight > 0 and self.clearance_weight <= 0:
+            raise ValueError("clearance_silent_weight adds to the plan-clearance loss: set clearance_weight > 0")
         if any(n < 1 for n in self.eval_agent_counts):
             raise ValueError(f"eval_agent_counts must be positive, got {self.eval_agent_counts=}")
         return self

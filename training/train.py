@@ -40,6 +40,7 @@ from commgen_swarm.model.losses import (
     distillation_loss,
     intent_loss,
     one_step_decision,
+    silent_decision,
     plan_clearance_loss,
     total_loss,
     unconditional_flow_matching_loss,
@@ -187,29 +188,42 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
     l_total = total_loss(l_cfm, l_ufm, l_aux, l_intent, config.lambda_1, config.lambda_2)
     out = {"total": l_total, "cfm": l_cfm, "ufm": l_ufm, "aux": l_aux, "intent": l_intent}
     if config.clearance_weight > 0:  # beyond the paper: the plan the network would execute, kept clear
-        out["clearance"] = clearance_term(model, batch, features, m_bar, has_message, learn, config, generator)
-        out["total"] = l_total + config.clearance_weight * out["clearance"]
+        terms = clearance_term(model, batch, features, m_bar, has_message, learn, config, generator)
+        out["clearance"] = terms[0]
+        out["total"] = l_total + config.clearance_weight * terms[0]
+        if config.clearance_silent_weight > 0:
+            out["clearance_silent"] = terms[1]
+            out["total"] = out["total"] + config.clearance_silent_weight * terms[1]
     return out
 
 
 def clearance_term(model: CommGenModel, batch: dict[str, torch.Tensor], features: torch.Tensor,
                    m_bar: torch.Tensor, has_message: torch.Tensor, learn: torch.Tensor, config: TrainConfig,
-                   generator: torch.Generator) -> torch.Tensor:
+                   generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The plan-clearance loss on the decision the network takes at run time (S = 1, the
     checkpoint's guidance weight and sampling temperature) from fresh noise, for every imitated
     agent, whether or not its expert label covers the whole plan (DAgger rows too); with
-    ``clearance_hold_steps`` the plan's last command is walked on beyond its K steps."""
+    ``clearance_hold_steps`` the plan's last command is walked on beyond its K steps. Returns
+    (that loss, the same loss on the decision each of them would take hearing nothing, from the
+    same noise, or None when ``clearance_silent_weight`` is 0)."""
     obs = batch["obs"]
     shape = (*obs.shape[:2], model.config.horizon, model.config.action_dim)
     noise = torch.randn(shape, generator=generator, device=obs.device) * config.inference.noise_scale
     plans = one_step_decision(model.velocity_field, noise, features, m_bar, has_message,
                               config.inference.guidance_weight)
-    speeds, headings = model.normalizer.speeds_and_headings(plans, obs[..., 2], obs[..., 1])
-    speeds = torch.minimum(speeds.clamp(min=0.0), obs[..., 2:3])   # as the agent model executes them
-    speeds, headings = hold_last_command(speeds, config.clearance_hold_steps), \
-        hold_last_command(headings, config.clearance_hold_steps)
-    return plan_clearance_loss(speeds, headings, batch["pose"], batch["global_ref"][..., 2:4], obs[..., 3],
-                               learn, SimConfig().dt, config.clearance_margin)
+
+    def clearance(plans: torch.Tensor) -> torch.Tensor:
+        speeds, headings = model.normalizer.speeds_and_headings(plans, obs[..., 2], obs[..., 1])
+        speeds = torch.minimum(speeds.clamp(min=0.0), obs[..., 2:3])   # as the agent model executes them
+        speeds, headings = hold_last_command(speeds, config.clearance_hold_steps), \
+            hold_last_command(headings, config.clearance_hold_steps)
+        return plan_clearance_loss(speeds, headings, batch["pose"], batch["global_ref"][..., 2:4], obs[..., 3],
+                                   learn, SimConfig().dt, config.clearance_margin)
+
+    silent = None
+    if config.clearance_silent_weight > 0:
+        silent = clearance(silent_decision(model.velocity_field, noise, features))
+    return clearance(plans), silent
 
 
 def hold_last_command(x: torch.Tensor, steps: int) -> torch.Tensor:

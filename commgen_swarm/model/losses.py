@@ -85,6 +85,13 @@ def one_step_decision(velocity_field: VelocityField, noise: torch.Tensor, obs_fe
     return noise + torch.where(has_message[..., None, None], guided, u_null)
 
 
+def silent_decision(velocity_field: VelocityField, noise: torch.Tensor, obs_features: torch.Tensor) -> torch.Tensor:
+    """The S = 1 decision of an agent that heard nothing, differentiable: ``eps + u(eps, null)``
+    (the no-message refinement of :func:`one_step_decision`). noise [B, N, K, 2]; obs_features
+    [B, N, F] -> plans [B, N, K, 2] (standardised)."""
+    return noise + velocity_field(noise, obs_features, noise.new_zeros(noise.shape[:-2]), None)
+
+
 def plan_clearance_loss(speeds: torch.Tensor, headings: torch.Tensor, pose: torch.Tensor, goals: torch.Tensor,
                         radii: torch.Tensor, learner: torch.Tensor, dt: float, margin: float) -> torch.Tensor:
     """Beyond the paper: how deep the plans of the learners cut into the other agents' discs

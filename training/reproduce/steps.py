@@ -270,7 +270,7 @@ def step_table(ctx: Context) -> list[dict]:
 
 # Options added after units were cached: switched off they change nothing, so they stay out of a
 # training unit's hash, and finished units survive the options' arrival.
-_LATER_OPTIONS = ("clearance_weight", "clearance_margin", "clearance_hold_steps")
+_LATER_OPTIONS = ("clearance_weight", "clearance_margin", "clearance_hold_steps", "clearance_silent_weight")
 
 
 def training_params(config) -> dict:
@@ -279,8 +279,9 @@ def training_params(config) -> dict:
     if not params.get("clearance_weight"):
         for key in _LATER_OPTIONS:
             params.pop(key, None)
-    if not params.get("clearance_hold_steps"):
-        params.pop("clearance_hold_steps", None)
+    for key in ("clearance_hold_steps", "clearance_silent_weight"):
+        if not params.get(key):
+            params.pop(key, None)
     return params
 
 
