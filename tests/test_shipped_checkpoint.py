@@ -1,8 +1,8 @@
 """Behaviour of the shipped checkpoint (a regression guard for its weights and settings): the
 paper's diagonal swap is solved, and fixed random cases keep their success, with the network
 alone, with its messages lost, and behind the filter. Seeded: the same numbers every run (the
-floors sit below the figures measured on these cases with clear 1: N=4 .975, 75% silent .983,
-N=8 95% silent with held messages .875 against .763 without)."""
+floors sit below the figures measured on these cases with clear 3: N=4 .983, 75% silent 1.0,
+N=8 95% silent with held messages .883 against .792 without)."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ def _success(cases, **options) -> float:
 
 
 def test_the_diagonal_swap_is_solved_by_the_network_alone():
-    # 20 noise draws of the paper's swap: the shipped network (clear 1) solves all 20 (pose 7, before
-    # it, failed 1); commgen-local (no pose in its messages) all 20 too
+    # 20 noise draws of the paper's swap: the shipped network (clear 3; clear 1 before it too) solves
+    # all 20 (pose 7 failed 1); commgen-local (no pose in its messages) all 20 too
     cases = load_scenario("scenarios/diagonal_swap_4.yaml").build_cases(episodes=20)
     assert _success(cases, shield=False) >= 0.95
     assert _success(cases, shield=False, checkpoint="checkpoints/commgen-local") == 1.0
@@ -31,10 +31,10 @@ def test_the_diagonal_swap_is_solved_by_the_network_alone():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("n, options, floor", [
-    (4, {"shield": False}, 0.93),                    # these 30 cases: .975 (benchmark seeds .988)
-    (8, {"shield": False}, 0.93),                    # .979 (.981)
-    (4, {"shield": False, "dropout": 0.75}, 0.93),   # .983 with held messages (.980)
-    (8, {"shield": True}, 0.95),                     # .979 behind the filter
+    (4, {"shield": False}, 0.93),                    # these 30 cases: .983 (benchmark seeds .990)
+    (8, {"shield": False}, 0.93),                    # .988 (.983)
+    (4, {"shield": False, "dropout": 0.75}, 0.93),   # 1.0 with held messages (.985)
+    (8, {"shield": True}, 0.95),                     # .996 behind the filter
 ])
 def test_fixed_random_cases_keep_their_success(n, options, floor):
     assert _success(generate("random", n, 30, 4242), **options) >= floor
@@ -45,13 +45,13 @@ def test_messages_matter():
     cases = generate("random", 8, 30, 4243)
     with_messages = _success(cases, shield=False)
     ignored = _success(cases, shield=False, guidance_weight=0.0)
-    assert with_messages - ignored >= 0.15  # issue 13's floor; these cases: .988 against .783
+    assert with_messages - ignored >= 0.15  # issue 13's floor; these cases: .983 against .812
 
 
 @pytest.mark.slow
 def test_held_messages_help_when_messages_are_lost():
-    # the shipped network copes with 75% of steps silent even without holding (N=4 .967 held, .975
-    # not); at 95% silent with 8 agents holding is worth .11 on these cases (.875 against .763)
+    # the shipped network copes with 75% of steps silent even without holding; at 95% silent with
+    # 8 agents holding is worth .09 on these cases (.883 against .792; clear 1: .875 against .763)
     cases = generate("random", 8, 30, 4244)
     held = _success(cases, shield=False, dropout=0.95)
     not_held = _success(cases, shield=False, dropout=0.95, message_hold=0)

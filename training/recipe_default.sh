@@ -126,7 +126,18 @@ relabel_n8 runs/pose7/ns05 1702 300 0.5 50 8 0.0 data/dagger_p7_n8
 relabel_n8 runs/pose7/ns05 1703 200 0.3 40 16 0.0 data/dagger_p7_n16
 relabel_n8 runs/pose7/ns05 1704 150 0.3 50 4 0.95 data/dagger_p7_n4drop
 train training/configs/stage8_clearance.yaml runs/clearance
-echo "done: runs/clearance/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/clearance/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
+ship runs/clearance/final runs/clearance/ns05
+# clear 3 (shipped; beyond the paper): a round with clear 1 driving, then 3,000 steps from clear 1 with the
+# clearance loss also on the decision each agent would take hearing nothing (clearance_silent_weight 6)
+relabel_n8 runs/clearance/ns05 1801 300 0.8 50 4 0.0 data/dagger_c1_n4nc
+relabel_n8 runs/clearance/ns05 1802 300 0.5 50 8 0.0 data/dagger_c1_n8
+relabel_n8 runs/clearance/ns05 1803 200 0.3 40 16 0.0 data/dagger_c1_n16
+relabel_n8 runs/clearance/ns05 1804 150 0.3 50 4 0.95 data/dagger_c1_n4drop
+train training/configs/stage8_clear3_silent6.yaml runs/clear3-silent6
+echo "done: runs/clear3-silent6/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/clear3-silent6/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
+# the other fine-tunes of clear 1 on the same round (tried, not shipped; docs/POLICY.md): without the silent
+# clearance (stage8_clear3.yaml), with the look-ahead (stage8_clear3_hold.yaml), silent weight 3 and 10
+# (stage8_clear3_silent3.yaml, stage8_clear3_silent.yaml)
 # pose 8 (tried, not shipped: validation mean .874 against pose 7's .867, within noise; model card): a sixth round
 #   relabel_n8 runs/pose7/ns05 1601 300 0.8 50 4 0.0 data/dagger_p6_n4nc    (ship runs/pose7/final runs/pose7/ns05 first)
 #   relabel_n8 runs/pose7/ns05 1603 300 0.3 40 16 0.0 data/dagger_p6_n16
@@ -136,12 +147,7 @@ echo "done: runs/clearance/final (ship it: python -m commgen_swarm.training.ship
 # the other fine-tunes of pose 7 on the same data (tried, not shipped; docs/POLICY.md): the control, the
 # neighbour match (nothing), train-time message loss 0.5 / 0.3 (a trade: +.05 at N=4 with non-cooperative
 # agents, -.01-.03 at 8-16), and with the clearance loss: message loss 0.5 on top (worse);
-# clear 2 (level with clear 1): a round with clear 1 driving, then stage8_clearance2.yaml
-#   ship runs/clearance/final runs/clearance/ns05
-#   relabel_n8 runs/clearance/ns05 1801 300 0.8 50 4 0.0 data/dagger_c1_n4nc
-#   relabel_n8 runs/clearance/ns05 1802 300 0.5 50 8 0.0 data/dagger_c1_n8
-#   relabel_n8 runs/clearance/ns05 1803 200 0.3 40 16 0.0 data/dagger_c1_n16
-#   relabel_n8 runs/clearance/ns05 1804 150 0.3 50 4 0.95 data/dagger_c1_n4drop
+# clear 2 (level with clear 1): the clear-3 round above, then stage8_clearance2.yaml
 #   train training/configs/stage8_clearance2.yaml runs/clearance2
 #   train training/configs/stage8_match_control.yaml runs/match-control
 #   python -m commgen_swarm.training.pose_init runs/pose7/final runs/match-init/final --match

@@ -3,7 +3,7 @@
 #   commgen-swarm train training/configs/stage8_clear3_silent.yaml
 data: [data/cadrl_4agents_margin010, data/dagger_c1_n4nc, data/dagger_c1_n8, data/dagger_c1_n16, data/dagger_c1_n4drop]
 data_weights: [0.3, 0.3, 0.15, 0.15, 0.1]
-init_checkpoint: checkpoints/commgen-default
+init_checkpoint: runs/clearance/final  # clear 1 (training/recipe_default.sh; the weights of checkpoints/commgen-default at 568d9cb)
 output_dir: runs/clear3-silent
 model: {horizon: 8, message_dim: 32, comm_dim: 64, comm_hidden: 128, pair_geometry: true, message_pose: true,
   field_hidden: 256, field_layers: 2}
