@@ -99,3 +99,18 @@ def test_matrix_product_ceiling_counts_pairs_and_guidance_rows():
     one_row = matrix_product_ceiling(unguided, 4, episodes=2, repeats=1)
     field = macs[4] - one_row["macs_per_agent_step"]  # w = 1 evaluates the field once per agent, w = 2 twice
     assert field > 0.5 * one_row["macs_per_agent_step"] and one_row["ceiling_agent_steps_per_s"] > 0
+
+
+def test_eval_shield_flags_become_the_filter_setting():
+    import pytest
+
+    from commgen_swarm.cli import _shield_options, build_parser
+
+    def setting(*flags):
+        return _shield_options(build_parser().parse_args(["eval", "--policy", "commgen", *flags]))
+
+    assert setting() is None and setting("--shield") is True and setting("--no-shield") is False
+    assert setting("--shield-messages", "seen") == {"messages": "seen"}
+    assert setting("--shield", "--shield-margin", "0.1") == {"margin": 0.1}
+    with pytest.raises(SystemExit, match="contradict --no-shield"):
+        setting("--no-shield", "--shield-messages", "senders")
