@@ -120,14 +120,29 @@ def _eval_settings(args):
     return settings
 
 
+def _tolerance_or_off(text: str) -> float | str:
+    """--ignore-arrived's value: a distance >= 0 (m), or "off"."""
+    if text == "off":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a distance in m or 'off', got {text!r}") from None
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"the tolerance must be >= 0, got {value}")
+    return value
+
+
 def _shield_options(args) -> bool | dict | None:
     """The eval flags' shield setting: None (not given: the scenario's, else off), False (off), True
     (the defaults) or ShieldConfig fields."""
     fields = {"horizon_s": args.shield_horizon, "margin": args.shield_margin,
-              "neighbour_radius": args.shield_radius, "messages": args.shield_messages}
+              "neighbour_radius": args.shield_radius, "messages": args.shield_messages,
+              "goal_tolerance": args.shield_goal_tolerance}
     given = {k: v for k, v in fields.items() if v is not None}
     if given and args.shield is False:
-        raise SystemExit("--shield-horizon/--shield-margin/--shield-radius/--shield-messages contradict --no-shield")
+        raise SystemExit("--shield-horizon/--shield-margin/--shield-radius/--shield-messages/"
+                         "--shield-goal-tolerance contradict --no-shield")
     if given:
         return given
     return None if args.shield is None else bool(args.shield)
@@ -154,7 +169,8 @@ def cmd_eval(args) -> int:
                        "euler_steps": args.euler_steps, "warm_start": args.warm_start,
                        "warm_start_tau": args.warm_start_tau, "message_hold": args.message_hold,
                        "rereference_plans": args.rereference_plans, "held_pose_dt": args.held_pose_dt,
-                       "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages}
+                       "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages,
+                       "ignore_arrived": args.ignore_arrived}
             if options["shield"] is None and sc is not None:  # the flags win over the scenario file
                 options["shield"] = sc.commgen_options().get("shield")
         factory = policies_factory(names, **options)
@@ -310,6 +326,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shield: also keep clear of the agents heard this step (senders) and of the neighbours "
                    "they observe (seen), placed by the poses their messages carry (default off: the observed "
                    "neighbour only)")
+    p.add_argument("--shield-goal-tolerance", type=float, default=None,
+                   help="shield: end each candidate's look-ahead where it reaches the agent's goal within this "
+                   "distance (m; the task's is 0.2: an arrived agent stops; default: the whole look-ahead)")
+    p.add_argument("--ignore-arrived", type=_tolerance_or_off, default=None, metavar="TOL|off",
+                   help="commgen: leave out the messages of senders within TOL m of their goal (arrived; the "
+                   "task's arrival radius is 0.2), or 'off' (default: the checkpoint's setting)")
     p.add_argument("--refine-without-messages", action=argparse.BooleanOptionalAction, default=None,
                    help="commgen, no message received: refine the warm-started plan with the unconditioned "
                    "field, or execute it as is (default: the checkpoint's setting)")

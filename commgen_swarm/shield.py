@@ -7,7 +7,9 @@ nothing else (no privileged state, no messages), and replaces it only when it wo
 discs closer than their radii plus a margin within a look-ahead time, assuming the neighbour keeps
 its velocity (a velocity-obstacle test, the same test ORCA and classic VO planners build on).
 The replacement is the safe candidate command whose velocity is nearest the policy's; when no
-candidate is safe, the one whose closest approach is largest.
+candidate is safe, the one whose closest approach is largest. With ``goal_tolerance`` set, a
+candidate's look-ahead ends where it would bring the agent within that distance of its goal (an
+agent that arrives stops, and the simulator never marks an arrived agent collided).
 
 With ``messages`` set (a further option, for checkpoints whose messages carry the sender's pose:
 ``ModelConfig.message_pose``) the same test runs against more discs than the observed neighbour:
@@ -56,6 +58,10 @@ class ShieldConfig(BaseModel):
     speed_fractions: tuple[float, ...] = Field((1.0, 0.5, 0.0), min_length=1, description="candidate "
                                                "speeds as fractions of v_pref, each in [0, 1] (0: stop, "
                                                "keeping the policy's heading change)")
+    goal_tolerance: float | None = Field(
+        None, ge=0.0, description="the task's arrival radius (m; the simulator's goal_tolerance): a "
+        "candidate's look-ahead ends where it would reach the agent's goal, since an agent that arrives "
+        "stops there and is never the one that collides (None: the whole horizon)")
     messages: Literal["off", "senders", "seen"] = Field(
         "off", description="also test against the agents heard this step ('senders', at the pose their "
         "messages carry) and the neighbours those agents observe ('seen'); needs a message_pose checkpoint")
@@ -89,6 +95,33 @@ def command_velocity(obs: np.ndarray, commands: np.ndarray) -> np.ndarray:
     """Ego-frame velocity a command gives: obs [M, 8], commands [M, C, 2] -> [M, C, 2]."""
     heading = obs[:, 1, None] + commands[..., 1]
     return commands[..., 0, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+
+
+def arrival_time(d_goal: np.ndarray, v: np.ndarray, tolerance: float | None) -> np.ndarray:
+    """When moving at v (ego frame, the goal at (d_goal, 0)) first brings the agent within
+    ``tolerance`` of its goal: d_goal [M], v [M, C, 2] -> [M, C] seconds (inf: never, or no
+    tolerance given). Solves |v t - g| = tolerance for its smaller root."""
+    if tolerance is None:
+        return np.full(v.shape[:-1], np.inf)
+    d = np.asarray(d_goal, dtype=np.float64)[:, None]
+    vv = np.sum(v * v, axis=-1)
+    along = v[..., 0] * d
+    disc = along * along - vv * (d * d - tolerance * tolerance)
+    t = (along - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(vv, 1e-12)
+    return np.where(d <= tolerance, 0.0, np.where((disc >= 0.0) & (along > 0.0) & (vv > 0.0), t, np.inf))
+
+
+def _arrival_time_one(d_goal: float, v_x: float, v_y: float, tolerance: float | None) -> float:
+    """:func:`arrival_time` for one agent's one command, in plain floats."""
+    if tolerance is None:
+        return math.inf
+    if d_goal <= tolerance:
+        return 0.0
+    vv, along = v_x * v_x + v_y * v_y, v_x * d_goal
+    disc = along * along - vv * (d_goal * d_goal - tolerance * tolerance)
+    if disc < 0.0 or along <= 0.0 or vv <= 0.0:
+        return math.inf
+    return (along - math.sqrt(disc)) / max(vv, 1e-12)
 
 
 def closest_approach(p: np.ndarray, w: np.ndarray, horizon: float) -> np.ndarray:
@@ -139,24 +172,28 @@ def command_is_safe(obs: np.ndarray, speed: float, turn: float, last_speed: floa
     reach = r + r_j + config.margin
     c, s = math.cos(phi), math.sin(phi)
     vj_x, vj_y = float(obs[6]) + last_speed * c, float(obs[7]) + last_speed * s
-    w_x, w_y = vj_x - speed * math.cos(phi + turn), vj_y - speed * math.sin(phi + turn)
+    u_x, u_y = speed * math.cos(phi + turn), speed * math.sin(phi + turn)
+    w_x, w_y = vj_x - u_x, vj_y - u_y
     pw = p_x * w_x + p_y * w_y
     if math.hypot(p_x, p_y) < reach:
         return pw >= 0.0
-    t = min(max(-pw / max(w_x * w_x + w_y * w_y, 1e-12), 0.0), config.horizon_s)
+    horizon = min(config.horizon_s, _arrival_time_one(float(obs[0]), u_x, u_y, config.goal_tolerance))
+    t = min(max(-pw / max(w_x * w_x + w_y * w_y, 1e-12), 0.0), horizon)
     return math.hypot(p_x + w_x * t, p_y + w_y * t) >= reach
 
 
 def _room(p: np.ndarray, v: np.ndarray, reach: np.ndarray, valid: np.ndarray, v_cand: np.ndarray,
-          horizon: float) -> tuple[np.ndarray, np.ndarray]:
+          horizon: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The collision test of every candidate against J discs: p [M, J, 2] their positions relative
     to the agent, v [M, J, 2] their velocities, reach [M, J] radii sum + margin, valid [M, J]
     (False: no disc there); v_cand [M, C, 2] the candidates' velocities, all in the agent's ego
-    frame -> (safe [M, C] bool: safe from every disc, room [M, C]: the smallest closest approach
-    minus reach over the discs, +inf with none)."""
+    frame; horizon a float or [M, C] (each candidate's look-ahead) -> (safe [M, C] bool: safe from
+    every disc, room [M, C]: the smallest closest approach minus reach over the discs, +inf with none)."""
     w = v[:, :, None, :] - v_cand[:, None, :, :]                           # [M, J, C, 2]
     pj = p[:, :, None, :]
     pw = np.sum(pj * w, axis=-1)                                           # [M, J, C]
+    horizon = np.asarray(horizon, dtype=np.float64)
+    horizon = horizon[:, None, :] if horizon.ndim == 2 else horizon
     t = np.clip(-pw / np.maximum(np.sum(w * w, axis=-1), 1e-12), 0.0, horizon)
     approach = np.linalg.norm(pj + w * t[..., None], axis=-1)
     inside = (np.linalg.norm(p, axis=-1) < reach)[..., None]               # [M, J, 1]
@@ -188,7 +225,8 @@ def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarra
     reach = obs[:, 3, None] + radius + config.margin                       # [M, J]
     cand = candidate_commands(obs, commands, limits, config)               # [M, C, 2]
     v_cand = command_velocity(obs, cand)                                   # [M, C, 2]
-    safe, room = _room(p, v, reach, valid, v_cand, config.horizon_s)
+    horizon = np.minimum(config.horizon_s, arrival_time(obs[:, 0], v_cand, config.goal_tolerance))
+    safe, room = _room(p, v, reach, valid, v_cand, horizon)
     if safe[:, 0].all():
         return commands.copy(), np.zeros(len(obs), dtype=bool)
     cost = np.sum((v_cand - v_cand[:, :1]) ** 2, axis=-1)

@@ -112,5 +112,32 @@ def test_eval_shield_flags_become_the_filter_setting():
     assert setting() is None and setting("--shield") is True and setting("--no-shield") is False
     assert setting("--shield-messages", "seen") == {"messages": "seen"}
     assert setting("--shield", "--shield-margin", "0.1") == {"margin": 0.1}
+    assert setting("--shield-goal-tolerance", "0.2") == {"goal_tolerance": 0.2}
     with pytest.raises(SystemExit, match="contradict --no-shield"):
         setting("--no-shield", "--shield-messages", "senders")
+
+
+def test_eval_ignore_arrived_takes_a_distance_or_off(capsys):
+    import pytest
+
+    from commgen_swarm.cli import build_parser
+
+    parse = lambda *flags: build_parser().parse_args(["eval", "--policy", "commgen", *flags]).ignore_arrived
+    assert parse() is None and parse("--ignore-arrived", "0.2") == 0.2 and parse("--ignore-arrived", "off") == "off"
+    for bad in ("-1", "near"):
+        with pytest.raises(SystemExit):
+            parse("--ignore-arrived", bad)
+        assert "--ignore-arrived" in capsys.readouterr().err
+
+
+def test_ignore_arrived_reaches_the_policy_and_off_turns_a_checkpoints_setting_off(tmp_path):
+    from commgen_swarm.policies.commgen import CommgenPolicy
+    from commgen_swarm.resources import shipped_checkpoint
+    from commgen_swarm.training.ship_checkpoint import ship
+
+    shipped = ship(shipped_checkpoint(), tmp_path / "ia", ignore_arrived=0.2)
+    assert shipped["ignore_arrived"] == 0.2
+    assert CommgenPolicy.from_options(tmp_path / "ia").swarm.inference.ignore_arrived == 0.2
+    assert CommgenPolicy.from_options(tmp_path / "ia", ignore_arrived="off").swarm.inference.ignore_arrived is None
+    assert CommgenPolicy.from_options(ignore_arrived=0.3).swarm.inference.ignore_arrived == 0.3
+    assert CommgenPolicy.from_options().swarm.inference.ignore_arrived is None  # the shipped default

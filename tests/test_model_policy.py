@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from _commgen_fixtures import random_observations, tiny_model
+from _commgen_fixtures import TINY, random_observations, tiny_model
 from commgen_swarm.agent_model import AgentLimits
-from commgen_swarm.model.config import InferenceConfig
+from commgen_swarm.model.config import InferenceConfig, ModelConfig
 from commgen_swarm.model.policy import SwarmPolicy
 
 
@@ -269,3 +269,36 @@ def test_raw_action_space_executes_the_plans_first_command_in_both_forms():
         per_agent = np.stack([c.act(obs[i], np.delete(messages, i, axis=0), senders=[j for j in range(n) if j != i])
                               for i, c in enumerate(controllers)])
         np.testing.assert_allclose(per_agent, swarm, atol=1e-5, rtol=1e-5)
+
+
+def test_ignore_arrived_leaves_out_the_messages_of_arrived_senders_in_both_forms():
+    """``ignore_arrived``: a sender whose own observation (carried in its message) puts it within
+    the tolerance of its goal is not heard, exactly as if the link had dropped it, in the swarm
+    and the per-agent form alike (with held messages: its message from before it arrived is held)."""
+    n, seed = 4, 5
+    rng = np.random.default_rng(2)
+    policy = make_policy(euler_steps=1, guidance_weight=2.0, message_hold=3, ignore_arrived=0.2)
+    masked = make_policy(euler_steps=1, guidance_weight=2.0, message_hold=3)
+    hears_all = make_policy(euler_steps=1, guidance_weight=2.0, message_hold=3)
+    for p in (policy, masked, hears_all):
+        p.reset(n, seed=seed)
+    controllers = [policy.agent_controller(i, seed) for i in range(n)]
+    differs = []
+    for t in range(6):
+        obs = random_observations(rng, 1, n)[0]
+        if t >= 2:
+            obs[1, 0] = 0.15  # agent 1 has arrived (within 0.2 m of its goal) from step 2 on
+        mask = ~np.eye(n, dtype=bool)
+        swarm = policy.act(obs, mask)
+        np.testing.assert_array_equal(swarm, masked.act(obs, mask & (obs[:, 0] > 0.2)[None, :]))
+        messages = np.stack([c.message(o) for c, o in zip(controllers, obs)])
+        per_agent = []
+        for i, c in enumerate(controllers):
+            senders = [j for j in range(n) if j != i]
+            per_agent.append(c.act(obs[i], messages[senders], senders=senders))
+        np.testing.assert_allclose(np.stack(per_agent), swarm, atol=1e-5, rtol=1e-5)
+        differs.append(not np.array_equal(swarm, hears_all.act(obs, mask)))
+    assert differs[:2] == [False, False] and any(differs[2:])  # the same until agent 1 arrives
+    no_pair = ModelConfig(**{**TINY.model_dump(), "pair_geometry": False, "message_pose": False})
+    with pytest.raises(ValueError, match="pair_geometry"):
+        SwarmPolicy(tiny_model(config=no_pair), InferenceConfig(ignore_arrived=0.2))

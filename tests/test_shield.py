@@ -91,6 +91,42 @@ def test_scalar_test_agrees_with_the_batched_one():
     np.testing.assert_array_equal(~scalar, replaced)
 
 
+@pytest.mark.parametrize("config", [CONFIG, ShieldConfig(goal_tolerance=0.2)])
+def test_scalar_test_agrees_with_the_batched_one_for_each_setting(config):
+    rng = np.random.default_rng(1)
+    obs = np.column_stack([rng.uniform(0.21, 3, 500), rng.uniform(-1, 1, 500), rng.uniform(0.5, 2, 500),
+                           rng.uniform(0.2, 0.8, 500), rng.uniform(-3, 3, (500, 2)), rng.uniform(-2, 2, (500, 2))])
+    commands = LIMITS.clip(np.column_stack([rng.uniform(0, 2, 500), rng.uniform(-0.5, 0.5, 500)]), obs[:, 2])
+    last = rng.uniform(0, 1, 500)
+    _, replaced = shield_commands(obs, commands, last, LIMITS, config)
+    scalar = np.array([command_is_safe(o, c[0], c[1], s, config) for o, c, s in zip(obs, commands, last)])
+    np.testing.assert_array_equal(~scalar, replaced)
+
+
+def test_goal_tolerance_ends_the_look_ahead_at_the_goal():
+    """0.5 m from the goal, driving at it at 1 m/s, a standing agent 1.9 m ahead (radii 0.5 + 0.5):
+    held for the whole second the command runs into it (0.9 m apart), but the agent arrives
+    (within 0.2 m) after 0.3 s and stops there, 1.6 m from it."""
+    obs = obs_with_neighbour((1.9, 0.0), (-1.0, 0.0), d_goal=0.5)
+    command = np.array([[1.0, 0.0]])
+    _, replaced = shield_commands(obs[None], command, np.array([1.0]), LIMITS, CONFIG)
+    assert replaced[0] and not command_is_safe(obs, 1.0, 0.0, 1.0, CONFIG)
+    at_goal = ShieldConfig(goal_tolerance=0.2)
+    out, replaced = shield_commands(obs[None], command, np.array([1.0]), LIMITS, at_goal)
+    assert not replaced[0] and command_is_safe(obs, 1.0, 0.0, 1.0, at_goal)
+    np.testing.assert_array_equal(out, command)
+    # heading 0.5 rad off the goal the path passes 0.24 m from it, outside the goal disc: the whole
+    # look-ahead counts, and a standing agent 1.9 m along that path makes the command unsafe
+    askew = obs_with_neighbour((1.9 * math.cos(0.5), 1.9 * math.sin(0.5)), (-math.cos(0.5), -math.sin(0.5)),
+                               d_goal=0.5, phi=0.5)
+    _, replaced = shield_commands(askew[None], command, np.array([1.0]), LIMITS, at_goal)
+    assert replaced[0] and not command_is_safe(askew, 1.0, 0.0, 1.0, at_goal)
+    from commgen_swarm.shield import arrival_time
+    v = np.array([[[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]])
+    np.testing.assert_allclose(arrival_time(np.array([0.5]), v, 0.2), [[0.3, np.inf, np.inf]])
+    assert np.isinf(arrival_time(np.array([0.5]), v, None)).all()
+
+
 def test_two_shielded_agents_driving_at_each_other_never_touch():
     """A head-on swap where both agents insist on driving straight at their goal: the filter alone
     keeps them apart (it uses nothing but each agent's own observation and last speed)."""

@@ -23,10 +23,12 @@ from commgen_swarm.model.policy import CONFIG_FILE, WEIGHTS_FILE, SwarmPolicy
 
 
 def ship(source: Path, target: Path, refine_without_messages: bool | None = None,
-         message_hold: int | None = None, noise_scale: float | None = None) -> dict:
+         message_hold: int | None = None, noise_scale: float | None = None,
+         ignore_arrived: float | None = None) -> dict:
     """Copy source -> target; refine_without_messages sets the no-message fallback, message_hold
-    how long a peer's last message stands in for it and noise_scale the starting noise's std (the
-    sampling temperature) (None: as trained). Returns the shipped inference settings."""
+    how long a peer's last message stands in for it, noise_scale the starting noise's std (the
+    sampling temperature) and ignore_arrived within what distance of its goal a sender is not
+    heard (None: as trained). Returns the shipped inference settings."""
     for name in (CONFIG_FILE, WEIGHTS_FILE):
         if not (source / name).is_file():
             raise SystemExit(f"{source} is not a checkpoint folder: no {name}")
@@ -34,7 +36,8 @@ def ship(source: Path, target: Path, refine_without_messages: bool | None = None
     inference = InferenceConfig(**{k: v for k, v in meta.get("inference", {}).items() if k != "shield"})
     if refine_without_messages is not None:
         inference = inference.model_copy(update={"refine_without_messages": refine_without_messages})
-    for key, value in (("message_hold", message_hold), ("noise_scale", noise_scale)):
+    for key, value in (("message_hold", message_hold), ("noise_scale", noise_scale),
+                       ("ignore_arrived", ignore_arrived)):
         if value is not None:
             try:
                 inference = InferenceConfig(**{**inference.model_dump(), key: value})  # validated
@@ -59,11 +62,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="steps a peer's last message stands in for it when no newer one arrives (default: as trained)")
     ap.add_argument("--noise-scale", type=float, default=None,
                     help="std of the starting noise, the sampling temperature (default: as trained)")
+    ap.add_argument("--ignore-arrived", type=float, default=None, metavar="TOL",
+                    help="leave out the messages of senders within TOL m of their goal (arrived; the task's "
+                    "arrival radius is 0.2) (default: as trained)")
     args = ap.parse_args(argv)
     if args.source.resolve() == args.target.resolve():
         raise SystemExit("source and target are the same folder")
     print(json.dumps(ship(args.source, args.target, args.refine_without_messages, args.message_hold,
-                                args.noise_scale)))
+                                args.noise_scale, args.ignore_arrived)))
     return 0
 
 

@@ -113,3 +113,9 @@ class InferenceConfig(BaseModel):
         True, description="no message received: refine the warm-started plan with the unconditioned field "
         "(False: execute the shifted plan as is)"
     )
+    ignore_arrived: float | None = Field(
+        None, ge=0.0, description="a receiver leaves out the message of a sender whose own observation in it "
+        "puts it within this distance of its goal (the task's arrival radius, 0.2 m: an agent that has arrived; "
+        "needs pair_geometry, whose messages carry the sender's observation; None: every message counts, the "
+        "paper; beyond the paper)"
+    )

@@ -125,6 +125,17 @@ class FastNetwork:
             return learned
         return np.concatenate([learned, np.asarray(obs, dtype=np.float32)], axis=-1)
 
+    def from_arrived(self, messages: np.ndarray, tolerance: float | None) -> np.ndarray:
+        """messages [..., d_m] -> [...] bool: the sender's own observation in the message (``pair``
+        messages carry it after the learned part) puts it within ``tolerance`` of its goal (all
+        False when tolerance is None)."""
+        if tolerance is None:
+            return np.zeros(messages.shape[:-1], dtype=bool)
+        if not self.pair:
+            raise ValueError("ignore_arrived needs pair_geometry: only then does a message carry its "
+                             "sender's observation")
+        return messages[..., self.message_dim] <= np.float32(tolerance)
+
     def aggregate_all(self, messages: np.ndarray, li: np.ndarray, ni: np.ndarray,
                        received: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Receivers (episode li [M], agent ni [M]) of messages [L, N, d_m]; received [M, N] bool

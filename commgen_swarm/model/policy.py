@@ -66,6 +66,9 @@ class SwarmPolicy:
                 not model.config.message_pose:
             raise ValueError("the filter's messages option reads the senders' poses: this checkpoint's "
                              "messages carry none (message_pose is off)")
+        if self.inference.ignore_arrived is not None and not model.config.pair_geometry:
+            raise ValueError("ignore_arrived reads the sender's observation in its message: this checkpoint's "
+                             "messages carry none (pair_geometry is off)")
         self.limits = limits or AgentLimits()
         self._plans: np.ndarray | None = None        # [B, N, K, 2] float32 standardised
         self._has_plan: np.ndarray | None = None     # [B, N] bool
@@ -217,6 +220,8 @@ class SwarmPolicy:
         received = ~np.eye(n, dtype=bool)[ri]                       # [M, N]
         if comm_mask is not None:
             received &= np.asarray(comm_mask, dtype=bool)[bi, ri]
+        if self.inference.ignore_arrived is not None:
+            received &= ~net.from_arrived(messages, self.inference.ignore_arrived)[li]
         if self.inference.message_hold > 0:
             m_bar, has_message = self._aggregate_held(net, messages, live, li, bi, ri, received)
         else:
@@ -387,6 +392,11 @@ class AgentController:
         obs, features, own = self._encode(self._inputs(observation, pose))
         rec = np.zeros((0, own.shape[1]), np.float32) if received is None else \
             np.asarray(received, dtype=np.float32).reshape(-1, own.shape[1])
+        if inference.ignore_arrived is not None and len(rec):
+            keep = ~net.from_arrived(rec, inference.ignore_arrived)
+            if not keep.all():
+                rec = rec[keep]
+                senders = None if senders is None else [j for j, k in zip(senders, keep) if k]
         heard = None if inference.shield is None or inference.shield.messages == "off" else \
             (rec[None], np.ones((1, len(rec)), dtype=bool))  # this step's messages, before any held ones
         if inference.message_hold > 0:

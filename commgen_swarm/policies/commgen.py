@@ -54,18 +54,21 @@ class CommgenPolicy:
                      noise_scale: float | None = None, shield: bool | dict | None = None,
                      warm_start: bool | None = None, warm_start_tau: float | None = None,
                      message_hold: int | None = None, rereference_plans: bool | None = None,
-                     held_pose_dt: float | None = None,
+                     held_pose_dt: float | None = None, ignore_arrived: float | str | None = None,
                      **_ignored) -> "CommgenPolicy":
         """Build from a checkpoint folder (default: the shipped ``checkpoints/commgen-default``).
         Options left None keep the checkpoint's inference settings; ``shield``: None/False the
         network alone, True the local safety filter with its defaults
-        (:class:`~commgen_swarm.shield.ShieldConfig`), a dict its fields."""
+        (:class:`~commgen_swarm.shield.ShieldConfig`), a dict its fields; ``ignore_arrived``: a
+        tolerance, or "off" to turn off a checkpoint's."""
         overrides = {k: v for k, v in (("guidance_weight", guidance_weight), ("euler_steps", euler_steps),
                                        ("refine_without_messages", refine_without_messages),
                                        ("noise_scale", noise_scale), ("warm_start", warm_start),
                                        ("warm_start_tau", warm_start_tau), ("message_hold", message_hold),
                                        ("rereference_plans", rereference_plans), ("held_pose_dt", held_pose_dt))
                      if v is not None}
+        if ignore_arrived is not None:
+            overrides["ignore_arrived"] = None if ignore_arrived == "off" else float(ignore_arrived)
         swarm = SwarmPolicy.from_pretrained(checkpoint or shipped_checkpoint(), shield=shield, **overrides)
         return cls(swarm, dropout=dropout, link_loss=link_loss, seed=seed)
 

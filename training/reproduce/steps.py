@@ -282,6 +282,8 @@ def training_params(config) -> dict:
     for key in ("clearance_hold_steps", "clearance_silent_weight"):
         if not params.get(key):
             params.pop(key, None)
+    if params.get("inference", {}).get("ignore_arrived", 0) is None:
+        params["inference"].pop("ignore_arrived")
     return params
 
 
