@@ -148,14 +148,28 @@ def _shield_options(args) -> bool | dict | None:
     return None if args.shield is None else bool(args.shield)
 
 
-def cmd_eval(args) -> int:
-    from commgen_swarm.evaluation import format_table, run_episodes_parallel, summarize
-    from commgen_swarm.policies import policies_factory
+def _seed_groups(settings):
+    """The settings grouped by label (a cell of the grid, its seeds consecutive): [(label, [(cases,
+    seed)], names, sim_config, scenario, dropout)]. A group's seeds run as one batch."""
+    groups = []
+    for label, cases, names, cfg, seed, sc, dropout in settings:
+        if groups and groups[-1][0] == label:
+            groups[-1][1].append((cases, seed))
+        else:
+            groups.append((label, [(cases, seed)], names, cfg, sc, dropout))
+    return groups
 
-    settings = _eval_settings(args)
+
+def cmd_eval(args) -> int:
+    from commgen_swarm.evaluation import EpisodeResult, format_table, run_episodes_parallel, summarize
+    from commgen_swarm.policies import policies_factory
+    from commgen_swarm.simulator import Cases
+
     rows, records = [], []
     by_label: dict[str, list[dict]] = {}
-    for label, cases, names, cfg, seed, sc, dropout in settings:
+    for label, parts, names, cfg, sc, dropout in _seed_groups(_eval_settings(args)):
+        seed = parts[0][1]
+        seeds = [s for _, s in parts]
         options = {}
         if "bc" in names:
             if not args.checkpoint:
@@ -174,15 +188,24 @@ def cmd_eval(args) -> int:
             if options["shield"] is None and sc is not None:  # the flags win over the scenario file
                 options["shield"] = sc.commgen_options().get("shield")
         factory = policies_factory(names, **options)
+        # the cell's seeds as one batch (each case keyed on its own seed: the outcomes of separate runs),
+        # so the cell pays for one tail of long episodes instead of one per seed
+        cases = parts[0][0] if len(parts) == 1 else Cases.join_seeds([c for c, _ in parts], seeds)
         result = run_episodes_parallel(
             cases, factory, names, cfg, workers=args.workers, chunk_size=args.chunk,
-            progress=not args.quiet, description=f"{label} seed {seed}",
+            progress=not args.quiet, description=label + (f" seed {seed}" if len(parts) == 1 else f" {len(parts)} seeds"),
         )
         learners = [n for n in names if n != "noncooperative"] or names
-        stats = summarize(result, agents=np.isin(result.assignment, learners))
-        stats.update(label=label, seed=seed, policy=learners[0], agents_per_episode=len(names), dropout=dropout)
-        records.append(stats)
-        by_label.setdefault(label, []).append(stats)
+        lo = 0
+        for part, part_seed in parts:
+            sl = slice(lo, lo + part.batch_size)
+            lo = sl.stop
+            one = EpisodeResult({k: v[sl] for k, v in result.metrics.items()}, result.assignment[sl], result.steps)
+            stats = summarize(one, agents=np.isin(one.assignment, learners))
+            stats.update(label=label, seed=part_seed, policy=learners[0], agents_per_episode=len(names),
+                         dropout=dropout)
+            records.append(stats)
+            by_label.setdefault(label, []).append(stats)
     for label, group in by_label.items():
         if len(group) == 1:
             rows.append(group[0])

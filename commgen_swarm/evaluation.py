@@ -264,6 +264,7 @@ def run_episodes_parallel(
             if bar is not None:
                 bar.update(hi - lo)
     else:
+        make_policies()  # in this process once: forked workers inherit its imports (torch: ~2 s each time)
         with mp.get_context("fork").Pool(workers, initializer=_one_thread_per_worker) as pool:
             for part, (lo, hi) in zip(pool.imap(_run_chunk, tasks), bounds):
                 parts.append(part)

@@ -44,6 +44,8 @@ class Cases:
     episode_ids: [B] int, each case's number in the set it came from (default 0..B-1). Sub-batches
     keep their cases' numbers, so a policy that keys its randomness on them
     (:mod:`commgen_swarm.model.noise`) gives every case the same outcome however the set is split.
+    seeds: [B] int or None, the seed each case's random streams are keyed on, for a batch that
+    joins cases of several evaluation seeds (None: the policy's own seed for all).
     """
 
     start: np.ndarray
@@ -52,6 +54,7 @@ class Cases:
     pref_speed: np.ndarray
     heading: np.ndarray | None = None
     episode_ids: np.ndarray | None = None
+    seeds: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.start = np.asarray(self.start, dtype=np.float64)
@@ -80,6 +83,8 @@ class Cases:
         self.heading = np.asarray(self.heading, dtype=np.float64).reshape(b, n)
         self.episode_ids = (np.arange(b, dtype=np.int64) if self.episode_ids is None
                             else np.asarray(self.episode_ids, dtype=np.int64).reshape(b))
+        if self.seeds is not None:
+            self.seeds = np.asarray(self.seeds, dtype=np.int64).reshape(b)
 
     @property
     def batch_size(self) -> int:
@@ -94,6 +99,7 @@ class Cases:
         return Cases(
             self.start[index], self.goal[index], self.radius[index],
             self.pref_speed[index], self.heading[index], np.atleast_1d(self.episode_ids[index]),
+            None if self.seeds is None else np.atleast_1d(self.seeds[index]),
         )
 
     @staticmethod
@@ -105,6 +111,16 @@ class Cases:
             np.concatenate([p.pref_speed for p in parts]),
             np.concatenate([p.heading for p in parts]),
         )  # a new set: its cases are numbered 0..B-1
+
+    @staticmethod
+    def join_seeds(parts: list["Cases"], seeds: list[int]) -> "Cases":
+        """One batch of the case sets ``parts``, each generated with (and keyed on) its seed: every
+        case keeps its number and carries its set's seed, so a policy keyed on (seed, number) gives
+        each the outcome it has in its own set."""
+        joined = Cases.concatenate(parts)
+        joined.episode_ids = np.concatenate([p.episode_ids for p in parts])
+        joined.seeds = np.concatenate([np.full(p.batch_size, int(s), dtype=np.int64) for p, s in zip(parts, seeds)])
+        return joined
 
 
 class SimConfig:
@@ -144,6 +160,7 @@ class WorldState:
     time: float = 0.0
     last_action: np.ndarray = field(default=None)  # [B, N, 2] as executed (after clipping)
     episode_id: np.ndarray = field(default=None)  # [B] int64, Cases.episode_ids (None: 0..B-1)
+    episode_seed: np.ndarray | None = field(default=None)  # [B] int64, Cases.seeds (None: the policy's seed)
 
     def episode_ids(self) -> np.ndarray:
         """[B] int64: each episode's case number (0..B-1 when the state was built without them)."""
@@ -196,6 +213,7 @@ class Simulator:
             status=np.zeros((b, n), dtype=np.int8),
             last_action=zeros2.copy(),
             episode_id=cases.episode_ids.copy(),
+            episode_seed=None if cases.seeds is None else cases.seeds.copy(),
         )
         self.time_limit = time_limits(cases.start, cases.goal, cases.pref_speed, self.config.goal_tolerance,
                                       self.config.timeout_ratio, self.config.dt)  # [B, N] s

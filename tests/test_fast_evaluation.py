@@ -86,3 +86,27 @@ def test_compaction_threshold_does_not_change_outcomes(compact_below):
     ref, _ = run_to_end(Simulator(cases), _policies(0.0, 0.3), "commgen", compact_below=0.0)
     got, _ = run_to_end(Simulator(cases), _policies(0.0, 0.3), "commgen", compact_below=compact_below)
     _assert_same(ref, got)
+
+
+def test_cases_of_several_seeds_in_one_batch_keep_the_outcomes_of_their_own_runs():
+    """``Cases.join_seeds``: each case keyed on its own set's seed (noise, blackout and link draws),
+    so ``eval`` may run a cell's seeds as one batch and report each seed as its own run did."""
+    from commgen_swarm.simulator import Cases
+
+    names = ["commgen", "commgen", "commgen", "noncooperative"]
+    seeds = [21, 22, 23]
+    parts = [generate("random", 4, 4, seed=s) for s in seeds]
+
+    def policies(seed):
+        return {"commgen": CommgenPolicy.from_options(shield=False, dropout=0.3, link_loss=0.2, seed=seed),
+                "noncooperative": NonCooperativePolicy()}
+
+    alone = [run_to_end(Simulator(c), policies(s), assignment_array(names, 4, 4))[0] for c, s in zip(parts, seeds)]
+    joined_cases = Cases.join_seeds(parts, seeds)
+    assert joined_cases.seeds.tolist() == [21] * 4 + [22] * 4 + [23] * 4
+    assert joined_cases.episode_ids.tolist() == [0, 1, 2, 3] * 3
+    joined, _ = run_to_end(Simulator(joined_cases), policies(0), assignment_array(names, 12, 4))
+    _assert_same({k: np.concatenate([a[k] for a in alone]) for k in joined}, joined)
+    # the seed matters: the same cases all keyed on one seed end otherwise
+    one_seed, _ = run_to_end(Simulator(Cases.join_seeds(parts, [21] * 3)), policies(0), assignment_array(names, 12, 4))
+    assert not all(np.array_equal(one_seed[k], joined[k]) for k in ("steps", "path_length"))

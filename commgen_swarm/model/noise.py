@@ -44,11 +44,17 @@ def uniforms(words: np.ndarray) -> np.ndarray:
     return ((words >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / 9007199254740992.0)
 
 
-def agent_keys(seed: int, episodes, agents) -> np.ndarray:
-    """The noise key of each agent: episodes [B] and agents [N] -> uint64 [B, N]."""
+def _seed_words(seed, *trailing: int) -> np.ndarray:
+    """A seed (int, or one per episode [B]) as the first word of a key, shaped [1 or B, *trailing ones]."""
+    return (np.asarray(seed, dtype=np.int64) & 0xFFFFFFFFFFFF).reshape((-1,) + (1,) * len(trailing))
+
+
+def agent_keys(seed, episodes, agents) -> np.ndarray:
+    """The noise key of each agent: seed (int, or [B]: each episode's), episodes [B] and agents [N]
+    -> uint64 [B, N]."""
     e = np.asarray(episodes, dtype=np.int64).reshape(-1, 1)
     a = np.asarray(agents, dtype=np.int64).reshape(1, -1)
-    return hash_words(np.int64(seed) & 0xFFFFFFFFFFFF, e, a)
+    return hash_words(_seed_words(seed, 1), e, a)
 
 
 def plan_noise(keys: np.ndarray, counters: np.ndarray, horizon: int, action_dim: int = 2) -> np.ndarray:
@@ -69,13 +75,14 @@ def plan_noise(keys: np.ndarray, counters: np.ndarray, horizon: int, action_dim:
     return normals.astype(np.float32).reshape(len(keys), horizon, action_dim)
 
 
-def link_uniforms(seed: int, episodes, step: int, num_agents: int) -> np.ndarray:
-    """One uniform per (episode, receiver, sender) message of a step: episodes [B] -> [B, N, N]."""
+def link_uniforms(seed, episodes, step: int, num_agents: int) -> np.ndarray:
+    """One uniform per (episode, receiver, sender) message of a step: seed (int, or [B]: each
+    episode's), episodes [B] -> [B, N, N]."""
     n = int(num_agents)
     e = np.asarray(episodes, dtype=np.int64).reshape(-1, 1, 1)
     i = np.arange(n).reshape(1, n, 1)
     j = np.arange(n).reshape(1, 1, n)
-    return uniforms(hash_words(np.int64(seed) & 0xFFFFFFFFFFFF, 0x4C494E4B, e, int(step), i, j))
+    return uniforms(hash_words(_seed_words(seed, 1, 1), 0x4C494E4B, e, int(step), i, j))
 
 
 class NoiseStream:

@@ -140,10 +140,11 @@ class SwarmPolicy:
     def reset(self, num_agents: int, seed: int = 0, batch_size: int | None = None,
               episodes=None) -> None:
         """Forget all plans; re-key the per-agent noise. batch_size None = the swarm form (B=1);
-        episodes [B] int: the episodes' numbers the noise is keyed on (default 0..B-1)."""
+        episodes [B] int: the episodes' numbers the noise is keyed on (default 0..B-1); seed an
+        int, or [B] (each episode's: Cases.seeds)."""
         b = 1 if batch_size is None else int(batch_size)
         n = int(num_agents)
-        self._seed = int(seed)
+        self._seed = seed if np.ndim(seed) == 0 else np.asarray(seed, dtype=np.int64).reshape(b)
         self._plans = np.zeros((b, n, self.horizon, 2), dtype=np.float32)
         self._has_plan = np.zeros((b, n), dtype=bool)
         self._plan_reference = np.ones((b, n, 2))  # (v_pref, phi) of the observation behind each plan
@@ -163,6 +164,8 @@ class SwarmPolicy:
         self._has_plan, self._last_speed = self._has_plan[index], self._last_speed[index]
         self._noise_keys, self._noise_count = self._noise_keys[index], self._noise_count[index]
         self._held_age = self._held_age[index]
+        if np.ndim(self._seed):
+            self._seed = self._seed[index]
         if self._held is not None:
             self._held = self._held[index]
 
@@ -204,6 +207,8 @@ class SwarmPolicy:
         observations = self.inputs(observations, pose)
         b, n, _ = observations.shape
         if self._plans is None or self._plans.shape[:2] != (b, n):
+            if np.ndim(self._seed):
+                raise ValueError(f"reset with one seed per episode for {len(self._seed)} episodes; got {b}")
             self.reset(n, self._seed, b)
         act = np.ones((b, n), dtype=bool) if active is None else np.asarray(active, dtype=bool)
         out = np.zeros((b, n, 2))

@@ -76,7 +76,11 @@ class CommgenPolicy:
         b, n = state.batch_size, state.num_agents
         self.swarm.limits = config.limits
         self._episodes = state.episode_ids()
-        self.swarm.reset(n, seed=self.seed, batch_size=b, episodes=self._episodes)
+        # each episode's seed: its case set's (Cases.seeds, when cases of several seeds share a batch)
+        self._seeds = np.full(b, self.seed, dtype=np.int64) if state.episode_seed is None else \
+            np.asarray(state.episode_seed, dtype=np.int64).copy()
+        self.swarm.reset(n, seed=self.seed if state.episode_seed is None else self._seeds, batch_size=b,
+                         episodes=self._episodes)
         limit_steps = np.array([episode_horizon(state.position[e], state.goal[e], state.pref_speed[e],
                                                 config.goal_tolerance, config.timeout_ratio, config.dt)
                                 for e in range(b)])
@@ -84,7 +88,7 @@ class CommgenPolicy:
         self._silent = np.zeros((b, int(limit_steps.max()) + 1), dtype=bool)
         if self.dropout > 0:
             for e in range(b):
-                rng = np.random.default_rng([self.seed, int(self._episodes[e])])
+                rng = np.random.default_rng([int(self._seeds[e]), int(self._episodes[e])])
                 self._silent[e, blackout_steps(rng, self.dropout, int(limit_steps[e]))] = True
         self._start_step = state.step
 
@@ -92,6 +96,7 @@ class CommgenPolicy:
         """Keep the episodes ``index`` [B'] of the batch (the rest have ended)."""
         self._silent = self._silent[index]
         self._episodes, self._episode_steps = self._episodes[index], self._episode_steps[index]
+        self._seeds = self._seeds[index]
         self.swarm.select_episodes(index)
 
     def comm_mask(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
@@ -102,7 +107,7 @@ class CommgenPolicy:
         if self._silent is not None and t < self._silent.shape[1]:
             mask &= ~self._silent[:, t][:, None, None]
         if self.link_loss > 0:
-            mask &= link_uniforms(self.seed, self._episodes, t, n) >= self.link_loss
+            mask &= link_uniforms(self._seeds, self._episodes, t, n) >= self.link_loss
         return mask
 
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
