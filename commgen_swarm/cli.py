@@ -148,16 +148,40 @@ def _shield_options(args) -> bool | dict | None:
     return None if args.shield is None else bool(args.shield)
 
 
-def _seed_groups(settings):
-    """The settings grouped by label (a cell of the grid, its seeds consecutive): [(label, [(cases,
-    seed)], names, sim_config, scenario, dropout)]. A group's seeds run as one batch."""
-    groups = []
+def _batches(settings):
+    """The settings grouped into what runs as one batch: consecutive settings with the same number
+    of agents, rules and scenario (the grid's cells of one N, every seed) -> [(parts, sim_config,
+    scenario)], parts [(label, cases, names, seed, dropout)]."""
+    batches = []
     for label, cases, names, cfg, seed, sc, dropout in settings:
-        if groups and groups[-1][0] == label:
-            groups[-1][1].append((cases, seed))
+        part = (label, cases, names, seed, dropout)
+        if batches and batches[-1][1] is cfg and batches[-1][2] is sc and len(batches[-1][0][0][2]) == len(names):
+            batches[-1][0].append(part)
         else:
-            groups.append((label, [(cases, seed)], names, cfg, sc, dropout))
-    return groups
+            batches.append(([part], cfg, sc))
+    return batches
+
+
+def _eval_options(args, names, sc, seed: int) -> dict:
+    """The policies' options of an eval batch (commgen: the checkpoint and the inference flags)."""
+    options = {}
+    if "bc" in names:
+        if not args.checkpoint:
+            raise SystemExit("--policy bc needs --checkpoint PATH (a baseline trained by training/baselines.py)")
+        options = {"checkpoint": checkpoint_folder(args.checkpoint)}
+    if "commgen" in names:
+        ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
+        options = {"checkpoint": checkpoint_folder(ckpt), "seed": seed,
+                   "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
+                   "link_loss": args.link_loss, "noise_scale": args.noise_scale,
+                   "euler_steps": args.euler_steps, "warm_start": args.warm_start,
+                   "warm_start_tau": args.warm_start_tau, "message_hold": args.message_hold,
+                   "rereference_plans": args.rereference_plans, "held_pose_dt": args.held_pose_dt,
+                   "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages,
+                   "ignore_arrived": args.ignore_arrived}
+        if options["shield"] is None and sc is not None:  # the flags win over the scenario file
+            options["shield"] = sc.commgen_options().get("shield")
+    return options
 
 
 def cmd_eval(args) -> int:
@@ -167,40 +191,26 @@ def cmd_eval(args) -> int:
 
     rows, records = [], []
     by_label: dict[str, list[dict]] = {}
-    for label, parts, names, cfg, sc, dropout in _seed_groups(_eval_settings(args)):
-        seed = parts[0][1]
-        seeds = [s for _, s in parts]
-        options = {}
-        if "bc" in names:
-            if not args.checkpoint:
-                raise SystemExit("--policy bc needs --checkpoint PATH (a baseline trained by training/baselines.py)")
-            options = {"checkpoint": checkpoint_folder(args.checkpoint)}
-        if "commgen" in names:
-            ckpt = args.checkpoint or (sc.checkpoint if sc else "checkpoints/commgen-default")
-            options = {"checkpoint": checkpoint_folder(ckpt), "seed": seed,
-                       "guidance_weight": args.guidance if args.guidance is not None else (sc.guidance_weight if sc else None),
-                       "dropout": dropout, "link_loss": args.link_loss, "noise_scale": args.noise_scale,
-                       "euler_steps": args.euler_steps, "warm_start": args.warm_start,
-                       "warm_start_tau": args.warm_start_tau, "message_hold": args.message_hold,
-                       "rereference_plans": args.rereference_plans, "held_pose_dt": args.held_pose_dt,
-                       "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages,
-                       "ignore_arrived": args.ignore_arrived}
-            if options["shield"] is None and sc is not None:  # the flags win over the scenario file
-                options["shield"] = sc.commgen_options().get("shield")
-        factory = policies_factory(names, **options)
-        # the cell's seeds as one batch (each case keyed on its own seed: the outcomes of separate runs),
-        # so the cell pays for one tail of long episodes instead of one per seed
-        cases = parts[0][0] if len(parts) == 1 else Cases.join_seeds([c for c, _ in parts], seeds)
+    for parts, cfg, sc in _batches(_eval_settings(args)):
+        # every cell of one N (each seed, non-cooperative count and blackout level) as one batch, each
+        # case keyed on its own seed and run with its own blackout: the outcomes of separate runs, for
+        # one tail of long episodes per N instead of one per cell and seed
+        names_all = sorted({name for part in parts for name in part[2]})
+        factory = policies_factory(names_all, **_eval_options(args, names_all, sc, parts[0][3]))
+        cases = Cases.join_seeds([p[1] for p in parts], [p[3] for p in parts], [p[4] for p in parts])
+        assignment = np.concatenate([np.broadcast_to(np.array(p[2], dtype=object), (p[1].batch_size, len(p[2])))
+                                     for p in parts])
+        n = len(parts[0][2])
         result = run_episodes_parallel(
-            cases, factory, names, cfg, workers=args.workers, chunk_size=args.chunk,
-            progress=not args.quiet, description=label + (f" seed {seed}" if len(parts) == 1 else f" {len(parts)} seeds"),
+            cases, factory, assignment, cfg, workers=args.workers, chunk_size=args.chunk,
+            progress=not args.quiet, description=parts[0][0] if len(parts) == 1 else f"N={n}, {len(parts)} runs",
         )
-        learners = [n for n in names if n != "noncooperative"] or names
         lo = 0
-        for part, part_seed in parts:
+        for label, part, names, part_seed, dropout in parts:
             sl = slice(lo, lo + part.batch_size)
             lo = sl.stop
             one = EpisodeResult({k: v[sl] for k, v in result.metrics.items()}, result.assignment[sl], result.steps)
+            learners = [name for name in names if name != "noncooperative"] or names
             stats = summarize(one, agents=np.isin(one.assignment, learners))
             stats.update(label=label, seed=part_seed, policy=learners[0], agents_per_episode=len(names),
                          dropout=dropout)

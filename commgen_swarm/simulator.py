@@ -46,6 +46,9 @@ class Cases:
     (:mod:`commgen_swarm.model.noise`) gives every case the same outcome however the set is split.
     seeds: [B] int or None, the seed each case's random streams are keyed on, for a batch that
     joins cases of several evaluation seeds (None: the policy's own seed for all).
+    blackout: [B] float or None, the fraction of each case's steps in which no message gets
+    through (the learned policy's mask model, ``eval --dropout``), for a batch that joins cases of
+    several levels (None: the policy's own setting for all).
     """
 
     start: np.ndarray
@@ -55,6 +58,7 @@ class Cases:
     heading: np.ndarray | None = None
     episode_ids: np.ndarray | None = None
     seeds: np.ndarray | None = None
+    blackout: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.start = np.asarray(self.start, dtype=np.float64)
@@ -85,6 +89,10 @@ class Cases:
                             else np.asarray(self.episode_ids, dtype=np.int64).reshape(b))
         if self.seeds is not None:
             self.seeds = np.asarray(self.seeds, dtype=np.int64).reshape(b)
+        if self.blackout is not None:
+            self.blackout = np.asarray(self.blackout, dtype=np.float64).reshape(b)
+            if np.any((self.blackout < 0) | (self.blackout > 1)):
+                raise ValueError("Cases.blackout: fractions must lie in [0, 1]")
 
     @property
     def batch_size(self) -> int:
@@ -100,6 +108,7 @@ class Cases:
             self.start[index], self.goal[index], self.radius[index],
             self.pref_speed[index], self.heading[index], np.atleast_1d(self.episode_ids[index]),
             None if self.seeds is None else np.atleast_1d(self.seeds[index]),
+            None if self.blackout is None else np.atleast_1d(self.blackout[index]),
         )
 
     @staticmethod
@@ -113,13 +122,19 @@ class Cases:
         )  # a new set: its cases are numbered 0..B-1
 
     @staticmethod
-    def join_seeds(parts: list["Cases"], seeds: list[int]) -> "Cases":
-        """One batch of the case sets ``parts``, each generated with (and keyed on) its seed: every
-        case keeps its number and carries its set's seed, so a policy keyed on (seed, number) gives
-        each the outcome it has in its own set."""
+    def join_seeds(parts: list["Cases"], seeds: list[int], blackout: list[float] | None = None) -> "Cases":
+        """One batch of the case sets ``parts``, each generated with (and keyed on) its seed, and
+        run with its blackout fraction (None: the policy's own): every case keeps its number and
+        carries its set's seed, so a policy keyed on (seed, number) gives each the outcome it has
+        in its own set."""
         joined = Cases.concatenate(parts)
         joined.episode_ids = np.concatenate([p.episode_ids for p in parts])
-        joined.seeds = np.concatenate([np.full(p.batch_size, int(s), dtype=np.int64) for p, s in zip(parts, seeds)])
+        per_case = lambda values, dtype: np.concatenate([np.full(p.batch_size, v, dtype=dtype)
+                                                         for p, v in zip(parts, values)])
+        joined.seeds = per_case([int(s) for s in seeds], np.int64)
+        if blackout is not None:
+            joined.blackout = per_case([float(d) for d in blackout], np.float64)
+            Cases.__post_init__(joined)  # validated
         return joined
 
 
@@ -161,6 +176,7 @@ class WorldState:
     last_action: np.ndarray = field(default=None)  # [B, N, 2] as executed (after clipping)
     episode_id: np.ndarray = field(default=None)  # [B] int64, Cases.episode_ids (None: 0..B-1)
     episode_seed: np.ndarray | None = field(default=None)  # [B] int64, Cases.seeds (None: the policy's seed)
+    episode_blackout: np.ndarray | None = field(default=None)  # [B] float64, Cases.blackout (None: the policy's)
 
     def episode_ids(self) -> np.ndarray:
         """[B] int64: each episode's case number (0..B-1 when the state was built without them)."""
@@ -214,6 +230,7 @@ class Simulator:
             last_action=zeros2.copy(),
             episode_id=cases.episode_ids.copy(),
             episode_seed=None if cases.seeds is None else cases.seeds.copy(),
+            episode_blackout=None if cases.blackout is None else cases.blackout.copy(),
         )
         self.time_limit = time_limits(cases.start, cases.goal, cases.pref_speed, self.config.goal_tolerance,
                                       self.config.timeout_ratio, self.config.dt)  # [B, N] s

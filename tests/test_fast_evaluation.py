@@ -25,12 +25,11 @@ def _policies(dropout=0.3, link_loss=0.2):
 
 
 def _assert_same(a: dict, b: dict) -> None:
-    """Outcomes exactly; distances to float32 rounding (a matrix product's last bits depend on
-    how many rows it has, so a batch of 1 and of 6 differ by ~1e-6 m after a few hundred steps)."""
-    for k in KEYS:
+    """Every metric bit for bit: outcomes, and the distances, which would show the last bits of
+    any computation that depended on the rows beside it (as the one-receiver pair geometry in
+    plain floats did in the batched form until 2026-12-22)."""
+    for k in KEYS + ("time_to_goal", "path_length", "min_separation"):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    np.testing.assert_allclose(a["path_length"], b["path_length"], atol=1e-4)
-    np.testing.assert_allclose(a["min_separation"], b["min_separation"], atol=1e-4)
 
 
 def test_fast_path_matches_each_episode_alone_and_the_plain_rollout():
@@ -88,25 +87,31 @@ def test_compaction_threshold_does_not_change_outcomes(compact_below):
     _assert_same(ref, got)
 
 
-def test_cases_of_several_seeds_in_one_batch_keep_the_outcomes_of_their_own_runs():
-    """``Cases.join_seeds``: each case keyed on its own set's seed (noise, blackout and link draws),
-    so ``eval`` may run a cell's seeds as one batch and report each seed as its own run did."""
+def test_cases_of_several_seeds_and_blackouts_in_one_batch_keep_the_outcomes_of_their_own_runs():
+    """``Cases.join_seeds``: each case keyed on its own set's seed (noise, blackout and link draws)
+    and run with its own blackout fraction, so ``eval`` may run every cell of one N as one batch
+    and report each (cell, seed) as its own run did."""
     from commgen_swarm.simulator import Cases
 
     names = ["commgen", "commgen", "commgen", "noncooperative"]
-    seeds = [21, 22, 23]
+    seeds, blackout = [21, 22, 23], [0.0, 0.5, 0.95]
     parts = [generate("random", 4, 4, seed=s) for s in seeds]
 
-    def policies(seed):
-        return {"commgen": CommgenPolicy.from_options(shield=False, dropout=0.3, link_loss=0.2, seed=seed),
+    def policies(seed, dropout=0.0):
+        return {"commgen": CommgenPolicy.from_options(shield=False, dropout=dropout, link_loss=0.2, seed=seed),
                 "noncooperative": NonCooperativePolicy()}
 
-    alone = [run_to_end(Simulator(c), policies(s), assignment_array(names, 4, 4))[0] for c, s in zip(parts, seeds)]
-    joined_cases = Cases.join_seeds(parts, seeds)
+    alone = [run_to_end(Simulator(c), policies(s, d), assignment_array(names, 4, 4))[0]
+             for c, s, d in zip(parts, seeds, blackout)]
+    joined_cases = Cases.join_seeds(parts, seeds, blackout)
     assert joined_cases.seeds.tolist() == [21] * 4 + [22] * 4 + [23] * 4
     assert joined_cases.episode_ids.tolist() == [0, 1, 2, 3] * 3
+    assert joined_cases.select(slice(4, 6)).blackout.tolist() == [0.5, 0.5]
     joined, _ = run_to_end(Simulator(joined_cases), policies(0), assignment_array(names, 12, 4))
     _assert_same({k: np.concatenate([a[k] for a in alone]) for k in joined}, joined)
-    # the seed matters: the same cases all keyed on one seed end otherwise
-    one_seed, _ = run_to_end(Simulator(Cases.join_seeds(parts, [21] * 3)), policies(0), assignment_array(names, 12, 4))
-    assert not all(np.array_equal(one_seed[k], joined[k]) for k in ("steps", "path_length"))
+    # the seed and the blackout matter: the same cases keyed on one seed, or without blackout, end otherwise
+    for other in (Cases.join_seeds(parts, [21] * 3, blackout), Cases.join_seeds(parts, seeds)):
+        changed, _ = run_to_end(Simulator(other), policies(0), assignment_array(names, 12, 4))
+        assert not np.array_equal(changed["path_length"], joined["path_length"])
+    with pytest.raises(ValueError, match="blackout"):
+        Cases.join_seeds(parts, seeds, [0.0, 1.5, 0.0])

@@ -149,16 +149,19 @@ class FastNetwork:
             pre += pair_geometry(messages[li, ni][:, None, d:], messages[li][..., d:], self.relay, self.match) @ w_first[2 * d:]
         return self._aggregate(messages[li, ni], pre, received)
 
-    def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray,
-                        received: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray, received: np.ndarray | None = None,
+                        one_agent: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`aggregate_all` with a message per (receiver, sender) pair: own [M, d_m],
         peers [M, N, d_m] (what each receiver holds from each sender), received [M, N] bool
-        (None: every pair). The sender's part and the geometry's go through the first layer as one product."""
+        (None: every pair). The sender's part and the geometry's go through the first layer as one
+        product. ``one_agent`` (the per-agent form, M = 1): the pair geometry in plain floats when
+        there are few senders (faster; its last bits differ from the arrays', so the batched form
+        never takes it, and an episode's outcome does not depend on how many receivers share a call)."""
         d = self.message_dim
         w_first, _, _ = self._pair_first_stacked()
         x = peers[..., :d]
         if self.pair:
-            if own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
+            if one_agent and own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
                 geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)[None]
             else:
                 geometry = pair_geometry(own[:, None, d:], peers[..., d:], self.relay, self.match)

@@ -406,7 +406,7 @@ class AgentController:
             (rec[None], np.ones((1, len(rec)), dtype=bool))  # this step's messages, before any held ones
         if inference.message_hold > 0:
             rec = self._with_held(rec, [] if received is None and senders is None else senders)
-        m_bar, has_message = net.aggregate_pairs(own, rec[None])
+        m_bar, has_message = net.aggregate_pairs(own, rec[None], one_agent=True)
         plans, commands, replaced = decide(
             net, inference, self.policy.limits, features, m_bar, has_message, self._plan, self._has_plan,
             obs[None], self._last_speed, self._draw_noise, heard)

@@ -86,10 +86,11 @@ class CommgenPolicy:
                                 for e in range(b)])
         self._episode_steps = limit_steps  # [B] each episode's time limit in steps
         self._silent = np.zeros((b, int(limit_steps.max()) + 1), dtype=bool)
-        if self.dropout > 0:
-            for e in range(b):
-                rng = np.random.default_rng([int(self._seeds[e]), int(self._episodes[e])])
-                self._silent[e, blackout_steps(rng, self.dropout, int(limit_steps[e]))] = True
+        # each episode's blackout fraction: its case's (Cases.blackout, when levels share a batch)
+        dropout = np.full(b, self.dropout) if state.episode_blackout is None else state.episode_blackout
+        for e in np.flatnonzero(dropout > 0):
+            rng = np.random.default_rng([int(self._seeds[e]), int(self._episodes[e])])
+            self._silent[e, blackout_steps(rng, float(dropout[e]), int(limit_steps[e]))] = True
         self._start_step = state.step
 
     def select_episodes(self, index: np.ndarray) -> None:
