@@ -155,11 +155,17 @@ def _batches(settings):
     batches = []
     for label, cases, names, cfg, seed, sc, dropout in settings:
         part = (label, cases, names, seed, dropout)
-        if batches and batches[-1][1] is cfg and batches[-1][2] is sc and len(batches[-1][0][0][2]) == len(names):
+        if batches and _same_rules(batches[-1][1], cfg) and batches[-1][2] is sc and len(batches[-1][0][0][2]) == len(names):
             batches[-1][0].append(part)
         else:
             batches.append(([part], cfg, sc))
     return batches
+
+
+def _same_rules(a, b) -> bool:
+    """Two SimConfigs with the same episode rules."""
+    return a is b or (a.dt, a.goal_tolerance, a.timeout_ratio, a.limits) == (b.dt, b.goal_tolerance, b.timeout_ratio,
+                                                                           b.limits)
 
 
 def _eval_options(args, names, sc, seed: int) -> dict:

@@ -141,3 +141,24 @@ def test_ignore_arrived_reaches_the_policy_and_off_turns_a_checkpoints_setting_o
     assert CommgenPolicy.from_options(tmp_path / "ia", ignore_arrived="off").swarm.inference.ignore_arrived is None
     assert CommgenPolicy.from_options(ignore_arrived=0.3).swarm.inference.ignore_arrived == 0.3
     assert CommgenPolicy.from_options().swarm.inference.ignore_arrived is None  # the shipped default
+
+
+def test_eval_runs_a_grid_as_one_batch_per_n_with_each_runs_own_outcome(tmp_path):
+    """``eval`` batches every cell of one N (seeds, non-cooperative counts, blackout levels); each
+    (cell, seed) must come out exactly as when it is evaluated alone."""
+    import json
+
+    from commgen_swarm.cli import main
+
+    common = ["eval", "--policy", "commgen", "--agents", "4", "--episodes", "3", "--workers", "1", "--quiet"]
+    main(common + ["--noncooperative", "0,1", "--dropout", "0,0.5", "--seeds", "5,6", "--json", str(tmp_path / "grid.json")])
+    grid = {(r["label"], r["seed"]): r for r in json.loads((tmp_path / "grid.json").read_text())["runs"]}
+    assert len(grid) == 8
+    keys = ("success", "collision", "timeout", "time_to_goal", "path_length", "min_separation")
+    for k, d, s in ((0, "0", "5"), (1, "0.5", "6"), (1, "0", "5")):
+        out = tmp_path / f"one_{k}_{d}_{s}.json"
+        main(common + ["--noncooperative", str(k), "--dropout", d, "--seeds", s, "--json", str(out)])
+        alone = json.loads(out.read_text())["runs"][0]
+        together = grid[(alone["label"], int(s))]
+        assert all(together[key] == alone[key] or (together[key] != together[key] and alone[key] != alone[key])
+                   for key in keys), (alone["label"], s)
