@@ -185,8 +185,11 @@ def _eval_options(args, names, sc, seed: int) -> dict:
                    "rereference_plans": args.rereference_plans, "held_pose_dt": args.held_pose_dt,
                    "shield": _shield_options(args), "refine_without_messages": args.refine_without_messages,
                    "ignore_arrived": args.ignore_arrived}
-        if options["shield"] is None and sc is not None:  # the flags win over the scenario file
-            options["shield"] = sc.commgen_options().get("shield")
+        if sc is not None:  # the flags win over the scenario file
+            if options["shield"] is None:
+                options["shield"] = sc.commgen_options().get("shield")
+            if options["ignore_arrived"] is None:
+                options["ignore_arrived"] = sc.commgen_options().get("ignore_arrived")
     return options
 
 

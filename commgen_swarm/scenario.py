@@ -108,6 +108,10 @@ class Scenario(BaseModel):
     shield: bool | ShieldConfig = Field(
         False, description="commgen: the local safety filter (not learned, beyond the paper) on the network's "
         "commands: true (defaults), its settings, or false (default: the network alone)")
+    ignore_arrived: float | None = Field(
+        None, ge=0.0, description="commgen: the network leaves out the messages of senders within this distance "
+        "of their goal (arrived; the filter's `messages` option still sees them; 0.2: the task's arrival "
+        "radius); default: the checkpoint's (beyond the paper)")
     network: NetworkSection = Field(default_factory=NetworkSection, description="radio degradation (runtime)")
     runtime: RuntimeSection = Field(default_factory=RuntimeSection, description="tick protocol (runtime)")
 
@@ -138,6 +142,8 @@ class Scenario(BaseModel):
             options["guidance_weight"] = self.guidance_weight
         shield = shield_setting(self.shield)
         options["shield"] = False if shield is None else shield.model_dump(mode="json")
+        if self.ignore_arrived is not None:
+            options["ignore_arrived"] = self.ignore_arrived
         return options
 
     @property

@@ -5,5 +5,7 @@ seed: 1000   # disjoint from the demonstration cases (collect uses seed 0)
 episodes: 100
 generator: {name: random, num_agents: 8}
 policy: commgen
-shield: true   # the local safety filter on the network's commands (not learned; false: the network alone)
+shield: {messages: senders}   # the local safety filter on the network's commands, also keeping clear of
+                              # every agent heard (not learned; false: the network alone)
+ignore_arrived: 0.2           # the network leaves out the messages of arrived agents (the filter still sees them)
 policy_overrides: {6: noncooperative, 7: noncooperative}

@@ -72,3 +72,25 @@ def test_generator_scenarios_are_seeded():
     a, b = sc.build_cases(episodes=2), sc.build_cases(episodes=2)
     np.testing.assert_array_equal(a.start, b.start)
     assert not np.allclose(sc.build_cases(seed=4).start, a.start[:1])
+
+
+def test_ignore_arrived_reaches_the_runtime_and_the_harness_alike():
+    """A scenario's ``ignore_arrived`` becomes the same inference setting in the runtime
+    (SwarmPolicy.from_pretrained overrides) and the batched harness; unset, the checkpoint's."""
+    import pytest
+
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.policies.commgen import CommgenPolicy
+    from commgen_swarm.resources import shipped_checkpoint
+    from commgen_swarm.scenario import Scenario, load_scenario
+
+    sc = Scenario(generator={"name": "random", "num_agents": 4}, ignore_arrived=0.2, shield={"messages": "senders"})
+    options = sc.commgen_options()
+    runtime = SwarmPolicy.from_pretrained(shipped_checkpoint(), **options).inference
+    harness = CommgenPolicy.from_options(str(shipped_checkpoint()), **options).swarm.inference
+    assert runtime.ignore_arrived == harness.ignore_arrived == 0.2 and runtime.shield == harness.shield
+    assert "ignore_arrived" not in Scenario(generator={"name": "random", "num_agents": 4}).commgen_options()
+    with pytest.raises(ValueError):
+        Scenario(generator={"name": "random", "num_agents": 4}, ignore_arrived=-0.1)
+    shipped = load_scenario("scenarios/random_8_noncoop_2.yaml").commgen_options()
+    assert shipped["ignore_arrived"] == 0.2 and shipped["shield"]["messages"] == "senders"

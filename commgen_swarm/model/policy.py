@@ -225,15 +225,15 @@ class SwarmPolicy:
         received = ~np.eye(n, dtype=bool)[ri]                       # [M, N]
         if comm_mask is not None:
             received &= np.asarray(comm_mask, dtype=bool)[bi, ri]
-        if self.inference.ignore_arrived is not None:
-            received &= ~net.from_arrived(messages, self.inference.ignore_arrived)[li]
+        shield = self.inference.shield
+        heard = (messages[li], received) if shield is not None and shield.messages != "off" else None
+        if self.inference.ignore_arrived is not None:  # the network's input only: the filter still sees them
+            received = received & ~net.from_arrived(messages, self.inference.ignore_arrived)[li]
         if self.inference.message_hold > 0:
             m_bar, has_message = self._aggregate_held(net, messages, live, li, bi, ri, received)
         else:
             m_bar, has_message = net.aggregate_all(messages, li, ri, received)
         own = observations[bi, ri]
-        shield = self.inference.shield
-        heard = (messages[li], received) if shield is not None and shield.messages != "off" else None
         plans, commands, replaced = decide(
             net, self.inference, self.limits, features_all[li, ri], m_bar, has_message, self._plans[bi, ri],
             self._has_plan[bi, ri], own, self._last_speed[bi, ri], lambda draw: self._draw_noise(bi, ri, draw),
@@ -397,13 +397,13 @@ class AgentController:
         obs, features, own = self._encode(self._inputs(observation, pose))
         rec = np.zeros((0, own.shape[1]), np.float32) if received is None else \
             np.asarray(received, dtype=np.float32).reshape(-1, own.shape[1])
-        if inference.ignore_arrived is not None and len(rec):
+        heard = None if inference.shield is None or inference.shield.messages == "off" else \
+            (rec[None], np.ones((1, len(rec)), dtype=bool))  # this step's messages, before any held ones
+        if inference.ignore_arrived is not None and len(rec):  # the network's input only (the filter sees them)
             keep = ~net.from_arrived(rec, inference.ignore_arrived)
             if not keep.all():
                 rec = rec[keep]
                 senders = None if senders is None else [j for j, k in zip(senders, keep) if k]
-        heard = None if inference.shield is None or inference.shield.messages == "off" else \
-            (rec[None], np.ones((1, len(rec)), dtype=bool))  # this step's messages, before any held ones
         if inference.message_hold > 0:
             rec = self._with_held(rec, [] if received is None and senders is None else senders)
         m_bar, has_message = net.aggregate_pairs(own, rec[None], one_agent=True)
