@@ -299,3 +299,32 @@ def test_the_clearance_look_ahead_holds_the_plans_last_command():
     x = torch.tensor([[1.0, 2.0, 3.0]])
     assert hold_last_command(x, 0) is x
     assert hold_last_command(x, 2).tolist() == [[1.0, 2.0, 3.0, 3.0, 3.0]]
+
+
+def test_ignore_arrived_in_training_leaves_out_exactly_the_arrived_senders(tmp_path, data):
+    """TrainConfig.ignore_arrived: the encoder's comm mask drops every sender whose own d_goal is
+    within the tolerance (as the run time reads it from the message), and nobody else."""
+    from commgen_swarm.model.network import CommGenModel
+    from commgen_swarm.training.train import SceneTensors, compute_losses, fit_normalizer
+
+    scenes = SceneTensors([data])
+    model = CommGenModel(TINY)
+    fit_normalizer(model, scenes)
+    batch = scenes.sample(16, torch.Generator().manual_seed(1))
+    batch["obs"] = batch["obs"].clone()
+    batch["obs"][:8, 1, 0] = 0.1  # agent 1 within 0.2 m of its goal in half the scenes
+    seen = {}
+    encode = model.encode
+
+    def spy(inputs, comm_mask):
+        seen["mask"] = comm_mask.clone()
+        return encode(inputs, comm_mask)
+
+    model.encode = spy
+    compute_losses(model, batch, tiny_config(tmp_path), torch.Generator().manual_seed(2))
+    plain = seen["mask"]
+    compute_losses(model, batch, tiny_config(tmp_path, ignore_arrived=0.2), torch.Generator().manual_seed(2))
+    arrived = batch["obs"][..., 0] <= 0.2                           # [B, N] senders
+    assert arrived[:8, 1].all() and arrived.any(dim=1).sum() >= 8
+    expected = plain & ~arrived[:, None, :]
+    assert torch.equal(seen["mask"], expected) and not torch.equal(expected, plain)

@@ -58,6 +58,9 @@ class TrainConfig(RunConfig):
                                 "is lost (per link); the paper trains with 0")
     link_dropout_max_agents: int | None = Field(None, ge=2, description="link_dropout only in scenes of at "
                                                 "most this many agents (None: every scene)")
+    ignore_arrived: float | None = Field(None, ge=0.0, description="beyond the paper: in training too, a receiver "
+        "does not hear a sender whose observation puts it within this distance of its goal (an arrived agent), as "
+        "InferenceConfig.ignore_arrived does at run time (None: every sender is heard, the paper)")
     clearance_weight: float = Field(0.0, ge=0.0, description="beyond the paper: weight of the plan-clearance "
                                     "loss (losses.plan_clearance_loss) on the S = 1 decision the network takes "
                                     "from noise: how deep its plan cuts into the other agents' discs when they "

@@ -154,6 +154,8 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
     if config.communication:
         # who hears whom: agents that run the policy send; optional train-time link loss
         comm_mask = expert[:, None, :].expand(b, n, n)
+        if config.ignore_arrived is not None:  # the senders' own d_goal, as the run time reads it from a message
+            comm_mask = comm_mask & (obs[..., 0] > config.ignore_arrived)[:, None, :]
         if config.link_dropout > 0 and (config.link_dropout_max_agents is None or n <= config.link_dropout_max_agents):
             keep = torch.rand(b, n, n, generator=generator, device=device) >= config.link_dropout
             comm_mask = comm_mask & keep

@@ -284,6 +284,8 @@ def training_params(config) -> dict:
             params.pop(key, None)
     if params.get("inference", {}).get("ignore_arrived", 0) is None:
         params["inference"].pop("ignore_arrived")
+    if "ignore_arrived" in params and params["ignore_arrived"] is None:
+        params.pop("ignore_arrived")
     return params
 
 
