@@ -328,3 +328,60 @@ def test_ignore_arrived_in_training_leaves_out_exactly_the_arrived_senders(tmp_p
     assert arrived[:8, 1].all() and arrived.any(dim=1).sum() >= 8
     expected = plain & ~arrived[:, None, :]
     assert torch.equal(seen["mask"], expected) and not torch.equal(expected, plain)
+
+
+def test_guidance_distillation_matches_the_teachers_guided_decision(tmp_path, data):
+    """distill_guidance (beyond the paper): a student equal to its teacher scores the teacher's
+    distance between w = 1 and w = 2, the loss's gradient reaches only the student's field, and a
+    short run from the teacher brings the student's unguided decision closer to the guided one."""
+    from commgen_swarm.model.losses import guidance_distillation_loss, one_step_decision
+    from commgen_swarm.model.network import CommGenModel
+    from commgen_swarm.model.policy import save_checkpoint
+    from commgen_swarm.training.train import SceneTensors, fit_normalizer
+
+    with pytest.raises(ValueError, match="init_checkpoint"):
+        tiny_config(tmp_path, distill_guidance=2.0, inference={"euler_steps": 1, "guidance_weight": 1.0})
+    with pytest.raises(ValueError, match="guidance_weight 1"):
+        tiny_config(tmp_path, distill_guidance=2.0, init_checkpoint="x",
+                    inference={"euler_steps": 1, "guidance_weight": 2.0})
+    scenes = SceneTensors([data])
+    teacher = CommGenModel(TINY)
+    fit_normalizer(teacher, scenes)
+    with torch.no_grad():  # a field whose two branches differ, so guidance matters
+        teacher.velocity_field.null_embedding.add_(1.0)
+    student = CommGenModel(TINY)
+    student.load_state_dict(teacher.state_dict())
+    g = torch.Generator().manual_seed(0)
+    b, n, k = 8, 3, TINY.horizon
+    noise = torch.randn(b, n, k, 2, generator=g) * 0.5
+    features = torch.randn(b, n, teacher.velocity_field.input.in_features - 2 * k
+                           - TINY.tau_embed_dim - TINY.comm_dim, generator=g)
+    m_bar = torch.randn(b, n, TINY.comm_dim, generator=g)
+    has = torch.rand(b, n, generator=g) > 0.3
+    valid = torch.ones(b, n, dtype=torch.bool)
+    loss = guidance_distillation_loss(student.velocity_field, teacher.velocity_field, noise, features, m_bar,
+                                      has, 2.0, valid)
+    with torch.no_grad():
+        gap = one_step_decision(teacher.velocity_field, noise, features, m_bar, has, 2.0) - \
+            one_step_decision(teacher.velocity_field, noise, features, m_bar, has, 1.0)
+    assert loss.item() == pytest.approx(float((gap ** 2).mean()), rel=1e-5) and loss.item() > 0
+    assert guidance_distillation_loss(student.velocity_field, teacher.velocity_field, noise, features, m_bar,
+                                      has, 1.0, valid).item() == pytest.approx(0.0, abs=1e-12)
+    loss.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in student.velocity_field.parameters())
+    assert all(p.grad is None for p in teacher.parameters())
+
+    save_checkpoint(teacher, tmp_path / "teacher")
+    config = tiny_config(tmp_path, init_checkpoint=str(tmp_path / "teacher"), distill_guidance=2.0, steps=60,
+                         inference={"euler_steps": 1, "guidance_weight": 1.0, "noise_scale": 0.5}, lr=1e-3)
+    train(config, data=data, progress=False)
+    logs = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "train"]
+    assert "loss_distill" in logs[0] and "loss_cfm" not in logs[0]
+    assert logs[-1]["loss_distill"] < 0.5 * logs[0]["loss_distill"]
+    trained = load_file(str(tmp_path / "run" / "final" / "model.safetensors"))
+    for name, value in teacher.state_dict().items():  # only the field moved
+        if not name.startswith("velocity_field."):
+            assert torch.equal(trained[name], value), name
+    meta = json.loads((tmp_path / "run" / "final" / "config.json").read_text())
+    assert meta["inference"]["guidance_weight"] == 1.0
+    assert meta["training"]["distilled_guidance_weight"] == 2.0

@@ -74,6 +74,13 @@ class TrainConfig(RunConfig):
     clearance_hold_steps: int = Field(0, ge=0, le=64, description="the plan-clearance loss walks the plan's "
                                       "last command on for this many more steps (a look-ahead beyond the "
                                       "plan's K; 0: the plan only)")
+    distill_guidance: float | None = Field(None, gt=0.0, description="beyond the paper: guidance "
+        "distillation. The field learns to give in one evaluation the S = 1 decision that init_checkpoint "
+        "(the teacher, frozen) takes with this guidance weight in two (its conditioned and unconditioned "
+        "evaluations mixed), from the same noise (inference.noise_scale), the same observations and the "
+        "same aggregated messages; only the velocity field trains (the communication module stays the "
+        "teacher's) and the result runs at inference.guidance_weight 1, half the field's arithmetic "
+        "(losses.guidance_distillation_loss). None: off")
     eval_every: int = Field(2000, ge=0, description="closed-loop evaluation period in steps (0: off)")
     ema_decay: float = Field(0.0, ge=0.0, lt=1.0, description="exponential moving average of the weights "
                              "(beyond the paper; e.g. 0.999): evaluations and checkpoints use the average. "
@@ -94,6 +101,15 @@ class TrainConfig(RunConfig):
                              f"{self.communication})")
         if self.clearance_silent_weight > 0 and self.clearance_weight <= 0:
             raise ValueError("clearance_silent_weight adds to the plan-clearance loss: set clearance_weight > 0")
+        if self.distill_guidance is not None:
+            if self.init_checkpoint is None:
+                raise ValueError("distill_guidance learns from init_checkpoint (the teacher): set init_checkpoint")
+            if self.inference.euler_steps != 1 or self.inference.guidance_weight != 1.0 or not self.communication:
+                raise ValueError("distill_guidance trains the S = 1 decision run without guidance: it needs "
+                                 "inference.euler_steps 1, inference.guidance_weight 1 and communication true (got "
+                                 f"{self.inference.euler_steps}, {self.inference.guidance_weight}, {self.communication})")
+            if self.clearance_weight > 0:
+                raise ValueError("distill_guidance imitates the teacher's decision only: set clearance_weight 0")
         if any(n < 1 for n in self.eval_agent_counts):
             raise ValueError(f"eval_agent_counts must be positive, got {self.eval_agent_counts=}")
         return self

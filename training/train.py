@@ -38,6 +38,7 @@ from safetensors.torch import load_file, save_file
 from commgen_swarm.model.losses import (
     conditional_flow_matching_loss,
     distillation_loss,
+    guidance_distillation_loss,
     intent_loss,
     one_step_decision,
     silent_decision,
@@ -143,6 +144,44 @@ def fit_normalizer(model: CommGenModel, scenes: SceneTensors) -> None:
 
 
 # --------------------------------------------------------------------------- losses
+def training_comm_mask(batch: dict[str, torch.Tensor], config: TrainConfig,
+                       generator: torch.Generator) -> torch.Tensor:
+    """Who hears whom in a batch of scenes [B, N, N] (i hears j): the agents that run the policy
+    send; arrived senders left out (``ignore_arrived``); optional train-time link loss."""
+    obs, expert = batch["obs"], batch["expert"]
+    b, n, _ = obs.shape
+    comm_mask = expert[:, None, :].expand(b, n, n)
+    if config.ignore_arrived is not None:  # the senders' own d_goal, as the run time reads it from a message
+        comm_mask = comm_mask & (obs[..., 0] > config.ignore_arrived)[:, None, :]
+    if config.link_dropout > 0 and (config.link_dropout_max_agents is None or n <= config.link_dropout_max_agents):
+        keep = torch.rand(b, n, n, generator=generator, device=obs.device) >= config.link_dropout
+        comm_mask = comm_mask & keep
+    return comm_mask
+
+
+def model_inputs(model: CommGenModel, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """What the network reads per agent: obs [B, N, 8], with the shared-frame pose [B, N, 5] after
+    it for a ``message_pose`` model."""
+    return torch.cat([batch["obs"], batch["pose"]], dim=-1) if model.config.message_pose else batch["obs"]
+
+
+def distillation_losses(model: CommGenModel, teacher: CommGenModel, batch: dict[str, torch.Tensor],
+                        config: TrainConfig, generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """``distill_guidance``: the student field's unguided S = 1 decision against the frozen
+    teacher's guided one on the scenes' imitated agents (the communication module is the
+    teacher's and gets no gradient)."""
+    obs = batch["obs"]
+    learn = batch["active"] & batch["expert"]
+    with torch.no_grad():
+        features, m_bar, has_message = model.encode(model_inputs(model, batch),
+                                                    training_comm_mask(batch, config, generator))
+    shape = (*obs.shape[:2], model.config.horizon, model.config.action_dim)
+    noise = torch.randn(shape, generator=generator, device=obs.device) * config.inference.noise_scale
+    loss = guidance_distillation_loss(model.velocity_field, teacher.velocity_field, noise, features, m_bar,
+                                      has_message, config.distill_guidance, learn)
+    return {"total": loss, "distill": loss}
+
+
 def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: TrainConfig,
                    generator: torch.Generator) -> dict[str, torch.Tensor]:
     """All terms of Eq. (15) on one batch of scenes. Returns a dict of scalar tensors."""
@@ -152,15 +191,8 @@ def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: 
     learn = active & expert                                         # [B, N] imitated agents
 
     if config.communication:
-        # who hears whom: agents that run the policy send; optional train-time link loss
-        comm_mask = expert[:, None, :].expand(b, n, n)
-        if config.ignore_arrived is not None:  # the senders' own d_goal, as the run time reads it from a message
-            comm_mask = comm_mask & (obs[..., 0] > config.ignore_arrived)[:, None, :]
-        if config.link_dropout > 0 and (config.link_dropout_max_agents is None or n <= config.link_dropout_max_agents):
-            keep = torch.rand(b, n, n, generator=generator, device=device) >= config.link_dropout
-            comm_mask = comm_mask & keep
-        inputs = torch.cat([obs, batch["pose"]], dim=-1) if model.config.message_pose else obs
-        features, m_bar, has_message = model.encode(inputs, comm_mask)  # [B,N,F], [B,N,d_c], [B,N]
+        comm_mask = training_comm_mask(batch, config, generator)
+        features, m_bar, has_message = model.encode(model_inputs(model, batch), comm_mask)  # [B,N,F], [B,N,d_c], [B,N]
     else:  # ablation: nobody hears anybody, so the communication module never runs
         features = model.normalizer.observations(obs)
 
@@ -380,7 +412,11 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
         model.load_state_dict(load_file(str(Path(config.init_checkpoint) / "model.safetensors"), device=device))
     else:
         fit_normalizer(model, scenes)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    teacher = None
+    if config.distill_guidance is not None:  # the teacher: init_checkpoint's weights, frozen
+        teacher = copy.deepcopy(model).eval().requires_grad_(False)
+    trained = model.velocity_field.parameters() if teacher is not None else model.parameters()
+    optimizer = torch.optim.AdamW(trained, lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator(device=device)
     generator.manual_seed(config.seed)
     average = WeightAverage(model, config.ema_decay) if config.ema_decay > 0 else None
@@ -406,7 +442,9 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
     for step in bar:
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step)
-        losses = compute_losses(model, scenes.sample(config.batch_scenes, generator, weights), config, generator)
+        batch = scenes.sample(config.batch_scenes, generator, weights)
+        losses = compute_losses(model, batch, config, generator) if teacher is None else \
+            distillation_losses(model, teacher, batch, config, generator)
         optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
@@ -427,8 +465,8 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
                     **{f"loss_{k}": v / count for k, v in running.items()}}
             running = {}
             log(last)
-            bar.set_postfix(loss=f"{last['loss_total']:.4f}", cfm=f"{last['loss_cfm']:.4f}",
-                            steps_s=f"{last['steps_per_s']:.1f}")
+            bar.set_postfix(loss=f"{last['loss_total']:.4f}", steps_s=f"{last['steps_per_s']:.1f}",
+                            **({"cfm": f"{last['loss_cfm']:.4f}"} if "loss_cfm" in last else {}))
         if config.eval_every and (done % config.eval_every == 0 or done == config.steps):
             record = closed_loop_eval(average.shadow if average else model, config, done)
             log(record)
@@ -443,7 +481,10 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
     bar.close()
     final = average.shadow if average else model
     save_checkpoint(final.to("cpu"), out / "final", config.inference,
-                    extra={"training": {"step": config.steps, "data": config.data, "ema_decay": config.ema_decay}})
+                    extra={"training": {"step": config.steps, "data": config.data, "ema_decay": config.ema_decay,
+                                        **({"distilled_from": config.init_checkpoint,
+                                            "distilled_guidance_weight": config.distill_guidance}
+                                           if teacher is not None else {})}})
     metrics_file.close()
     return last
 

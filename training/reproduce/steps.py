@@ -284,8 +284,9 @@ def training_params(config) -> dict:
             params.pop(key, None)
     if params.get("inference", {}).get("ignore_arrived", 0) is None:
         params["inference"].pop("ignore_arrived")
-    if "ignore_arrived" in params and params["ignore_arrived"] is None:
-        params.pop("ignore_arrived")
+    for key in ("ignore_arrived", "distill_guidance"):
+        if key in params and params[key] is None:
+            params.pop(key)
     return params
 
 
