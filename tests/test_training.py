@@ -385,3 +385,37 @@ def test_guidance_distillation_matches_the_teachers_guided_decision(tmp_path, da
     meta = json.loads((tmp_path / "run" / "final" / "config.json").read_text())
     assert meta["inference"]["guidance_weight"] == 1.0
     assert meta["training"]["distilled_guidance_weight"] == 2.0
+
+
+def test_shielded_distillation_targets_take_the_filters_command_and_keep_the_rest():
+    """distill_shield: where the filter replaces a plan's first command, the target plan's first
+    step is the filter's command and its later heading changes are the plan's; elsewhere the
+    plan is unchanged. The option needs distill_guidance."""
+    from commgen_swarm.agent_model import AgentLimits
+    from commgen_swarm.model.network import CommGenModel
+    from commgen_swarm.shield import ShieldConfig, shield_commands
+    from commgen_swarm.training.train import shielded_plans
+
+    with pytest.raises(ValueError, match="distill_guidance"):
+        TrainConfig(distill_shield=ShieldConfig())
+    model = CommGenModel(TINY)
+    with torch.no_grad():
+        model.normalizer.action_mean.copy_(torch.tensor([0.8, 0.05]))
+        model.normalizer.action_std.copy_(torch.tensor([0.3, 0.4]))
+    # [d_goal, phi, v_pref, radius, neighbour p_x, p_y, v_x, v_y] (ego frame, relative velocity)
+    obs = torch.tensor([[[6.0, 0.0, 1.0, 0.5, 1.6, 0.0, -1.0, 0.0],     # a neighbour head-on, 0.6 m apart
+                         [6.0, 0.3, 1.0, 0.5, -4.0, 3.0, 0.0, 0.0]]])   # one far behind
+    pose = torch.tensor([[[0.0, 0.0, 0.0, 1.0, 0.0], [5.0, 5.0, 0.3, 0.9, 0.3]]])
+    plans = torch.zeros(1, 2, TINY.horizon, 2)
+    plans[..., 1] = torch.linspace(-0.2, 0.3, TINY.horizon)
+    shield = ShieldConfig()
+    out, replaced = shielded_plans(model, plans, obs, pose, shield)
+    assert replaced.tolist() == [[True, False]]
+    assert torch.equal(out[0, 1], plans[0, 1])
+    first = model.normalizer.denormalize_actions(plans, obs[..., 2], obs[..., 1])
+    new = model.normalizer.denormalize_actions(out, obs[..., 2], obs[..., 1])
+    expected, _ = shield_commands(obs[0].double().numpy(), first[0, :, 0].double().numpy(),
+                                  np.array([1.0, np.hypot(0.9, 0.3)]), AgentLimits(), shield)
+    assert new[0, 0, 0].tolist() == pytest.approx(expected[0].tolist(), abs=1e-5)
+    assert new[0, 0, 1:, 1].tolist() == pytest.approx(first[0, 0, 1:, 1].tolist(), abs=1e-5)
+    assert new[0, 0, 1:, 0].tolist() == pytest.approx(first[0, 0, 1:, 0].tolist(), abs=1e-5)

@@ -9,6 +9,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from commgen_swarm.model.config import InferenceConfig, ModelConfig
+from commgen_swarm.shield import ShieldConfig
 
 
 class RunConfig(BaseModel):
@@ -81,6 +82,13 @@ class TrainConfig(RunConfig):
         "same aggregated messages; only the velocity field trains (the communication module stays the "
         "teacher's) and the result runs at inference.guidance_weight 1, half the field's arithmetic "
         "(losses.guidance_distillation_loss). None: off")
+    distill_shield: ShieldConfig | None = Field(None, description="beyond the paper, with distill_guidance: "
+        "the teacher's decision is passed through the local safety filter before the student imitates it (a "
+        "replaced first command replaces the plan's first step, the later heading changes kept), so the "
+        "network alone learns the filter's corrections; the filter reads the agent's own observation only. "
+        "None: off")
+    distill_shield_weight: float = Field(1.0, gt=0.0, description="weight of the rows whose command the "
+                                         "filter replaced in the distillation loss (distill_shield)")
     eval_every: int = Field(2000, ge=0, description="closed-loop evaluation period in steps (0: off)")
     ema_decay: float = Field(0.0, ge=0.0, lt=1.0, description="exponential moving average of the weights "
                              "(beyond the paper; e.g. 0.999): evaluations and checkpoints use the average. "
@@ -110,6 +118,8 @@ class TrainConfig(RunConfig):
                                  f"{self.inference.euler_steps}, {self.inference.guidance_weight}, {self.communication})")
             if self.clearance_weight > 0:
                 raise ValueError("distill_guidance imitates the teacher's decision only: set clearance_weight 0")
+        if self.distill_shield is not None and self.distill_guidance is None:
+            raise ValueError("distill_shield filters the teacher's decision: set distill_guidance (the teacher's w)")
         if any(n < 1 for n in self.eval_agent_counts):
             raise ValueError(f"eval_agent_counts must be positive, got {self.eval_agent_counts=}")
         return self

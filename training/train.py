@@ -177,9 +177,47 @@ def distillation_losses(model: CommGenModel, teacher: CommGenModel, batch: dict[
                                                     training_comm_mask(batch, config, generator))
     shape = (*obs.shape[:2], model.config.horizon, model.config.action_dim)
     noise = torch.randn(shape, generator=generator, device=obs.device) * config.inference.noise_scale
+    if config.distill_shield is None:
+        loss = guidance_distillation_loss(model.velocity_field, teacher.velocity_field, noise, features, m_bar,
+                                          has_message, config.distill_guidance, learn)
+        return {"total": loss, "distill": loss}
+    with torch.no_grad():
+        plans = one_step_decision(teacher.velocity_field, noise, features, m_bar, has_message, config.distill_guidance)
+        target, replaced = shielded_plans(teacher, plans, obs, batch["pose"], config.distill_shield)
+    weight = learn.to(plans.dtype) * torch.where(replaced, config.distill_shield_weight, 1.0)
     loss = guidance_distillation_loss(model.velocity_field, teacher.velocity_field, noise, features, m_bar,
-                                      has_message, config.distill_guidance, learn)
-    return {"total": loss, "distill": loss}
+                                      has_message, config.distill_guidance, weight, target=target)
+    share = (replaced & learn).sum() / learn.sum().clamp(min=1)
+    return {"total": loss, "distill": loss, "shield_replaced": share.to(loss.dtype)}
+
+
+def shielded_plans(model: CommGenModel, plans: torch.Tensor, obs: torch.Tensor, pose: torch.Tensor,
+                   shield) -> tuple[torch.Tensor, torch.Tensor]:
+    """Standardised plans [B, N, K, 2] after the local safety filter (``shield``, a ShieldConfig)
+    judged their first commands as the run time does (clipped to the agent model's limits; the
+    agent's last speed from its pose [B, N, 5]; obs [B, N, 8] raw): where the filter replaced a
+    command, the plan's first step becomes the filter's command and every later heading turns by
+    as much (the plan's later heading changes kept). -> (plans, replaced [B, N] bool)."""
+    from commgen_swarm.agent_model import AgentLimits
+    from commgen_swarm.shield import shield_commands
+
+    first = model.normalizer.denormalize_actions(plans[..., :1, :], obs[..., 2], obs[..., 1])[..., 0, :]
+    flat_obs = obs.reshape(-1, obs.shape[-1]).double().cpu().numpy()
+    last_speed = torch.linalg.norm(pose[..., 3:5], dim=-1).reshape(-1).double().cpu().numpy()
+    commands, replaced = shield_commands(flat_obs, first.reshape(-1, 2).double().cpu().numpy(), last_speed,
+                                         AgentLimits(), shield)
+    commands = torch.as_tensor(commands, dtype=plans.dtype, device=plans.device).reshape(first.shape)
+    replaced = torch.as_tensor(replaced, device=plans.device).reshape(first.shape[:-1]) & (obs[..., 2] > 0)
+    out = plans.clone()
+    if model.normalizer.raw:  # the plan is the commands themselves
+        out[..., 0, :] = torch.where(replaced[..., None], commands, plans[..., 0, :])
+        return out, replaced
+    mean, std = model.normalizer.action_mean, model.normalizer.action_std
+    turn = torch.remainder(commands[..., 1] - first[..., 1] + math.pi, 2 * math.pi) - math.pi  # [B, N] rad
+    speed = (commands[..., 0] / obs[..., 2] - mean[0]) / std[0]
+    out[..., 0, 0] = torch.where(replaced, speed, plans[..., 0, 0])
+    out[..., 1] = plans[..., 1] + torch.where(replaced, turn / std[1], 0.0)[..., None]
+    return out, replaced
 
 
 def compute_losses(model: CommGenModel, batch: dict[str, torch.Tensor], config: TrainConfig,

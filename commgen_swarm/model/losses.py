@@ -94,16 +94,19 @@ def silent_decision(velocity_field: VelocityField, noise: torch.Tensor, obs_feat
 
 def guidance_distillation_loss(student: VelocityField, teacher: VelocityField, noise: torch.Tensor,
                                obs_features: torch.Tensor, m_bar: torch.Tensor, has_message: torch.Tensor,
-                               guidance_weight: float, valid: torch.Tensor) -> torch.Tensor:
+                               guidance_weight: float, valid: torch.Tensor,
+                               target: torch.Tensor | None = None) -> torch.Tensor:
     """Beyond the paper: the student's S = 1 decision without guidance (one field evaluation a
     row: ``eps + u_s(eps, m_bar)``, or ``eps + u_s(eps, null)`` where nothing was heard) against
     the teacher's with guidance weight w (two: :func:`one_step_decision`), from the same noise.
 
     noise [B, N, K, 2] (scaled by the sampling temperature); obs_features [B, N, F]; m_bar [B, N,
-    d_c]; has_message [B, N] bool; valid [B, N] (the rows that run the policy). Gradients reach
-    the student only."""
-    with torch.no_grad():
-        target = one_step_decision(teacher, noise, obs_features, m_bar, has_message, guidance_weight)
+    d_c]; has_message [B, N] bool; valid [B, N] bool, or float weights (the rows that run the
+    policy); target [B, N, K, 2]: the plans to imitate when not the teacher's decision itself
+    (e.g. that decision after the safety filter). Gradients reach the student only."""
+    if target is None:
+        with torch.no_grad():
+            target = one_step_decision(teacher, noise, obs_features, m_bar, has_message, guidance_weight)
     null = student.null_embedding.expand_as(m_bar)
     condition = torch.where(has_message[..., None], m_bar, null)
     pred = noise + student(noise, obs_features, noise.new_zeros(noise.shape[:-2]), condition)

@@ -284,9 +284,11 @@ def training_params(config) -> dict:
             params.pop(key, None)
     if params.get("inference", {}).get("ignore_arrived", 0) is None:
         params["inference"].pop("ignore_arrived")
-    for key in ("ignore_arrived", "distill_guidance"):
+    for key in ("ignore_arrived", "distill_guidance", "distill_shield"):
         if key in params and params[key] is None:
             params.pop(key)
+    if "distill_shield" not in params:
+        params.pop("distill_shield_weight", None)
     return params
 
 
