@@ -89,6 +89,10 @@ class TrainConfig(RunConfig):
         "None: off")
     distill_shield_weight: float = Field(1.0, gt=0.0, description="weight of the rows whose command the "
                                          "filter replaced in the distillation loss (distill_shield)")
+    distill_shield_silent: bool = Field(True, description="with distill_shield: the filter also shapes the "
+        "decision of the rows that heard nothing (true), or (false) only the rows that heard a message are "
+        "filtered and the student's unconditioned decision learns the teacher's own on every row, so w = 0 "
+        "stays the teacher's and the messages keep their worth")
     eval_every: int = Field(2000, ge=0, description="closed-loop evaluation period in steps (0: off)")
     ema_decay: float = Field(0.0, ge=0.0, lt=1.0, description="exponential moving average of the weights "
                              "(beyond the paper; e.g. 0.999): evaluations and checkpoints use the average. "

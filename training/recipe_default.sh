@@ -140,6 +140,8 @@ echo "done: runs/clear3-silent6/final (ship it: python -m commgen_swarm.training
 # (stage8_clear3_silent3.yaml, stage8_clear3_silent.yaml)
 # guidance distillation of clear 3 (2026-12-22, not shipped: level quality, 1.1-1.6x batched evaluation; docs/POLICY.md):
 #   train training/configs/distill_clear3.yaml runs/distill-clear3-6k    (--set steps=3000 for the 3,000-step row)
+#   train training/configs/distill_clear3_shield.yaml runs/distill-shield    (the filter distilled in too)
+#   train training/configs/distill_clear3_shield_heard.yaml runs/distill-shield-heard
 # and from clear 3 (2026-12-22, not shipped): arrived senders left out in training too (stage8_clear4_ia.yaml,
 # stage8_clear4_ia_1k.yaml) and their control (stage8_clear4_control.yaml)
 # pose 8 (tried, not shipped: validation mean .874 against pose 7's .867, within noise; model card): a sixth round

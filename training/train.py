@@ -184,11 +184,21 @@ def distillation_losses(model: CommGenModel, teacher: CommGenModel, batch: dict[
     with torch.no_grad():
         plans = one_step_decision(teacher.velocity_field, noise, features, m_bar, has_message, config.distill_guidance)
         target, replaced = shielded_plans(teacher, plans, obs, batch["pose"], config.distill_shield)
+        if not config.distill_shield_silent:  # the rows that heard nothing keep the teacher's decision
+            replaced = replaced & has_message
+            target = torch.where(has_message[..., None, None], target, plans)
     weight = learn.to(plans.dtype) * torch.where(replaced, config.distill_shield_weight, 1.0)
     loss = guidance_distillation_loss(model.velocity_field, teacher.velocity_field, noise, features, m_bar,
                                       has_message, config.distill_guidance, weight, target=target)
     share = (replaced & learn).sum() / learn.sum().clamp(min=1)
-    return {"total": loss, "distill": loss, "shield_replaced": share.to(loss.dtype)}
+    out = {"total": loss, "distill": loss, "shield_replaced": share.to(loss.dtype)}
+    if not config.distill_shield_silent:  # and the unconditioned decision of every row stays the teacher's
+        silent = torch.zeros_like(has_message)
+        null = guidance_distillation_loss(model.velocity_field, teacher.velocity_field, noise, features, m_bar,
+                                          silent, config.distill_guidance, learn)
+        out["distill_silent"] = null
+        out["total"] = loss + null
+    return out
 
 
 def shielded_plans(model: CommGenModel, plans: torch.Tensor, obs: torch.Tensor, pose: torch.Tensor,

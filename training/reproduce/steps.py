@@ -289,6 +289,7 @@ def training_params(config) -> dict:
             params.pop(key)
     if "distill_shield" not in params:
         params.pop("distill_shield_weight", None)
+        params.pop("distill_shield_silent", None)
     return params
 
 
