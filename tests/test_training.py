@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -419,3 +420,10 @@ def test_shielded_distillation_targets_take_the_filters_command_and_keep_the_res
     assert new[0, 0, 0].tolist() == pytest.approx(expected[0].tolist(), abs=1e-5)
     assert new[0, 0, 1:, 1].tolist() == pytest.approx(first[0, 0, 1:, 1].tolist(), abs=1e-5)
     assert new[0, 0, 1:, 0].tolist() == pytest.approx(first[0, 0, 1:, 0].tolist(), abs=1e-5)
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parent.parent / "training" / "configs")
+                                        .glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_training_config_is_valid(path):
+    config = TrainConfig.from_yaml(path)  # extra="forbid": a misspelt key fails here
+    assert config.steps > 0 and config.output_dir
