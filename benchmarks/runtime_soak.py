@@ -137,6 +137,7 @@ def run_soak(duration_s: float = 120.0, loss: float = 0.95, agents: int = 4, out
         "heard": o.get("heard"), "heard_expected": o.get("heard_expected"),
         "relay_delivered_over_sent": (ls["down_delivered"] / ls["down_sent"]) if ls.get("down_sent") else None,
         "relay": ls, "children": res.children,
+        "radio_losses": o.get("radio_losses"),  # configured vs overload losses (the launcher's outcome)
     }
     summary["ok"] = bool(ticks == steps and len(ups) == agents and not downs
                          and not any(summary["radio_sessions_lost"] or [1])

@@ -34,9 +34,14 @@ def test_sessions_survive_95_percent_loss_and_agents_keep_acting(tmp_path):
     assert s["radio_tokens_lost"] == 0 and s["radio_sessions_lost"] == [0, 0, 0, 0]
     # acting: one action per agent per tick (realtime; allow a rare late one on a loaded machine)
     assert s["actions_expected"] == 4 * 105 and s["acted_fraction_min"] >= 0.98
-    # the loss really happened: 1260 messages, 5% delivered (~4.5 sigma bands)
-    assert 0.02 <= s["delivered_fraction"] <= 0.09
+    # the loss really happened: 1260 messages, the relay kept 5% (~4.5 sigma bands); of those, the
+    # ones not heard in time were lost to overload (a loaded machine starves the idle-class radio
+    # plane first), which the outcome counts apart from the configured loss
     assert 0.02 <= s["relay_delivered_over_sent"] <= 0.09 and s["relay"]["down_sent"] >= 1200
+    losses = s["radio_losses"]
+    assert 0.91 <= losses["configured_fraction"] <= 0.98
+    assert s["delivered_fraction"] <= 0.09
+    assert 0.02 <= s["delivered_fraction"] + losses["overload_fraction"]
     assert s["relay"]["exempt"] > 0  # keep-alives and other Zenoh frames passed the relay
     assert child_pids() == []
 
