@@ -175,59 +175,68 @@ def _check_checkpoint_folder(checkpoint) -> None:
 
 
 def make_adapter(name: str, index: int, spec):
-    """The adapter of agent ``index`` running policy ``name`` (a RunSpec gives checkpoint, seed
-    and the simulator config)."""
-    if name == "noncooperative":
-        return NonCooperativeAdapter()
-    if name == "echo":
-        return EchoAdapter(index)
-    if name == "cadrl":
-        from commgen_swarm.policies.cadrl import CADRLPolicy
+    """The adapter of agent ``index`` running policy ``name`` (its row of
+    :mod:`commgen_swarm.policies.registry`; a RunSpec gives checkpoint, seed and the simulator
+    config)."""
+    from commgen_swarm.policies.registry import RUNTIME_POLICIES, policy_info, resolve
 
-        return BatchedPolicyAdapter(CADRLPolicy(), index, spec.sim_config())
-    if name == "ga3c":
-        from commgen_swarm.policies.ga3c import GA3CPolicy
-
-        return BatchedPolicyAdapter(GA3CPolicy(), index, spec.sim_config())
-    if name == "orca":
-        try:
-            from commgen_swarm.policies.orca import ORCAPolicy
-        except ImportError as exc:
-            raise ImportError("orca agents need commgen_swarm.policies.orca.ORCAPolicy") from exc
-        return BatchedPolicyAdapter(ORCAPolicy(), index, spec.sim_config())
-    if name == "commgen":
-        try:
-            import torch
-
-            torch.set_num_threads(1)
-        except ImportError:
-            pass
-        policy = load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)
-        # CommgenPolicy(seed=spec.seed)'s noise for case 0, so the runtime and the batched mask
-        # model draw the same noise
-        return CommgenAdapter(policy.agent_controller(index, seed=spec.seed, episode=0))
-    raise ValueError(f"unknown policy {name!r}")
+    return resolve(policy_info(name, RUNTIME_POLICIES).adapter)(name, index, spec)
 
 
-def preload(spec) -> None:
-    """Heavy imports and weights a launcher loads once before forking agents."""
-    names = set(spec.policies)
-    if "cadrl" in names:
-        from commgen_swarm.policies.cadrl import load_value_network
+def noncooperative_adapter(name: str, index: int, spec) -> NonCooperativeAdapter:
+    return NonCooperativeAdapter()
 
-        load_value_network()
-    if "ga3c" in names:
-        from commgen_swarm.policies.ga3c import load_weights
 
-        load_weights()
-    if "orca" in names:
-        try:
-            import commgen_swarm.policies.orca  # noqa: F401
-        except ImportError:
-            pass
-    if "commgen" in names:
+def echo_adapter(name: str, index: int, spec) -> EchoAdapter:
+    return EchoAdapter(index)
+
+
+def batched_adapter(name: str, index: int, spec) -> BatchedPolicyAdapter:
+    """A privileged batched policy (the experts, ORCA) for one agent."""
+    from commgen_swarm.policies import make_policy
+
+    return BatchedPolicyAdapter(make_policy(name), index, spec.sim_config())
+
+
+def commgen_adapter(name: str, index: int, spec) -> CommgenAdapter:
+    try:
         import torch
 
         torch.set_num_threads(1)
-        # the NumPy weights too: built here, every forked agent shares one copy of them
-        load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options).fast_network()
+    except ImportError:
+        pass
+    policy = load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options)
+    # CommgenPolicy(seed=spec.seed)'s noise for case 0, so the runtime and the batched mask
+    # model draw the same noise
+    return CommgenAdapter(policy.agent_controller(index, seed=spec.seed, episode=0))
+
+
+def preload(spec) -> None:
+    """Heavy imports and weights a launcher loads once before forking agents (each policy's
+    ``preload`` in the registry)."""
+    from commgen_swarm.policies.registry import BY_NAME, resolve
+
+    for name in sorted(set(spec.policies)):
+        info = BY_NAME.get(name)
+        if info is not None and info.preload:
+            resolve(info.preload)(spec)
+
+
+def preload_cadrl(spec) -> None:
+    from commgen_swarm.policies.cadrl import load_value_network
+
+    load_value_network()
+
+
+def preload_ga3c(spec) -> None:
+    from commgen_swarm.policies.ga3c import load_weights
+
+    load_weights()
+
+
+def preload_commgen(spec) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    # the NumPy weights too: built here, every forked agent shares one copy of them
+    load_swarm_policy(spec.checkpoint, limits=spec.sim_config().limits, **spec.policy_options).fast_network()

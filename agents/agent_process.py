@@ -41,6 +41,7 @@ import numpy as np
 import zenoh
 
 from commgen_swarm.agents.adapters import make_adapter
+from commgen_swarm.policies.registry import COMMUNICATING_POLICIES
 from commgen_swarm.runtime import wire
 from commgen_swarm.compute import one_thread_per_process
 from commgen_swarm.runtime.foreign_threads import kept
@@ -64,7 +65,7 @@ class AgentProcess:
         self.sensing_kw = sensing or spec.session_kwargs(f"agent{index}")
         self.radio_kw = radio or spec.session_kwargs(f"agent{index}", radio_agent=index)
         self.peers = {j for j, p in enumerate(spec.policies)
-                      if j != index and p in ("commgen", "echo")}
+                      if j != index and p in COMMUNICATING_POLICIES}
         self.window = spec.network.comm_window_ms * 1e-3
         self.rejected = wire.RejectCounter()
         self.cond = threading.Condition()

@@ -32,3 +32,24 @@ def test_unknown_names_are_refused_with_the_registry_names():
     with pytest.raises(ValueError, match="checkpoint"):
         make_policy("bc")
     assert set(SCENARIO_POLICIES) <= set(RUNTIME_POLICIES)
+
+
+@pytest.mark.parametrize("info", POLICIES, ids=lambda p: p.name)
+def test_every_builder_the_registry_names_resolves_to_a_callable(info):
+    from commgen_swarm.policies.registry import resolve
+
+    for target in (info.harness, info.adapter, info.preload):
+        if target is not None:
+            assert callable(resolve(target)), target
+
+
+
+def test_an_agent_waits_for_the_peers_whose_registry_row_says_they_talk(tmp_path):
+    from _runtime_helpers import lanes, make_spec
+
+    from commgen_swarm.agents.adapters import EchoAdapter
+    from commgen_swarm.agents.agent_process import AgentProcess
+
+    spec = make_spec(lanes(4), ["echo", "noncooperative", "echo", "cadrl"], tmp_path)
+    assert AgentProcess(spec, 0, adapter=EchoAdapter(0)).peers == {2}
+    assert AgentProcess(spec, 1, adapter=EchoAdapter(1)).peers == {0, 2}

@@ -23,29 +23,27 @@ import numpy as np
 
 from commgen_swarm.dataset import FIELDS, CollectSpec, SceneDataset, episode_setup, save_dataset
 from commgen_swarm.model.policy import SwarmPolicy
+from commgen_swarm.policies import make_policy
 from commgen_swarm.policies.cadrl import CADRLPolicy
 from commgen_swarm.policies.commgen import CommgenPolicy
 from commgen_swarm.policies.noncooperative import NonCooperativePolicy
+from commgen_swarm.policies.registry import PRIVILEGED_POLICIES
 from commgen_swarm.simulator import Cases, Simulator
 
 
-EXPERTS = ("cadrl", "orca", "ga3c")
+EXPERTS = PRIVILEGED_POLICIES  # the registry's privileged policies: cadrl, ga3c, orca
 
 
 def make_expert(name: str, radius_margin: float = 0.0):
     """The relabelling expert: SA-CADRL (``cadrl``, the demonstrations' expert; ``radius_margin``
     grows the radii it plans with), ORCA or GA3C-CADRL (beyond the paper: other privileged experts)."""
+    if name not in EXPERTS:
+        raise ValueError(f"unknown expert {name!r}; choose one of {', '.join(EXPERTS)}")
     if name == "cadrl":
         return CADRLPolicy(radius_margin)
     if radius_margin:
         raise ValueError(f"--expert-radius-margin applies to the cadrl expert only, not {name}")
-    if name == "orca":
-        from commgen_swarm.policies.orca import ORCAPolicy
-        return ORCAPolicy()
-    if name == "ga3c":
-        from commgen_swarm.policies.ga3c import GA3CPolicy
-        return GA3CPolicy()
-    raise ValueError(f"unknown expert {name!r}; choose one of {', '.join(EXPERTS)}")
+    return make_policy(name)
 
 
 def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: int = 50,

@@ -8,44 +8,21 @@ from __future__ import annotations
 
 import functools
 
-from commgen_swarm.policies.registry import HARNESS_POLICIES as POLICY_NAMES
+from commgen_swarm.policies.registry import BY_NAME, HARNESS_POLICIES as POLICY_NAMES, policy_info, resolve
 
 
 def make_policy(name: str, **options):
-    """Build a policy by name. Options only apply to the policies that take them
-    (commgen: checkpoint, guidance_weight, dropout, link_loss, seed)."""
-    if name == "cadrl":
-        from commgen_swarm.policies.cadrl import CADRLPolicy
-
-        return CADRLPolicy()
-    if name == "ga3c":
-        from commgen_swarm.policies.ga3c import GA3CPolicy
-
-        return GA3CPolicy()
-    if name == "noncooperative":
-        from commgen_swarm.policies.noncooperative import NonCooperativePolicy
-
-        return NonCooperativePolicy()
-    if name == "orca":
-        from commgen_swarm.policies.orca import ORCAPolicy
-
-        return ORCAPolicy()
-    if name == "commgen":
-        from commgen_swarm.policies.commgen import CommgenPolicy
-
-        return CommgenPolicy.from_options(**options)
-    if name == "bc":
-        from commgen_swarm.policies.bc import BCPolicy
-
-        if not options.get("checkpoint"):
-            raise ValueError("policy bc needs --checkpoint (a folder written by training/baselines.py)")
-        return BCPolicy.from_pretrained(options["checkpoint"])
-    raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")
+    """Build a harness policy by name (its row of :mod:`commgen_swarm.policies.registry`).
+    Options only reach the policies that take them (commgen: checkpoint, guidance_weight,
+    dropout, link_loss, seed, ...; bc: checkpoint)."""
+    info = policy_info(name, POLICY_NAMES)
+    build = resolve(info.harness)
+    return build(**options) if info.options else build()
 
 
 def make_policies(names, **options) -> dict:
     """{name: policy} for every distinct name in ``names`` (commgen options passed through)."""
-    return {n: make_policy(n, **(options if n in ("commgen", "bc") else {})) for n in sorted(set(names))}
+    return {n: make_policy(n, **(options if BY_NAME[n].options else {})) for n in sorted(set(names))}
 
 
 def policies_factory(names, **options):

@@ -198,6 +198,14 @@ class BCPolicy:
     def from_pretrained(cls, path: str | Path, name: str | None = None) -> "BCPolicy":
         return cls(load_bc(path), name)
 
+    @classmethod
+    def from_options(cls, checkpoint: str | Path | None = None, **_ignored) -> "BCPolicy":
+        """The registry's builder (``make_policy("bc", checkpoint=...)``); the learned policy's
+        other options do not apply."""
+        if not checkpoint:
+            raise ValueError("policy bc needs --checkpoint (a folder written by training/baselines.py)")
+        return cls.from_pretrained(checkpoint)
+
     def reset(self, state: WorldState, controlled: np.ndarray, config: SimConfig) -> None:
         check_agent_count(self.model.config, state.num_agents)
         self.limits = config.limits
