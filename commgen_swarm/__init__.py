@@ -10,6 +10,11 @@ import os
 # swarm of processes shares a few cores (measured: 2x slower SA-CADRL decisions). Users can still
 # override it by setting the variable themselves before the import.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# torch's OpenMP threads spin ~300,000 times waiting for work before they sleep: beside any other
+# busy process on few cores a 2-thread training step then fell from ~19 to 0.25 steps/s. 1,000
+# spins keep the idle speed (measured level) and 8 steps/s under such a load (docs/BENCHMARKS.md).
+# Read when torch loads its OpenMP runtime, so it must be set before torch is first imported.
+os.environ.setdefault("GOMP_SPINCOUNT", "1000")
 
 from commgen_swarm.observation import local_observations  # noqa: E402
 

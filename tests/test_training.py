@@ -427,3 +427,21 @@ def test_shielded_distillation_targets_take_the_filters_command_and_keep_the_res
 def test_every_shipped_training_config_is_valid(path):
     config = TrainConfig.from_yaml(path)  # extra="forbid": a misspelt key fails here
     assert config.steps > 0 and config.output_dir
+
+
+def test_the_package_makes_torchs_openmp_threads_yield_soon_and_keeps_a_users_setting():
+    """GOMP_SPINCOUNT is read when torch loads its OpenMP runtime: importing the package first
+    must set it (1,000 spins: docs/BENCHMARKS.md, a 2-thread step beside another busy process),
+    and a value the user set stays."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import commgen_swarm, torch, os; print(os.environ['GOMP_SPINCOUNT'])"
+    env = {k: v for k, v in os.environ.items() if k != "GOMP_SPINCOUNT"}
+    run = lambda e: subprocess.run([sys.executable, "-c", code], env=e, capture_output=True,  # noqa: E731
+                                   text=True, timeout=120)
+    out = run(env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "1000"
+    assert run({**env, "GOMP_SPINCOUNT": "5"}).stdout.strip() == "5"
