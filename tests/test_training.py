@@ -430,14 +430,14 @@ def test_every_shipped_training_config_is_valid(path):
 
 
 def test_the_package_makes_torchs_openmp_threads_yield_soon_and_keeps_a_users_setting():
-    """GOMP_SPINCOUNT is read when torch loads its OpenMP runtime: importing the package first
-    must set it (1,000 spins: docs/BENCHMARKS.md, a 2-thread step beside another busy process),
-    and a value the user set stays."""
+    """GOMP_SPINCOUNT is read when torch loads its OpenMP runtime: importing the package (which
+    does not import torch itself) must set it (1,000 spins: docs/BENCHMARKS.md, a 2-thread step
+    beside another busy process), and a value the user set stays."""
     import os
     import subprocess
     import sys
 
-    code = "import commgen_swarm, torch, os; print(os.environ['GOMP_SPINCOUNT'])"
+    code = "import sys, os, commgen_swarm; assert 'torch' not in sys.modules; print(os.environ['GOMP_SPINCOUNT'])"
     env = {k: v for k, v in os.environ.items() if k != "GOMP_SPINCOUNT"}
     run = lambda e: subprocess.run([sys.executable, "-c", code], env=e, capture_output=True,  # noqa: E731
                                    text=True, timeout=120)
