@@ -6,8 +6,12 @@
   kind of scene.
 * **batched evaluation**: closed-loop episodes of the learned policy (network, guidance and the
   simulator's step; with and without the safety filter) at N = 4 and N = 8, B episodes at once,
-  in agent-steps per second: one process with 1 thread and with 2 BLAS threads, and the evaluator's two
-  worker processes (``run_episodes_parallel``, what ``eval`` and ``reproduce`` use);
+  in agent-steps per second: one process with 1 thread and with 2 inference threads
+  (:func:`~commgen_swarm.compute.inference_threads`), and the evaluator's two worker processes
+  (``run_episodes_parallel``, what ``eval`` and ``reproduce`` use). Each run is timed twice: to
+  the end of its last episode (the tail of a few long episodes, time-outs running to their limit
+  with a handful of agents, is half of such a run), and over its first steps, while every
+  episode is still running (what a step of B x N agents costs, the batched form's throughput);
 * **matrix products alone**: the multiply-adds of one agent-step of the batched form and the
   agent-steps/s its matrix products alone would allow on one thread (a ceiling the evaluation
   cannot pass: element-wise work, the simulator and the tail of long episodes come on top);
@@ -105,10 +109,12 @@ def time_cadrl_decision(num_agents: int, decisions: int, seed: int = 0) -> np.nd
 
 
 def batched_throughput(checkpoint: str | None, num_agents: int, episodes: int, threads: int, seed: int = 0,
-                       shield: bool = False, workers: int = 0) -> dict:
+                       shield: bool = False, workers: int = 0, full_steps: int = 20) -> dict:
     """Agent-steps (decisions of active agents) per second of closed-loop batched evaluation:
     ``episodes`` random cases of ``num_agents`` run to the end in one process with ``threads``
-    threads (workers 0), or spread over ``workers`` processes of one thread each."""
+    inference threads (workers 0), or spread over ``workers`` processes of one thread each.
+    In one process, also ``full_batch_agent_steps_per_s``: the same batch's first ``full_steps``
+    steps after two of warm-up (every episode still running), run again and timed alone."""
     import functools
 
     from commgen_swarm.compute import set_compute_threads
@@ -118,8 +124,8 @@ def batched_throughput(checkpoint: str | None, num_agents: int, episodes: int, t
 
     cases = generate("random", num_agents, episodes, seed)
     names = np.full((episodes, num_agents), "commgen", dtype=object)
-    # two threads: BLAS's (the matrix products); both pools at 2 spin against each other
-    set_compute_threads(1, blas_threads=threads if not workers else 1)
+    # more threads for the inference graphs only: torch's and BLAS's pools at 2 spin against them
+    set_compute_threads(1, inference_threads=threads if not workers else 1)
     t0 = time.perf_counter()
     if workers:
         metrics = run_episodes_parallel(cases, functools.partial(_commgen_policies, checkpoint, shield, seed),
@@ -128,9 +134,37 @@ def batched_throughput(checkpoint: str | None, num_agents: int, episodes: int, t
         metrics, _ = run_to_end(Simulator(cases), _commgen_policies(checkpoint, shield, seed), names)
     seconds = time.perf_counter() - t0
     steps = int(metrics["steps"].sum())
-    return {"agent_steps": steps, "seconds": seconds, "agent_steps_per_s": steps / seconds,
-            "episodes": episodes, "agents": num_agents, "threads": threads if not workers else 1,
-            "workers": workers or 1, "shield": shield, "success": float(metrics["success"].mean())}
+    out = {"agent_steps": steps, "seconds": seconds, "agent_steps_per_s": steps / seconds,
+           "episodes": episodes, "agents": num_agents, "threads": threads if not workers else 1,
+           "workers": workers or 1, "shield": shield, "success": float(metrics["success"].mean())}
+    if not workers:
+        out.update(full_batch_throughput(_commgen_policies(checkpoint, shield, seed), cases, full_steps))
+    set_compute_threads(1)
+    return out
+
+
+def full_batch_throughput(policies: dict, cases, steps: int, warmup: int = 2) -> dict:
+    """Agent-steps/s of ``steps`` closed-loop steps of the batch ``cases`` (after ``warmup``) while
+    its episodes run: what one step of B x N deciding agents costs, without the run's tail."""
+    from commgen_swarm.evaluation import rollout
+    from commgen_swarm.simulator import Simulator
+
+    names = np.full((cases.batch_size, cases.num_agents), "commgen", dtype=object)
+    sim = Simulator(cases)
+    rollout(sim, policies, names, max_steps=warmup)
+    active = []
+    t0 = time.perf_counter()
+    for _ in range(steps):  # the policies keep their state: one more step each call
+        active.append(int(sim.state.active.sum()))
+        _step_once(sim, policies["commgen"], names == "commgen")
+    seconds = time.perf_counter() - t0
+    return {"full_batch_agent_steps_per_s": sum(active) / seconds, "full_batch_steps": steps,
+            "full_batch_active_fraction": sum(active) / (steps * names.size)}
+
+
+def _step_once(sim, policy, controlled: np.ndarray) -> None:
+    actions = policy.act(sim.state, controlled)
+    sim.step(np.where(sim.state.active[..., None], actions, 0.0))
 
 
 def _commgen_policies(checkpoint: str | None, shield: bool, seed: int) -> dict:
@@ -307,17 +341,19 @@ def main(argv: list[str] | None = None) -> int:
     if cadrl:
         print(f"  SA-CADRL median {cadrl['median_ms']:.3f} ms   p99 {cadrl['p99_ms']:.3f} ms   (n={cadrl['n']})")
     runs = []
-    print(f"batched evaluation ({args.episodes} random episodes each, run to the end; agent-steps/s):")
+    print(f"batched evaluation ({args.episodes} random episodes each, run to the end; agent-steps/s; in one process"
+          f" also the first steps while every episode runs, 'full batch'):")
     for n in _int_list(args.eval_agents):
         for shield in (False, True):
             for threads, workers in ((1, 0), (2, 0), (1, 2)):
                 r = batched_throughput(args.checkpoint, n, args.episodes, threads, args.seed, shield, workers)
                 runs.append(r)
                 how = f"{workers} worker processes" if workers else \
-                    ("1 process, 1 thread" if threads == 1 else f"1 process, {threads} BLAS threads")
+                    ("1 process, 1 thread" if threads == 1 else f"1 process, {threads} threads")
                 per_step_ms = 1e3 / r["agent_steps_per_s"]
+                full = f"; full batch {r['full_batch_agent_steps_per_s']:.0f}" if "full_batch_agent_steps_per_s" in r else ""
                 print(f"  N={n} {'filter on ' if shield else 'filter off'}  {how:<22} {r['agent_steps_per_s']:>8.0f}"
-                      f"   ({r['agent_steps']} agent-steps in {r['seconds']:.1f} s; success {r['success']:.3f};"
+                      f"   ({r['agent_steps']} agent-steps in {r['seconds']:.1f} s{full}; success {r['success']:.3f};"
                       f" {1e3 * per_step_ms:.0f} us per agent-step{ratio(per_step_ms)})")
     ceilings = []
     print("matrix products alone (1 thread; every product of one step of the batched form at full batch):")

@@ -115,3 +115,24 @@ def test_cases_of_several_seeds_and_blackouts_in_one_batch_keep_the_outcomes_of_
         assert not np.array_equal(changed["path_length"], joined["path_length"])
     with pytest.raises(ValueError, match="blackout"):
         Cases.join_seeds(parts, seeds, [0.0, 1.5, 0.0])
+
+
+def test_two_inference_threads_give_every_episode_the_same_outcome(monkeypatch):
+    """``COMMGEN_INFERENCE_THREADS`` (compute.inference_threads): large calls of the graphs on two
+    threads and the pair products split over two threads by receivers; 40 episodes x 4 agents
+    (160 receivers, above the split's threshold) and 60 steps, every metric bit for bit."""
+    from commgen_swarm.compute import INFERENCE_THREADS_VARIABLE
+    from commgen_swarm.model.fast import SPLIT_RECEIVERS
+    from commgen_swarm.model.graph import PARALLEL_ROWS
+
+    cases = generate("random", 4, 40, seed=5)
+    assert 40 * 4 >= SPLIT_RECEIVERS and 40 * 4 >= PARALLEL_ROWS
+    names = assignment_array(["commgen", "commgen", "commgen", "noncooperative"], 40, 4)
+    runs = []
+    for threads in ("1", "2"):
+        monkeypatch.setenv(INFERENCE_THREADS_VARIABLE, threads)
+        policies = _policies(0.3, 0.2)
+        net = policies["commgen"].swarm.fast_network()
+        assert net._threads == int(threads) and net._field.threads == int(threads)
+        runs.append(run_to_end(Simulator(cases), policies, names, max_steps=60)[0])
+    _assert_same(*runs)

@@ -79,3 +79,35 @@ def test_the_graphs_are_valid_onnx_models():
                   _aggregate_model((net.pair_first[0][:net.message_dim], net.pair_first[1]), net.interaction,
                                    net.compatibility, net.pair_first[2])):
         onnx.checker.check_model(onnx.load_from_string(model), full_check=True)
+
+
+def test_a_rows_numbers_do_not_depend_on_the_threads(monkeypatch):
+    """Two inference threads (compute.inference_threads): the graphs' large calls go to a second,
+    multi-threaded session and the pair products are split by receivers; the numbers are the
+    one-thread ones exactly. The shipped network's sizes, where ONNX Runtime does split its work."""
+    from commgen_swarm.compute import INFERENCE_THREADS_VARIABLE
+    from commgen_swarm.model.fast import SPLIT_RECEIVERS
+    from commgen_swarm.model.graph import PARALLEL_ROWS
+    from commgen_swarm.model.policy import SwarmPolicy
+    from commgen_swarm.resources import shipped_checkpoint
+
+    model = SwarmPolicy.from_pretrained(shipped_checkpoint()).model
+    nets = {}
+    for threads in (1, 2):
+        monkeypatch.setenv(INFERENCE_THREADS_VARIABLE, str(threads))
+        nets[threads] = FastNetwork(model)
+    one, two = nets[1], nets[2]
+    assert (one._field.threads, two._field.threads) == (1, 2)
+    rng = np.random.default_rng(3)
+    rows = max(2 * PARALLEL_ROWS, SPLIT_RECEIVERS) + 37
+    x = rng.standard_normal((rows, one.inp[0].shape[0])).astype(np.float32)
+    np.testing.assert_array_equal(one._field(x=x), two._field(x=x))
+    width = one.message_dim + 13  # a message: the learned part, the observation and the pose
+    own = rng.standard_normal((rows, width)).astype(np.float32)
+    peers = rng.standard_normal((rows, 7, width)).astype(np.float32)
+    received = rng.uniform(size=(rows, 7)) < 0.7
+    for a, b in zip(one.aggregate_pairs(own, peers, received), two.aggregate_pairs(own, peers, received)):
+        np.testing.assert_array_equal(a, b)
+    # and the batch split did run: the pair products of the first receivers alone are the same
+    np.testing.assert_array_equal(two._split_receivers(two._pairs_first_layer, own, peers)[:5],
+                                  one._pairs_first_layer(own[:5], peers[:5]))

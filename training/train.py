@@ -35,6 +35,7 @@ import torch
 import yaml
 from safetensors.torch import load_file, save_file
 
+from commgen_swarm.compute import set_compute_threads
 from commgen_swarm.model.losses import (
     conditional_flow_matching_loss,
     distillation_loss,
@@ -429,7 +430,8 @@ def learning_rate(config: TrainConfig, step: int) -> float:
 def start_run(config: RunConfig) -> tuple[Path, str]:
     """Threads, seeds and device of a run; creates ``output_dir`` with ``train_config.json`` in it.
     Returns (output folder, device)."""
-    torch.set_num_threads(config.num_threads)
+    # torch's threads, and as many for the periodic evaluation's inference graphs (BLAS stays at one)
+    set_compute_threads(config.num_threads, blas_threads=1)
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
     if config.device == "cuda" and not torch.cuda.is_available():

@@ -22,6 +22,8 @@ Batched shapes: L episodes, N agents, M acting agents (receivers), R rows of the
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -39,6 +41,8 @@ def _mlp_weights(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]
     return [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy())
             for m in seq if isinstance(m, torch.nn.Linear)]
 
+
+SPLIT_RECEIVERS = 128  # from here the batched pair products run on inference_threads() threads
 
 _FLOATS_BELOW = 22  # one receiver with fewer senders: its pair geometry in plain floats (~4 us a pair;
 # NumPy's ~100 calls on [k]-long arrays take ~85 us whatever k, bench of 2026-12-21)
@@ -91,13 +95,18 @@ class FastNetwork:
         self._heard = np.ones((0, 0), dtype=bool)  # the all-true mask of the last per-agent shape
 
     def __getstate__(self) -> dict:  # the ONNX Runtime sessions do not pickle: rebuilt from the weights
-        return {k: v for k, v in self.__dict__.items() if k not in ("_field", "_aggregation", "_message", "_euler")}
+        return {k: v for k, v in self.__dict__.items()
+                if k not in ("_field", "_aggregation", "_message", "_euler", "_pool", "_pool_pid")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._build_sessions()
 
     def _build_sessions(self) -> None:
+        from commgen_swarm.compute import inference_threads
+
+        self._threads = inference_threads()  # the graphs' and the pair products' (large batches)
+        self._pool, self._pool_pid = None, None
         self._aggregation = None if self.pair_first is None else aggregate_session(
             (self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
             self.pair_first[2])
@@ -159,14 +168,35 @@ class FastNetwork:
         never takes it, and an episode's outcome does not depend on how many receivers share a call)."""
         d = self.message_dim
         w_first, _, _ = self._pair_first_stacked()
+        if self.pair and one_agent and own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
+            geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)[None]
+            return self._aggregate(own, np.concatenate([peers[..., :d], geometry], axis=-1) @ w_first[d:], received)
+        return self._aggregate(own, self._split_receivers(self._pairs_first_layer, own, peers), received)
+
+    def _pairs_first_layer(self, own: np.ndarray, peers: np.ndarray) -> np.ndarray:
+        """own [M, d_m], peers [M, N, d_m] -> the pairs' first layer less the receiver's part
+        [M, N, 2h]: the sender's message and the pair geometry through it (NumPy; the product is
+        one [N, *] x [*, 2h] per receiver, so a receiver's numbers do not depend on M)."""
+        d = self.message_dim
         x = peers[..., :d]
         if self.pair:
-            if one_agent and own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
-                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)[None]
-            else:
-                geometry = pair_geometry(own[:, None, d:], peers[..., d:], self.relay, self.match)
-            x = np.concatenate([x, geometry], axis=-1)
-        return self._aggregate(own, x @ w_first[d:], received)
+            x = np.concatenate([x, pair_geometry(own[:, None, d:], peers[..., d:], self.relay, self.match)], axis=-1)
+        return x @ self._pair_first_stacked()[0][d:]
+
+    def _split_receivers(self, fn, own: np.ndarray, peers: np.ndarray) -> np.ndarray:
+        """fn(own, peers) on :func:`~commgen_swarm.compute.inference_threads` slices of the
+        receivers at once when there are :data:`SPLIT_RECEIVERS` or more (NumPy releases the GIL
+        in its loops and products), else in one call; the same numbers either way, since fn
+        treats every receiver alone."""
+        m, parts = own.shape[0], self._threads
+        if parts < 2 or m < SPLIT_RECEIVERS:
+            return fn(own, peers)
+        if self._pool is None or self._pool_pid != os.getpid():  # none yet, or made before a fork
+            self._pool, self._pool_pid = ThreadPoolExecutor(parts - 1, thread_name_prefix="pairs"), os.getpid()
+        bounds = np.linspace(0, m, parts + 1).astype(int)
+        futures = [self._pool.submit(fn, own[lo:hi], peers[lo:hi]) for lo, hi in zip(bounds[1:-1], bounds[2:])]
+        first = fn(own[:bounds[1]], peers[:bounds[1]])
+        return np.concatenate([first] + [f.result() for f in futures])
 
     def _aggregate(self, own_msg, pre, received):
         """own_msg [M, d_m]; pre [M, N, 2h] the pairs' first layer less the receiver's part;

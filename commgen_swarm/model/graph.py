@@ -11,8 +11,13 @@ modules (nothing written beside them) in a few milliseconds, with the modules' o
 
 A row's result does not depend on how many rows share the call (each row's products and
 normalisation are computed alone), which the batched evaluator's equality tests rely on
-(tests/test_fast_evaluation.py); one intra-op thread, since the callers parallelise over
-processes.
+(tests/test_fast_evaluation.py). A call runs on one thread; a call of
+:data:`PARALLEL_ROWS` rows or more runs on :func:`~commgen_swarm.compute.inference_threads`
+threads when that is more than one (a second session of the same graph whose threads sleep
+between calls instead of spinning: spinning, they fought the caller's own NumPy work and made a
+batched evaluation step 1.5x slower; sleeping, 2 threads made it 1.5x faster at N=4,
+docs/BENCHMARKS.md). ONNX Runtime splits a product over rows and columns, never along the sum,
+so a row's numbers are the same on any number of threads (tested).
 """
 
 from __future__ import annotations
@@ -236,13 +241,28 @@ class Compiled:
     (3-4 us of Python, a tenth of a per-agent decision's graph time); the graphs here are built
     with known names, so the call goes to the session's own ``run`` directly."""
 
-    def __init__(self, model: bytes, output: str) -> None:
+    def __init__(self, model: bytes, output: str, threads: int | None = None) -> None:
+        from commgen_swarm.compute import inference_threads
+
+        self.threads = inference_threads() if threads is None else max(1, int(threads))
         self.session = _session(model)
         self.output = [output]
-        self._run = getattr(self.session, "_sess", self.session).run  # the bound C++ method (ORT 1.x)
+        self._run = _bound_run(self.session)
+        # large calls on several threads: a second session, threads asleep between calls
+        self._run_parallel = _bound_run(_session(model, self.threads)) if self.threads > 1 else self._run
 
     def __call__(self, **feeds: np.ndarray) -> np.ndarray:
-        return self._run(self.output, feeds, None)[0]
+        rows = next(iter(feeds.values())).shape[0]
+        run = self._run_parallel if rows >= PARALLEL_ROWS else self._run
+        return run(self.output, feeds, None)[0]
+
+
+PARALLEL_ROWS = 64  # from here a call goes to the multi-threaded session (below it, waking the
+# second thread cost more than it saved: a step of 8 agents 1.20 -> 1.33 ms with 2 threads)
+
+
+def _bound_run(session):
+    return getattr(session, "_sess", session).run  # the bound C++ method (ORT 1.x)
 
 
 def mlp_session(layers) -> Compiled:
@@ -250,12 +270,14 @@ def mlp_session(layers) -> Compiled:
     return Compiled(_mlp_model(layers), "y")
 
 
-def _session(model: bytes):
+def _session(model: bytes, threads: int = 1):
     import onnxruntime as ort
 
     options = ort.SessionOptions()
-    options.intra_op_num_threads = 1
+    options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
+    if threads > 1:  # the pool's threads sleep between calls rather than spin
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.log_severity_level = 3
     return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
