@@ -87,6 +87,9 @@ class AgentProcess:
         self._rx_ready = threading.Event()
         self._n_rx = 0
         self._act_s = 0.0  # running estimate of the time from window close to action sent
+        self._act_cpu_s = 0.0  # ... and of the CPU time that takes (this thread's)
+        # the agents deciding on this host's cores at once, should every window close together
+        self._host_share = len(spec.agents_on(spec.host_of(index))) / max(1, len(os.sched_getaffinity(0)))
         self._radio_keys = [self.keys.radio(j) for j in range(self.n)]
         self._radio = None  # the radio session, and what is declared on it
         self._radio_pub = self._radio_token = self._radio_all = None
@@ -395,7 +398,8 @@ class AgentProcess:
     def window_deadline(self, m: wire.Obs, t_recv: float) -> float:
         """When the comm window of this tick closes (monotonic): ``comm_window_ms`` after the
         observation arrived, but early enough to act before the world's deadline, less a guard
-        (5 ms + a tenth of the budget) and 1.5 x the time acting takes (a running estimate). The
+        (5 ms + a tenth of the budget) and the larger of 1.5 x the time acting takes (a running
+        estimate) and :meth:`host_decisions_s` (every agent of the host deciding at once). The
         deadline is the world's wall-clock one (exact on one host: it counts the observation's
         time in transit), never later than the budget from arrival (a skewed clock only shortens
         the window). Also subtracting how late timed waits wake up on a loaded machine was tried:
@@ -408,8 +412,15 @@ class AgentProcess:
             if m.deadline is not None:
                 left = min(left, m.deadline - time.time() + (time.monotonic() - t_recv))
             guard = 0.005 + 0.1 * max(m.budget, 0.0)
-            end = min(end, t_recv + left - guard - 1.5 * self._act_s)
+            end = min(end, t_recv + left - guard - max(1.5 * self._act_s, self.host_decisions_s()))
         return end
+
+    def host_decisions_s(self) -> float:
+        """How long this host's cores take to decide for all its agents if their windows close at
+        once (agents on the host / cores x this agent's CPU time per decision, 1.5 x): the window
+        leaves that much before the deadline, so a long window cannot make a crowd late
+        (realtime, ``network.comm_window_ms``)."""
+        return 1.5 * self._host_share * self._act_cpu_s
 
     def _policy_inputs(self, m: wire.Obs) -> np.ndarray:
         """What the adapter reads: the observation [8], and the agent's own shared-frame pose [5]
@@ -436,13 +447,14 @@ class AgentProcess:
             expected = self.peers if m.peers is None else (self.peers & set(m.peers))
             box = self._gather(m.tick, expected, self.window_deadline(m, t_recv))
             heard, received = self._take(box, int(np.asarray(msg).size))
-        t_act = time.monotonic()
+        t_act, cpu_act = time.monotonic(), time.thread_time()
         if m.active:
             state = m.state.to_world_state() if (a.privileged and m.state is not None) else None
             action = np.asarray(a.act(inputs, received, state, heard), dtype=np.float64).reshape(2)
             act_pub.put(wire.encode_act(wire.Act(m.tick, self.index, action)))
-            took = time.monotonic() - t_act
+            took, cpu = time.monotonic() - t_act, time.thread_time() - cpu_act
             self._act_s = took if self.ticks == 0 else max(took, 0.8 * self._act_s + 0.2 * took)
+            self._act_cpu_s = cpu if self.ticks == 0 else 0.8 * self._act_cpu_s + 0.2 * cpu
         if _DEBUG:  # monotonic clock: comparable with the world's lines on one host
             print(f"tick {m.tick} obs_at {t_recv:.4f} budget {m.budget or 0.0:.4f} window {t_act - t_recv:.4f} "
                   f"deadline_in {self.window_deadline(m, t_recv) - t_recv:.4f} heard {len(heard)} "

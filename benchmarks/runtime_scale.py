@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
@@ -230,6 +231,8 @@ def main(argv=None) -> int:
     ap.add_argument("--radio-range-m", type=float, default=None, help="radio range (default: all-to-all)")
     ap.add_argument("--loss", type=float, default=None, help="per-receiver radio loss")
     ap.add_argument("--comm-window-ms", type=float, default=None)
+    ap.add_argument("--runtime-set", action="append", metavar="FIELD=VALUE",
+                    help="set a field of the run's runtime section (repeatable), e.g. radio_idle=false")
     ap.add_argument("--coalesce-ms", type=float, default=None,
                     help="network.coalesce_ms: the relay holds a receiver's burst this long (fewer wake-ups)")
     ap.add_argument("--radio-poll-ms", type=float, default=None,
@@ -261,6 +264,9 @@ def main(argv=None) -> int:
                                  ("comm_window_ms", ns.comm_window_ms), ("coalesce_ms", ns.coalesce_ms))
                if v is not None}
     runtime = {} if ns.radio_poll_ms is None else {"radio_poll_ms": ns.radio_poll_ms}
+    for item in ns.runtime_set or []:  # runtime.<field>=<value>, e.g. radio_idle=false
+        key, _, value = item.partition("=")
+        runtime[key] = yaml.safe_load(value)
     os.environ.setdefault("XDG_CONFIG_HOME", tempfile.mkdtemp())
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -39,3 +39,30 @@ def test_the_ring_follows_a_radio_range(tmp_path):
                      network={"radio_range_m": 3.5, "comm_window_ms": 1000.0})
     out = Launcher(spec, record=False, quiet=True, wall_timeout_s=60).launch().outcome
     assert out["expected_per_tick"] == [6] * 40 and out["heard_per_tick"] == [6] * 40
+
+
+def test_the_comm_window_leaves_the_hosts_agents_time_to_decide(tmp_path):
+    """Realtime: the window closes ``comm_window_ms`` after the observation, or earlier so that
+    every agent of the host could still decide before the deadline if all windows closed at once
+    (agents on the host / cores x 1.5 x this agent's CPU time per decision)."""
+    import os
+
+    import numpy as np
+
+    from commgen_swarm.agents.adapters import EchoAdapter
+    from commgen_swarm.agents.agent_process import AgentProcess
+    from commgen_swarm.runtime import wire
+
+    n = 32
+    spec = make_spec(lanes(n), ["echo"] * n, tmp_path / "run", runtime={"mode": "realtime"})
+    assert spec.network.comm_window_ms == 60.0
+    agent = AgentProcess(spec, 0, adapter=EchoAdapter(0))
+    cores = len(os.sched_getaffinity(0))
+    obs = wire.Obs(0, 0, np.zeros(8), True, budget=0.1)
+    guard = 0.005 + 0.1 * 0.1
+    agent._act_s, agent._act_cpu_s = 0.001, 0.0
+    assert agent.window_deadline(obs, 100.0) == pytest.approx(100.06)  # the window itself
+    agent._act_cpu_s = 0.002  # a crowd's decisions outlast the rest of the tick: the window gives way
+    reserve = 1.5 * n / cores * 0.002
+    assert agent.host_decisions_s() == pytest.approx(reserve)
+    assert agent.window_deadline(obs, 100.0) == pytest.approx(min(100.06, 100.1 - guard - reserve))

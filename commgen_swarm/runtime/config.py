@@ -114,10 +114,13 @@ class NetworkSection(BaseModel):
         description="datagrams shorter than this (handshake, keep-alive) are never dropped",
     )
     comm_window_ms: float = Field(
-        40.0, gt=0.0, le=10000.0,
+        60.0, gt=0.0, le=10000.0,
         description="realtime: how long an agent waits for its peers' messages of a tick (ms, wall "
-        "clock); lockstep counts the window in messages (every peer's message or the relay's "
-        "tombstone of it) and ignores this",
+        "clock, from its observation's arrival; never so long that the host's agents could not "
+        "all decide before the tick's deadline); lockstep counts the window in messages (every "
+        "peer's message or the relay's tombstone of it) and ignores this. 60 ms since 2026-12-22 "
+        "(40 before): observations reach 64 agents on 2 cores over ~22 ms, so a 40 ms window "
+        "closed before the last senders' messages came (docs/RUNTIME_COST.md)",
     )
     lifetime_ms: float | None = Field(
         None, gt=0.0, le=600000.0,
