@@ -13,7 +13,8 @@ Each tick ``t`` (driven by the world's observation on ``obs/<i>``):
    earlier tick is discarded (counted as late), one more than a tick ahead is rejected, and
    messages are never carried over;
 3. it acts on its observation and what it heard (``act/<i>``, reliable) and publishes telemetry
-   (``telemetry/<i>``: plan, peers heard).
+   (``telemetry/<i>``: plan, peers heard); when nothing records (``RunSpec.telemetry_plans``
+   off), the plan-less report rides inside the action instead, one message per tick.
 
 The radio callback (a Zenoh thread) only queues the sample and wakes the main thread once enough
 have arrived to complete the tick; decoding and validation happen on the main thread, lazily (a
@@ -448,10 +449,12 @@ class AgentProcess:
             box = self._gather(m.tick, expected, self.window_deadline(m, t_recv))
             heard, received = self._take(box, int(np.asarray(msg).size))
         t_act, cpu_act = time.monotonic(), time.thread_time()
+        report_in_act = m.active and not self.spec.telemetry_plans  # nothing records: one message, not two
         if m.active:
             state = m.state.to_world_state() if (a.privileged and m.state is not None) else None
             action = np.asarray(a.act(inputs, received, state, heard), dtype=np.float64).reshape(2)
-            act_pub.put(wire.encode_act(wire.Act(m.tick, self.index, action)))
+            report = self._report(m, a, heard, t0, None) if report_in_act else None
+            act_pub.put(wire.encode_act(wire.Act(m.tick, self.index, action, report=report)))
             took, cpu = time.monotonic() - t_act, time.thread_time() - cpu_act
             self._act_s = took if self.ticks == 0 else max(took, 0.8 * self._act_s + 0.2 * took)
             self._act_cpu_s = cpu if self.ticks == 0 else 0.8 * self._act_cpu_s + 0.2 * cpu
@@ -459,12 +462,18 @@ class AgentProcess:
             print(f"tick {m.tick} obs_at {t_recv:.4f} budget {m.budget or 0.0:.4f} window {t_act - t_recv:.4f} "
                   f"deadline_in {self.window_deadline(m, t_recv) - t_recv:.4f} heard {len(heard)} "
                   f"radio_in {self._n_rx} late {self.late_radio} sent {time.monotonic() - t_recv:.4f}", flush=True)
-        plan = a.plan if (m.active and self.spec.telemetry_plans) else None  # only a recorder reads it
-        tel_pub.put(wire.encode_telemetry(wire.Telemetry(
+        if not report_in_act:  # a recorder reads the plan, or a done agent reports what it heard
+            plan = a.plan if (m.active and self.spec.telemetry_plans) else None
+            tel_pub.put(wire.encode_telemetry(self._report(m, a, heard, t0, plan)))
+        self.ticks += 1
+
+    def _report(self, m: wire.Obs, a, heard: list[int], t0: float, plan) -> wire.Telemetry:
+        """This tick's report (telemetry): what was heard, the agent's counters, the tick's compute
+        time so far, and ``plan`` (None: none)."""
+        return wire.Telemetry(
             tick=m.tick, agent=self.index, plan=plan if plan is not None else np.zeros((0, 2)),
             heard=heard, late=self.late_radio, rejected=self.rejected.total,
-            compute_ms=(time.perf_counter() - t0) * 1e3, shielded=getattr(a, "shield_interventions", 0))))
-        self.ticks += 1
+            compute_ms=(time.perf_counter() - t0) * 1e3, shielded=getattr(a, "shield_interventions", 0))
 
 
 def main(argv: list[str] | None = None, adapter=None) -> int:

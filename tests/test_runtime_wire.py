@@ -19,6 +19,9 @@ def _valid() -> dict:
         "obs_ranged": (wire.encode_obs(wire.Obs(3, 1, np.arange(8.0), True, None, budget=0.08, peers=[0, 2])),
                        lambda p: wire.decode_obs(p, N, 1)),
         "act": (wire.encode_act(wire.Act(3, 1, np.array([1.0, 0.1]))), lambda p: wire.decode_act(p, N, 1)),
+        "act_report": (wire.encode_act(wire.Act(3, 1, np.array([1.0, 0.1]),
+                                                report=wire.Telemetry(3, 1, np.zeros((0, 2)), [0, 2], 1, 2, 0.5, 3))),
+                       lambda p: wire.decode_act(p, N, 1)),
         "telemetry": (wire.encode_telemetry(wire.Telemetry(3, 1, np.zeros((4, 2)), [0, 2])),
                       lambda p: wire.decode_telemetry(p, N, 1)),
         "state": (wire.encode_state(wire.State(3, 0.3, z2, z, z2, z2, z + 1, z + 1, np.zeros(N, np.int8), z2,
@@ -82,6 +85,28 @@ def test_agent_id_and_key_must_match():
         wire.decode_act(wire.encode_act(wire.Act(0, 7, np.zeros(2))), N)
     with pytest.raises(wire.WireError):
         wire.Keys.last_index("commgen/r/act/x")
+
+
+def test_an_actions_report_is_the_telemetry_without_its_plan_and_is_checked_as_strictly():
+    report = wire.Telemetry(3, 1, np.zeros((4, 2)), [0, 2, 3], late=1, rejected=2, compute_ms=0.5, shielded=3)
+    back = wire.decode_act(wire.encode_act(wire.Act(3, 1, np.array([1.0, 0.1]), report=report)), N, 1)
+    assert back.tick == 3 and back.action.tolist() == [1.0, 0.1]
+    r = back.report
+    assert (r.tick, r.agent, r.heard, r.late, r.rejected, r.compute_ms, r.shielded) == (3, 1, [0, 2, 3], 1, 2, 0.5, 3)
+    assert r.plan.shape == (0, 2)  # a plan is the recorder's, on the telemetry key
+    assert wire.decode_act(wire.encode_act(wire.Act(3, 1, np.zeros(2))), N, 1).report is None
+
+    def forged(**report):
+        body = {"v": wire.PROTOCOL_VERSION, "t": "act", "tick": 3, "agent": 1,
+                "action": np.zeros(2).astype("<f8").tobytes(), "report": report}
+        return msgpack.packb(body, use_bin_type=True)
+
+    good = {"heard": [0], "late": 0, "rejected": 0, "compute_ms": 0.1, "shielded": 0}
+    wire.decode_act(forged(**good), N, 1)
+    for bad in ({**good, "heard": [9]}, {**good, "heard": list(range(N + 1))}, {**good, "late": -1},
+                {**good, "compute_ms": float("nan")}, {**good, "plan": b""}, {"heard": [0]}):
+        with pytest.raises(wire.WireError):
+            wire.decode_act(forged(**bad), N, 1)
 
 
 def test_ticks_and_counter():

@@ -139,6 +139,8 @@ class WorldProcess:
                                 key_agent=wire.Keys.last_index(sample.key_expr))
             if _DEBUG:  # every action's arrival, on time or not (benchmarks/late_actions.py)
                 print(f"act {m.tick} {m.agent} {t_cb:.5f}", flush=True)
+            if m.report is not None:  # the tick's report rode in the action (late or not): read
+                self._on_telemetry(m.report)  # with the telemetry, which checks its tick
             with self.cond:
                 try:
                     wire.check_tick(m.tick, self.tick, ahead=0)
@@ -154,7 +156,8 @@ class WorldProcess:
             self.rejected.add("act", e)
 
     def _on_telemetry(self, sample) -> None:
-        """Zenoh thread: queue only (see :meth:`_read_telemetry`)."""
+        """Zenoh thread: queue only (see :meth:`_read_telemetry`); ``sample`` a telemetry sample or
+        the report an action carried (:class:`wire.Telemetry`, checked already)."""
         if len(self._telemetry) == self._telemetry.maxlen:
             self.telemetry_dropped += 1  # the oldest goes: counted, so the delivered fraction says so
         self._telemetry.append(sample)
@@ -178,8 +181,9 @@ class WorldProcess:
                 self.rejected.add("telemetry", wire.WireError("internal", type(e).__name__))
 
     def _take_report(self, sample) -> None:
-        m = wire.decode_telemetry(sample.payload.to_bytes(), self.n,
-                                  key_agent=wire.Keys.last_index(sample.key_expr))
+        """One queued report: a telemetry sample, or the decoded report an action carried."""
+        m = sample if isinstance(sample, wire.Telemetry) else wire.decode_telemetry(
+            sample.payload.to_bytes(), self.n, key_agent=wire.Keys.last_index(sample.key_expr))
         if m.tick > self.tick:
             raise wire.WireError("future", f"telemetry tick {m.tick} > {self.tick}")
         hears = self._hears_by_tick.get(m.tick)

@@ -271,8 +271,10 @@ class RunSpec(BaseModel):
     out_dir: str = Field(".", description="folder for outcome.json, trajectory.npz and logs")
     expect_recorder: bool = Field(False, description="the world waits for a recorder before tick 0")
     telemetry_plans: bool = Field(
-        True, description="agents send their action plan in each tick's telemetry (the recorder draws "
-        "it; nothing else reads it): the launcher turns it off for a run that records nothing")
+        True, description="agents send each tick's telemetry (their action plan, which the recorder draws, and "
+        "what they heard) on its own key; off (the launcher's choice for a run that records nothing, "
+        "where only the world reads it) an acting agent sends the plan-less report inside its action "
+        "instead: one message per agent-tick, not two")
     security: bool = Field(
         True, description="per-run credentials and role-based access control on both routers "
         "(docs/SECURITY.md); False only for a debugging session (launch --insecure)")

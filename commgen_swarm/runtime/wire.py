@@ -121,7 +121,7 @@ def limits(n: int = MAX_AGENTS) -> dict[str, int]:
         "end": 256,
         "rejoin": 64 + n * 3,
         "obs": 384 + _state_limit(n) + n * 3,  # 64 of it for the optional pose
-        "act": 128,
+        "act": 256 + n * 3,  # with a report (an agent's heard list) when nothing records
         "telemetry": 512 + MAX_PLAN * 8 + n * 3,
         "radio": 64 + MAX_MESSAGE_DIM * 4 + RADIO_MIN_PAYLOAD,
         "link_stats": 2048 + n * 7 * 9,
@@ -671,17 +671,45 @@ class Act:
     tick: int
     agent: int
     action: np.ndarray
+    report: "Telemetry | None" = None  # the tick's report without a plan, when nothing records
 
 
 def encode_act(m: Act) -> bytes:
-    return _pack("act", {"tick": int(m.tick), "agent": int(m.agent), "action": _bin(m.action, "f8")})
+    body = {"tick": int(m.tick), "agent": int(m.agent), "action": _bin(m.action, "f8")}
+    if m.report is not None:  # one message per agent-tick instead of two (telemetry then only for a recorder)
+        r = m.report
+        body["report"] = {"heard": [int(h) for h in r.heard], "late": int(r.late), "rejected": int(r.rejected),
+                          "compute_ms": float(r.compute_ms), "shielded": int(r.shielded)}
+    return _pack("act", body)
 
 
 def decode_act(payload, n: int, key_agent: int | None = None) -> Act:
-    o = _unpack(payload, "act", {"tick", "agent", "action"})
+    o = _unpack(payload, "act", {"tick", "agent", "action"}, optional={"report"})
     agent = _int(o, "agent", 0, _n(n) - 1)
     _agent_matches(agent, key_agent)
-    return Act(tick=_int(o, "tick", 0, MAX_TICK), agent=agent, action=_arr(o, "action", "f8", (2,)))
+    tick = _int(o, "tick", 0, MAX_TICK)
+    report = _decode_report(o["report"], tick, agent, _n(n)) if "report" in o else None
+    return Act(tick=tick, agent=agent, action=_arr(o, "action", "f8", (2,)), report=report)
+
+
+def _decode_report(r, tick: int, agent: int, n: int) -> "Telemetry":
+    """An action's report: a plan-less :class:`Telemetry` of the action's tick and agent."""
+    if not isinstance(r, dict):
+        raise WireError("field", "report must be a map")
+    required = {"heard", "late", "rejected", "compute_ms", "shielded"}
+    if set(r) != required:
+        raise WireError("field", f"report: fields {sorted(map(str, r))[:6]}, expected {sorted(required)}")
+    return Telemetry(tick=tick, agent=agent, plan=np.zeros((0, 2), np.float32), heard=_heard(r, n),
+                     late=_int(r, "late", 0, MAX_TICK), rejected=_int(r, "rejected", 0, MAX_TICK),
+                     compute_ms=_float(r, "compute_ms", 0.0), shielded=_int(r, "shielded", 0, MAX_TICK))
+
+
+def _heard(o: dict, n: int) -> list[int]:
+    heard = o["heard"]
+    if not isinstance(heard, list) or len(heard) > n:
+        raise WireError("shape", "heard must be a list of at most n ids")
+    _int_list(o, "heard", len(heard), 0, n - 1)
+    return heard
 
 
 @dataclass
@@ -713,12 +741,8 @@ def decode_telemetry(payload, n: int, key_agent: int | None = None) -> Telemetry
     agent = _int(o, "agent", 0, n - 1)
     _agent_matches(agent, key_agent)
     k = _int(o, "plan_len", 0, MAX_PLAN)
-    heard = o["heard"]
-    if not isinstance(heard, list) or len(heard) > n:
-        raise WireError("shape", "heard must be a list of at most n ids")
-    _int_list(o, "heard", len(heard), 0, n - 1)
     return Telemetry(tick=_int(o, "tick", 0, MAX_TICK), agent=agent,
-                     plan=_arr(o, "plan", "f4", (k, 2)), heard=heard,
+                     plan=_arr(o, "plan", "f4", (k, 2)), heard=_heard(o, n),
                      late=_int(o, "late", 0, MAX_TICK), rejected=_int(o, "rejected", 0, MAX_TICK),
                      compute_ms=_float(o, "compute_ms", 0.0),
                      shielded=_int(o, "shielded", 0, MAX_TICK) if "shielded" in o else 0)
