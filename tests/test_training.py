@@ -99,6 +99,21 @@ def test_dagger_relabels_first_actions_and_trains(tmp_path):
     train(tiny_config(tmp_path, steps=5, log_every=5, checkpoint_every=5), data=[data], progress=False)
 
 
+def test_dagger_relabelling_does_not_depend_on_the_workers():
+    """The batches run in worker processes (fork), joined in order: the same dataset as in one process."""
+    pytest.importorskip("gym_collision_avoidance")
+    from _commgen_fixtures import tiny_model
+    from commgen_swarm.training.dagger import relabel
+
+    swarm = SwarmPolicy(tiny_model())
+    kw = dict(episodes=6, seed=5, horizon=TINY.horizon, batch=2, max_steps=4, progress=False,
+              noncooperative_fraction=0.5)
+    one, two = relabel(swarm, workers=1, **kw), relabel(swarm, workers=2, **kw)
+    assert len(one) == len(two) > 0 and sorted(set(one.episode.tolist())) == list(range(6))
+    for key, value in one.arrays().items():
+        np.testing.assert_array_equal(value, two.arrays()[key], err_msg=key)
+
+
 def test_dagger_with_another_expert_labels_with_that_expert():
     from _commgen_fixtures import tiny_model
     from commgen_swarm.policies.orca import ORCAPolicy

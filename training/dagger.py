@@ -48,61 +48,95 @@ def make_expert(name: str, radius_margin: float = 0.0):
 
 def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: int = 50,
             radius_margin: float = 0.0, max_steps: int | None = None, noncooperative_fraction: float = 0.25,
-            progress: bool = True, num_agents: int = 4, dropout: float = 0.0, expert: str = "cadrl") -> SceneDataset:
+            progress: bool = True, num_agents: int = 4, dropout: float = 0.0, expert: str = "cadrl",
+            workers: int = 2) -> SceneDataset:
+    """Roll ``swarm`` (the network alone) on ``episodes`` random cases, ``batch`` episodes stepped
+    together, and label every learner step with the expert's command. The batches are spread over
+    ``workers`` processes of one thread each (the expert decides agent by agent in Python: most of
+    the time); the dataset does not depend on ``workers`` (each batch's cases and noise are keyed
+    on its episodes, and the batches are joined in order)."""
+    import functools
+    import multiprocessing as mp
+
+    from commgen_swarm.compute import set_compute_threads
+
+    if expert not in EXPERTS:
+        raise ValueError(f"unknown expert {expert!r}; choose one of {', '.join(EXPERTS)}")
+    make_expert(expert, radius_margin)  # a bad expert or margin fails here, not in a worker
     spec = CollectSpec(episodes=episodes, seed=seed, horizon=horizon, noncooperative_fraction=noncooperative_fraction,
                        num_agents=num_agents)
-    out = {k: [] for k in FIELDS}
-    expert_name, expert = expert, make_expert(expert, radius_margin)
+    batches = [np.arange(lo, min(lo + batch, episodes)) for lo in range(0, episodes, batch)]
+    task = functools.partial(_relabel_batch, swarm, spec, seed, dropout, expert, radius_margin, max_steps)
     t0 = time.time()
-    for lo in range(0, episodes, batch):
-        ids = np.arange(lo, min(lo + batch, episodes))
-        setups = [episode_setup(spec, int(e)) for e in ids]
-        cases = Cases.concatenate([c for c, _ in setups])
-        names = np.stack([a for _, a in setups])
-        learner_mask = names == "cadrl"  # the learner takes the expert's seats
-        sim = Simulator(cases, spec.sim_config())
-        learner = CommgenPolicy(swarm, seed=seed * 7919 + lo, dropout=dropout)
-        noncoop = NonCooperativePolicy()
-        learner.reset(sim.state, learner_mask, sim.config)
-        expert.reset(sim.state, learner_mask, sim.config)
-        noncoop.reset(sim.state, ~learner_mask, sim.config)
-        steps = np.zeros(len(ids), dtype=np.int32)
-        for _ in range(min(sim.max_steps(), max_steps or 10**9)):
-            if sim.done:
-                break
-            s = sim.state
-            live = ~sim.episode_done
-            obs, gref = sim.observations(), sim.global_reference()
-            state = np.concatenate([s.position, s.heading[..., None], s.velocity, s.radius[..., None],
-                                    s.pref_speed[..., None]], -1)
-            active = s.active.copy()
-            a_learn = learner.act(s, learner_mask)
-            a_exp = sim.config.limits.clip(expert.act(s, learner_mask), s.pref_speed)
-            a_nc = noncoop.act(s, ~learner_mask)
-            sim.step(np.where(learner_mask[..., None], a_learn, a_nc))
-            nxt = sim.observations()
-            labelled = learner_mask & active
-            actions = np.zeros(obs.shape[:2] + (horizon, 2), dtype=np.float32)
-            actions[:, :, 0] = np.where(labelled[..., None], a_exp, 0.0)
-            mask = np.zeros(obs.shape[:2] + (horizon,), dtype=bool)
-            mask[:, :, 0] = labelled
-            rows = np.nonzero(live)[0]
-            for key, val in (("obs", obs), ("next_obs", nxt), ("actions", actions), ("action_mask", mask),
-                             ("global_ref", gref), ("state", state), ("active", active), ("expert", learner_mask)):
-                out[key].append(val[rows])
-            out["episode"].append(ids[rows])
-            out["step"].append(steps[rows])
-            steps += 1
-        if progress:
-            print(f"dagger: {ids[-1] + 1}/{episodes} episodes, {sum(len(x) for x in out['episode'])} scenes, "
-                  f"{time.time() - t0:.0f} s", flush=True)
+    pool = None
+    if workers <= 1 or len(batches) <= 1:
+        results = map(task, batches)
+    else:
+        pool = mp.get_context("fork").Pool(workers, initializer=set_compute_threads, initargs=(1,))
+        results = pool.imap(task, batches)
+    parts, scenes = [], 0
+    try:
+        for ids, part in zip(batches, results):
+            parts.append(part)
+            scenes += len(part["episode"])
+            if progress:
+                print(f"dagger: {ids[-1] + 1}/{episodes} episodes, {scenes} scenes, {time.time() - t0:.0f} s", flush=True)
+    finally:
+        if pool is not None:
+            pool.terminate()
     dtypes = {"action_mask": bool, "active": bool, "expert": bool, "episode": np.int32, "step": np.int32}
-    cat = {k: np.concatenate(v).astype(dtypes.get(k, np.float32)) for k, v in out.items()}
+    cat = {k: np.concatenate([p[k] for p in parts]).astype(dtypes.get(k, np.float32)) for k in FIELDS}
     return SceneDataset(**cat, meta={"labels": "first_action", "generator": "random", "seed": seed,
-                                     "episodes": episodes, "relabel_expert": {"cadrl": "SA-CADRL", "orca": "ORCA", "ga3c": "GA3C-CADRL"}[expert_name],
+                                     "episodes": episodes, "relabel_expert": {"cadrl": "SA-CADRL", "orca": "ORCA", "ga3c": "GA3C-CADRL"}[expert],
                                      "expert_radius_margin": radius_margin,
                                      "noncooperative_fraction": noncooperative_fraction, "num_agents": num_agents,
-                                     "dropout": dropout, "seconds": round(time.time() - t0, 1)})
+                                     "dropout": dropout, "seconds": round(time.time() - t0, 1), "workers": workers})
+
+
+def _relabel_batch(swarm: SwarmPolicy, spec: CollectSpec, seed: int, dropout: float, expert_name: str,
+                   radius_margin: float, max_steps: int | None, ids: np.ndarray) -> dict[str, np.ndarray]:
+    """One batch of episodes ``ids`` rolled to the end: every field of the scenes it visited."""
+    horizon = spec.horizon
+    out = {k: [] for k in FIELDS}
+    expert = make_expert(expert_name, radius_margin)
+    setups = [episode_setup(spec, int(e)) for e in ids]
+    cases = Cases.concatenate([c for c, _ in setups])
+    names = np.stack([a for _, a in setups])
+    learner_mask = names == "cadrl"  # the learner takes the expert's seats
+    sim = Simulator(cases, spec.sim_config())
+    learner = CommgenPolicy(swarm, seed=seed * 7919 + int(ids[0]), dropout=dropout)
+    noncoop = NonCooperativePolicy()
+    learner.reset(sim.state, learner_mask, sim.config)
+    expert.reset(sim.state, learner_mask, sim.config)
+    noncoop.reset(sim.state, ~learner_mask, sim.config)
+    steps = np.zeros(len(ids), dtype=np.int32)
+    for _ in range(min(sim.max_steps(), max_steps or 10**9)):
+        if sim.done:
+            break
+        s = sim.state
+        live = ~sim.episode_done
+        obs, gref = sim.observations(), sim.global_reference()
+        state = np.concatenate([s.position, s.heading[..., None], s.velocity, s.radius[..., None],
+                                s.pref_speed[..., None]], -1)
+        active = s.active.copy()
+        a_learn = learner.act(s, learner_mask)
+        a_exp = sim.config.limits.clip(expert.act(s, learner_mask), s.pref_speed)
+        a_nc = noncoop.act(s, ~learner_mask)
+        sim.step(np.where(learner_mask[..., None], a_learn, a_nc))
+        nxt = sim.observations()
+        labelled = learner_mask & active
+        actions = np.zeros(obs.shape[:2] + (horizon, 2), dtype=np.float32)
+        actions[:, :, 0] = np.where(labelled[..., None], a_exp, 0.0)
+        mask = np.zeros(obs.shape[:2] + (horizon,), dtype=bool)
+        mask[:, :, 0] = labelled
+        rows = np.nonzero(live)[0]
+        for key, val in (("obs", obs), ("next_obs", nxt), ("actions", actions), ("action_mask", mask),
+                         ("global_ref", gref), ("state", state), ("active", active), ("expert", learner_mask)):
+            out[key].append(val[rows])
+        out["episode"].append(ids[rows])
+        out["step"].append(steps[rows])
+        steps += 1
+    return {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--agents", type=int, default=4, help="agents per case")
     parser.add_argument("--dropout", type=float, default=0.0,
                         help="fraction of each episode's timesteps without messages while the learner drives")
+    parser.add_argument("--workers", type=int, default=2, help="processes the batches are spread over")
     args = parser.parse_args(argv)
     if args.agents < 2 or not 0.0 <= args.dropout <= 1.0:
         parser.error("--agents must be >= 2 and --dropout in [0, 1]")
@@ -131,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     data = relabel(swarm, args.episodes, args.seed, swarm.horizon, batch=args.batch,
                    radius_margin=args.expert_radius_margin, max_steps=args.max_steps,
                    noncooperative_fraction=args.noncooperative_fraction, num_agents=args.agents,
-                   dropout=args.dropout, expert=args.expert)
+                   dropout=args.dropout, expert=args.expert, workers=args.workers)
     save_dataset(data, args.out)
     print(f"wrote {args.out}: {len(data)} scenes")
     return 0
