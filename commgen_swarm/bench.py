@@ -188,7 +188,7 @@ def training_throughput(steps: int = 30, threads: int = 2, batch_scenes: int = 1
     from commgen_swarm.dataset import SceneDataset
     from commgen_swarm.model.network import CommGenModel
     from commgen_swarm.training.config import TrainConfig
-    from commgen_swarm.training.train import SceneTensors, compute_losses, fit_normalizer
+    from commgen_swarm.training.train import SceneTensors, adamw, compute_losses, fit_normalizer
 
     set_compute_threads(threads)
     rng = np.random.default_rng(seed)
@@ -204,7 +204,7 @@ def training_throughput(steps: int = 30, threads: int = 2, batch_scenes: int = 1
     scenes = SceneTensors([data])
     model = CommGenModel(config.model)
     fit_normalizer(model, scenes)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    optimizer = adamw(model.parameters(), lr=1e-4)
     generator = torch.Generator().manual_seed(seed)
 
     def one_step() -> None:

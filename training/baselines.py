@@ -32,7 +32,7 @@ from safetensors.torch import load_file, save_file
 
 from commgen_swarm.policies.bc import BCConfig, BCModel, BCPolicy, check_agent_count, save_bc
 from commgen_swarm.training.config import RunConfig
-from commgen_swarm.training.train import SceneTensors, fit_normalizer, learning_rate, publish_latest, start_run
+from commgen_swarm.training.train import SceneTensors, adamw, fit_normalizer, learning_rate, publish_latest, start_run
 
 
 class BaselineTrainConfig(RunConfig):
@@ -138,7 +138,7 @@ def train_baseline(config: BaselineTrainConfig, data=None, progress: bool = True
     scenes = SceneTensors(data, device)
     model = BCModel(config.model).to(device)
     fit_normalizer(model, scenes)  # the main model's normaliser, fitted on the same rows
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    optimizer = adamw(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator(device=device)
     generator.manual_seed(config.seed)
     start, latest = 0, out / "latest"

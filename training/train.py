@@ -427,6 +427,13 @@ def learning_rate(config: TrainConfig, step: int) -> float:
     return config.lr * (floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
 
+def adamw(params, lr: float, weight_decay: float = 0.01) -> torch.optim.AdamW:
+    """The optimiser of every training loop here: AdamW in its fused kernel (one pass over all
+    parameters; the default loops over them in Python: 4.5-4.9 -> 1.3-1.5 ms of a ~50 ms step on 2
+    cores, docs/BENCHMARKS.md). The same update up to float rounding."""
+    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
+
+
 def start_run(config: RunConfig) -> tuple[Path, str]:
     """Threads, seeds and device of a run; creates ``output_dir`` with ``train_config.json`` in it.
     Returns (output folder, device)."""
@@ -466,7 +473,7 @@ def train(config: TrainConfig, data=None, progress: bool = True) -> dict:
     if config.distill_guidance is not None:  # the teacher: init_checkpoint's weights, frozen
         teacher = copy.deepcopy(model).eval().requires_grad_(False)
     trained = model.velocity_field.parameters() if teacher is not None else model.parameters()
-    optimizer = torch.optim.AdamW(trained, lr=config.lr, weight_decay=config.weight_decay)
+    optimizer = adamw(trained, lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator(device=device)
     generator.manual_seed(config.seed)
     average = WeightAverage(model, config.ema_decay) if config.ema_decay > 0 else None
