@@ -11,7 +11,8 @@ below, all under one per-run prefix, so two runs on one host never cross-talk::
     commgen/<run_id>/world/rejoin        Rejoin      world -> agents     start-up: these agents reopen their radio session
     commgen/<run_id>/obs/<i>             Obs         world -> agent i    every tick (reliable; privileged state for experts)
     commgen/<run_id>/act/<i>             Act         agent i -> world    every tick the agent is active (reliable)
-    commgen/<run_id>/telemetry/<i>       Telemetry   agent i -> recorder every tick (plan, peers heard)
+    commgen/<run_id>/telemetry/<i>       Telemetry   agent i -> recorder every tick (plan, peers heard; with no
+                                                     recorder only a done agent's: the rest rides in Act)
     commgen/<run_id>/radio/<i>           Radio       agent i -> agents   every tick (RADIO PLANE: lossy UDP relay)
     commgen/<run_id>/radio_stats         LinkStats   relay -> recorder   ~5 Hz, cumulative per-link counters
     commgen/<run_id>/ctrl/radio          RadioControl operator -> relay  change the loss model while running
@@ -46,7 +47,8 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
                [near:[int]] (... and the peers to subscribe to: within the listen range)
     Privileged position:f8[N,2] heading:f8[N] velocity:f8[N,2] prev_velocity:f8[N,2] goal:f8[N,2]
                radius:f8[N] pref_speed:f8[N] status:i1[N] last_action:f8[N,2] step:int time:float
-    Act        tick:int agent:int action:f8[2]
+    Act        tick:int agent:int action:f8[2] [report: {heard:[int] late:int rejected:int
+               compute_ms:float shielded:int}] (the tick's Telemetry without its plan)
     Telemetry  tick:int agent:int plan:f4[K,2] (K = plan_len, 0..MAX_PLAN) plan_len:int
                heard:[int] (peers whose tick message arrived in the window) late:int
                rejected:int (cumulative) compute_ms:float [shielded:int] (cumulative: commands the
