@@ -87,3 +87,25 @@ def test_the_paper_checkpoint_is_the_paper_method_and_its_raw_space_beats_the_pl
     raw = _success(cases, shield=False, checkpoint="checkpoints/commgen-paper")
     plan = _success(cases, shield=False, checkpoint="checkpoints/commgen-paper-plan")
     assert raw >= plan + 0.1
+
+
+def test_the_distilled_checkpoint_solves_the_swap_in_one_field_row():
+    """checkpoints/commgen-distilled: clear 3's guided decision in one field evaluation (w = 1);
+    these 20 draws of the swap: all solved, alone and behind the filter."""
+    from commgen_swarm.model.policy import SwarmPolicy
+
+    checkpoint = "checkpoints/commgen-distilled"
+    assert SwarmPolicy.from_pretrained(checkpoint).inference.guidance_weight == 1.0
+    cases = load_scenario("scenarios/diagonal_swap_4.yaml").build_cases(episodes=20)
+    assert _success(cases, shield=False, checkpoint=checkpoint) >= 0.95
+    assert _success(cases, shield=True, checkpoint=checkpoint) == 1.0
+
+
+@pytest.mark.slow
+def test_the_distilled_checkpoints_messages_still_matter():
+    # its unconditioned branch is clear 3's: these cases .988 with the messages, .829 without
+    cases = generate("random", 8, 30, 4243)
+    checkpoint = "checkpoints/commgen-distilled"
+    with_messages = _success(cases, shield=False, checkpoint=checkpoint)
+    assert with_messages >= 0.95
+    assert with_messages - _success(cases, shield=False, checkpoint=checkpoint, guidance_weight=0.0) >= 0.15

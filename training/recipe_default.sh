@@ -138,8 +138,12 @@ echo "done: runs/clear3-silent6/final (ship it: python -m commgen_swarm.training
 # the other fine-tunes of clear 1 on the same round (tried, not shipped; docs/POLICY.md): without the silent
 # clearance (stage8_clear3.yaml), with the look-ahead (stage8_clear3_hold.yaml), silent weight 3 and 10
 # (stage8_clear3_silent3.yaml, stage8_clear3_silent.yaml)
-# guidance distillation of clear 3 (2026-12-22, not shipped: level quality, 1.1-1.6x batched evaluation; docs/POLICY.md):
-#   train training/configs/distill_clear3.yaml runs/distill-clear3-6k    (--set steps=3000 for the 3,000-step row)
+# checkpoints/commgen-distilled (2026-12-22, beyond the paper, not the default): clear 3's guided decision
+# distilled into one field evaluation (run at w = 1; level quality, 1.1-1.6x batched evaluation; its card).
+# It trains on the 4-agent demonstrations and the round above (dagger_c1_*; clear 1 was runs/clearance/ns05)
+train training/configs/distill_clear3.yaml runs/distill-clear3-6k   # (--set steps=3000 for the 3,000-step row)
+echo "done: runs/distill-clear3-6k/final (ship it as it is: cp runs/distill-clear3-6k/final/{config.json,model.safetensors} checkpoints/commgen-distilled/)"
+# other distillations tried (not shipped; docs/POLICY.md):
 #   train training/configs/distill_clear3_shield.yaml runs/distill-shield    (the filter distilled in too)
 #   train training/configs/distill_clear3_shield_heard.yaml runs/distill-shield-heard
 # and from clear 3 (2026-12-22, not shipped): arrived senders left out in training too (stage8_clear4_ia.yaml,
