@@ -418,10 +418,11 @@ class AgentProcess:
 
     def host_decisions_s(self) -> float:
         """How long this host's cores take to decide for all its agents if their windows close at
-        once (agents on the host / cores x this agent's CPU time per decision, 1.5 x): the window
-        leaves that much before the deadline, so a long window cannot make a crowd late
-        (realtime, ``network.comm_window_ms``)."""
-        return 1.5 * self._host_share * self._act_cpu_s
+        once (agents on the host / cores x this agent's CPU time per decision): the window leaves
+        that much before the deadline, so a long window cannot make a crowd late (realtime,
+        ``network.comm_window_ms``; 1.5 x this left 64 agents with a 10 m range .83-.87 delivered,
+        1.0 x .92-.96 with no late action, docs/RUNTIME_COST.md)."""
+        return self._host_share * self._act_cpu_s
 
     def _policy_inputs(self, m: wire.Obs) -> np.ndarray:
         """What the adapter reads: the observation [8], and the agent's own shared-frame pose [5]

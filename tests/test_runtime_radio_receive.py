@@ -44,7 +44,7 @@ def test_the_ring_follows_a_radio_range(tmp_path):
 def test_the_comm_window_leaves_the_hosts_agents_time_to_decide(tmp_path):
     """Realtime: the window closes ``comm_window_ms`` after the observation, or earlier so that
     every agent of the host could still decide before the deadline if all windows closed at once
-    (agents on the host / cores x 1.5 x this agent's CPU time per decision)."""
+    (agents on the host / cores x this agent's CPU time per decision)."""
     import os
 
     import numpy as np
@@ -62,7 +62,7 @@ def test_the_comm_window_leaves_the_hosts_agents_time_to_decide(tmp_path):
     guard = 0.005 + 0.1 * 0.1
     agent._act_s, agent._act_cpu_s = 0.001, 0.0
     assert agent.window_deadline(obs, 100.0) == pytest.approx(100.06)  # the window itself
-    agent._act_cpu_s = 0.002  # a crowd's decisions outlast the rest of the tick: the window gives way
-    reserve = 1.5 * n / cores * 0.002
+    agent._act_cpu_s = 0.003  # a crowd's decisions outlast the rest of the tick: the window gives way
+    reserve = n / cores * 0.003
     assert agent.host_decisions_s() == pytest.approx(reserve)
     assert agent.window_deadline(obs, 100.0) == pytest.approx(min(100.06, 100.1 - guard - reserve))
