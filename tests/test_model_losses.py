@@ -126,6 +126,29 @@ def test_plan_clearance_extrapolates_the_others_at_their_velocity():
     assert _clearance(1.0, 0.0, leaving) == 0  # runs after an agent that runs faster
 
 
+def test_plan_clearance_asks_more_of_the_plan_against_wary_partners():
+    from commgen_swarm.model.losses import plan_clearance_loss
+    # standing still 0.5 m apart: clear of 0.45 m, not of 0.2 + 0.2 + 0.2
+    pose = _pose([[0.0, 0.0], [0.5, 0.0]], [[0.0, 0.0], [0.0, 0.0]])
+    args = (torch.zeros(1, 2, 8), torch.zeros(1, 2, 8), pose, torch.tensor([[(5.0, 0.0), (-5.0, 0.0)]]),
+            torch.full((1, 2), 0.2), torch.tensor([[True, False]]))
+    plain = plan_clearance_loss(*args, dt=0.1, margin=0.05)
+    wary = torch.tensor([[False, True]])
+    wider = plan_clearance_loss(*args, dt=0.1, margin=0.05, wary=wary, wary_margin=0.2)
+    assert plain == 0 and wider > 0
+    assert torch.isclose(wider, torch.tensor((0.6 - 0.5) ** 2))
+    heavier = plan_clearance_loss(*args, dt=0.1, margin=0.05, wary=wary, wary_margin=0.2, wary_weight=3.0)
+    assert torch.isclose(heavier, 3 * wider)
+    # the learner itself being marked changes nothing: only partners are judged by it
+    assert plan_clearance_loss(*args, dt=0.1, margin=0.05, wary=torch.tensor([[True, False]]),
+                               wary_margin=0.2) == 0
+    # a heading into the partner costs the same with no wary partner as before the option existed
+    into = (torch.full((1, 2, 8), 1.0),) + args[1:]
+    assert torch.equal(plan_clearance_loss(*into, dt=0.1, margin=0.05),
+                       plan_clearance_loss(*into, dt=0.1, margin=0.05, wary=torch.tensor([[False, False]]),
+                                           wary_margin=0.2, wary_weight=3.0))
+
+
 def test_plan_clearance_gradient_slows_or_turns_the_plan():
     from commgen_swarm.model.losses import plan_clearance_loss
     pose = _pose([[0.0, 0.0], [0.5, 0.0]], [[0.0, 0.0], [0.0, 0.0]])

@@ -72,6 +72,12 @@ class TrainConfig(RunConfig):
                                            "loss on the decision each agent would take hearing nothing (the "
                                            "unconditioned field's, from the same noise), whatever it heard: "
                                            "keeps the no-message behaviour safe. Needs clearance_weight > 0")
+    clearance_noncoop_weight: float = Field(1.0, ge=1.0, description="beyond the paper: the plan-clearance "
+                                            "penalty against non-cooperative partners (who do keep their "
+                                            "velocity) is multiplied by this (1: as against any agent)")
+    clearance_noncoop_margin: float | None = Field(None, ge=0.0, description="clearance beyond the two radii "
+                                                   "asked for against non-cooperative partners (m; None: "
+                                                   "clearance_margin)")
     clearance_hold_steps: int = Field(0, ge=0, le=64, description="the plan-clearance loss walks the plan's "
                                       "last command on for this many more steps (a look-ahead beyond the "
                                       "plan's K; 0: the plan only)")

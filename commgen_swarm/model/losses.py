@@ -114,7 +114,9 @@ def guidance_distillation_loss(student: VelocityField, teacher: VelocityField, n
 
 
 def plan_clearance_loss(speeds: torch.Tensor, headings: torch.Tensor, pose: torch.Tensor, goals: torch.Tensor,
-                        radii: torch.Tensor, learner: torch.Tensor, dt: float, margin: float) -> torch.Tensor:
+                        radii: torch.Tensor, learner: torch.Tensor, dt: float, margin: float,
+                        wary: torch.Tensor | None = None, wary_weight: float = 1.0,
+                        wary_margin: float | None = None) -> torch.Tensor:
     """Beyond the paper: how deep the plans of the learners cut into the other agents' discs
     when those keep their velocity (the safety filter's test, as a loss on the plan itself).
 
@@ -123,7 +125,11 @@ def plan_clearance_loss(speeds: torch.Tensor, headings: torch.Tensor, pose: torc
     [B, N, 5] world frame ``[p_x, p_y, heading, v_x, v_y]``; goals [B, N, 2]; radii [B, N];
     learner [B, N] bool (whose plans are judged). Each learner i walks its plan from p_i; every
     other agent j moves on at its velocity; the penalty is ``relu(r_i + r_j + margin - |x_ik -
-    y_jk|)^2`` summed over j, averaged over the K steps and the learners."""
+    y_jk|)^2`` summed over j, averaged over the K steps and the learners.
+
+    ``wary`` [B, N] bool marks partners to keep further from (``TrainConfig.clearance_noncoop_*``:
+    the non-cooperative agents, who do keep their velocity): against them the margin is
+    ``wary_margin`` (None: ``margin``) and the penalty is multiplied by ``wary_weight``."""
     goal_dir = torch.atan2(goals[..., 1] - pose[..., 1], goals[..., 0] - pose[..., 0])   # [B, N]
     angle = goal_dir[..., None] + headings                                               # [B, N, K]
     steps = torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1) * (speeds * dt)[..., None]
@@ -131,8 +137,13 @@ def plan_clearance_loss(speeds: torch.Tensor, headings: torch.Tensor, pose: torc
     k = torch.arange(1, speeds.shape[-1] + 1, device=speeds.device, dtype=speeds.dtype) * dt
     others = pose[..., None, :2] + k[:, None] * pose[..., None, 3:5]                    # [B, N, K, 2]
     gap = (own[:, :, None] - others[:, None]).norm(dim=-1)                              # [B, i, j, K]
-    reach = (radii[:, :, None] + radii[:, None, :] + margin)[..., None]
-    depth = torch.relu(reach - gap) ** 2
+    partner_margin = torch.full_like(radii, margin)                                      # [B, N] (j)
+    partner_weight = torch.ones_like(radii)
+    if wary is not None:
+        partner_margin = torch.where(wary, margin if wary_margin is None else wary_margin, partner_margin)
+        partner_weight = torch.where(wary, torch.full_like(radii, wary_weight), partner_weight)
+    reach = (radii[:, :, None] + radii[:, None, :] + partner_margin[:, None, :])[..., None]
+    depth = torch.relu(reach - gap) ** 2 * partner_weight[:, None, :, None]
     n = radii.shape[1]
     depth = depth * (~torch.eye(n, dtype=torch.bool, device=radii.device))[None, :, :, None]
     per_agent = depth.sum(dim=2).mean(dim=-1)                                            # [B, N]
