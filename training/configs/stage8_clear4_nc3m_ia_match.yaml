@@ -1,0 +1,32 @@
+# stage8_clear4_nc3m_ia.yaml with the neighbour match (its 2 columns grown at zero from clear 3): a receiver can tell its
+# observed neighbour is silent, which the clearance against non-cooperative partners now rewards
+#   commgen-swarm train training/configs/stage8_clear4_nc3m_ia_match.yaml
+data: [data/cadrl_4agents_margin010, data/dagger_c1_n4nc, data/dagger_c1_n8, data/dagger_c1_n16, data/dagger_c1_n4drop]
+data_weights: [0.3, 0.3, 0.15, 0.15, 0.1]
+init_checkpoint: runs/clear3-match-init  # python -m commgen_swarm.training.pose_init checkpoints/commgen-default runs/clear3-match-init --match
+output_dir: runs/clear4-nc3m-ia-match
+model: {horizon: 8, message_dim: 32, comm_dim: 64, comm_hidden: 128, pair_geometry: true, message_pose: true, neighbour_match: true,
+  field_hidden: 256, field_layers: 2}
+inference: {euler_steps: 1, guidance_weight: 2.0, noise_scale: 0.5, refine_without_messages: true, message_hold: 20,
+  ignore_arrived: 0.2}
+ignore_arrived: 0.2
+lambda_1: 0.5
+lambda_2: 0.5
+link_dropout: 0.0
+clearance_weight: 20.0
+clearance_silent_weight: 6.0
+clearance_margin: 0.05
+clearance_noncoop_weight: 3.0
+clearance_noncoop_margin: 0.2
+lr: 0.0003
+batch_scenes: 128
+steps: 1000
+warmup_steps: 100
+eval_every: 0
+checkpoint_every: 1000
+eval_agent_counts: [4, 8]
+eval_episodes: 40
+seed: 15
+device: cpu
+num_threads: 2
+ema_decay: 0.999
