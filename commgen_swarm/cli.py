@@ -138,12 +138,21 @@ def _shield_options(args) -> bool | dict | None:
     (the defaults) or ShieldConfig fields."""
     fields = {"horizon_s": args.shield_horizon, "margin": args.shield_margin,
               "neighbour_radius": args.shield_radius, "messages": args.shield_messages,
-              "goal_tolerance": args.shield_goal_tolerance}
+              "goal_tolerance": args.shield_goal_tolerance, "silent_horizon_s": args.shield_silent_horizon,
+              "silent_margin": args.shield_silent_margin}
     given = {k: v for k, v in fields.items() if v is not None}
     if given and args.shield is False:
         raise SystemExit("--shield-horizon/--shield-margin/--shield-radius/--shield-messages/"
-                         "--shield-goal-tolerance contradict --no-shield")
+                         "--shield-goal-tolerance/--shield-silent-* contradict --no-shield")
     if given:
+        from pydantic import ValidationError
+
+        from commgen_swarm.shield import ShieldConfig
+        try:
+            ShieldConfig(**given)
+        except ValidationError as exc:  # one line per problem, not a traceback
+            raise SystemExit("eval: bad --shield-* options: " + "; ".join(
+                f"{'.'.join(map(str, e['loc'])) or 'shield'}: {e['msg']}" for e in exc.errors())) from None
         return given
     return None if args.shield is None else bool(args.shield)
 
@@ -368,6 +377,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shield: also keep clear of the agents heard this step (senders) and of the neighbours "
                    "they observe (seen), placed by the poses their messages carry (default off: the observed "
                    "neighbour only)")
+    p.add_argument("--shield-silent-horizon", type=float, default=None,
+                   help="shield with messages: look-ahead against an observed neighbour no sender heard this step "
+                   "places (s; default: --shield-horizon)")
+    p.add_argument("--shield-silent-margin", type=float, default=None,
+                   help="shield with messages: clearance from such a silent neighbour (m; default: --shield-margin)")
     p.add_argument("--shield-goal-tolerance", type=float, default=None,
                    help="shield: end each candidate's look-ahead where it reaches the agent's goal within this "
                    "distance (m; the task's is 0.2: an arrived agent stops; default: the whole look-ahead)")

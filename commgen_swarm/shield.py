@@ -19,6 +19,10 @@ sender observes (its observation's neighbour block, placed by the sender's pose;
 taken as ``neighbour_radius``), so a silent agent one peer sees is avoided by all who hear that
 peer. Only what was heard this step counts (a held message's pose is old). Messages are the
 learned network's wire format ``[M(o_j) (d), o_j (8), pose_j (5)]``: :func:`message_obstacles`.
+With messages on, ``silent_horizon_s`` / ``silent_margin`` give the observed neighbour its own
+look-ahead and clearance when no sender heard this step stands where it is
+(:func:`silent_neighbour`) and it moves (``silent_min_speed``): an agent that does not talk is one
+that may not yield.
 
 What the observation gives (ego frame, :mod:`commgen_swarm.observation`): the neighbour's relative
 position ``p`` and relative velocity ``v_j - v_i``. The agent's own velocity ``v_i`` is its last
@@ -39,7 +43,7 @@ import math
 import numpy as np
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from commgen_swarm.agent_model import AgentLimits
 from commgen_swarm.observation import NO_NEIGHBOUR
@@ -65,6 +69,24 @@ class ShieldConfig(BaseModel):
     messages: Literal["off", "senders", "seen"] = Field(
         "off", description="also test against the agents heard this step ('senders', at the pose their "
         "messages carry) and the neighbours those agents observe ('seen'); needs a message_pose checkpoint")
+
+    silent_horizon_s: float | None = Field(
+        None, gt=0.0, description="with messages: the look-ahead against an observed neighbour that no "
+        "message heard this step places (a silent agent: non-cooperative, or its message lost) (s; None: "
+        "horizon_s)")
+    silent_margin: float | None = Field(None, ge=0.0, description="with messages: the clearance kept from "
+                                        "such a silent neighbour (m; None: margin)")
+    silent_min_speed: float = Field(0.05, ge=0.0, description="a silent neighbour slower than this (m/s; an "
+                                    "arrived agent standing) gets the usual look-ahead and clearance")
+    silent_match: float = Field(0.2, gt=0.0, description="a heard sender within this distance of the observed "
+                                "neighbour is taken to be it (m)")
+
+    @model_validator(mode="after")
+    def _silent_needs_messages(self) -> "ShieldConfig":
+        if (self.silent_horizon_s is not None or self.silent_margin is not None) and self.messages == "off":
+            raise ValueError("silent_horizon_s / silent_margin tell a silent neighbour from the senders heard: "
+                             "set messages to 'senders' or 'seen'")
+        return self
 
     @field_validator("speed_fractions")
     @classmethod
@@ -187,13 +209,13 @@ def _room(p: np.ndarray, v: np.ndarray, reach: np.ndarray, valid: np.ndarray, v_
     """The collision test of every candidate against J discs: p [M, J, 2] their positions relative
     to the agent, v [M, J, 2] their velocities, reach [M, J] radii sum + margin, valid [M, J]
     (False: no disc there); v_cand [M, C, 2] the candidates' velocities, all in the agent's ego
-    frame; horizon a float or [M, C] (each candidate's look-ahead) -> (safe [M, C] bool: safe from
+    frame; horizon a float, [M, C] (each candidate's look-ahead) or [M, J, C] (per disc too) -> (safe [M, C] bool: safe from
     every disc, room [M, C]: the smallest closest approach minus reach over the discs, +inf with none)."""
     w = v[:, :, None, :] - v_cand[:, None, :, :]                           # [M, J, C, 2]
     pj = p[:, :, None, :]
     pw = np.sum(pj * w, axis=-1)                                           # [M, J, C]
     horizon = np.asarray(horizon, dtype=np.float64)
-    horizon = horizon[:, None, :] if horizon.ndim == 2 else horizon
+    horizon = horizon[:, None, :] if horizon.ndim == 2 else horizon        # [M, C], or [M, J, C] per disc
     t = np.clip(-pw / np.maximum(np.sum(w * w, axis=-1), 1e-12), 0.0, horizon)
     approach = np.linalg.norm(pj + w * t[..., None], axis=-1)
     inside = (np.linalg.norm(p, axis=-1) < reach)[..., None]               # [M, J, 1]
@@ -225,7 +247,16 @@ def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarra
     reach = obs[:, 3, None] + radius + config.margin                       # [M, J]
     cand = candidate_commands(obs, commands, limits, config)               # [M, C, 2]
     v_cand = command_velocity(obs, cand)                                   # [M, C, 2]
-    horizon = np.minimum(config.horizon_s, arrival_time(obs[:, 0], v_cand, config.goal_tolerance))
+    arrival = arrival_time(obs[:, 0], v_cand, config.goal_tolerance)       # [M, C]
+    horizon = np.minimum(config.horizon_s, arrival)
+    if others is not None and (config.silent_horizon_s is not None or config.silent_margin is not None):
+        silent = silent_neighbour(obs, others, config) & (np.linalg.norm(v[:, 0], axis=-1) >= config.silent_min_speed)
+        if config.silent_margin is not None:
+            reach[:, 0] += np.where(silent, config.silent_margin - config.margin, 0.0)
+        if config.silent_horizon_s is not None:
+            per_disc = np.broadcast_to(horizon[:, None, :], (len(obs), p.shape[1], horizon.shape[1])).copy()
+            per_disc[:, 0] = np.where(silent[:, None], np.minimum(config.silent_horizon_s, arrival), horizon)
+            horizon = per_disc                                             # [M, J, C]
     safe, room = _room(p, v, reach, valid, v_cand, horizon)
     if safe[:, 0].all():
         return commands.copy(), np.zeros(len(obs), dtype=bool)
@@ -236,6 +267,18 @@ def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarra
     chosen = cand[np.arange(len(obs)), best]
     out = np.where(replaced[:, None], chosen, commands)
     return out, replaced
+
+
+def silent_neighbour(obs: np.ndarray, others: tuple[np.ndarray, ...], config: ShieldConfig) -> np.ndarray:
+    """Whether each agent's observed neighbour is silent: no sender heard this step stands within
+    ``config.silent_match`` of it. obs [M, 8]; others :func:`message_obstacles`' discs (the senders
+    first: with "seen" the second half are the neighbours they observe, who need not talk) -> [M] bool
+    (False with no neighbour in view)."""
+    p, _, _, valid = others
+    senders = p.shape[1] // 2 if config.messages == "seen" else p.shape[1]
+    gap = np.linalg.norm(p[:, :senders] - obs[:, None, 4:6], axis=-1)     # [M, J]
+    heard_there = np.any(valid[:, :senders] & (gap < config.silent_match), axis=1)
+    return ~_alone(obs) & ~heard_there
 
 
 def _to_ego(vectors: np.ndarray, angle: np.ndarray) -> np.ndarray:

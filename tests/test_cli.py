@@ -115,6 +115,12 @@ def test_eval_shield_flags_become_the_filter_setting():
     assert setting("--shield-goal-tolerance", "0.2") == {"goal_tolerance": 0.2}
     with pytest.raises(SystemExit, match="contradict --no-shield"):
         setting("--no-shield", "--shield-messages", "senders")
+    assert setting("--shield-messages", "senders", "--shield-silent-horizon", "1.5", "--shield-silent-margin",
+                   "0.4") == {"messages": "senders", "silent_horizon_s": 1.5, "silent_margin": 0.4}
+    with pytest.raises(SystemExit, match="bad --shield-\\* options: .*set messages to 'senders' or 'seen'"):
+        setting("--shield-silent-margin", "0.4")  # a silent neighbour is told apart by the messages
+    with pytest.raises(SystemExit, match="horizon_s: Input should be greater than 0"):
+        setting("--shield-horizon", "-1")
 
 
 def test_eval_ignore_arrived_takes_a_distance_or_off(capsys):

@@ -94,3 +94,4 @@ def test_ignore_arrived_reaches_the_runtime_and_the_harness_alike():
         Scenario(generator={"name": "random", "num_agents": 4}, ignore_arrived=-0.1)
     shipped = load_scenario("scenarios/random_8_noncoop_2.yaml").commgen_options()
     assert shipped["ignore_arrived"] == 0.2 and shipped["shield"]["messages"] == "senders"
+    assert (shipped["shield"]["silent_horizon_s"], shipped["shield"]["silent_margin"]) == (1.5, 0.4)

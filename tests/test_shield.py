@@ -272,3 +272,70 @@ def test_the_messages_option_needs_a_checkpoint_whose_messages_carry_the_pose():
         SwarmPolicy(tiny_model(), InferenceConfig(shield={"messages": "senders"}))
     with pytest.raises(ValueError, match="sends no messages"):
         ShieldedPolicy(NonCooperativePolicy(), ShieldConfig(messages="seen"))
+
+
+def _passing_scene(neighbour_at, neighbour_vel):
+    """Agent 0 at the origin drives east at 1 m/s to its goal; agent 1 (its observed neighbour) is
+    at ``neighbour_at`` moving at ``neighbour_vel``; agent 2 talks from 6 m away. Returns (inputs
+    [3, 13], messages [3, 8 + 13])."""
+    from commgen_swarm.observation import shared_pose
+
+    pos = np.array([[0.0, 0.0], neighbour_at, [0.0, -6.0]])
+    vel = np.array([[1.0, 0.0], neighbour_vel, [0.0, 0.0]])
+    heading = np.array([0.0, math.atan2(neighbour_vel[1], neighbour_vel[0]) if any(neighbour_vel) else 0.0,
+                        math.pi / 2])
+    goal = np.array([[8.0, 0.0], [-8.0, 0.8], [0.0, 6.0]])
+    radii, speeds = np.full(3, 0.3), np.ones(3)
+    inputs = np.concatenate([local_observations(pos, vel, heading, goal, radii, speeds),
+                             shared_pose(pos, heading, vel)], -1)
+    return inputs, np.concatenate([np.zeros((3, 8)), inputs], -1).astype(np.float32)
+
+
+def _replaced(inputs, messages, heard, config):
+    from commgen_swarm.shield import message_obstacles
+
+    others = message_obstacles(inputs[:1], messages[None], np.array([heard]), 8, config)
+    _, replaced = shield_commands(inputs[:1, :8], np.array([[1.0, 0.0]]), np.array([1.0]), LIMITS, config, others)
+    return bool(replaced[0])
+
+
+def test_a_silent_neighbour_gets_its_own_look_ahead_and_clearance():
+    from commgen_swarm.shield import message_obstacles, silent_neighbour
+
+    # agent 1 comes the other way 0.8 m to the side: nearest at t = 1.5 s, 0.8 m apart (centres),
+    # 1.28 m after 1 s: clear of 0.3 + 0.3 + 0.05 at all times, of 0.3 + 0.3 + 0.4 only within 1 s
+    inputs, messages = _passing_scene([3.0, 0.8], [-1.0, 0.0])
+    plain = ShieldConfig(messages="senders")
+    wary = ShieldConfig(messages="senders", silent_horizon_s=1.5, silent_margin=0.4)
+    talks, silent = [False, True, True], [False, False, True]
+    others = message_obstacles(inputs[:1], messages[None], np.array([silent]), 8, wary)
+    assert silent_neighbour(inputs[:1, :8], others, wary).tolist() == [True]
+    others = message_obstacles(inputs[:1], messages[None], np.array([talks]), 8, wary)
+    assert silent_neighbour(inputs[:1, :8], others, wary).tolist() == [False]
+    assert not _replaced(inputs, messages, silent, plain)
+    assert _replaced(inputs, messages, silent, wary)          # it sends nothing: kept further from
+    assert not _replaced(inputs, messages, talks, wary)       # it talks: the usual test
+    # each of the two settings alone is not enough here: the wider disc is entered after 1 s only,
+    # and the longer look-ahead alone finds 0.8 m > 0.65 m
+    assert not _replaced(inputs, messages, silent, wary.model_copy(update={"silent_horizon_s": None}))
+    assert not _replaced(inputs, messages, silent, wary.model_copy(update={"silent_margin": None}))
+    # "seen": the second half of the discs are what the senders observe, not senders
+    seen = wary.model_copy(update={"messages": "seen"})
+    assert _replaced(inputs, messages, silent, seen) and not _replaced(inputs, messages, talks, seen)
+
+
+def test_a_standing_silent_neighbour_gets_the_usual_test():
+    # agent 1 stands 0.8 m beside the path 1.5 m ahead (an arrived agent): 0.943 m away after 1 s,
+    # inside the silent clearance but clear of the usual one
+    inputs, messages = _passing_scene([1.5, 0.8], [0.0, 0.0])
+    wary = ShieldConfig(messages="senders", silent_horizon_s=1.5, silent_margin=0.4)
+    assert not _replaced(inputs, messages, [False, False, True], wary)
+    assert _replaced(inputs, messages, [False, False, True], wary.model_copy(update={"silent_min_speed": 0.0}))
+
+
+def test_the_silent_settings_need_the_messages():
+    with pytest.raises(ValueError, match="messages"):
+        ShieldConfig(silent_horizon_s=2.0)
+    with pytest.raises(ValueError, match="messages"):
+        ShieldConfig(silent_margin=0.3)
+    ShieldConfig(messages="senders", silent_margin=0.3)
