@@ -149,6 +149,21 @@ def test_plan_clearance_asks_more_of_the_plan_against_wary_partners():
                                            wary_margin=0.2, wary_weight=3.0))
 
 
+def test_plan_clearance_looks_further_ahead_against_wary_partners_only():
+    from commgen_swarm.model.losses import plan_clearance_loss
+    # the other agent is 2 m ahead, closing at 2 m/s: within 4 steps (0.4 s) 1.2 m away, clear;
+    # within 8 steps it comes to 0.4 m
+    pose = _pose([[0.0, 0.0], [2.0, 0.0]], [[0.0, 0.0], [-2.0, 0.0]])
+    args = (torch.zeros(1, 2, 8), torch.zeros(1, 2, 8), pose, torch.tensor([[(5.0, 0.0), (-5.0, 0.0)]]),
+            torch.full((1, 2), 0.2), torch.tensor([[True, False]]))
+    kw = dict(dt=0.1, margin=0.05, wary_only_after=4)
+    assert plan_clearance_loss(*args, wary=torch.tensor([[False, False]]), **kw) == 0
+    wary = plan_clearance_loss(*args, wary=torch.tensor([[False, True]]), **kw)
+    # against a wary partner the 8 steps count, averaged over the first 4: twice the mean of all 8
+    everyone = plan_clearance_loss(*args, dt=0.1, margin=0.05)
+    assert wary > 0 and torch.isclose(wary, 2 * everyone)
+
+
 def test_plan_clearance_gradient_slows_or_turns_the_plan():
     from commgen_swarm.model.losses import plan_clearance_loss
     pose = _pose([[0.0, 0.0], [0.5, 0.0]], [[0.0, 0.0], [0.0, 0.0]])

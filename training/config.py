@@ -78,6 +78,9 @@ class TrainConfig(RunConfig):
     clearance_noncoop_margin: float | None = Field(None, ge=0.0, description="clearance beyond the two radii "
                                                    "asked for against non-cooperative partners (m; None: "
                                                    "clearance_margin)")
+    clearance_noncoop_hold_steps: int = Field(0, ge=0, le=64, description="beyond the paper: the "
+                                              "plan-clearance loss walks the plan's last command on for this "
+                                              "many more steps against non-cooperative partners only")
     clearance_hold_steps: int = Field(0, ge=0, le=64, description="the plan-clearance loss walks the plan's "
                                       "last command on for this many more steps (a look-ahead beyond the "
                                       "plan's K; 0: the plan only)")

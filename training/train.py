@@ -296,18 +296,20 @@ def clearance_term(model: CommGenModel, batch: dict[str, torch.Tensor], features
                               config.inference.guidance_weight)
 
     wary = None
-    if config.clearance_noncoop_weight != 1.0 or config.clearance_noncoop_margin is not None:
+    if config.clearance_noncoop_weight != 1.0 or config.clearance_noncoop_margin is not None \
+            or config.clearance_noncoop_hold_steps:
         wary = batch["active"] & ~batch["expert"]   # non-cooperative partners still on their way
 
     def clearance(plans: torch.Tensor) -> torch.Tensor:
         speeds, headings = model.normalizer.speeds_and_headings(plans, obs[..., 2], obs[..., 1])
         speeds = torch.minimum(speeds.clamp(min=0.0), obs[..., 2:3])   # as the agent model executes them
-        speeds, headings = hold_last_command(speeds, config.clearance_hold_steps), \
-            hold_last_command(headings, config.clearance_hold_steps)
+        hold = config.clearance_hold_steps + config.clearance_noncoop_hold_steps
+        speeds, headings = hold_last_command(speeds, hold), hold_last_command(headings, hold)
+        only_after = model.config.horizon + config.clearance_hold_steps if config.clearance_noncoop_hold_steps else None
         return plan_clearance_loss(speeds, headings, batch["pose"], batch["global_ref"][..., 2:4], obs[..., 3],
                                    learn, SimConfig().dt, config.clearance_margin, wary=wary,
                                    wary_weight=config.clearance_noncoop_weight,
-                                   wary_margin=config.clearance_noncoop_margin)
+                                   wary_margin=config.clearance_noncoop_margin, wary_only_after=only_after)
 
     silent = None
     if config.clearance_silent_weight > 0:

@@ -116,7 +116,7 @@ def guidance_distillation_loss(student: VelocityField, teacher: VelocityField, n
 def plan_clearance_loss(speeds: torch.Tensor, headings: torch.Tensor, pose: torch.Tensor, goals: torch.Tensor,
                         radii: torch.Tensor, learner: torch.Tensor, dt: float, margin: float,
                         wary: torch.Tensor | None = None, wary_weight: float = 1.0,
-                        wary_margin: float | None = None) -> torch.Tensor:
+                        wary_margin: float | None = None, wary_only_after: int | None = None) -> torch.Tensor:
     """Beyond the paper: how deep the plans of the learners cut into the other agents' discs
     when those keep their velocity (the safety filter's test, as a loss on the plan itself).
 
@@ -129,7 +129,9 @@ def plan_clearance_loss(speeds: torch.Tensor, headings: torch.Tensor, pose: torc
 
     ``wary`` [B, N] bool marks partners to keep further from (``TrainConfig.clearance_noncoop_*``:
     the non-cooperative agents, who do keep their velocity): against them the margin is
-    ``wary_margin`` (None: ``margin``) and the penalty is multiplied by ``wary_weight``."""
+    ``wary_margin`` (None: ``margin``) and the penalty is multiplied by ``wary_weight``; with
+    ``wary_only_after`` = k, the plan's steps after the k-th count against wary partners only (a
+    longer look-ahead against those alone: the steps beyond the plan's own K)."""
     goal_dir = torch.atan2(goals[..., 1] - pose[..., 1], goals[..., 0] - pose[..., 0])   # [B, N]
     angle = goal_dir[..., None] + headings                                               # [B, N, K]
     steps = torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1) * (speeds * dt)[..., None]
@@ -144,9 +146,15 @@ def plan_clearance_loss(speeds: torch.Tensor, headings: torch.Tensor, pose: torc
         partner_weight = torch.where(wary, torch.full_like(radii, wary_weight), partner_weight)
     reach = (radii[:, :, None] + radii[:, None, :] + partner_margin[:, None, :])[..., None]
     depth = torch.relu(reach - gap) ** 2 * partner_weight[:, None, :, None]
+    if wary is not None and wary_only_after is not None and speeds.shape[-1] > wary_only_after:
+        late = torch.arange(speeds.shape[-1], device=speeds.device) >= wary_only_after        # [K']
+        depth = depth * ~(late[None, None, None, :] & ~wary[:, None, :, None])
     n = radii.shape[1]
     depth = depth * (~torch.eye(n, dtype=torch.bool, device=radii.device))[None, :, :, None]
-    per_agent = depth.sum(dim=2).mean(dim=-1)                                            # [B, N]
+    steps = speeds.shape[-1]
+    if wary is not None and wary_only_after is not None and steps > wary_only_after:
+        steps = wary_only_after  # averaged over the steps every partner counts in: the rest only add
+    per_agent = depth.sum(dim=2).sum(dim=-1) / steps                                     # [B, N]
     return _masked_mean(per_agent, learner)
 
 
