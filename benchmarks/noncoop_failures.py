@@ -10,7 +10,8 @@ observation showed the step before (the learner sees one neighbour) and whether 
 behind (outside the agent's front half-plane). ``commgen`` is the shipped network alone;
 ``commgen-talk`` is the counterfactual where the non-cooperative agents also broadcast the
 network's message of their own observation and pose (they still act non-cooperatively): what
-the cooperative agents would do if the silent agents were not silent. Prints one table; the
+the cooperative agents would do if the silent agents were not silent; ``commgen-filter`` is the
+shipped network behind the safety filter as ``random_8_noncoop_2.yaml`` ships it. Prints one table; the
 rates are over cooperative agents.
 """
 
@@ -29,6 +30,9 @@ from commgen_swarm.policies.commgen import CommgenPolicy
 from commgen_swarm.simulator import Simulator
 
 
+FILTER_AS_SHIPPED = {"messages": "senders", "silent_horizon_s": 1.5, "silent_margin": 0.4}
+
+
 class _EveryoneTalks(CommgenPolicy):
     """The learned policy, hearing every agent's message, its own or not (a counterfactual probe)."""
 
@@ -37,10 +41,12 @@ class _EveryoneTalks(CommgenPolicy):
 
 
 def classify(policy: str, n: int, k: int, seed: int, episodes: int) -> dict[str, int]:
-    talk = policy == "commgen-talk"
-    policy = "commgen" if talk else policy
+    talk, filtered = policy == "commgen-talk", policy == "commgen-filter"
+    policy = "commgen" if (talk or filtered) else policy
     names = np.array([policy] * (n - k) + ["noncooperative"] * k)
     options = {"checkpoint": "checkpoints/commgen-default", "seed": seed, "shield": False} if policy == "commgen" else {}
+    if filtered:  # behind the filter as random_8_noncoop_2.yaml ships it
+        options.update(shield=dict(FILTER_AS_SHIPPED), ignore_arrived=0.2)
     policies = make_policies(tuple(sorted(set(names))), **options)
     if talk:
         policies["commgen"] = _EveryoneTalks.from_options(**options)

@@ -83,3 +83,23 @@ def test_a_cut_view_sees_the_nearest_agent_only():
     np.testing.assert_allclose(cut.act(state, controlled)[0, 0], full_alone.act(alone, controlled)[0, 0])
     with pytest.raises(ValueError, match="max_observed"):
         CADRLPolicy(max_observed=0)
+
+
+def test_others_margin_grows_only_the_agents_it_does_not_control():
+    """others_margin: the expert decides as the plain expert does when the agents it does not drive
+    are that much larger in fact, and its own radius stays as it is."""
+    sim = Simulator(generate("random", 4, 8, 5))
+    mover = NonCooperativePolicy()
+    for _ in range(15):  # on their way, some of them close to each other
+        sim.step(mover.act(sim.state, np.ones((8, 4), dtype=bool)))
+    state = sim.state
+    controlled = np.broadcast_to([True, True, False, False], (8, 4))
+    wary, plain = CADRLPolicy(others_margin=0.3), CADRLPolicy()
+    wary.reset(state, controlled, sim.config)
+    plain.reset(state, controlled, sim.config)
+    bigger = type(state)(**{**vars(state), "radius": state.radius + np.where(controlled, 0.0, 0.3)})
+    ours = wary.act(state, controlled)
+    np.testing.assert_allclose(ours, plain.act(bigger, controlled))
+    assert not np.allclose(ours, CADRLPolicy().act(state, controlled))  # the margin changes something here
+    with pytest.raises(ValueError, match="others_margin"):
+        CADRLPolicy(others_margin=-0.1)

@@ -96,7 +96,8 @@ class FastNetwork:
 
     def __getstate__(self) -> dict:  # the ONNX Runtime sessions do not pickle: rebuilt from the weights
         return {k: v for k, v in self.__dict__.items()
-                if k not in ("_field", "_aggregation", "_message", "_euler", "_pool", "_pool_pid")}
+                if k not in ("_field", "_aggregation", "_aggregation_pairs", "_message", "_euler", "_pool",
+                             "_pool_pid")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -110,6 +111,10 @@ class FastNetwork:
         self._aggregation = None if self.pair_first is None else aggregate_session(
             (self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
             self.pair_first[2])
+        # the per-agent form's: the senders' part of the first layer inside the graph too
+        self._aggregation_pairs = None if self.pair_first is None else aggregate_session(
+            (self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
+            self.pair_first[2], pairs_first=self.pair_first[0][self.message_dim:])
         self._field = field_session(self.inp, self.blocks, self.out, eps=self._eps)
         self._message = mlp_session(self.message)
         # the Euler step's graphs (euler_rows), guided or not: built here, not at an agent's first tick
@@ -169,8 +174,18 @@ class FastNetwork:
         d = self.message_dim
         w_first, _, _ = self._pair_first_stacked()
         if self.pair and one_agent and own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
-            geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)[None]
-            return self._aggregate(own, np.concatenate([peers[..., :d], geometry], axis=-1) @ w_first[d:], received)
+            k = peers.shape[1]
+            if k == 0 or received is not None:
+                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)[None]
+                return self._aggregate(own, np.concatenate([peers[..., :d], geometry], axis=-1) @ w_first[d:],
+                                       received)
+            # every pair heard (the per-agent form's call): one graph from the pairs' inputs
+            pairs = np.empty((1, k, w_first.shape[0] - d), np.float32)
+            pairs[0, :, :d] = peers[0, :, :d]
+            pairs[0, :, d:] = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)
+            m_bar = self._aggregation_pairs(own=np.ascontiguousarray(own[:, :d]), pairs=pairs,
+                                            received=self._all_heard((1, k)))
+            return m_bar, _HEARD_ONE
         return self._aggregate(own, self._split_receivers(self._pairs_first_layer, own, peers), received)
 
     def _pairs_first_layer(self, own: np.ndarray, peers: np.ndarray) -> np.ndarray:

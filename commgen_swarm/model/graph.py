@@ -176,7 +176,7 @@ def _euler_model(inp, blocks, out, eps: float, guided: bool) -> bytes:
     return g.serialise("euler_step", inputs, [value_info("next", _FLOAT, ["plans", k2])])
 
 
-def _aggregate_model(own_first, interaction, compatibility, split: int) -> bytes:
+def _aggregate_model(own_first, interaction, compatibility, split: int, pairs_first=None) -> bytes:
     """Serialised ONNX model of the aggregation after the pairs' first layer (the factored form of
     :meth:`~commgen_swarm.model.communication.CommunicationModule.aggregate`)::
 
@@ -185,12 +185,18 @@ def _aggregate_model(own_first, interaction, compatibility, split: int) -> bytes
     pre is the first layer of I and alpha (stacked) less the receiver's part, which is added here
     (own_first = (w [d, 2h], b [2h])); then SiLU, I's hidden layers on the first ``split`` columns,
     alpha's layers on the rest, the softmax over the received pairs, the weighted sum, and I's
-    last layer. Every row must have received something (the caller handles the others)."""
+    last layer. Every row must have received something (the caller handles the others).
+
+    With ``pairs_first`` (w [P, 2h]: the senders' rows of that first layer) the graph reads the
+    pairs' inputs instead, ``pairs [M, N, P]`` (each sender's learned message and the pair's
+    geometry), and computes pre itself (the per-agent form: one call instead of a NumPy product
+    and a call)."""
     g = _Graph()
     axis1 = g.const("axis1", [1], np.int64)
     axis2 = g.const("axis2", [2], np.int64)
     own = g.linear("own", *own_first, "own_part")
-    pre = g.node("Add", ["pre", g.node("Unsqueeze", [own, axis1], "own_part3")], "pre_all")
+    pre_in = "pre" if pairs_first is None else g.node("MatMul", ["pairs", g.const("pairs.w", pairs_first)], "pre")
+    pre = g.node("Add", [pre_in, g.node("Unsqueeze", [own, axis1], "own_part3")], "pre_all")
     hidden = g.silu(pre, "hidden")
     width = int(own_first[0].shape[1])
     starts = [g.const("z.start", [0], np.int64), g.const("c.start", [split], np.int64)]
@@ -213,10 +219,12 @@ def _aggregate_model(own_first, interaction, compatibility, split: int) -> bytes
     pooled = g.node("Squeeze", [pooled, axis1], "pooled")
     w_last, b_last = interaction[-1]
     g.node("Identity", [g.linear(pooled, w_last, b_last, "i_last")], "m_bar")
+    pairs_in = value_info("pre", _FLOAT, ["rows", "peers", width]) if pairs_first is None else \
+        value_info("pairs", _FLOAT, ["rows", "peers", int(np.shape(pairs_first)[0])])
     return g.serialise(
         "aggregate",
         [value_info("own", _FLOAT, ["rows", int(own_first[0].shape[0])]),
-         value_info("pre", _FLOAT, ["rows", "peers", width]), value_info("received", _BOOL, ["rows", "peers"])],
+         pairs_in, value_info("received", _BOOL, ["rows", "peers"])],
         [value_info("m_bar", _FLOAT, ["rows", int(w_last.shape[1])])])
 
 
@@ -283,10 +291,10 @@ def _session(model: bytes, threads: int = 1):
     return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
 
 
-def aggregate_session(own_first, interaction, compatibility, split: int) -> Compiled:
-    """:func:`_aggregate_model` compiled: ``graph(own=own, pre=pre, received=received)`` -> m_bar
-    [M, d_c] float32."""
-    return Compiled(_aggregate_model(own_first, interaction, compatibility, split), "m_bar")
+def aggregate_session(own_first, interaction, compatibility, split: int, pairs_first=None) -> Compiled:
+    """:func:`_aggregate_model` compiled: ``graph(own=own, pre=pre, received=received)`` (with
+    ``pairs_first``: ``pairs=pairs`` instead of ``pre``) -> m_bar [M, d_c] float32."""
+    return Compiled(_aggregate_model(own_first, interaction, compatibility, split, pairs_first), "m_bar")
 
 
 def euler_session(inp, blocks, out, eps: float = 1e-5, guided: bool = True) -> Compiled:

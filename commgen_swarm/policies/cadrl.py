@@ -128,16 +128,23 @@ class CADRLPolicy:
     name = "cadrl"
     privileged = True
 
-    def __init__(self, radius_margin: float = 0.0, max_observed: int = MAX_OBSERVED) -> None:
+    def __init__(self, radius_margin: float = 0.0, max_observed: int = MAX_OBSERVED,
+                 others_margin: float = 0.0) -> None:
         """radius_margin (m): the expert plans as if every agent were this much larger, so it keeps
         2 x margin more clearance than it was trained to (0 = the pretrained expert as is).
+        others_margin (m): besides, the agents it does not control (in a DAgger round: the
+        non-cooperative ones) look this much larger still, so it keeps more room from agents that
+        will not yield (beyond the paper: a warier relabelling expert, ``dagger --expert-others-margin``).
         max_observed: how many nearest agents it considers (3, the expert's own; 1 is the learner's
         local view, a diagnostic: benchmarks/expert_local_view.py)."""
         if radius_margin < 0:
             raise ValueError(f"radius_margin must be >= 0, got {radius_margin}")
         if not 1 <= max_observed <= MAX_OBSERVED:
             raise ValueError(f"max_observed must be in 1..{MAX_OBSERVED}, got {max_observed}")
+        if others_margin < 0:
+            raise ValueError(f"others_margin must be >= 0, got {others_margin}")
         self.radius_margin = float(radius_margin)
+        self.others_margin = float(others_margin)
         self.max_observed = int(max_observed)
         self.net = load_value_network()
         self.turning_dir: np.ndarray | None = None
@@ -164,6 +171,8 @@ class CADRLPolicy:
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
         self._track_turning(state)
         legacy = legacy_states(state, self.turning_dir, self.radius_margin)
+        if self.others_margin:
+            legacy[..., 8] += np.where(controlled, 0.0, self.others_margin)
         out = np.zeros(state.position.shape)
         todo = np.argwhere(controlled & state.active)
         for b, i in todo:
