@@ -139,7 +139,7 @@ def _shield_options(args) -> bool | dict | None:
     fields = {"horizon_s": args.shield_horizon, "margin": args.shield_margin,
               "neighbour_radius": args.shield_radius, "messages": args.shield_messages,
               "goal_tolerance": args.shield_goal_tolerance, "silent_horizon_s": args.shield_silent_horizon,
-              "silent_margin": args.shield_silent_margin}
+              "silent_margin": args.shield_silent_margin, "silent_radius": args.shield_silent_radius}
     given = {k: v for k, v in fields.items() if v is not None}
     if given and args.shield is False:
         raise SystemExit("--shield-horizon/--shield-margin/--shield-radius/--shield-messages/"
@@ -382,6 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "places (s; default: --shield-horizon)")
     p.add_argument("--shield-silent-margin", type=float, default=None,
                    help="shield with messages: clearance from such a silent neighbour (m; default: --shield-margin)")
+    p.add_argument("--shield-silent-radius", type=float, default=None,
+                   help="shield with messages: the radius assumed for such a silent neighbour, moving or standing "
+                   "(m; default: as --shield-radius)")
     p.add_argument("--shield-goal-tolerance", type=float, default=None,
                    help="shield: end each candidate's look-ahead where it reaches the agent's goal within this "
                    "distance (m; the task's is 0.2: an arrived agent stops; default: the whole look-ahead)")

@@ -80,12 +80,17 @@ class ShieldConfig(BaseModel):
                                     "arrived agent standing) gets the usual look-ahead and clearance")
     silent_match: float = Field(0.2, gt=0.0, description="a heard sender within this distance of the observed "
                                 "neighbour is taken to be it (m)")
+    silent_radius: float | None = Field(
+        None, gt=0.0, description="with messages: the radius assumed for an observed neighbour that no message "
+        "heard this step places, moving or standing (the observation does not carry it; a sender's message "
+        "does) (m; None: as neighbour_radius)")
 
     @model_validator(mode="after")
     def _silent_needs_messages(self) -> "ShieldConfig":
-        if (self.silent_horizon_s is not None or self.silent_margin is not None) and self.messages == "off":
-            raise ValueError("silent_horizon_s / silent_margin tell a silent neighbour from the senders heard: "
-                             "set messages to 'senders' or 'seen'")
+        silent = (self.silent_horizon_s, self.silent_margin, self.silent_radius)
+        if any(v is not None for v in silent) and self.messages == "off":
+            raise ValueError("silent_horizon_s / silent_margin / silent_radius tell a silent neighbour from the "
+                             "senders heard: set messages to 'senders' or 'seen'")
         return self
 
     @field_validator("speed_fractions")
@@ -241,6 +246,8 @@ def shield_commands(obs: np.ndarray, commands: np.ndarray, last_speed: np.ndarra
     v = (obs[:, 6:8] + own_velocity(obs, np.asarray(last_speed, dtype=np.float64).reshape(-1)))[:, None]
     r_j = obs[:, 3] if config.neighbour_radius is None else np.full(len(obs), config.neighbour_radius)
     radius, valid = r_j[:, None], ~_alone(obs)[:, None]
+    if others is not None and config.silent_radius is not None:  # a silent neighbour's size is not known
+        radius = np.where(silent_neighbour(obs, others, config), config.silent_radius, r_j)[:, None]
     if others is not None:
         p, v, radius, valid = (np.concatenate([a, np.asarray(b, dtype=a.dtype)], axis=1)
                                for a, b in zip((p, v, radius, valid), others))

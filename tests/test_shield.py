@@ -333,7 +333,19 @@ def test_a_standing_silent_neighbour_gets_the_usual_test():
     assert _replaced(inputs, messages, [False, False, True], wary.model_copy(update={"silent_min_speed": 0.0}))
 
 
+def test_a_silent_neighbour_of_unknown_size_is_taken_as_silent_radius():
+    # agent 1 stands 0.8 m beside the path 1.5 m ahead: clear of 0.3 + 0.3 (the agent's own radius
+    # assumed) + 0.05, not of 0.3 + 0.7 + 0.05; when it talks, its message gives its radius (0.3)
+    inputs, messages = _passing_scene([1.5, 0.8], [0.0, 0.0])
+    sized = ShieldConfig(messages="senders", silent_radius=0.7)
+    assert not _replaced(inputs, messages, [False, False, True], ShieldConfig(messages="senders"))
+    assert _replaced(inputs, messages, [False, False, True], sized)
+    assert not _replaced(inputs, messages, [False, True, True], sized)
+
+
 def test_the_silent_settings_need_the_messages():
+    with pytest.raises(ValueError, match="messages"):
+        ShieldConfig(silent_radius=0.8)
     with pytest.raises(ValueError, match="messages"):
         ShieldConfig(silent_horizon_s=2.0)
     with pytest.raises(ValueError, match="messages"):
