@@ -111,3 +111,28 @@ def test_a_rows_numbers_do_not_depend_on_the_threads(monkeypatch):
     # and the batch split did run: the pair products of the first receivers alone are the same
     np.testing.assert_array_equal(two._split_receivers(two._pairs_first_layer, own, peers)[:5],
                                   one._pairs_first_layer(own[:5], peers[:5]))
+
+
+def test_one_agents_fused_step_is_the_aggregation_then_the_euler_step():
+    """FastNetwork.euler_heard (the per-agent form's one graph) gives the numbers of the aggregation
+    graph followed by the guided Euler graph, and what heard_one gathers is what aggregate_pairs reads."""
+    from _commgen_fixtures import TINY
+
+    net = FastNetwork(tiny_model(8, TINY.model_copy(update={"message_pose": True})))
+    rng = np.random.default_rng(4)
+    width = net.message_dim + 13
+    for k in (1, 3, 9):
+        own = rng.standard_normal((1, width)).astype(np.float32)
+        peers = rng.standard_normal((1, k, width)).astype(np.float32)
+        heard = net.heard_one(own, peers)
+        m_bar = heard.m_bar(net)
+        m_ref, has = net.aggregate_pairs(own, peers, one_agent=True)
+        np.testing.assert_allclose(m_bar, m_ref, rtol=1e-5, atol=1e-6)  # one product in ORT, one in NumPy
+        a = rng.standard_normal((1, net.horizon, 2)).astype(np.float32)
+        features = rng.standard_normal((1, net.feature_mean.shape[0])).astype(np.float32)
+        coef, mix = np.full(1, 0.5, np.float32), np.array([-1.0, 2.0], np.float32)
+        fused = net.euler_heard(a, features, 0.5, heard, coef, mix)
+        conditions = np.concatenate([m_bar, net.null[None]])
+        two = net.euler_rows(a, np.concatenate([features, features]), 0.5, conditions, coef, mix)
+        np.testing.assert_array_equal(fused, two)
+    assert net.heard_one(own, peers[:, :0]) is None  # nobody heard: the caller's other path

@@ -31,7 +31,8 @@ import torch
 from commgen_swarm.model.communication import (MATCH_FEATURE_DIM, PAIR_FEATURE_DIM, POSE_FEATURE_DIM, RAW_DIM,
                                                RELAY_FEATURE_DIM, pair_geometry)
 from commgen_swarm.model.flow import tau_embedding, tau_frequencies, warm_start_alpha
-from commgen_swarm.model.graph import aggregate_session, euler_session, field_session, mlp_session
+from commgen_swarm.model.graph import (aggregate_session, decide_one_session, euler_session, field_session,
+                                       mlp_session)
 from commgen_swarm.model.network import CommGenModel
 from commgen_swarm.model.normalization import denormalize_plan, featurize_observation
 
@@ -96,8 +97,8 @@ class FastNetwork:
 
     def __getstate__(self) -> dict:  # the ONNX Runtime sessions do not pickle: rebuilt from the weights
         return {k: v for k, v in self.__dict__.items()
-                if k not in ("_field", "_aggregation", "_aggregation_pairs", "_message", "_euler", "_pool",
-                             "_pool_pid")}
+                if k not in ("_field", "_aggregation", "_aggregation_pairs", "_decide_one", "_message", "_euler",
+                             "_pool", "_pool_pid")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -115,6 +116,11 @@ class FastNetwork:
         self._aggregation_pairs = None if self.pair_first is None else aggregate_session(
             (self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
             self.pair_first[2], pairs_first=self.pair_first[0][self.message_dim:])
+        # ... and its aggregation and guided Euler step as one graph (:meth:`euler_heard`)
+        self._decide_one = None if self.pair_first is None or not self.pair else decide_one_session(
+            ((self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
+             self.pair_first[2], self.pair_first[0][self.message_dim:]),
+            (self.inp, self.blocks, self.out, self._eps), self.null)
         self._field = field_session(self.inp, self.blocks, self.out, eps=self._eps)
         self._message = mlp_session(self.message)
         # the Euler step's graphs (euler_rows), guided or not: built here, not at an agent's first tick
@@ -162,6 +168,34 @@ class FastNetwork:
         if self.pair:
             pre += pair_geometry(messages[li, ni][:, None, d:], messages[li][..., d:], self.relay, self.match) @ w_first[2 * d:]
         return self._aggregate(messages[li, ni], pre, received)
+
+    def heard_one(self, own: np.ndarray, peers: np.ndarray) -> "HeardPairs | None":
+        """The per-agent form's aggregation left to the guided step (:class:`HeardPairs`): own [1,
+        d_m], peers [1, k, d_m] every one heard -> the pairs' inputs, or None where that form does not
+        apply (no pair geometry, nobody heard, or too many senders for the plain-float geometry)."""
+        k = peers.shape[1]
+        if self._decide_one is None or own.shape[0] != 1 or not 0 < k < _FLOATS_BELOW:
+            return None
+        d = self.message_dim
+        pairs = np.empty((1, k, self.pair_first[0].shape[0] - d), np.float32)
+        pairs[0, :, :d] = peers[0, :, :d]
+        pairs[0, :, d:] = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)
+        return HeardPairs(np.ascontiguousarray(own[:, :d]), pairs, self._all_heard((1, k)))
+
+    def euler_heard(self, a: np.ndarray, features: np.ndarray, tau: float, heard: "HeardPairs", coef: np.ndarray,
+                    mix: np.ndarray) -> np.ndarray:
+        """One guided Euler step of one agent (a [1, K, 2], features [1, F], tau, coef float32 [1], mix
+        (1 - w, w) float32 [2]) conditioned on what it heard: the aggregation, both rows of the
+        field, the mix and the step in one graph; the same numbers as :meth:`HeardPairs.m_bar`
+        then :meth:`euler_rows` -> [1, K, 2]."""
+        k, f = a.shape[1] * a.shape[2], features.shape[1]
+        base = np.empty((1, k + f + self.tau_dim), dtype=np.float32)
+        flat = a.reshape(1, k)
+        base[:, :k] = flat
+        base[:, k:k + f] = features
+        base[:, k + f:] = self._tau_row(float(np.float32(tau)))
+        return self._decide_one(own=heard.own, pairs=heard.pairs, received=heard.received, base=base,
+                                a=np.ascontiguousarray(flat), coef=coef, mix=mix).reshape(a.shape)
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray, received: np.ndarray | None = None,
                         one_agent: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -317,6 +351,23 @@ class FastNetwork:
                                 ref[..., 0], ref[..., 1], self.raw_actions)
 
 
+class HeardPairs:
+    """What one agent heard, as the inputs of its pairs (:meth:`FastNetwork.heard_one`): own [1, d]
+    its learned message, pairs [1, k, P] each sender's learned message and the pair's geometry,
+    received [1, k] all True. Passed where m_bar goes, the per-agent form's guided step runs the
+    aggregation inside its own graph (:meth:`FastNetwork.euler_heard`); anywhere else
+    :meth:`m_bar` computes it."""
+
+    __slots__ = ("own", "pairs", "received")
+
+    def __init__(self, own: np.ndarray, pairs: np.ndarray, received: np.ndarray) -> None:
+        self.own, self.pairs, self.received = own, pairs, received
+
+    def m_bar(self, net: FastNetwork) -> np.ndarray:
+        """-> m_bar [1, d_c] (the aggregation graph from the pairs' inputs)."""
+        return net._aggregation_pairs(own=self.own, pairs=self.pairs, received=self.received)
+
+
 def guided_step(net: FastNetwork, guidance_weight: float, features: np.ndarray, m_bar: np.ndarray,
                 has_message: np.ndarray):
     """One Euler step of the guided field for R agents, as a closure (A [R, K, 2], tau float, coef
@@ -329,6 +380,11 @@ def guided_step(net: FastNetwork, guidance_weight: float, features: np.ndarray, 
     r = features.shape[0]
     nc = 0 if w == 0.0 else int(has_message[0]) if r == 1 else int(np.count_nonzero(has_message))
     nu = r - nc if w == 1.0 else r
+    if isinstance(m_bar, HeardPairs):  # one agent that heard someone (plan_step's per-agent form)
+        if nc == 1 and nu == 1:
+            mix = np.array([1.0 - w, w], dtype=np.float32)
+            return lambda a, tau, coef: net.euler_heard(a, features, tau, m_bar, coef, mix)
+        m_bar = m_bar.m_bar(net)
     conditions = np.empty((nc + nu, net.null.shape[0]), dtype=np.float32)
     conditions[nc:] = net.null
     if nc in (0, r):  # every row alike: the rows are all conditioned, all null, or both in turn
@@ -386,6 +442,8 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
     alpha = warm_start_alpha(steps, inference.warm_start_tau)
     if not inference.warm_start:  # every refined decision starts from noise
         has_plan = has_plan & keep
+    if isinstance(m_bar, HeardPairs) and (len(has_plan) != 1 or (steps > 1 and not has_plan[0])):
+        m_bar = m_bar.m_bar(net)  # rows to gather, or S steps from the noise: the aggregation once
     if len(has_plan) == 1:  # one agent (the per-agent form): its one kind of row, from plain bools
         kind = 0 if not has_plan[0] else (2 if keep[0] else 1)
         (cold, n_cold), (warm, n_warm), (kept, n_kept) = [(slice(None), 1) if kind == k else (_NO_ROWS, 0)
@@ -400,7 +458,7 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
     w, m = inference.guidance_weight, len(previous)
     out = None if m in (n_cold, n_warm, n_kept) else np.empty_like(previous)  # None: one kind of row
     if n_cold:
-        step = guided_step(net, w, features[cold], m_bar[cold], has_message[cold])
+        step = guided_step(net, w, features[cold], _rows_of(m_bar, cold), has_message[cold])
         a, dt = noise[cold], 1.0 / steps
         coef = np.full(1, dt, dtype=np.float32)
         for k in range(steps):
@@ -409,7 +467,7 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
             return a
         out[cold] = a
     if n_warm:
-        step = guided_step(net, w, features[warm], m_bar[warm], has_message[warm])
+        step = guided_step(net, w, features[warm], _rows_of(m_bar, warm), has_message[warm])
         start = noise[warm] if alpha == 0.0 else \
             np.float32(alpha) * shifted[warm] + np.float32(1.0 - alpha) * noise[warm]
         refined = step(start, alpha, np.full(1, 1.0 - alpha, dtype=np.float32))
@@ -420,6 +478,11 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
         return shifted
     out[kept] = shifted[kept]
     return out
+
+
+def _rows_of(m_bar, rows):
+    """m_bar [M, d_c] at rows; a :class:`HeardPairs` (one agent, whose one row is taken) as it is."""
+    return m_bar if isinstance(m_bar, HeardPairs) else m_bar[rows]
 
 
 def _rows(mask: np.ndarray) -> tuple[np.ndarray | slice, int]:

@@ -129,8 +129,8 @@ class _Graph:
         return _field_int(1, IR_VERSION) + _field_bytes(8, _field_int(2, OPSET)) + _field_bytes(7, graph)
 
 
-def _field_layers(g: _Graph, inp, blocks, out, eps: float) -> str:
-    h = g.linear("x", *inp, "input")
+def _field_layers(g: _Graph, inp, blocks, out, eps: float, x: str = "x") -> str:
+    h = g.linear(x, *inp, "input")
     for k, (nw, nb, w1, b1, w2, b2) in enumerate(blocks):
         t = g.linear(g.silu(g.norm(h, nw, nb, eps, f"b{k}.norm"), f"b{k}.s1"), w1, b1, f"b{k}.fc1")
         t = g.linear(g.silu(t, f"b{k}.s2"), w2, b2, f"b{k}.fc2")
@@ -159,9 +159,19 @@ def _euler_model(inp, blocks, out, eps: float, guided: bool) -> bytes:
     being integrated. The same float32 operations, in the same order, as the NumPy form of
     :func:`~commgen_swarm.model.fast.guided_step` on rows that differ."""
     g = _Graph()
-    y = _field_layers(g, inp, blocks, out, eps)
+    _euler_tail(g, _field_layers(g, inp, blocks, out, eps), guided)
+    k2 = int(out[2].shape[1])
+    inputs = [value_info("x", _FLOAT, ["rows", int(inp[0].shape[0])]), value_info("a", _FLOAT, ["plans", k2]),
+              value_info("coef", _FLOAT, [1])] + ([value_info("mix", _FLOAT, [2])] if guided else [])
+    return g.serialise("euler_step", inputs, [value_info("next", _FLOAT, ["plans", k2])])
+
+
+def _euler_tail(g: _Graph, y: str, guided: bool) -> str:
+    """The step after the field's output y: ``next = a + coef * u``, u = y, or (``guided``) the mix
+    ``mix[0] * y_null + mix[1] * y_cond`` of y's first R rows (conditioned) and last R (null), R
+    the rows of ``a``."""
     if guided:
-        zero, one, two = (g.const(f"i{k}", [k], np.int64) for k in range(3))
+        zero, one, two = (g.const(f"e.i{k}", [k], np.int64) for k in range(3))
         rows = g.node("Slice", [g.node("Shape", ["a"], "a.shape"), zero, one], "rows")
         big = g.const("end", [2 ** 62], np.int64)
         y_cond = g.node("Slice", [y, zero, rows, zero], "y.cond")
@@ -169,11 +179,7 @@ def _euler_model(inp, blocks, out, eps: float, guided: bool) -> bytes:
         w_null = g.node("Slice", ["mix", zero, one], "mix.null")
         w_cond = g.node("Slice", ["mix", one, two], "mix.cond")
         y = g.node("Add", [g.node("Mul", [w_null, y_null], "u.null"), g.node("Mul", [w_cond, y_cond], "u.cond")], "u")
-    g.node("Add", ["a", g.node("Mul", ["coef", y], "step")], "next")
-    k2 = int(out[2].shape[1])
-    inputs = [value_info("x", _FLOAT, ["rows", int(inp[0].shape[0])]), value_info("a", _FLOAT, ["plans", k2]),
-              value_info("coef", _FLOAT, [1])] + ([value_info("mix", _FLOAT, [2])] if guided else [])
-    return g.serialise("euler_step", inputs, [value_info("next", _FLOAT, ["plans", k2])])
+    return g.node("Add", ["a", g.node("Mul", ["coef", y], "step")], "next")
 
 
 def _aggregate_model(own_first, interaction, compatibility, split: int, pairs_first=None) -> bytes:
@@ -192,6 +198,22 @@ def _aggregate_model(own_first, interaction, compatibility, split: int, pairs_fi
     geometry), and computes pre itself (the per-agent form: one call instead of a NumPy product
     and a call)."""
     g = _Graph()
+    _aggregate_layers(g, own_first, interaction, compatibility, split, pairs_first)
+    width = int(own_first[0].shape[1])
+    w_last = interaction[-1][0]
+    pairs_in = value_info("pre", _FLOAT, ["rows", "peers", width]) if pairs_first is None else \
+        value_info("pairs", _FLOAT, ["rows", "peers", int(np.shape(pairs_first)[0])])
+    return g.serialise(
+        "aggregate",
+        [value_info("own", _FLOAT, ["rows", int(own_first[0].shape[0])]),
+         pairs_in, value_info("received", _BOOL, ["rows", "peers"])],
+        [value_info("m_bar", _FLOAT, ["rows", int(w_last.shape[1])])])
+
+
+def _aggregate_layers(g: _Graph, own_first, interaction, compatibility, split: int, pairs_first=None,
+                      output: str = "m_bar") -> str:
+    """The nodes of :func:`_aggregate_model` from its inputs (``own``, ``pre`` or ``pairs``,
+    ``received``) to ``output``."""
     axis1 = g.const("axis1", [1], np.int64)
     axis2 = g.const("axis2", [2], np.int64)
     own = g.linear("own", *own_first, "own_part")
@@ -218,14 +240,38 @@ def _aggregate_model(own_first, interaction, compatibility, split: int, pairs_fi
     pooled = g.node("MatMul", [g.node("Unsqueeze", [weights, axis1], "weights3"), z], "pooled3")
     pooled = g.node("Squeeze", [pooled, axis1], "pooled")
     w_last, b_last = interaction[-1]
-    g.node("Identity", [g.linear(pooled, w_last, b_last, "i_last")], "m_bar")
-    pairs_in = value_info("pre", _FLOAT, ["rows", "peers", width]) if pairs_first is None else \
-        value_info("pairs", _FLOAT, ["rows", "peers", int(np.shape(pairs_first)[0])])
-    return g.serialise(
-        "aggregate",
-        [value_info("own", _FLOAT, ["rows", int(own_first[0].shape[0])]),
-         pairs_in, value_info("received", _BOOL, ["rows", "peers"])],
-        [value_info("m_bar", _FLOAT, ["rows", int(w_last.shape[1])])])
+    return g.node("Identity", [g.linear(pooled, w_last, b_last, "i_last")], output)
+
+
+def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray) -> bytes:
+    """Serialised ONNX model of one agent's guided Euler step from what it heard (the per-agent
+    form's aggregation and step as one graph)::
+
+        own [1, d], pairs [1, k, P], received [1, k] bool, base [1, IN - d_c], a [1, K * 2],
+        coef [1], mix [2] -> a + coef * u [1, K * 2]
+
+    aggregation = (own_first, interaction, compatibility, split, pairs_first) as
+    :func:`_aggregate_model` (m_bar from the pairs); base the field's input row without its
+    condition (the plan a, the features, tau's embedding); the field (inp, blocks, out, eps) runs on
+    the conditioned row ``[base, m_bar]`` and the null row ``[base, null]``, mixed and stepped as
+    :func:`_euler_model` (guided). The same float32 operations as the aggregation graph followed
+    by the guided Euler graph."""
+    g = _Graph()
+    m_bar = _aggregate_layers(g, *aggregation, output="m_bar")
+    cond = g.node("Concat", ["base", m_bar], "x.cond", axis=1)
+    empty = g.node("Concat", ["base", g.const("d.null", np.asarray(null, np.float32)[None])], "x.null", axis=1)
+    x = g.node("Concat", [cond, empty], "x.both", axis=0)
+    inp, blocks, out, eps = field
+    _euler_tail(g, _field_layers(g, inp, blocks, out, eps, x=x), guided=True)
+    own_first, _, _, _, pairs_first = aggregation
+    k2, width = int(out[2].shape[1]), int(inp[0].shape[0])
+    return g.serialise("decide_one", [
+        value_info("own", _FLOAT, [1, int(own_first[0].shape[0])]),
+        value_info("pairs", _FLOAT, [1, "peers", int(np.shape(pairs_first)[0])]),
+        value_info("received", _BOOL, [1, "peers"]),
+        value_info("base", _FLOAT, [1, width - int(np.shape(null)[0])]),
+        value_info("a", _FLOAT, [1, k2]), value_info("coef", _FLOAT, [1]), value_info("mix", _FLOAT, [2])],
+        [value_info("next", _FLOAT, [1, k2])])
 
 
 def _mlp_model(layers) -> bytes:
@@ -295,6 +341,12 @@ def aggregate_session(own_first, interaction, compatibility, split: int, pairs_f
     """:func:`_aggregate_model` compiled: ``graph(own=own, pre=pre, received=received)`` (with
     ``pairs_first``: ``pairs=pairs`` instead of ``pre``) -> m_bar [M, d_c] float32."""
     return Compiled(_aggregate_model(own_first, interaction, compatibility, split, pairs_first), "m_bar")
+
+
+def decide_one_session(aggregation: tuple, field: tuple, null: np.ndarray) -> Compiled:
+    """:func:`_decide_one_model` compiled: ``graph(own=, pairs=, received=, base=, a=, coef=, mix=)``
+    -> the plan after one guided Euler step [1, K * 2] float32."""
+    return Compiled(_decide_one_model(aggregation, field, null), "next")
 
 
 def euler_session(inp, blocks, out, eps: float = 1e-5, guided: bool = True) -> Compiled:

@@ -406,7 +406,9 @@ class AgentController:
                 senders = None if senders is None else [j for j, k in zip(senders, keep) if k]
         if inference.message_hold > 0:
             rec = self._with_held(rec, [] if received is None and senders is None else senders)
-        m_bar, has_message = net.aggregate_pairs(own, rec[None], one_agent=True)
+        heard_pairs = net.heard_one(own, rec[None])  # the aggregation runs inside the guided step's graph
+        m_bar, has_message = (heard_pairs, _ONE_TRUE) if heard_pairs is not None else \
+            net.aggregate_pairs(own, rec[None], one_agent=True)
         plans, commands, replaced = decide(
             net, inference, self.policy.limits, features, m_bar, has_message, self._plan, self._has_plan,
             obs[None], self._last_speed, self._draw_noise, heard)
