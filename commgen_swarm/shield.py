@@ -22,7 +22,8 @@ learned network's wire format ``[M(o_j) (d), o_j (8), pose_j (5)]``: :func:`mess
 With messages on, ``silent_horizon_s`` / ``silent_margin`` give the observed neighbour its own
 look-ahead and clearance when no sender heard this step stands where it is
 (:func:`silent_neighbour`) and it moves (``silent_min_speed``): an agent that does not talk is one
-that may not yield.
+that may not yield; ``silent_radius``, the size assumed for such a neighbour, moving or not (a
+message carries its sender's radius, the observation does not).
 
 What the observation gives (ego frame, :mod:`commgen_swarm.observation`): the neighbour's relative
 position ``p`` and relative velocity ``v_j - v_i``. The agent's own velocity ``v_i`` is its last
