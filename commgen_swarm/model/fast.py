@@ -21,6 +21,7 @@ Batched shapes: L episodes, N agents, M acting agents (receivers), R rows of the
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -382,7 +383,7 @@ def guided_step(net: FastNetwork, guidance_weight: float, features: np.ndarray, 
     nu = r - nc if w == 1.0 else r
     if isinstance(m_bar, HeardPairs):  # one agent that heard someone (plan_step's per-agent form)
         if nc == 1 and nu == 1:
-            mix = np.array([1.0 - w, w], dtype=np.float32)
+            mix = _f32(1.0 - w, w)
             return lambda a, tau, coef: net.euler_heard(a, features, tau, m_bar, coef, mix)
         m_bar = m_bar.m_bar(net)
     conditions = np.empty((nc + nu, net.null.shape[0]), dtype=np.float32)
@@ -391,7 +392,7 @@ def guided_step(net: FastNetwork, guidance_weight: float, features: np.ndarray, 
         conditions[:nc] = m_bar[:nc]  # all rows or none
         both = nc > 0 and nu > 0
         f = np.concatenate([features, features]) if both else features
-        mix = np.array([1.0 - w, w], dtype=np.float32) if both else None
+        mix = _f32(1.0 - w, w) if both else None
         return lambda a, tau, coef: net.euler_rows(a, f, tau, conditions, coef, mix)
     cond_rows = np.flatnonzero(has_message)
     uncond_rows = np.flatnonzero(~has_message) if w == 1.0 else np.arange(r)
@@ -460,7 +461,7 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
     if n_cold:
         step = guided_step(net, w, features[cold], _rows_of(m_bar, cold), has_message[cold])
         a, dt = noise[cold], 1.0 / steps
-        coef = np.full(1, dt, dtype=np.float32)
+        coef = _f32(dt)
         for k in range(steps):
             a = step(a, k * dt, coef)
         if out is None:
@@ -470,13 +471,22 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
         step = guided_step(net, w, features[warm], _rows_of(m_bar, warm), has_message[warm])
         start = noise[warm] if alpha == 0.0 else \
             np.float32(alpha) * shifted[warm] + np.float32(1.0 - alpha) * noise[warm]
-        refined = step(start, alpha, np.full(1, 1.0 - alpha, dtype=np.float32))
+        refined = step(start, alpha, _f32(1.0 - alpha))
         if out is None:
             return refined
         out[warm] = refined
     if out is None:
         return shifted
     out[kept] = shifted[kept]
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _f32(*values: float) -> np.ndarray:
+    """A read-only float32 array of a few constants (a step's coefficient, the guidance mix), made
+    once per value instead of once per decision."""
+    out = np.array(values, dtype=np.float32)
+    out.flags.writeable = False
     return out
 
 
