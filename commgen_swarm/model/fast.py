@@ -209,18 +209,11 @@ class FastNetwork:
         d = self.message_dim
         w_first, _, _ = self._pair_first_stacked()
         if self.pair and one_agent and own.shape[0] == 1 and peers.shape[1] < _FLOATS_BELOW:
-            k = peers.shape[1]
-            if k == 0 or received is not None:
-                geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)[None]
-                return self._aggregate(own, np.concatenate([peers[..., :d], geometry], axis=-1) @ w_first[d:],
-                                       received)
-            # every pair heard (the per-agent form's call): one graph from the pairs' inputs
-            pairs = np.empty((1, k, w_first.shape[0] - d), np.float32)
-            pairs[0, :, :d] = peers[0, :, :d]
-            pairs[0, :, d:] = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)
-            m_bar = self._aggregation_pairs(own=np.ascontiguousarray(own[:, :d]), pairs=pairs,
-                                            received=self._all_heard((1, k)))
-            return m_bar, _HEARD_ONE
+            heard = self.heard_one(own, peers) if received is None else None
+            if heard is not None:  # every pair heard (the per-agent form's call): one graph from the pairs' inputs
+                return heard.m_bar(self), _HEARD_ONE
+            geometry = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)[None]
+            return self._aggregate(own, np.concatenate([peers[..., :d], geometry], axis=-1) @ w_first[d:], received)
         return self._aggregate(own, self._split_receivers(self._pairs_first_layer, own, peers), received)
 
     def _pairs_first_layer(self, own: np.ndarray, peers: np.ndarray) -> np.ndarray:
