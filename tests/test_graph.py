@@ -126,7 +126,7 @@ def test_one_agents_fused_step_is_the_aggregation_then_the_euler_step():
     net = FastNetwork(tiny_model(8, TINY.model_copy(update={"message_pose": True})))
     rng = np.random.default_rng(4)
     width = net.message_dim + 13
-    for k in (1, 3, 9):
+    for k in (1, 3, 9, 30):
         own = rng.standard_normal((1, width)).astype(np.float32)
         peers = rng.standard_normal((1, k, width)).astype(np.float32)
         heard = net.heard_one(own, peers)

@@ -173,14 +173,16 @@ class FastNetwork:
     def heard_one(self, own: np.ndarray, peers: np.ndarray) -> "HeardPairs | None":
         """The per-agent form's aggregation left to the guided step (:class:`HeardPairs`): own [1,
         d_m], peers [1, k, d_m] every one heard -> the pairs' inputs, or None where that form does not
-        apply (no pair geometry, nobody heard, or too many senders for the plain-float geometry)."""
+        apply (no pair geometry, or nobody heard). The geometry in plain floats below
+        :data:`_FLOATS_BELOW` senders, in arrays from there."""
         k = peers.shape[1]
-        if self._decide_one is None or own.shape[0] != 1 or not 0 < k < _FLOATS_BELOW:
+        if self._decide_one is None or own.shape[0] != 1 or k == 0:
             return None
         d = self.message_dim
         pairs = np.empty((1, k, self.pair_first[0].shape[0] - d), np.float32)
         pairs[0, :, :d] = peers[0, :, :d]
-        pairs[0, :, d:] = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match)
+        pairs[0, :, d:] = _one_receiver_geometry(own[0, d:], peers[0, :, d:], self.relay, self.match) \
+            if k < _FLOATS_BELOW else pair_geometry(own[:, None, d:], peers[..., d:], self.relay, self.match)[0]
         return HeardPairs(np.ascontiguousarray(own[:, :d]), pairs, self._all_heard((1, k)))
 
     def euler_heard(self, a: np.ndarray, features: np.ndarray, tau: float, heard: "HeardPairs", coef: np.ndarray,
