@@ -226,6 +226,11 @@ class AgentProcess:
                 self.rejected.add("radio", wire.WireError("shape", f"msg has {h.dim} numbers, expected {dim}"))
             else:
                 by_code.setdefault(h.code, []).append(j)
+        if len(by_code) == 1:  # the common case: one number format, the senders already in order
+            (code, senders), = by_code.items()
+            msgs, finite = wire.radio_numbers([box[j][1] for j in senders], dim, code)
+            if finite.all():
+                return senders, msgs
         rows: dict[int, np.ndarray] = {}
         for code, senders in by_code.items():
             msgs, finite = wire.radio_numbers([box[j][1] for j in senders], dim, code)

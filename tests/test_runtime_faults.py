@@ -228,6 +228,15 @@ def test_agent_decodes_a_ticks_messages_by_number_format_and_rejects_the_bad_one
     np.testing.assert_allclose(msgs, np.repeat([[1.0], [2.0], [5.0]], 4, axis=1))
     assert dict(agent.rejected.counts) == {("radio", "shape"): 1, ("radio", "nonfinite"): 1}
     assert agent._take({}, 4)[1].shape == (0, 4)
+    # one number format (the common case, decoded in one step): the same, a non-finite one left out
+    one = {j: box[j] for j in (2, 4)}
+    one[6] = (wire.radio_header(p := wire.encode_radio(wire.Radio(7, 6, np.full(4, 6.0))), 8), p)
+    heard, msgs = agent._take(one, 4)
+    assert heard == [2, 6] and msgs.dtype == np.float32
+    np.testing.assert_allclose(msgs, np.repeat([[2.0], [6.0]], 4, axis=1))
+    assert agent.rejected.counts[("radio", "nonfinite")] == 2
+    heard, msgs = agent._take({j: one[j] for j in (6, 2)}, 4)
+    assert heard == [2, 6] and msgs.shape == (2, 4)
 
 
 def test_relay_settings_change_while_running():
