@@ -6,8 +6,9 @@
 For every cooperative agent that did not arrive: a time-out, or a collision with a non-cooperative
 agent, with a cooperative one, or with an agent already at its goal (done agents stay where they
 stopped); and for collisions, whether the agent it hit was the neighbour its own 8-number
-observation showed the step before (the learner sees one neighbour) and whether it came from
-behind (outside the agent's front half-plane). ``commgen`` is the shipped network alone;
+observation showed the step before (the learner sees one neighbour), whether it came from
+behind (outside the agent's front half-plane), and whether it had collided before (it stands
+where it stopped). ``commgen`` is the shipped network alone;
 ``commgen-talk`` is the counterfactual where the non-cooperative agents also broadcast the
 network's message of their own observation and pose (they still act non-cooperatively): what
 the cooperative agents would do if the silent agents were not silent; ``commgen-filter`` is the
@@ -54,7 +55,7 @@ def classify(policy: str, n: int, k: int, seed: int, episodes: int) -> dict[str,
     assignment = np.broadcast_to(names, (episodes, n))
     coop = assignment != "noncooperative"
     counts = dict.fromkeys(["agents", "arrived", "timeout", "hit_noncoop", "hit_coop", "hit_done",
-                            "partner_was_observed", "partner_from_behind"], 0)
+                            "partner_was_observed", "partner_from_behind", "partner_stopped"], 0)
     seen = {}
 
     def before(state, _actions):
@@ -74,6 +75,7 @@ def classify(policy: str, n: int, k: int, seed: int, episodes: int) -> dict[str,
             else:
                 counts["hit_coop"] += 1
             counts["partner_was_observed"] += int(seen["nearest"][b, i] == j)
+            counts["partner_stopped"] += int(seen["status"][b, j] == COLLIDED)  # collided before: it stands there
             rel = seen["position"][b, j] - seen["position"][b, i]
             ahead = rel @ np.array([np.cos(seen["heading"][b, i]), np.sin(seen["heading"][b, i])])
             counts["partner_from_behind"] += int(ahead < 0)
@@ -95,7 +97,7 @@ def main(argv=None) -> None:
     p.add_argument("--policies", default="commgen,cadrl")
     args = p.parse_args(argv)
     print(f"N={args.agents}, {args.noncooperative} non-cooperative; rates over cooperative agents")
-    print("| policy | success | time-out | hit a non-coop | hit a coop | hit a done agent | of the hits: partner observed / from behind |")
+    print("| policy | success | time-out | hit a non-coop | hit a coop | hit a done agent | of the hits: partner observed / from behind / had collided before |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for policy in args.policies.split(","):
         total: dict[str, int] = {}
@@ -106,7 +108,8 @@ def main(argv=None) -> None:
         hits = total["hit_noncoop"] + total["hit_coop"] + total["hit_done"]
         print(f"| {policy} | {total['arrived'] / a:.3f} | {total['timeout'] / a:.3f} | {total['hit_noncoop'] / a:.3f} | "
               f"{total['hit_coop'] / a:.3f} | {total['hit_done'] / a:.3f} | "
-              f"{total['partner_was_observed'] / max(hits, 1):.2f} / {total['partner_from_behind'] / max(hits, 1):.2f} |")
+              f"{total['partner_was_observed'] / max(hits, 1):.2f} / {total['partner_from_behind'] / max(hits, 1):.2f} / "
+              f"{total['partner_stopped'] / max(hits, 1):.2f} |")
 
 
 if __name__ == "__main__":
