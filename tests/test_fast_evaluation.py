@@ -55,6 +55,21 @@ def test_chunking_does_not_change_outcomes():
     _assert_same(whole, chunked)
 
 
+def test_a_batch_with_first_and_later_decisions_and_no_kept_plan():
+    """Rows deciding for the first time beside rows refining their plan, none executing a plan
+    unrefined (the shipped S = 1 refines every decision): each episode as it is alone. Until
+    2026-12-25 such a batch failed (it never arose: every episode of a batch starts together)."""
+    policy = CommgenPolicy.from_options(shield=False, seed=0).swarm
+    obs = np.random.default_rng(0).normal(size=(2, 3, policy.input_dim)) * 0.3
+    obs[..., 2:4] = np.abs(obs[..., 2:4]) + 0.3
+    policy.reset(3, seed=0, batch_size=2)
+    policy.act_batch(obs, active=np.array([[True] * 3, [False] * 3]))  # episode 1 has not decided yet
+    both = policy.act_batch(obs)
+    alone = CommgenPolicy.from_options(shield=False, seed=0).swarm
+    alone.reset(3, seed=0, batch_size=1, episodes=[1])
+    np.testing.assert_array_equal(alone.act_batch(obs[1:]), both[1:])
+
+
 def test_noise_is_a_function_of_its_key_and_counter():
     keys = agent_keys(5, [0, 1, 2], [0, 1])
     assert len(np.unique(keys)) == 6

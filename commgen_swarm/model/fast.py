@@ -472,7 +472,8 @@ def plan_step(net: FastNetwork, inference, features: np.ndarray, m_bar: np.ndarr
         out[warm] = refined
     if out is None:
         return shifted
-    out[kept] = shifted[kept]
+    if n_kept:
+        out[kept] = shifted[kept]
     return out
 
 
