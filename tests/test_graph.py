@@ -120,7 +120,8 @@ def test_a_rows_numbers_do_not_depend_on_the_threads(monkeypatch):
 
 def test_one_agents_fused_step_is_the_aggregation_then_the_euler_step():
     """FastNetwork.euler_heard (the per-agent form's one graph) gives the numbers of the aggregation
-    graph followed by the guided Euler graph, and what heard_one gathers is what aggregate_pairs reads."""
+    graph followed by the guided Euler graph (to float32 rounding), and what heard_one gathers is
+    what aggregate_pairs reads."""
     from _commgen_fixtures import TINY
 
     net = FastNetwork(tiny_model(8, TINY.model_copy(update={"message_pose": True})))
@@ -139,5 +140,7 @@ def test_one_agents_fused_step_is_the_aggregation_then_the_euler_step():
         fused = net.euler_heard(a, features, 0.5, heard, coef, mix)
         conditions = np.concatenate([m_bar, net.null[None]])
         two = net.euler_rows(a, np.concatenate([features, features]), 0.5, conditions, coef, mix)
-        np.testing.assert_array_equal(fused, two)
+        # the same function in fewer nodes (softmax as one node, the mix before the affine output
+        # layer): equal up to float32 rounding, not bit for bit
+        np.testing.assert_allclose(fused, two, rtol=1e-5, atol=1e-6)
     assert net.heard_one(own, peers[:, :0]) is None  # nobody heard: the caller's other path

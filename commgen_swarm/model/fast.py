@@ -197,8 +197,8 @@ class FastNetwork:
         base[:, :k] = flat
         base[:, k:k + f] = features
         base[:, k + f:] = self._tau_row(float(np.float32(tau)))
-        return self._decide_one(own=heard.own, pairs=heard.pairs, received=heard.received, base=base,
-                                a=np.ascontiguousarray(flat), coef=coef, mix=mix).reshape(a.shape)
+        return self._decide_one(own=heard.own, pairs=heard.pairs[0], base=base, a=np.ascontiguousarray(flat),
+                                coef=coef, mix=mix.reshape(1, 2)).reshape(a.shape)
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray, received: np.ndarray | None = None,
                         one_agent: bool = False) -> tuple[np.ndarray, np.ndarray]:

@@ -76,9 +76,11 @@ def _attribute(name: str, value: int | float | list) -> bytes:
     return _field_bytes(1, name) + _field_int(3, value) + _field_int(20, _ATTR_INT)
 
 
-def _node(op: str, inputs: list[str], output: str, attrs: dict) -> bytes:
-    """NodeProto: input 1, output 2, name 3, op_type 4, attribute 5."""
-    out = b"".join(_field_bytes(1, x) for x in inputs) + _field_bytes(2, output) + _field_bytes(3, output)
+def _node(op: str, inputs: list[str], output: str | list[str], attrs: dict) -> bytes:
+    """NodeProto: input 1, output 2, name 3, op_type 4, attribute 5 (named after its first output)."""
+    outputs = [output] if isinstance(output, str) else list(output)
+    out = b"".join(_field_bytes(1, x) for x in inputs) + b"".join(_field_bytes(2, y) for y in outputs) \
+        + _field_bytes(3, outputs[0])
     return out + _field_bytes(4, op) + b"".join(_field_bytes(5, _attribute(k, v)) for k, v in attrs.items())
 
 
@@ -113,6 +115,11 @@ class _Graph:
         return self.node("Add", [self.node("MatMul", [x, self.const(f"{name}.w", w)], f"{name}.mm"),
                                  self.const(f"{name}.b", b)], name)
 
+    def split(self, x: str, sizes: list[int], names: list[str], axis: int) -> list[str]:
+        """x cut along ``axis`` into parts of ``sizes`` -> their names."""
+        self.nodes.append(_node("Split", [x, self.const(f"{names[0]}.sizes", sizes, np.int64)], names, {"axis": axis}))
+        return names
+
     def silu(self, x: str, name: str) -> str:
         return self.node("Mul", [x, self.node("Sigmoid", [x], f"{name}.sig")], name)
 
@@ -130,11 +137,14 @@ class _Graph:
 
 
 def _field_layers(g: _Graph, inp, blocks, out, eps: float, x: str = "x") -> str:
+    """The field's nodes from its input x to its output (out None: to the last block's output)."""
     h = g.linear(x, *inp, "input")
     for k, (nw, nb, w1, b1, w2, b2) in enumerate(blocks):
         t = g.linear(g.silu(g.norm(h, nw, nb, eps, f"b{k}.norm"), f"b{k}.s1"), w1, b1, f"b{k}.fc1")
         t = g.linear(g.silu(t, f"b{k}.s2"), w2, b2, f"b{k}.fc2")
         h = g.node("Add", [h, t], f"b{k}.out")
+    if out is None:
+        return h
     nw, nb, w, b = out
     return g.linear(g.silu(g.norm(h, nw, nb, eps, "out.norm"), "out.s"), w, b, "out.fc")
 
@@ -247,30 +257,53 @@ def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray) -> byt
     """Serialised ONNX model of one agent's guided Euler step from what it heard (the per-agent
     form's aggregation and step as one graph)::
 
-        own [1, d], pairs [1, k, P], received [1, k] bool, base [1, IN - d_c], a [1, K * 2],
-        coef [1], mix [2] -> a + coef * u [1, K * 2]
+        own [1, d], pairs [k, P], base [1, IN - d_c], a [1, K * 2], coef [1], mix [1, 2]
+            -> a + coef * u [1, K * 2]
 
     aggregation = (own_first, interaction, compatibility, split, pairs_first) as
-    :func:`_aggregate_model` (m_bar from the pairs); base the field's input row without its
-    condition (the plan a, the features, tau's embedding); the field (inp, blocks, out, eps) runs on
-    the conditioned row ``[base, m_bar]`` and the null row ``[base, null]``, mixed and stepped as
-    :func:`_euler_model` (guided). The same float32 operations as the aggregation graph followed
-    by the guided Euler graph."""
+    :func:`_aggregate_model` (m_bar from the pairs, every one of the k heard); base the field's
+    input row without its condition (the plan a, the features, tau's embedding); the field (inp,
+    blocks, out, eps) runs on the null row ``[base, null]`` and the conditioned row
+    ``[base, m_bar]``, and u = mix[0] * y_null + mix[1] * y_cond, mix = (1 - w, w).
+
+    The aggregation's and the field's functions, in fewer nodes than :func:`_aggregate_model` then
+    :func:`_euler_model` (49 -> 32; a node costs ~0.6 us here whatever it computes): the pairs'
+    first layer one ``Gemm`` with the receiver's part as its bias, the softmax one node (every
+    pair heard: nothing to mask), the weighted sum one product, and the guidance mix taken on
+    the output layer's input (the layer is affine and the mix's weights sum to 1, so mixing
+    before it is mixing after it), which then runs on one row. Equal to the two graphs up to
+    float32 rounding (``tests/test_graph.py``)."""
     g = _Graph()
-    m_bar = _aggregate_layers(g, *aggregation, output="m_bar")
-    cond = g.node("Concat", ["base", m_bar], "x.cond", axis=1)
+    own_first, interaction, compatibility, split, pairs_first = aggregation
+    own = g.linear("own", *own_first, "own_part")                                   # [1, 2h]
+    pre = g.node("Gemm", ["pairs", g.const("pairs.w", np.asarray(pairs_first).T), own], "pre", transB=1)  # [k, 2h]
+    hidden = g.silu(pre, "hidden")
+    width = int(own_first[0].shape[1])
+    z, c = g.split(hidden, [split, width - split], ["z0", "c0"], axis=1)          # I's part, alpha's part
+    for k, (w, b) in enumerate(interaction[1:-1]):
+        z = g.silu(g.linear(z, w, b, f"i{k}"), f"i{k}.s")
+    layers = compatibility[1:]
+    for k, (w, b) in enumerate(layers):
+        c = g.linear(c, w, b, f"a{k}")
+        if k < len(layers) - 1:
+            c = g.silu(c, f"a{k}.s")
+    weights = g.node("Softmax", [c], "weights", axis=0)                            # [k, 1]
+    pooled = g.node("Gemm", [weights, z], "pooled", transA=1)                       # [1, h]
+    m_bar = g.linear(pooled, *interaction[-1], "m_bar")                             # [1, d_c]
     empty = g.node("Concat", ["base", g.const("d.null", np.asarray(null, np.float32)[None])], "x.null", axis=1)
-    x = g.node("Concat", [cond, empty], "x.both", axis=0)
-    inp, blocks, out, eps = field
-    _euler_tail(g, _field_layers(g, inp, blocks, out, eps, x=x), guided=True)
-    own_first, _, _, _, pairs_first = aggregation
-    k2, width = int(out[2].shape[1]), int(inp[0].shape[0])
+    cond = g.node("Concat", ["base", m_bar], "x.cond", axis=1)
+    h = g.node("Concat", [empty, cond], "x.both", axis=0)                           # [2, IN]: null, cond
+    inp, blocks, (nw, nb, w, b), eps = field
+    h = _field_layers(g, inp, blocks, None, eps, x=h)
+    mixed = g.node("MatMul", ["mix", g.silu(g.norm(h, nw, nb, eps, "out.norm"), "out.s")], "mixed")  # [1, W]
+    u = g.linear(mixed, w, b, "out.fc")
+    g.node("Add", ["a", g.node("Mul", ["coef", u], "step")], "next")
+    k2, width_in = int(w.shape[1]), int(inp[0].shape[0])
     return g.serialise("decide_one", [
         value_info("own", _FLOAT, [1, int(own_first[0].shape[0])]),
-        value_info("pairs", _FLOAT, [1, "peers", int(np.shape(pairs_first)[0])]),
-        value_info("received", _BOOL, [1, "peers"]),
-        value_info("base", _FLOAT, [1, width - int(np.shape(null)[0])]),
-        value_info("a", _FLOAT, [1, k2]), value_info("coef", _FLOAT, [1]), value_info("mix", _FLOAT, [2])],
+        value_info("pairs", _FLOAT, ["peers", int(np.shape(pairs_first)[0])]),
+        value_info("base", _FLOAT, [1, width_in - int(np.shape(null)[0])]),
+        value_info("a", _FLOAT, [1, k2]), value_info("coef", _FLOAT, [1]), value_info("mix", _FLOAT, [1, 2])],
         [value_info("next", _FLOAT, [1, k2])])
 
 
@@ -344,7 +377,7 @@ def aggregate_session(own_first, interaction, compatibility, split: int, pairs_f
 
 
 def decide_one_session(aggregation: tuple, field: tuple, null: np.ndarray) -> Compiled:
-    """:func:`_decide_one_model` compiled: ``graph(own=, pairs=, received=, base=, a=, coef=, mix=)``
+    """:func:`_decide_one_model` compiled: ``graph(own=, pairs=, base=, a=, coef=, mix=)``
     -> the plan after one guided Euler step [1, K * 2] float32."""
     return Compiled(_decide_one_model(aggregation, field, null), "next")
 
