@@ -70,12 +70,13 @@ def test_the_graphs_are_valid_onnx_models():
     """The bytes graph.py writes itself (no onnx import at run time) pass onnx's own checker,
     shapes inferred through every node."""
     onnx = pytest.importorskip("onnx")
-    from commgen_swarm.model.graph import _aggregate_model, _decide_one_model, _euler_model, _field_model
+    from commgen_swarm.model.graph import _aggregate_model, _decide_one_model, _euler_model, _field_model, _mlp_model
 
     net = FastNetwork(tiny_model(8))
     d = net.message_dim
     own_first = (net.pair_first[0][:d], net.pair_first[1])
-    for model in (_field_model(net.inp, net.blocks, net.out, net._eps),
+    for model in (_mlp_model(net.message), _mlp_model(net.message, raw=13),
+                  _field_model(net.inp, net.blocks, net.out, net._eps),
                   _euler_model(net.inp, net.blocks, net.out, net._eps, guided=True),
                   _euler_model(net.inp, net.blocks, net.out, net._eps, guided=False),
                   _aggregate_model(own_first, net.interaction, net.compatibility, net.pair_first[2]),

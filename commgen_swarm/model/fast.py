@@ -73,6 +73,7 @@ class FastNetwork:
         comm = model.communication
         self.message_dim = model.config.message_dim
         self.pair = model.config.pair_geometry
+        self.raw_width = model.config.input_dim if self.pair else 0  # the observation a message carries
         self.relay, self.match = model.config.relay_neighbours, model.config.neighbour_match
         self.message = _mlp_weights(comm.message_encoder.net)
         self.interaction = _mlp_weights(comm.interaction_encoder.interaction)
@@ -123,7 +124,7 @@ class FastNetwork:
              self.pair_first[2], self.pair_first[0][self.message_dim:]),
             (self.inp, self.blocks, self.out, self._eps), self.null)
         self._field = field_session(self.inp, self.blocks, self.out, eps=self._eps)
-        self._message = mlp_session(self.message)
+        self._message = mlp_session(self.message, self.raw_width)  # the whole message: learned part, observation
         # the Euler step's graphs (euler_rows), guided or not: built here, not at an agent's first tick
         self._euler = {guided: euler_session(self.inp, self.blocks, self.out, eps=self._eps, guided=guided)
                        for guided in (True, False)}
@@ -141,10 +142,11 @@ class FastNetwork:
     def messages(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """features [..., F], raw obs [..., 8] -> messages [..., d_m (+ 8)] float32."""
         f = np.asarray(features, dtype=np.float32)
-        learned = self._message(x=f.reshape(-1, f.shape[-1])).reshape(*f.shape[:-1], -1)
+        rows = f.reshape(-1, f.shape[-1])
         if not self.pair:
-            return learned
-        return np.concatenate([learned, np.asarray(obs, dtype=np.float32)], axis=-1)
+            return self._message(x=rows).reshape(*f.shape[:-1], -1)
+        raw = np.asarray(obs, dtype=np.float32).reshape(len(rows), -1)
+        return self._message(x=rows, raw=raw).reshape(*f.shape[:-1], -1)
 
     def from_arrived(self, messages: np.ndarray, tolerance: float | None) -> np.ndarray:
         """messages [..., d_m] -> [...] bool: the sender's own observation in the message (``pair``

@@ -307,18 +307,25 @@ def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray) -> byt
         [value_info("next", _FLOAT, [1, k2])])
 
 
-def _mlp_model(layers) -> bytes:
+def _mlp_model(layers, raw: int = 0) -> bytes:
     """Serialised ONNX model ``x [R, in] -> y [R, out]`` of an MLP (layers = [(w [in, h], b [h]), ...],
-    SiLU between them), as :func:`~commgen_swarm.model.communication.mlp` builds it."""
+    SiLU between them), as :func:`~commgen_swarm.model.communication.mlp` builds it; with ``raw``
+    > 0 a second input ``raw [R, raw]`` is appended to the output, ``y [R, out + raw]`` (a
+    pair-geometry message: the learned part, then the sender's observation)."""
     g = _Graph()
     h = "x"
     for k, (w, b) in enumerate(layers):
         h = g.linear(h, w, b, f"l{k}")
         if k < len(layers) - 1:
             h = g.silu(h, f"l{k}.s")
-    g.node("Identity", [h], "y")
-    return g.serialise("mlp", [value_info("x", _FLOAT, ["rows", int(layers[0][0].shape[0])])],
-                       [value_info("y", _FLOAT, ["rows", int(layers[-1][0].shape[1])])])
+    width = int(layers[-1][0].shape[1])
+    inputs = [value_info("x", _FLOAT, ["rows", int(layers[0][0].shape[0])])]
+    if raw:
+        g.node("Concat", [h, "raw"], "y", axis=1)
+        inputs.append(value_info("raw", _FLOAT, ["rows", int(raw)]))
+    else:
+        g.node("Identity", [h], "y")
+    return g.serialise("mlp", inputs, [value_info("y", _FLOAT, ["rows", width + int(raw)])])
 
 
 class Compiled:
@@ -352,9 +359,10 @@ def _bound_run(session):
     return getattr(session, "_sess", session).run  # the bound C++ method (ORT 1.x)
 
 
-def mlp_session(layers) -> Compiled:
-    """:func:`_mlp_model` compiled: ``graph(x=x [R, in])`` -> y [R, out] float32."""
-    return Compiled(_mlp_model(layers), "y")
+def mlp_session(layers, raw: int = 0) -> Compiled:
+    """:func:`_mlp_model` compiled: ``graph(x=x [R, in])`` -> y [R, out] float32 (with ``raw``:
+    ``graph(x=, raw=[R, raw])`` -> [R, out + raw])."""
+    return Compiled(_mlp_model(layers, raw), "y")
 
 
 def _session(model: bytes, threads: int = 1):
