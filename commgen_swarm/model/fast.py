@@ -140,7 +140,8 @@ class FastNetwork:
         return (raw - self.feature_mean) / self.feature_std
 
     def messages(self, features: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """features [..., F], raw obs [..., 8] -> messages [..., d_m (+ 8)] float32."""
+        """features [..., F], raw obs [..., input_dim] (8, or 13 with the pose) -> messages
+        [..., d_m (+ input_dim with pair geometry)] float32."""
         f = np.asarray(features, dtype=np.float32)
         rows = f.reshape(-1, f.shape[-1])
         if not self.pair:
@@ -191,8 +192,8 @@ class FastNetwork:
                     mix: np.ndarray) -> np.ndarray:
         """One guided Euler step of one agent (a [1, K, 2], features [1, F], tau, coef float32 [1], mix
         (1 - w, w) float32 [2]) conditioned on what it heard: the aggregation, both rows of the
-        field, the mix and the step in one graph; the same numbers as :meth:`HeardPairs.m_bar`
-        then :meth:`euler_rows` -> [1, K, 2]."""
+        field, the mix and the step in one graph; the numbers of :meth:`HeardPairs.m_bar` then
+        :meth:`euler_rows` to float32 rounding -> [1, K, 2]."""
         k, f = a.shape[1] * a.shape[2], features.shape[1]
         base = np.empty((1, k + f + self.tau_dim), dtype=np.float32)
         flat = a.reshape(1, k)

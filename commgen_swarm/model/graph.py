@@ -267,7 +267,8 @@ def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray) -> byt
     ``[base, m_bar]``, and u = mix[0] * y_null + mix[1] * y_cond, mix = (1 - w, w).
 
     The aggregation's and the field's functions, in fewer nodes than :func:`_aggregate_model` then
-    :func:`_euler_model` (49 -> 32; a node costs ~0.6 us here whatever it computes): the pairs'
+    :func:`_euler_model` (the shipped network's: 49 -> 32 nodes after ONNX Runtime's fusions; a node
+    costs ~0.6 us here whatever it computes): the pairs'
     first layer one ``Gemm`` with the receiver's part as its bias, the softmax one node (every
     pair heard: nothing to mask), the weighted sum one product, and the guidance mix taken on
     the output layer's input (the layer is affine and the mix's weights sum to 1, so mixing
