@@ -13,6 +13,11 @@ the package and feed it from our own world state:
   it per agent from the headings it observes;
 * the network returns ``[speed, absolute heading]``; we turn it into ``[speed, heading change]``.
 
+:meth:`CADRLPolicy.decide` asks the package's legacy query one agent at a time (~1.4 ms, nearly
+all of it Python on tiny arrays); :meth:`CADRLPolicy.act` asks the same question of every agent
+of a step at once (:mod:`commgen_swarm.policies.cadrl_batched`, our vectorised reading of that
+query, equal to it decision for decision).
+
 The package is an optional dependency of the library (``pip install --no-deps
 gym-collision-avoidance==0.0.3 gym==0.26.2``; the project's install script does it); importing
 this module without it raises an ImportError that says how to install it.
@@ -169,6 +174,15 @@ class CADRLPolicy:
         self._was_active = state.active.copy()
 
     def act(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
+        """Commands [B, N, 2] of every controlled active agent, in one batched query of the value
+        network (:func:`commgen_swarm.policies.cadrl_batched.act_batched`): the numbers of
+        :meth:`act_row_by_row` bit for bit, 4-6x faster end to end (tests/test_cadrl_batched.py)."""
+        from commgen_swarm.policies.cadrl_batched import act_batched
+
+        return act_batched(self, state, controlled)
+
+    def act_row_by_row(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
+        """:meth:`act` through the package's own per-agent query (:meth:`decide`): the reference."""
         self._track_turning(state)
         legacy = legacy_states(state, self.turning_dir, self.radius_margin)
         if self.others_margin:
