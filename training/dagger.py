@@ -53,8 +53,8 @@ def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: i
             workers: int = 2, others_margin: float = 0.0) -> SceneDataset:
     """Roll ``swarm`` (the network alone) on ``episodes`` random cases, ``batch`` episodes stepped
     together, and label every learner step with the expert's command. The batches are spread over
-    ``workers`` processes of one thread each (the expert decides agent by agent in Python: most of
-    the time); the dataset does not depend on ``workers`` (each batch's cases and noise are keyed
+    ``workers`` processes of one thread each (the learner's steps and the expert's batched query,
+    ``CADRLPolicy.act``, share the time); the dataset does not depend on ``workers`` (each batch's cases and noise are keyed
     on its episodes, and the batches are joined in order)."""
     import functools
     import multiprocessing as mp
