@@ -108,6 +108,33 @@ def time_cadrl_decision(num_agents: int, decisions: int, seed: int = 0) -> np.nd
     return out
 
 
+def time_cadrl_step(num_agents: int, episodes: int, seed: int = 0, repeats: int = 3) -> dict | None:
+    """ms per decision of SA-CADRL's batched query (``CADRLPolicy.act``: every agent of a step at
+    once) on one step of ``episodes`` x ``num_agents`` agents, five steps into the episodes (the
+    best of ``repeats``); None without the expert."""
+    try:
+        from commgen_swarm.policies.cadrl import CADRLPolicy
+    except ImportError:
+        return None
+    from commgen_swarm.generators import generate
+    from commgen_swarm.simulator import Simulator
+
+    sim = Simulator(generate("random", num_agents, episodes, seed))
+    controlled = np.ones((episodes, num_agents), dtype=bool)
+    expert = CADRLPolicy()
+    expert.reset(sim.state, controlled, sim.config)
+    for _ in range(5):
+        sim.step(expert.act(sim.state, controlled))
+    decisions = int(sim.state.active.sum())
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        expert.act(sim.state, controlled)
+        best = min(best, time.perf_counter() - t0)
+    return {"ms_per_decision": 1e3 * best / max(1, decisions), "decisions": decisions,
+            "episodes": episodes, "agents": num_agents}
+
+
 def batched_throughput(checkpoint: str | None, num_agents: int, episodes: int, threads: int, seed: int = 0,
                        shield: bool = False, workers: int = 0, full_steps: int = 20) -> dict:
     """Agent-steps (decisions of active agents) per second of closed-loop batched evaluation:
@@ -338,8 +365,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  commgen + the safety filter's check  median {commgen['median_ms']:.3f} ms   p99 {commgen['p99_ms']:.3f} ms")
     print(f"  filter replacing a command (full candidate search, added when it intervenes)  median "
           f"{replacement['median_ms']:.3f} ms   p99 {replacement['p99_ms']:.3f} ms")
+    cadrl_step = time_cadrl_step(args.agents, 64, args.seed) if cadrl else None
     if cadrl:
-        print(f"  SA-CADRL median {cadrl['median_ms']:.3f} ms   p99 {cadrl['p99_ms']:.3f} ms   (n={cadrl['n']})")
+        print(f"  SA-CADRL median {cadrl['median_ms']:.3f} ms   p99 {cadrl['p99_ms']:.3f} ms   (n={cadrl['n']}; "
+              f"the package's query, one agent: the reference of every ratio here)")
+        print(f"  SA-CADRL batched, one step of {cadrl_step['decisions']} agents ({cadrl_step['episodes']} episodes): "
+              f"{cadrl_step['ms_per_decision']:.3f} ms per decision (what collection, DAgger and eval run)")
     runs = []
     print(f"batched evaluation ({args.episodes} random episodes each, run to the end; agent-steps/s; in one process"
           f" also the first steps while every episode runs, 'full batch'):")
@@ -378,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
             "model": source, "date": datetime.datetime.now().isoformat(timespec="seconds"),
             "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} CPUs",
             "commgen_decision_unshielded": unshielded, "commgen_decision": commgen,
-            "shield_replacement": replacement, "cadrl_decision": cadrl,
+            "shield_replacement": replacement, "cadrl_decision": cadrl, "cadrl_batched_step": cadrl_step,
             "decision_ratio_by_round": round_ratios,
             "decision_ratio": float(np.median(round_ratios)) if round_ratios else None, "batched_evaluation": runs,
             "matrix_product_ceiling": ceilings,

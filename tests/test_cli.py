@@ -77,6 +77,8 @@ def test_bench_prints_decision_times_with_and_without_the_filter(tmp_path, capsy
     if report["cadrl_decision"] is not None:  # the ratio taken in each of the 5 alternating rounds
         assert len(report["decision_ratio_by_round"]) == 5 and report["decision_ratio"] > 0
         assert "round by round (5 alternating rounds)" in text
+        step = report["cadrl_batched_step"]  # the expert's batched query on one step of 64 episodes
+        assert step["decisions"] > 64 and step["ms_per_decision"] > 0 and "SA-CADRL batched" in text
     runs = report["batched_evaluation"]
     assert len(runs) == 6 and {r["shield"] for r in runs} == {False, True}
     assert all(r["agent_steps"] > 0 and r["agent_steps_per_s"] > 0 for r in runs)
