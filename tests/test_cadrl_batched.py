@@ -222,3 +222,23 @@ def test_unused_slots_and_input_checks(net, dataset):
     assert find_next_actions(net, agent[:0], others[:0], actions[:0], count[:0]).shape == (0, 2)
     with pytest.raises(ValueError):
         find_next_actions(net, agent[:2], others[:2], actions[:2], np.array([0, 1]))
+
+
+def test_a_step_queried_in_blocks_of_agents_gives_the_same_commands(monkeypatch):
+    """act_batched asks in blocks of _AGENTS_PER_QUERY agents (memory); any block size gives the
+    package's commands."""
+    import commgen_swarm.policies.cadrl_batched as cb
+
+    sim = Simulator(generate("random", 5, 3, 31))
+    controlled = np.ones((3, 5), dtype=bool)
+    driver = CADRLPolicy()
+    driver.reset(sim.state, controlled, sim.config)
+    for _ in range(4):
+        sim.step(driver.act(sim.state, controlled))
+    reference = CADRLPolicy()
+    reference.reset(sim.state, controlled, sim.config)
+    expected = reference.act_row_by_row(sim.state, controlled)
+    monkeypatch.setattr(cb, "_AGENTS_PER_QUERY", 4)  # 15 agents: blocks of 4, 4, 4, 3
+    blocks = CADRLPolicy()
+    blocks.reset(sim.state, controlled, sim.config)
+    np.testing.assert_array_equal(blocks.act(sim.state, controlled), expected)

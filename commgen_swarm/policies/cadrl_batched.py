@@ -46,6 +46,7 @@ NUM_CANDIDATES = 47
 _FAN = 10
 _TIE_TOL = 1e-10
 _CHUNK = 1024  # network rows per BLAS call in the batched pass
+_AGENTS_PER_QUERY = 1024  # agents per find_next_actions call of act_batched (memory: [M, 47, 31] float64 and kin)
 
 
 def _constants():
@@ -391,8 +392,11 @@ def act_batched(policy, state, controlled: np.ndarray) -> np.ndarray:
         out[b, i] = [state.pref_speed[b, i],
                      float(wrap_angle(np.arctan2(to_goal[1], to_goal[0]) - state.heading[b, i]))]
     if where:
-        best = find_next_actions(policy.net, np.array(agents), np.array(others), np.array(actions),
-                                 np.array(counts))
+        agents, others, actions, counts = np.array(agents), np.array(others), np.array(actions), np.array(counts)
+        best = np.concatenate([  # in blocks of agents: a block's arrays stay ~60 MB (7,200 at once: 450 MB)
+            find_next_actions(policy.net, agents[lo:lo + _AGENTS_PER_QUERY], others[lo:lo + _AGENTS_PER_QUERY],
+                              actions[lo:lo + _AGENTS_PER_QUERY], counts[lo:lo + _AGENTS_PER_QUERY])
+            for lo in range(0, len(where), _AGENTS_PER_QUERY)])
         bi = np.array(where)
         out[bi[:, 0], bi[:, 1], 0] = best[:, 0]
         out[bi[:, 0], bi[:, 1], 1] = wrap_angle(best[:, 1] - state.heading[bi[:, 0], bi[:, 1]])
