@@ -103,3 +103,23 @@ def test_others_margin_grows_only_the_agents_it_does_not_control():
     assert not np.allclose(ours, CADRLPolicy().act(state, controlled))  # the margin changes something here
     with pytest.raises(ValueError, match="others_margin"):
         CADRLPolicy(others_margin=-0.1)
+
+
+def test_others_radius_plans_every_uncontrolled_agent_at_that_size():
+    """others_radius: the expert decides as the plain expert does when every agent it does not
+    drive is in fact that large (plus the radius margin), whatever its own size."""
+    sim = Simulator(generate("random", 4, 8, 5))
+    mover = NonCooperativePolicy()
+    for _ in range(15):
+        sim.step(mover.act(sim.state, np.ones((8, 4), dtype=bool)))
+    state = sim.state
+    controlled = np.broadcast_to([True, True, False, False], (8, 4))
+    wary, plain = CADRLPolicy(0.1, others_radius=0.8), CADRLPolicy(0.1)
+    wary.reset(state, controlled, sim.config)
+    plain.reset(state, controlled, sim.config)
+    worst = type(state)(**{**vars(state), "radius": np.where(controlled, state.radius, 0.8)})
+    ours = wary.act(state, controlled)
+    np.testing.assert_allclose(ours, plain.act(worst, controlled))
+    assert not np.allclose(ours, CADRLPolicy(0.1).act(state, controlled))
+    with pytest.raises(ValueError, match="others_radius"):
+        CADRLPolicy(others_radius=0.0)

@@ -34,15 +34,17 @@ from commgen_swarm.simulator import Cases, Simulator
 EXPERTS = PRIVILEGED_POLICIES  # the registry's privileged policies: cadrl, ga3c, orca
 
 
-def make_expert(name: str, radius_margin: float = 0.0, others_margin: float = 0.0):
+def make_expert(name: str, radius_margin: float = 0.0, others_margin: float = 0.0,
+                others_radius: float | None = None):
     """The relabelling expert: SA-CADRL (``cadrl``, the demonstrations' expert; ``radius_margin``
     grows the radii it plans with, ``others_margin`` those of the agents the learner does not
-    drive: the non-cooperative ones), ORCA or GA3C-CADRL (beyond the paper: other privileged experts)."""
+    drive: the non-cooperative ones; ``others_radius`` plans those as that large, whatever their
+    size), ORCA or GA3C-CADRL (beyond the paper: other privileged experts)."""
     if name not in EXPERTS:
         raise ValueError(f"unknown expert {name!r}; choose one of {', '.join(EXPERTS)}")
     if name == "cadrl":
-        return CADRLPolicy(radius_margin, others_margin=others_margin)
-    if radius_margin or others_margin:
+        return CADRLPolicy(radius_margin, others_margin=others_margin, others_radius=others_radius)
+    if radius_margin or others_margin or others_radius is not None:
         raise ValueError(f"--expert-radius-margin / --expert-others-margin apply to the cadrl expert only, not {name}")
     return make_policy(name)
 
@@ -50,7 +52,7 @@ def make_expert(name: str, radius_margin: float = 0.0, others_margin: float = 0.
 def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: int = 50,
             radius_margin: float = 0.0, max_steps: int | None = None, noncooperative_fraction: float = 0.25,
             progress: bool = True, num_agents: int = 4, dropout: float = 0.0, expert: str = "cadrl",
-            workers: int = 2, others_margin: float = 0.0) -> SceneDataset:
+            workers: int = 2, others_margin: float = 0.0, others_radius: float | None = None) -> SceneDataset:
     """Roll ``swarm`` (the network alone) on ``episodes`` random cases, ``batch`` episodes stepped
     together, and label every learner step with the expert's command. The batches are spread over
     ``workers`` processes of one thread each (the learner's steps and the expert's batched query,
@@ -63,11 +65,11 @@ def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: i
 
     if expert not in EXPERTS:
         raise ValueError(f"unknown expert {expert!r}; choose one of {', '.join(EXPERTS)}")
-    make_expert(expert, radius_margin, others_margin)  # a bad expert or margin fails here, not in a worker
+    make_expert(expert, radius_margin, others_margin, others_radius)  # a bad expert or margin fails here, not in a worker
     spec = CollectSpec(episodes=episodes, seed=seed, horizon=horizon, noncooperative_fraction=noncooperative_fraction,
                        num_agents=num_agents)
     batches = [np.arange(lo, min(lo + batch, episodes)) for lo in range(0, episodes, batch)]
-    task = functools.partial(_relabel_batch, swarm, spec, seed, dropout, expert, (radius_margin, others_margin),
+    task = functools.partial(_relabel_batch, swarm, spec, seed, dropout, expert, (radius_margin, others_margin, others_radius),
                              max_steps)
     t0 = time.time()
     pool = None
@@ -91,14 +93,15 @@ def relabel(swarm: SwarmPolicy, episodes: int, seed: int, horizon: int, batch: i
     return SceneDataset(**cat, meta={"labels": "first_action", "generator": "random", "seed": seed,
                                      "episodes": episodes, "relabel_expert": {"cadrl": "SA-CADRL", "orca": "ORCA", "ga3c": "GA3C-CADRL"}[expert],
                                      "expert_radius_margin": radius_margin, "expert_others_margin": others_margin,
+                                     "expert_others_radius": others_radius,
                                      "noncooperative_fraction": noncooperative_fraction, "num_agents": num_agents,
                                      "dropout": dropout, "seconds": round(time.time() - t0, 1), "workers": workers})
 
 
 def _relabel_batch(swarm: SwarmPolicy, spec: CollectSpec, seed: int, dropout: float, expert_name: str,
-                   margins: tuple[float, float], max_steps: int | None, ids: np.ndarray) -> dict[str, np.ndarray]:
+                   margins: tuple[float, float, float | None], max_steps: int | None, ids: np.ndarray) -> dict[str, np.ndarray]:
     """One batch of episodes ``ids`` rolled to the end: every field of the scenes it visited.
-    margins: the expert's (radius_margin, others_margin)."""
+    margins: the expert's (radius_margin, others_margin, others_radius)."""
     horizon = spec.horizon
     out = {k: [] for k in FIELDS}
     expert = make_expert(expert_name, *margins)
@@ -156,6 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--expert-others-margin", type=float, default=0.0,
                         help="m: SA-CADRL also plans as if the agents the learner does not drive (the "
                              "non-cooperative ones) were this much larger (beyond the paper: a warier expert)")
+    parser.add_argument("--expert-others-radius", type=float, default=None,
+                        help="m: SA-CADRL plans the agents the learner does not drive as this large, "
+                             "whatever their size (their radius is not in the learner's view; beyond the paper)")
     parser.add_argument("--max-steps", type=int, default=None, help="record at most this many steps per episode")
     parser.add_argument("--batch", type=int, default=50, help="episodes stepped together")
     parser.add_argument("--noncooperative-fraction", type=float, default=0.25,
@@ -173,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
                    radius_margin=args.expert_radius_margin, max_steps=args.max_steps,
                    noncooperative_fraction=args.noncooperative_fraction, num_agents=args.agents,
                    dropout=args.dropout, expert=args.expert, workers=args.workers,
-                   others_margin=args.expert_others_margin)
+                   others_margin=args.expert_others_margin, others_radius=args.expert_others_radius)
     save_dataset(data, args.out)
     print(f"wrote {args.out}: {len(data)} scenes")
     return 0

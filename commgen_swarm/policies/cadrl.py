@@ -134,12 +134,16 @@ class CADRLPolicy:
     privileged = True
 
     def __init__(self, radius_margin: float = 0.0, max_observed: int = MAX_OBSERVED,
-                 others_margin: float = 0.0) -> None:
+                 others_margin: float = 0.0, others_radius: float | None = None) -> None:
         """radius_margin (m): the expert plans as if every agent were this much larger, so it keeps
         2 x margin more clearance than it was trained to (0 = the pretrained expert as is).
         others_margin (m): besides, the agents it does not control (in a DAgger round: the
         non-cooperative ones) look this much larger still, so it keeps more room from agents that
         will not yield (beyond the paper: a warier relabelling expert, ``dagger --expert-others-margin``).
+        others_radius (m): instead, every agent it does not control is planned as this large (before
+        the margins), whatever its size: the learner's 8 numbers do not carry a neighbour's radius,
+        and a silent agent's message cannot, so labels that assume the worst case are ones the
+        learner can follow (beyond the paper, ``dagger --expert-others-radius``).
         max_observed: how many nearest agents it considers (3, the expert's own; 1 is the learner's
         local view, a diagnostic: benchmarks/expert_local_view.py)."""
         if radius_margin < 0:
@@ -148,8 +152,11 @@ class CADRLPolicy:
             raise ValueError(f"max_observed must be in 1..{MAX_OBSERVED}, got {max_observed}")
         if others_margin < 0:
             raise ValueError(f"others_margin must be >= 0, got {others_margin}")
+        if others_radius is not None and others_radius <= 0:
+            raise ValueError(f"others_radius must be > 0, got {others_radius}")
         self.radius_margin = float(radius_margin)
         self.others_margin = float(others_margin)
+        self.others_radius = None if others_radius is None else float(others_radius)
         self.max_observed = int(max_observed)
         self.net = load_value_network()
         self.turning_dir: np.ndarray | None = None
@@ -181,12 +188,21 @@ class CADRLPolicy:
 
         return act_batched(self, state, controlled)
 
+    def planning_states(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
+        """[B, N, 10] legacy state vectors as this expert plans with them: the radii grown by
+        ``radius_margin``, the uncontrolled agents' taken as ``others_radius`` (if set) and grown
+        by ``others_margin`` too (call after :meth:`_track_turning`)."""
+        legacy = legacy_states(state, self.turning_dir, self.radius_margin)
+        if self.others_radius is not None:
+            legacy[..., 8] = np.where(controlled, legacy[..., 8], self.others_radius + self.radius_margin)
+        if self.others_margin:
+            legacy[..., 8] += np.where(controlled, 0.0, self.others_margin)
+        return legacy
+
     def act_row_by_row(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
         """:meth:`act` through the package's own per-agent query (:meth:`decide`): the reference."""
         self._track_turning(state)
-        legacy = legacy_states(state, self.turning_dir, self.radius_margin)
-        if self.others_margin:
-            legacy[..., 8] += np.where(controlled, 0.0, self.others_margin)
+        legacy = self.planning_states(state, controlled)
         out = np.zeros(state.position.shape)
         todo = np.argwhere(controlled & state.active)
         for b, i in todo:

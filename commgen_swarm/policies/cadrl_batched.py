@@ -354,12 +354,10 @@ def act_batched(policy, state, controlled: np.ndarray) -> np.ndarray:
     neighbour choice and the legacy vectors are the policy's own; it advances the policy's
     turning state as ``act`` does)."""
     from commgen_swarm.agent_model import wrap_angle
-    from commgen_swarm.policies.cadrl import filtered_velocity, legacy_states, observed_neighbours
+    from commgen_swarm.policies.cadrl import filtered_velocity, observed_neighbours
 
     policy._track_turning(state)
-    legacy = legacy_states(state, policy.turning_dir, policy.radius_margin)
-    if policy.others_margin:
-        legacy[..., 8] += np.where(controlled, 0.0, policy.others_margin)
+    legacy = policy.planning_states(state, controlled)
     out = np.zeros(state.position.shape)
     todo = np.argwhere(controlled & state.active)
     if not len(todo):
