@@ -123,3 +123,35 @@ def test_others_radius_plans_every_uncontrolled_agent_at_that_size():
     assert not np.allclose(ours, CADRLPolicy(0.1).act(state, controlled))
     with pytest.raises(ValueError, match="others_radius"):
         CADRLPolicy(others_radius=0.0)
+
+
+def test_learner_view_sees_the_talkers_and_the_nearest_only():
+    """learner_view: an agent the expert does not control counts only while it is the nearest
+    neighbour, so moving one that is not far away changes nothing; the controlled agents count
+    wherever they are."""
+    sim = Simulator(generate("random", 4, 8, 5))
+    mover = NonCooperativePolicy()
+    for _ in range(15):
+        sim.step(mover.act(sim.state, np.ones((8, 4), dtype=bool)))
+    state = sim.state
+    controlled = np.broadcast_to([True, True, False, False], (8, 4))
+    view = CADRLPolicy(learner_view=True)
+    visible = view.visible_agents(state, controlled)
+    assert visible[:, :, :2].all()  # the talkers, everyone sees (itself too: observed_neighbours skips i)
+    from commgen_swarm.observation import nearest_neighbours
+    nearest = nearest_neighbours(state.position, state.radius, None)[0]
+    for b in range(8):
+        for i in range(4):
+            for j in (2, 3):
+                assert visible[b, i, j] == (nearest[b, i] == j)
+    assert CADRLPolicy().visible_agents(state, controlled) is None
+    # episodes where neither silent agent is agent 0's nearest: moving them far away changes nothing for agent 0
+    quiet = [b for b in range(8) if nearest[b, 0] in (1,) and nearest[b, 1] == 0]
+    assert quiet, "the scene should have an episode whose agents 0 and 1 see each other"
+    far = state.position.copy()
+    far[:, 2:] += 100.0
+    moved = type(state)(**{**vars(state), "position": far})
+    a, b = CADRLPolicy(learner_view=True), CADRLPolicy(learner_view=True)
+    a.reset(state, controlled, sim.config)
+    b.reset(moved, controlled, sim.config)
+    np.testing.assert_allclose(a.act(state, controlled)[quiet, :2], b.act(moved, controlled)[quiet, :2])

@@ -187,7 +187,8 @@ def test_values_match_the_package(net, dataset):
 
 
 @pytest.mark.parametrize("kwargs", [{}, {"radius_margin": 0.05, "others_margin": 0.1},
-                                    {"radius_margin": 0.1, "others_radius": 0.8}, {"max_observed": 1}])
+                                    {"radius_margin": 0.1, "others_radius": 0.8}, {"max_observed": 1},
+                                    {"learner_view": True, "others_radius": 0.5}])
 def test_act_batched_is_the_policy_act(kwargs):
     """The whole step, batched (CADRLPolicy.act), equals the package's query agent by agent
     (CADRLPolicy.act_row_by_row), bit for bit, non-cooperative agents present."""

@@ -99,10 +99,11 @@ def legacy_states(state: WorldState, turning_dir: np.ndarray, radius_margin: flo
     )
 
 
-def observed_neighbours(state: WorldState, b: int, i: int, max_observed: int = MAX_OBSERVED) -> list[int]:
+def observed_neighbours(state: WorldState, b: int, i: int, max_observed: int = MAX_OBSERVED,
+                        visible: np.ndarray | None = None) -> list[int]:
     """Indices of the (up to ``max_observed``, the expert's 3) agents SA-CADRL considers for agent i
     of episode b, ordered as the network expects: farthest first, nearest last (ties by lateral
-    offset in i's goal frame)."""
+    offset in i's goal frame); only those ``visible`` [N] bool marks, if given."""
     s = state
     n = s.num_agents
     pos_i, r_i = s.position[b, i], s.radius[b, i]
@@ -112,7 +113,7 @@ def observed_neighbours(state: WorldState, b: int, i: int, max_observed: int = M
     e_perp = np.array([-e_par[1], e_par[0]])
     keyed = []
     for j in range(n):
-        if j == i:
+        if j == i or (visible is not None and not visible[j]):
             continue
         rel = s.position[b, j] - pos_i
         surface = round(float(np.linalg.norm(rel) - r_i - s.radius[b, j]), 2)
@@ -134,7 +135,7 @@ class CADRLPolicy:
     privileged = True
 
     def __init__(self, radius_margin: float = 0.0, max_observed: int = MAX_OBSERVED,
-                 others_margin: float = 0.0, others_radius: float | None = None) -> None:
+                 others_margin: float = 0.0, others_radius: float | None = None, learner_view: bool = False) -> None:
         """radius_margin (m): the expert plans as if every agent were this much larger, so it keeps
         2 x margin more clearance than it was trained to (0 = the pretrained expert as is).
         others_margin (m): besides, the agents it does not control (in a DAgger round: the
@@ -145,7 +146,12 @@ class CADRLPolicy:
         and a silent agent's message cannot, so labels that assume the worst case are ones the
         learner can follow (beyond the paper, ``dagger --expert-others-radius``).
         max_observed: how many nearest agents it considers (3, the expert's own; 1 is the learner's
-        local view, a diagnostic: benchmarks/expert_local_view.py)."""
+        local view, a diagnostic: benchmarks/expert_local_view.py).
+        learner_view: it considers only what the learner can know, its nearest neighbour (its
+        8-number observation) and the agents it controls (they talk: the learner hears them), so
+        an agent it does not control counts only while it is the nearest (a diagnostic of the
+        learner's information, with ``others_radius`` for the radius the learner cannot see:
+        benchmarks/expert_local_view.py)."""
         if radius_margin < 0:
             raise ValueError(f"radius_margin must be >= 0, got {radius_margin}")
         if not 1 <= max_observed <= MAX_OBSERVED:
@@ -158,6 +164,7 @@ class CADRLPolicy:
         self.others_margin = float(others_margin)
         self.others_radius = None if others_radius is None else float(others_radius)
         self.max_observed = int(max_observed)
+        self.learner_view = bool(learner_view)
         self.net = load_value_network()
         self.turning_dir: np.ndarray | None = None
         self._last_step = 0
@@ -199,19 +206,36 @@ class CADRLPolicy:
             legacy[..., 8] += np.where(controlled, 0.0, self.others_margin)
         return legacy
 
+    def visible_agents(self, state: WorldState, controlled: np.ndarray) -> np.ndarray | None:
+        """``learner_view``: [B, N, N] bool, whom agent i may consider (the controlled agents, and
+        its nearest neighbour by surface distance as the observation defines it); None: everyone."""
+        if not self.learner_view:
+            return None
+        from commgen_swarm.observation import nearest_neighbours
+
+        nearest, has, _ = nearest_neighbours(state.position, state.radius, None)
+        b, n = controlled.shape
+        visible = np.broadcast_to(controlled[:, None, :], (b, n, n)).copy()
+        eb, ei = np.nonzero(has)
+        visible[eb, ei, nearest[eb, ei]] = True
+        return visible
+
     def act_row_by_row(self, state: WorldState, controlled: np.ndarray) -> np.ndarray:
         """:meth:`act` through the package's own per-agent query (:meth:`decide`): the reference."""
         self._track_turning(state)
         legacy = self.planning_states(state, controlled)
+        visible = self.visible_agents(state, controlled)
         out = np.zeros(state.position.shape)
         todo = np.argwhere(controlled & state.active)
         for b, i in todo:
-            out[b, i] = self.decide(state, legacy, int(b), int(i))
+            out[b, i] = self.decide(state, legacy, int(b), int(i), None if visible is None else visible[b, i])
         return out
 
-    def decide(self, state: WorldState, legacy: np.ndarray, b: int, i: int) -> np.ndarray:
-        """One decision for agent i of episode b: [speed, heading change]."""
-        others = observed_neighbours(state, b, i, self.max_observed)
+    def decide(self, state: WorldState, legacy: np.ndarray, b: int, i: int,
+               visible: np.ndarray | None = None) -> np.ndarray:
+        """One decision for agent i of episode b: [speed, heading change] (considering only the
+        agents ``visible`` [N] marks, if given)."""
+        others = observed_neighbours(state, b, i, self.max_observed, visible)
         if not others:
             to_goal = state.goal[b, i] - state.position[b, i]
             return np.array([

@@ -358,6 +358,7 @@ def act_batched(policy, state, controlled: np.ndarray) -> np.ndarray:
 
     policy._track_turning(state)
     legacy = policy.planning_states(state, controlled)
+    visible = policy.visible_agents(state, controlled)
     out = np.zeros(state.position.shape)
     todo = np.argwhere(controlled & state.active)
     if not len(todo):
@@ -372,7 +373,7 @@ def act_batched(policy, state, controlled: np.ndarray) -> np.ndarray:
     k = policy.max_observed
     agents, others, actions, counts, where, alone = [], [], [], [], [], []
     for b, i in todo:
-        nbrs = observed_neighbours(state, int(b), int(i), k)
+        nbrs = observed_neighbours(state, int(b), int(i), k, None if visible is None else visible[b, i])
         if not nbrs:
             alone.append((b, i))
             continue
