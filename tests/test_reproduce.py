@@ -108,3 +108,36 @@ def test_scaled_budget_names_a_reduced_run_and_rejects_bad_counts():
     assert scaled_budget(FULL, parser).name == "full"
     with pytest.raises(SystemExit):
         scaled_budget(FULL, parser, steps=0)
+
+
+def test_training_units_side_by_side_give_the_weights_they_give_alone(tmp_path):
+    """reproduce's training units on two spawned processes (train_workers 2) end with the very
+    weights each gives trained alone in this process: a unit's numbers do not depend on which
+    units share the machine."""
+    from types import SimpleNamespace
+
+    from safetensors.numpy import load_file
+
+    from commgen_swarm.dataset import load_dataset
+    from commgen_swarm.training.reproduce.steps import _train_unit, _train_units, bc_config, proposed_config
+
+    save_dataset(demo_dataset(episodes=3, num_agents=4, horizon=4), tmp_path / "data")
+    data = load_dataset(tmp_path / "data")
+
+    def ctx(runs):
+        return SimpleNamespace(budget=QUICK, data_path=tmp_path / "data", runs=tmp_path / runs, horizon=4, data=data,
+                               device="cpu", train_workers=2, progress=False)
+
+    def jobs(c):
+        return [(f"train/{m}/seed{s}", None, METHOD[m].family,
+                 (proposed_config if METHOD[m].family == "proposed" else bc_config)(c, METHOD[m], s))
+                for m, s in (("bc", 0), ("proposed", 1))]
+
+    side_by_side = dict(_train_units(ctx("together"), jobs(ctx("together"))))
+    for name, _, family, config in jobs(ctx("alone")):
+        alone = _train_unit(family, config, data)
+        ours = load_file(str(Path(side_by_side[name]["checkpoint"]) / "model.safetensors"))
+        theirs = load_file(str(Path(alone["checkpoint"]) / "model.safetensors"))
+        assert ours.keys() == theirs.keys()
+        for key in ours:
+            np.testing.assert_array_equal(ours[key], theirs[key], err_msg=f"{name} {key}")

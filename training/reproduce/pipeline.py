@@ -126,8 +126,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sweep-episodes", type=int, default=None,
                         help="episodes per level of the dropout and guidance sweeps and per executor setting")
     parser.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="training device (default cpu)")
+    parser.add_argument("--train-workers", type=int, default=None,
+                        help="training units run this many at a time, one torch thread each (default: 2 on "
+                             "the CPU, 1 with --device cuda)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
+    train_workers = args.train_workers if args.train_workers is not None else (1 if args.device == "cuda" else 2)
+    if train_workers < 1:
+        parser.error("--train-workers must be >= 1")
     budget = scaled_budget(QUICK if args.quick else FULL, parser, seeds=args.seeds, steps=args.steps,
                            eval_seeds=args.eval_seeds, eval_episodes=args.eval_episodes,
                            sweep_episodes=args.sweep_episodes)
@@ -144,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
     ctx = Context(budget=budget, out=out, runs=runs, data_path=data, workers=args.workers,
-                  progress=not args.no_progress, units=Units(out, not args.no_progress), device=args.device)
+                  progress=not args.no_progress, units=Units(out, not args.no_progress), device=args.device,
+                  train_workers=train_workers)
     res = run_pipeline(ctx)
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text(build_report(ctx, res["table"], res["curves"], res["dropout"], res["guidance"], res["executor"],

@@ -130,6 +130,7 @@ class Context:
     horizon: int = 8
     checkpoints: dict = field(default_factory=dict)   # (method key, seed) -> final folder
     device: str = "cpu"                                # training device
+    train_workers: int = 1                             # training units run this many at a time
 
 
 # =========================================================================== steps
@@ -184,33 +185,67 @@ def bc_config(ctx: Context, method: Method, seed: int):
 
 
 def step_train(ctx: Context) -> None:
-    """One unit per (method, seed): train to ``final/``."""
-    from commgen_swarm.training.baselines import train_baseline
-    from commgen_swarm.training.train import train
-
+    """One unit per (method, seed): train to ``final/``. With ``ctx.train_workers`` > 1 the units
+    run that many at a time, each in its own process on one torch thread: a training step here
+    gains ~10% from a second thread, while two one-thread trainings side by side do ~1.7x the
+    steps of one on two threads (docs/BENCHMARKS.md). A unit's numbers depend on its thread count
+    (which its hash holds), not on which units share the machine."""
+    jobs = []
     for method in METHODS:
         if method.family in UNTRAINED or method.trained_as or method_unavailable(method):
             continue
         for seed in ctx.budget.seeds:
-            if method.family == "proposed":
-                config = proposed_config(ctx, method, seed)
-                trainer = train
-            else:
-                config = bc_config(ctx, method, seed)
-                trainer = train_baseline
+            config = proposed_config(ctx, method, seed) if method.family == "proposed" else bc_config(ctx, method, seed)
+            if ctx.train_workers > 1:
+                config = config.model_copy(update={"num_threads": 1})
             params = training_params(config)
             final = Path(config.output_dir) / "final"
-
-            def run(config=config, trainer=trainer, final=final):
-                t0 = time.time()
-                last = trainer(config, data=ctx.data, progress=ctx.progress)
-                return {"checkpoint": str(final), "train_seconds": round(time.time() - t0, 1),
-                        "steps": config.steps, "last": last}
             name = f"train/{method.key}/seed{seed}"
             if ctx.units.done(name, params) and not (final / "model.safetensors").exists():
                 ctx.units.paths(name)[1].unlink()  # its checkpoint was deleted: train again
-            ctx.units.run(name, params, run)
             ctx.checkpoints[(method.key, seed)] = str(final)
+            jobs.append((name, params, method.family, config))
+    todo = [job for job in jobs if not ctx.units.done(job[0], job[1])]
+    params_of = {name: params for name, params, _, _ in jobs}
+    for name, result in _train_units(ctx, todo):  # each unit's marker as soon as it finishes
+        ctx.units.run(name, params_of[name], lambda result=result: result)
+    for name, params, _, _ in jobs:  # the units done before: their cached results
+        if name not in ctx.units.ran:
+            ctx.units.run(name, params, lambda: None)
+
+
+def _train_unit(family: str, config, data=None, progress: bool = False) -> dict:
+    """Train one unit's run to ``final/`` (its data from ``config.data`` unless given) -> its unit result."""
+    from commgen_swarm.training.baselines import train_baseline
+    from commgen_swarm.training.train import train
+
+    t0 = time.time()
+    last = (train if family == "proposed" else train_baseline)(config, data=data, progress=progress)
+    return {"checkpoint": str(Path(config.output_dir) / "final"), "train_seconds": round(time.time() - t0, 1),
+            "steps": config.steps, "last": last}
+
+
+def _train_units(ctx: Context, todo: list):
+    """(name, result) of every unit in ``todo``: in this process one after another, or on
+    ``ctx.train_workers`` spawned processes (the longest first), as each finishes."""
+    if ctx.train_workers <= 1 or len(todo) == 1:
+        for name, _, family, config in todo:
+            yield name, _train_unit(family, config, ctx.data, ctx.progress)
+        return
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    from tqdm.auto import tqdm
+
+    todo = sorted(todo, key=lambda job: -job[3].steps * (2 if job[2] == "proposed" else 1))
+    bar = tqdm(total=len(todo), desc=f"train ({ctx.train_workers} at a time)", disable=not ctx.progress)
+    with cf.ProcessPoolExecutor(ctx.train_workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(_train_unit, family, config): name for name, _, family, config in todo}
+        for future in cf.as_completed(futures):
+            bar.update(1)
+            bar.set_postfix_str(futures[future].removeprefix("train/"))
+            yield futures[future], future.result()
+    bar.close()
 
 
 def learner_spec(ctx: Context, method: Method, seed: int | None, eval_seed: int, **options) -> dict:
