@@ -16,7 +16,8 @@
   agent-steps/s its matrix products alone would allow on one thread (a ceiling the evaluation
   cannot pass: element-wise work, the simulator and the tail of long episodes come on top);
 * **training**: optimiser steps per second of the training loop (batch of 128 scenes of 4 agents,
-  the default model), 2 threads.
+  the default model), 2 threads; and two one-thread trainings side by side in their own processes
+  (what ``reproduce`` runs), each's steps/s and their sum.
 
 Every time is also given as a ratio to SA-CADRL's decision time measured in the same run, since
 this machine's speed drifts through the day.
@@ -250,6 +251,23 @@ def training_throughput(steps: int = 30, threads: int = 2, batch_scenes: int = 1
             "batch_scenes": batch_scenes, "agents": n, "threads": threads, "steps": steps}
 
 
+def _one_thread_training(steps: int) -> dict:
+    return training_throughput(steps, threads=1)
+
+
+def training_side_by_side(steps: int = 30, processes: int = 2) -> dict:
+    """``processes`` one-thread trainings at once, each in its own spawned process (what
+    ``reproduce --train-workers`` runs): their steps/s, and the sum, the machine's training
+    throughput that way."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(processes) as pool:
+        each = pool.map(_one_thread_training, [steps] * processes)
+    rates = [r["steps_per_s"] for r in each]
+    return {"processes": processes, "threads_each": 1, "steps_per_s_each": rates, "steps_per_s_total": sum(rates),
+            "steps": steps}
+
+
 def matrix_product_ceiling(policy, num_agents: int, episodes: int, repeats: int = 5) -> dict:
     """What the network's matrix products alone allow: every product one agent-step of the batched
     form computes (the message encoder once per agent, the pair layers once per (receiver, sender)
@@ -399,6 +417,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"training: {train['steps_per_s']:.1f} steps/s, {train['scenes_per_s']:.0f} scenes/s "
               f"(batch {train['batch_scenes']} scenes x {train['agents']} agents, default model, {train['threads']} threads;"
               f" {1e3 / train['steps_per_s']:.1f} ms a step{ratio(1e3 / train['steps_per_s'])})")
+        pair = training_side_by_side(args.train_steps)
+        train["side_by_side"] = pair
+        print(f"training, {pair['processes']} processes of 1 thread side by side (reproduce --train-workers): "
+              + " + ".join(f"{r:.1f}" for r in pair["steps_per_s_each"])
+              + f" = {pair['steps_per_s_total']:.1f} steps/s ({pair['steps_per_s_total'] / train['steps_per_s']:.2f} x one"
+              f" training on {train['threads']} threads)")
     set_compute_threads(1)
     if args.json:
         import platform

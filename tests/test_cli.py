@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from commgen_swarm.cli import main
 
 
@@ -85,6 +87,9 @@ def test_bench_prints_decision_times_with_and_without_the_filter(tmp_path, capsy
     # the same episodes give the same outcome in one process and over two workers
     assert len({(r["shield"], r["success"]) for r in runs}) == 2
     assert report["training"]["steps_per_s"] > 0
+    pair = report["training"]["side_by_side"]  # two one-thread trainings at once, as reproduce runs them
+    assert len(pair["steps_per_s_each"]) == 2 and pair["steps_per_s_total"] == pytest.approx(sum(pair["steps_per_s_each"]))
+    assert "side by side" in text
     assert report["matrix_product_ceiling"][0]["agents"] == 3 and "N=3  " in text
 
 
