@@ -81,6 +81,27 @@ def test_main_with_yaml_and_closed_loop_eval(tmp_path, data):
     assert len(evals) == 1 and 0.0 <= evals[0]["success_2"] <= 1.0
 
 
+def test_main_trains_several_configs_side_by_side(tmp_path, data, capsys):
+    """Two configs train at once, each in its own process: the same weights each gives alone."""
+    save_dataset(data, tmp_path / "data")
+    paths = []
+    for seed in (0, 1):
+        cfg = tiny_config(tmp_path, data=str(tmp_path / "data"), steps=6, seed=seed,
+                          output_dir=str(tmp_path / f"run{seed}")).model_dump(mode="json")
+        paths.append(tmp_path / f"cfg{seed}.yaml")
+        paths[-1].write_text(yaml.safe_dump(cfg))
+    assert main([str(p) for p in paths] + ["--no-progress"]) == 0
+    assert capsys.readouterr().out.count("run") >= 2
+    alone = train(tiny_config(tmp_path, data=str(tmp_path / "data"), steps=6, seed=1, output_dir=str(tmp_path / "alone")),
+                  progress=False)
+    assert alone
+    ours, theirs = load_file(str(tmp_path / "run1" / "final" / "model.safetensors")), \
+        load_file(str(tmp_path / "alone" / "final" / "model.safetensors"))
+    assert all(torch.equal(ours[k], theirs[k]) for k in theirs)
+    with pytest.raises(SystemExit):  # two runs cannot share a folder
+        main([str(paths[0]), str(paths[0])])
+
+
 def test_dagger_relabels_first_actions_and_trains(tmp_path):
     pytest.importorskip("gym_collision_avoidance")
     from _commgen_fixtures import tiny_model

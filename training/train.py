@@ -571,7 +571,9 @@ def publish_latest(folder: Path, latest: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """``commgen-swarm train CONFIG.yaml [--set key=value ...]``."""
     parser = argparse.ArgumentParser(prog="commgen-swarm train", description=__doc__.split("\n\n")[0])
-    parser.add_argument("config", help="training config YAML (see training/configs/default.yaml)")
+    parser.add_argument("config", nargs="+", help="training config YAML (see training/configs/default.yaml); "
+                        "several: they train side by side, one torch thread each (training/side_by_side.py)")
+    parser.add_argument("--at-once", type=int, default=2, help="with several configs, how many train at a time")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config field (dotted keys, YAML values), e.g. --set steps=500 "
                              "--set model.field_hidden=128")
@@ -583,9 +585,17 @@ def main(argv: list[str] | None = None) -> int:
         if not sep:
             parser.error(f"--set expects KEY=VALUE, got {item!r}")
         overrides[key] = _parse_value(value)
-    config = TrainConfig.from_yaml(args.config, overrides)
-    result = train(config, progress=not args.no_progress)
-    print(json.dumps(result))
+    configs = [TrainConfig.from_yaml(path, overrides) for path in args.config]  # every config checked first
+    if len({c.output_dir for c in configs}) < len(configs):
+        parser.error("the configs share an output_dir: each run needs its own")
+    if len(configs) == 1:
+        print(json.dumps(train(configs[0], progress=not args.no_progress)))
+        return 0
+    from commgen_swarm.training.side_by_side import one_thread, run_side_by_side
+
+    for out, result in run_side_by_side([(c.output_dir, train, (one_thread(c), None, False)) for c in configs],
+                                        args.at_once):
+        print(f"{out}: {json.dumps(result)}", flush=True)
     return 0
 
 

@@ -186,10 +186,12 @@ def bc_config(ctx: Context, method: Method, seed: int):
 
 def step_train(ctx: Context) -> None:
     """One unit per (method, seed): train to ``final/``. With ``ctx.train_workers`` > 1 the units
-    run that many at a time, each in its own process on one torch thread: a training step here
-    gains ~10% from a second thread, while two one-thread trainings side by side do ~1.7x the
-    steps of one on two threads (docs/BENCHMARKS.md). A unit's numbers depend on its thread count
-    (which its hash holds), not on which units share the machine."""
+    run that many at a time, each in its own process on one torch thread
+    (:mod:`commgen_swarm.training.side_by_side`: 1.3-1.45x on these units, docs/BENCHMARKS.md). A
+    unit's numbers depend on its thread count (which its hash holds), not on which units share
+    the machine."""
+    from commgen_swarm.training.side_by_side import one_thread
+
     jobs = []
     for method in METHODS:
         if method.family in UNTRAINED or method.trained_as or method_unavailable(method):
@@ -197,7 +199,7 @@ def step_train(ctx: Context) -> None:
         for seed in ctx.budget.seeds:
             config = proposed_config(ctx, method, seed) if method.family == "proposed" else bc_config(ctx, method, seed)
             if ctx.train_workers > 1:
-                config = config.model_copy(update={"num_threads": 1})
+                config = one_thread(config)
             params = training_params(config)
             final = Path(config.output_dir) / "final"
             name = f"train/{method.key}/seed{seed}"
@@ -232,19 +234,17 @@ def _train_units(ctx: Context, todo: list):
         for name, _, family, config in todo:
             yield name, _train_unit(family, config, ctx.data, ctx.progress)
         return
-    import concurrent.futures as cf
-    import multiprocessing as mp
-
     from tqdm.auto import tqdm
+
+    from commgen_swarm.training.side_by_side import run_side_by_side
 
     todo = sorted(todo, key=lambda job: -job[3].steps * (2 if job[2] == "proposed" else 1))
     bar = tqdm(total=len(todo), desc=f"train ({ctx.train_workers} at a time)", disable=not ctx.progress)
-    with cf.ProcessPoolExecutor(ctx.train_workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = {pool.submit(_train_unit, family, config): name for name, _, family, config in todo}
-        for future in cf.as_completed(futures):
-            bar.update(1)
-            bar.set_postfix_str(futures[future].removeprefix("train/"))
-            yield futures[future], future.result()
+    for name, result in run_side_by_side([(name, _train_unit, (family, config)) for name, _, family, config in todo],
+                                         ctx.train_workers):
+        bar.update(1)
+        bar.set_postfix_str(name.removeprefix("train/"))
+        yield name, result
     bar.close()
 
 
