@@ -69,6 +69,7 @@ def test_quick_pipeline_end_to_end_and_resume(tmp_path):
                     "Guidance sweep", "Real-robot-style execution", "How long it took", "Discussion"):
         assert section in md, section
     assert "quick mode" in md
+    assert "Training units ran 2 at a time" in md  # --train-workers' default: the units side by side
     for name in ("training_curves.png", "dropout.png", "dropout_trajectories.png", "guidance_trajectories.png",
                  "guidance_success.png", "executor_trajectories.png"):
         assert (out / name).stat().st_size > 1000, name

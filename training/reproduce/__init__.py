@@ -1,6 +1,6 @@
 """Reproduce the paper's Section IV (and more) with one command.
 
-    commgen-swarm reproduce [--quick] [--out results] [--workers 2] [--data data/cadrl_4agents]
+    commgen-swarm reproduce [--quick] [--out results] [--workers 2] [--train-workers 2] [--data data/cadrl_4agents]
 
 Trains what is missing, evaluates everything in the batched harness, writes ``OUT/`` (JSON + CSV
 + PNG) and regenerates ``RESULTS.md`` (``RESULTS.quick.md`` and ``results/quick/`` with
@@ -11,6 +11,7 @@ method-seed on one setting, ...). A unit writes its result to ``OUT/units/NAME.j
 done-marker ``OUT/units/NAME.done`` holding its parameters' hash and its duration; a restarted run
 skips every unit whose marker matches, so a killed run resumes without redoing finished work
 (a killed training unit also resumes from its last checkpoint, via the trainers' own ``latest/``).
+Training units run ``--train-workers`` at a time, one torch thread each (:mod:`commgen_swarm.training.side_by_side`).
 The report (tables, figures, ``RESULTS.md``) is rebuilt from the unit results on every run.
 
 Experiments (budgets in :data:`FULL` / :data:`QUICK`):

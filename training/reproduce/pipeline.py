@@ -28,11 +28,13 @@ def run_pipeline(ctx: Context) -> dict:
 
     stages = [("data", step_data), ("train", step_train), ("table", step_table), ("dropout", step_dropout),
               ("guidance", step_guidance), ("executor", step_executor)]
-    results = {}
+    results, stage_wall = {}, {}
     bar = tqdm(stages, desc="reproduce", unit="stage", disable=not ctx.progress, dynamic_ncols=True)
     for name, fn in bar:
         bar.set_postfix(stage=name)
+        t_stage = time.time()
         results[name] = fn(ctx)
+        stage_wall[name] = time.time() - t_stage
     bar.close()
     out = ctx.out
     table_rows = aggregate(results["table"], ("method", "n", "noncooperative"))
@@ -69,7 +71,8 @@ def run_pipeline(ctx: Context) -> dict:
     plot_trajectories(executor["trajectories"], out / "executor_trajectories.png",
                       f"Diagonal swap, {METHOD[ctx.budget.executor_methods[0]].label}")
     timing = {"wall": time.time() - t0, "units": ctx.units.seconds(), "ran": len(ctx.units.ran),
-              "skipped": len(ctx.units.skipped), "cpus": os.cpu_count()}
+              "skipped": len(ctx.units.skipped), "cpus": os.cpu_count(), "stage_wall": stage_wall,
+              "train_workers": ctx.train_workers}
     write_json(out / "timing.json", timing)
     return {"table": table_rows, "curves": curves, "dropout": dropout, "guidance": guidance,
             "executor": executor, "timing": timing}

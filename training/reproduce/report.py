@@ -204,6 +204,10 @@ def _timing_section(timing: dict) -> list[str]:
                  f"All finished units together (over every run that contributed): {hms(sum(units.values()))} "
                  f"= data {hms(units.get('data', 0.0))} + training {hms(train)} + evaluation {hms(ev)} "
                  "(a training unit that found its run already trained counts the run's own logged time).")
+    if timing.get("train_workers", 1) > 1:
+        lines.append(f"Training units ran {timing['train_workers']} at a time (one torch thread each), so their sum "
+                     f"is more than the wall time they took: this invocation's training stage "
+                     f"{hms(timing.get('stage_wall', {}).get('train', 0.0))}.")
     if per_method:
         lines.append("Training time per method (all seeds): " +
                      ", ".join(f"{k} {hms(v)}" for k, v in per_method.items()) + ".")
