@@ -28,7 +28,7 @@ TOUCH_M = 0.02  # surface gap (m) under which a stopped learner counts as having
 def failure_windows(data: SceneDataset, window: int, goal_tolerance: float = 0.2,
                     timeouts: bool = False) -> tuple[np.ndarray, dict]:
     """Scenes [S] of ``data`` -> (keep [S] bool: the scene lies within ``window`` steps before a
-    learner's failure, counts). ``state`` [S, N, 8] is (position 2, heading, velocity 2, radius,
+    learner's failure, counts). ``state`` [S, N, 7] is (position 2, heading, velocity 2, radius,
     pref speed), ``global_ref`` [S, N, 4] (position 2, goal 2)."""
     keep = np.zeros(len(data), dtype=bool)
     counts = {"learners": 0, "collided": 0, "timed_out": 0, "arrived": 0}
