@@ -92,12 +92,19 @@ class AgentProcess:
         # the agents deciding on this host's cores at once, should every window close together
         self._host_share = len(spec.agents_on(spec.host_of(index))) / max(1, len(os.sched_getaffinity(0)))
         self._radio_keys = [self.keys.radio(j) for j in range(self.n)]
+        # runtime.radio_bundle_ms: the relay's hub sends this agent's messages as bundles, one
+        # sample carrying many (commgen_swarm.runtime.radio_hub); it vouches for their senders
+        self._bundled = spec.runtime.radio_bundle_ms is not None
+        self._bundle_key = self.keys.radio_in(index)
+        self._items_in = 0  # messages the queued bundles hold (written by the callback only)
+        self._items_out = 0  # ... of those, taken by the main thread (written by it only)
         self._radio = None  # the radio session, and what is declared on it
         self._radio_pub = self._radio_token = self._radio_all = None
         self._radio_subs: dict[int, object] = {}  # radio range on: one subscriber per nearby peer
         # a direct callback on Zenoh's receive thread: keep that thread's Python state (see
         # commgen_swarm.runtime.foreign_threads: otherwise every message makes and frees one)
         self._radio_cb = kept(self.rejected.guard("radio", self._on_radio))
+        self._bundle_cb = kept(self.rejected.guard("radio", self._on_bundle))
         poll_ms = spec.runtime.radio_poll_ms
         self._poll_s = None if poll_ms is None else poll_ms * 1e-3  # None: a callback per message
         self._rejoin = threading.Event()  # start-up: the world asks for a new radio session
@@ -136,13 +143,23 @@ class AgentProcess:
         if len(rx) >= self._want:
             self._rx_ready.set()
 
+    def _on_bundle(self, sample) -> None:
+        """Zenoh thread, bundles: queue its bytes; wake the main thread once the queued bundles
+        hold enough messages to possibly complete its tick (each says how many it holds)."""
+        raw = sample.payload.to_bytes()
+        self._rx.append(raw)
+        self._n_rx += 1
+        self._items_in += min(wire.bundle_count(raw), 2 * self.n)
+        if self._items_in - self._items_out >= self._want:
+            self._rx_ready.set()
+
     def _radio_handler(self):
         """What a radio subscription delivers to: the queueing callback (:meth:`_on_radio`), or
         with ``runtime.radio_poll_ms`` a bounded ring inside Zenoh (a flood drops the oldest),
         read by the main thread (:meth:`_waiting_samples`): no Python, no GIL, on Zenoh's receive
         thread per message."""
         if self._poll_s is None:
-            return zenoh.handlers.Callback(self._radio_cb, indirect=False)
+            return zenoh.handlers.Callback(self._bundle_cb if self._bundled else self._radio_cb, indirect=False)
         return zenoh.handlers.RingChannel(self._rx.maxlen)
 
     def _waiting_samples(self):
@@ -162,32 +179,53 @@ class AgentProcess:
 
     def _drain(self, tick: int) -> None:
         """Main thread: check the queued radio samples' headers into ``inbox`` (this tick and
-        the next); count late ones (their tick's window closed), reject the rest."""
-        n = self.n
+        the next); count late ones (their tick's window closed), reject the rest. A bundle
+        (``runtime.radio_bundle_ms``) is checked as a bundle, then each message in it as one."""
         for sample in self._waiting_samples():
             try:
-                raw = sample.payload.to_bytes()
-                hdr = wire.radio_trailer(raw)
-                if hdr is not None and hdr[0] <= self.closed_tick:  # lazily: no need to decode it
-                    self.late_radio += 1
-                    raise wire.WireError("stale", f"tick {hdr[0]} after its window closed")
-                key = str(sample.key_expr)
-                key_agent = hdr[1] if (hdr is not None and hdr[1] < n and key == self._radio_keys[hdr[1]]) \
-                    else wire.Keys.last_index(key)
-                h = wire.radio_header(raw, n, key_agent=key_agent)
-                if h.sender == self.index:
+                if not self._bundled:
+                    self._file(sample.payload.to_bytes(), str(sample.key_expr), tick)
                     continue
-                if h.lost and h.tick <= self.closed_tick:  # a tombstone has no trailer radio_trailer reads
-                    self.late_radio += 1
-                    raise wire.WireError("stale", f"tick {h.tick} after its window closed")
-                if h.sender not in self.peers:
-                    raise wire.WireError("agent", f"{h.sender} is not a communicating peer")
-                wire.check_tick(h.tick, tick, ahead=1)
-                self.inbox.setdefault(h.tick, {})[h.sender] = (h, raw)
+                # a bundle, as bytes from _on_bundle, or a sample from the ring (radio_poll_ms);
+                # either came on this agent's own bundle key (the one key subscribed)
+                raw = sample if isinstance(sample, bytes) else sample.payload.to_bytes()
+                if not isinstance(sample, bytes):
+                    self._items_in += min(wire.bundle_count(raw), 2 * self.n)
+                self._items_out += min(wire.bundle_count(raw), 2 * self.n)
+                for item in wire.decode_bundle(raw, self.n):
+                    try:
+                        self._file(item, None, tick)
+                    except wire.WireError as e:
+                        self.rejected.add("radio", e)
             except wire.WireError as e:
                 self.rejected.add("radio", e)
             except Exception as e:  # never let one sample end the agent
                 self.rejected.add("radio", wire.WireError("internal", type(e).__name__))
+
+    def _file(self, raw: bytes, key: str | None, tick: int) -> None:
+        """One radio payload into ``inbox``, its header checked (raises WireError). ``key``: the
+        key it came on, whose agent must be its sender; None: it came in a bundle, whose hub
+        checked that."""
+        n = self.n
+        hdr = wire.radio_trailer(raw)
+        if hdr is not None and hdr[0] <= self.closed_tick:  # lazily: no need to decode it
+            self.late_radio += 1
+            raise wire.WireError("stale", f"tick {hdr[0]} after its window closed")
+        if key is None:
+            key_agent = None
+        else:
+            key_agent = hdr[1] if (hdr is not None and hdr[1] < n and key == self._radio_keys[hdr[1]]) \
+                else wire.Keys.last_index(key)
+        h = wire.radio_header(raw, n, key_agent=key_agent)
+        if h.sender == self.index:
+            return
+        if h.lost and h.tick <= self.closed_tick:  # a tombstone has no trailer radio_trailer reads
+            self.late_radio += 1
+            raise wire.WireError("stale", f"tick {h.tick} after its window closed")
+        if h.sender not in self.peers:
+            raise wire.WireError("agent", f"{h.sender} is not a communicating peer")
+        wire.check_tick(h.tick, tick, ahead=1)
+        self.inbox.setdefault(h.tick, {})[h.sender] = (h, raw)
 
     def _gather(self, tick: int, expected: set[int], deadline: float) -> dict[int, tuple]:
         """This tick's checked headers and payloads (sender -> (header, payload)): until every
@@ -204,7 +242,8 @@ class AgentProcess:
                 continue
             self._want = missing
             self._rx_ready.clear()
-            if len(self._rx) >= missing:
+            waiting = (self._items_in - self._items_out) if self._bundled else len(self._rx)
+            if waiting >= missing:
                 continue
             self._rx_ready.wait(left)
         self._want = 1 << 30
@@ -277,7 +316,10 @@ class AgentProcess:
         publisher and, last, the token that tells the world the routes are in place."""
         k = self.keys
         radio = self._radio = zenoh.open(session_config(radio=True, **self.radio_kw))
-        if self.spec.network.radio_range_m is None:
+        if self._bundled:  # the hub applies the radio range: one subscription, whatever the range
+            self._radio_all = radio.declare_subscriber(
+                self._bundle_key, self._radio_handler(), allowed_origin=zenoh.Locality.REMOTE)
+        elif self.spec.network.radio_range_m is None:
             self._radio_all = radio.declare_subscriber(
                 k.radio_all, self._radio_handler(), allowed_origin=zenoh.Locality.REMOTE)
         else:
@@ -449,7 +491,8 @@ class AgentProcess:
         if radio_pub is not None:
             msg = a.message(inputs)
             radio_pub.put(wire.encode_radio(wire.Radio(m.tick, self.index, msg), self.spec.network.radio_dtype))
-            if m.near is not None and self._radio is not None and self.spec.network.radio_range_m is not None:
+            if (m.near is not None and self._radio is not None and not self._bundled
+                    and self.spec.network.radio_range_m is not None):
                 self._sync_radio_subs(m.near)
             expected = self.peers if m.peers is None else (self.peers & set(m.peers))
             box = self._gather(m.tick, expected, self.window_deadline(m, t_recv))

@@ -207,7 +207,8 @@ def router_security(spec: RunSpec, plane: str) -> dict | None:
                 "access_control": security.sensing_acl(spec.run_id, spec.n, spec.remote_hosts())}
     hosts = {k: spec.agents_on(k) for k in range(spec.remote_hosts())}
     return {"dictionary_file": str(folder / security.DICTIONARY_FILE),
-            "access_control": security.radio_acl(spec.run_id, spec.n, hosts=hosts, agents=spec.agents_on(-1)),
+            "access_control": security.radio_acl(spec.run_id, spec.n, hosts=hosts, agents=spec.agents_on(-1),
+                                                  bundle=spec.runtime.radio_bundle_ms is not None),
             "credential": spec.credential(security.ROUTER_LINK)}
 
 
@@ -237,14 +238,25 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
     leaves the recorder's link counters to the launching host's relay)."""
     from commgen_swarm.runtime.radio import Relay, serve
 
+    bundle_ms = spec.runtime.radio_bundle_ms
+    lockstep = spec.runtime.mode == "lockstep"
     relay = Relay(("127.0.0.1", router_udp), ports, spec.network, seed=spec.seed, horizon=spec.horizon(),
-                  max_tick=spec.max_tick(), tombstones=spec.runtime.mode == "lockstep", agents=agents)
+                  max_tick=spec.max_tick(), tombstones=lockstep, agents=agents, decides=bundle_ms is None)
+    hub = hub_kwargs = None
+    if bundle_ms is not None:  # the hub decides each message and bundles them (commgen_swarm.runtime.radio_hub)
+        from commgen_swarm.policies.registry import COMMUNICATING_POLICIES
+        from commgen_swarm.runtime.radio_hub import BundleHub
+
+        talkers = [i for i, p in enumerate(spec.policies) if p in COMMUNICATING_POLICIES]
+        hub = BundleHub(relay.decide, relay.counters, talkers, spec.n, bundle_ms * 1e-3, rejected=relay.rejected)
+        hub_kwargs = {**spec.session_kwargs(name), "connect": [f"udp/127.0.0.1:{router_udp}"], "tls": None}
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
     try:
         started = Path(spec.out_dir) / STARTED_FILE  # a joining host's: the world's first tick came
         serve(relay, spec.run_id, spec.n, {**spec.session_kwargs(name), "low_latency": spec.sensing_low_latency()},
-              host=host, on_armed=None if host is None else lambda: started.write_text(""))
+              host=host, on_armed=None if host is None else lambda: started.write_text(""),
+              hub=hub, hub_kwargs=hub_kwargs, lockstep=lockstep)
     finally:
         write_rejects(spec, "relay", {**relay.rejected.as_dict(), "sockets_reaped": relay.reaped})
         st = relay.stats()  # the run's datagram totals, for the outcome (relay_counters)

@@ -100,6 +100,7 @@ class WorldProcess:
         self.late_per_agent = np.zeros(self.n, dtype=np.int64)
         self.late_per_tick: list[int] = []
         self.recorder_up = False
+        self.hub_up = False  # runtime.radio_bundle_ms: the relay's hub hears the radio router
         self.stop = threading.Event()
         self.stop_reason = ""
         self.late_actions = 0
@@ -248,6 +249,8 @@ class WorldProcess:
                 self.radio_alive[i] = up
             elif role == "recorder":
                 self.recorder_up = up
+            elif role == "hub":
+                self.hub_up = up
             self.cond.notify_all()
 
     def shutdown(self, reason: str = "interrupted") -> None:
@@ -340,7 +343,8 @@ class WorldProcess:
         with self.cond:
             while not self.stop.is_set():
                 ready = (self.alive.all() and self.radio_alive[self.talker].all()
-                         and (self.recorder_up or not self.spec.expect_recorder))
+                         and (self.recorder_up or not self.spec.expect_recorder)
+                         and (self.hub_up or self.spec.runtime.radio_bundle_ms is None or not self.talker.any()))
                 if ready:
                     return True
                 now = time.monotonic()
@@ -409,9 +413,10 @@ class WorldProcess:
             no_sensing = [int(i) for i in np.flatnonzero(~self.alive)]
             no_radio = [int(i) for i in np.flatnonzero(self.talker & ~self.radio_alive)]
             recorder = self.spec.expect_recorder and not self.recorder_up
+            hub = self.spec.runtime.radio_bundle_ms is not None and self.talker.any() and not self.hub_up
         parts = [f"agents without a sensing session {self._where(no_sensing)}" if no_sensing else "",
                  f"agents without a radio session {self._where(no_radio)}" if no_radio else "",
-                 "the recorder" if recorder else ""]
+                 "the recorder" if recorder else "", "the relay's radio hub" if hub else ""]
         return "; ".join(p for p in parts if p) or "nobody (it came up just now)"
 
     def _where(self, agents: list[int]) -> str:

@@ -212,6 +212,15 @@ class RuntimeSection(BaseModel):
         "message on its threads) that the agent's deciding thread reads every radio_poll_ms while "
         "its comm window is open (docs/RUNTIME_COST.md)",
     )
+    radio_bundle_ms: float | None = Field(
+        None, gt=0.0, le=50.0,
+        description="None: every radio message reaches each receiver as its own Zenoh sample, and the "
+        "relay's loss model drops datagrams. A number: a hub in the relay process hears every message, "
+        "decides each (message, receiver) pair with the same loss model, and sends each receiver the "
+        "messages it kept as one sample (radio_in/<i>) every radio_bundle_ms, so an agent pays "
+        "Zenoh's per-sample cost a few times a tick instead of once per peer (one host only; "
+        "docs/RUNTIME_COST.md)",
+    )
 
 
 def blackout_schedule(seed: int, fraction: float, horizon: int) -> frozenset[int]:
@@ -369,6 +378,9 @@ class RunSpec(BaseModel):
             raise ValueError("commgen agents need a checkpoint")
         if self.agent_hosts and (len(self.agent_hosts) != n or min(self.agent_hosts) < -1):
             raise ValueError(f"agent_hosts must list {n} host indices >= -1, got {self.agent_hosts}")
+        if self.runtime.radio_bundle_ms is not None and self.remote_hosts():
+            raise ValueError("runtime.radio_bundle_ms runs on one host: its hub hears every agent's "
+                             "messages on the launching host's radio router (drop it, or the other hosts)")
         if self.radio_connect and len(self.radio_connect) != n:
             raise ValueError(f"radio_connect must list {n} agents, got {len(self.radio_connect)}")
         for name in ("start", "goal"):

@@ -248,14 +248,29 @@ class LossDecider:
         blacked = False
         if hdr is not None:
             tick, sender = hdr
-            if tick < self.tick:  # the world has moved on: no receiver can use it any more
-                return STALE, 0.0
-            if not self.tombstones and now - self.tick_seen.get(tick, now) > net.lifetime_s():
-                return EXPIRED, 0.0
+            late = self.message_verdict(tick, now)
+            if late is not None:
+                return late, 0.0
             if net.radio_range_m is not None and not self.in_range(tick, self.agents[link], sender):
                 return OUT_OF_RANGE, 0.0
             blacked = tick in self.blackout
         # a foreign data datagram (no trailer) meets the loss model too, with no tick to black out
+        return self.link_verdict(link, blacked)
+
+    def message_verdict(self, tick: int, now: float) -> str | None:
+        """What :meth:`downlink` decides for a message of ``tick`` whatever its receiver: STALE
+        (the world has left its tick: no receiver can use it), EXPIRED (past its lifetime), or
+        None (each receiver's own decision follows)."""
+        if tick < self.tick:
+            return STALE
+        if not self.tombstones and now - self.tick_seen.get(tick, now) > self.settings.lifetime_s():
+            return EXPIRED
+        return None
+
+    def link_verdict(self, link: int, blacked: bool) -> tuple[str, float]:
+        """The loss model's draw on receiver link ``link`` (DROP, or DELIVER and its delay), for
+        a message its tick's blackout (``blacked``) does not already drop."""
+        net = self.settings
         model = self.links[link]
         if blacked or model.drop(net):
             return DROP, 0.0
@@ -263,6 +278,17 @@ class LossDecider:
         if net.jitter_ms > 0:
             delay += max(0.0, model.rng.gauss(0.0, net.jitter_ms * 1e-3))
         return DELIVER, delay
+
+    def range_row(self, tick: int, sender: int) -> np.ndarray | None:
+        """[N] bool: which agents are in radio range of ``sender`` at ``tick`` (as
+        :meth:`in_range` decides each pair), or None with no radio range (everyone)."""
+        if self.settings.radio_range_m is None:
+            return None
+        self.in_range(tick, 0, sender)  # fills the cache for this tick
+        cached = self._in_range
+        if cached is None or sender >= cached[1].shape[0]:
+            return None
+        return cached[1][:, sender]
 
 
 class _Counters:
@@ -301,10 +327,13 @@ class Relay:
     def __init__(self, upstream: tuple[str, int], ports: list[int], settings: NetworkSection | None = None,
                  seed: int = 0, host: str = "127.0.0.1", arm_after_s: float | None = None,
                  horizon: int | None = None, merge_bytes: int = RADIO_RX_BUFFER_BYTES,
-                 max_tick: int | None = None, tombstones: bool = False, agents: list[int] | None = None) -> None:
+                 max_tick: int | None = None, tombstones: bool = False, agents: list[int] | None = None,
+                 decides: bool = True) -> None:
         """``agents``: the agent of each port (default: port k is agent k; a joining host's
-        relay serves only its own agents)."""
+        relay serves only its own agents); ``decides`` False: pass every datagram both ways (the
+        radio hub, :mod:`commgen_swarm.runtime.radio_hub`, decides each message instead)."""
         self.upstream = upstream
+        self.decides = bool(decides)
         self.merge_bytes = int(merge_bytes)  # largest merged datagram (0: never merge)
         self._t0 = time.monotonic()
         # lockstep: a dropped radio message is passed as a tombstone (wire.mark_lost), so each
@@ -455,6 +484,9 @@ class Relay:
         up = self._client_socket(link, addr, now)
         if up is None:
             return
+        if not self.decides:
+            self._send_up(up, link, data, now)
+            return
         c = self.counters[link]
         radio = wire.radio_trailer(data) is not None
         verdict = self.decide.uplink(link, len(data), radio, now)
@@ -470,6 +502,9 @@ class Relay:
                 if data is None:
                     return
                 c.exempt += 1
+        self._send_up(up, link, data, now)
+
+    def _send_up(self, up: socket.socket, link: int, data: bytes, now: float) -> None:
         self.last_up[link] = now
         try:
             up.send(data)
@@ -499,6 +534,9 @@ class Relay:
 
     def _downlink(self, key, data: bytes, now: float, released: bool = False) -> None:
         link, addr = key
+        if not self.decides:  # the hub decided already: a data frame (a bundle) may share a datagram
+            self._deliver(link, data, addr, now, bool(data) and data[0] & 0x1F == _ZENOH_FRAME_ID)
+            return
         net, c = self.settings, self.counters[link]
         delay = 0.0
         hdr = wire.radio_trailer(data)
@@ -685,13 +723,17 @@ def merge_frames(items: list, limit: int) -> list[tuple[bytes, object]]:
 
 # -------------------------------------------------------------------- process entry point
 def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | None,
-          host: int | None = None, on_armed=None) -> None:
+          host: int | None = None, on_armed=None, hub=None, hub_kwargs: dict | None = None,
+          lockstep: bool = False) -> None:
     """Run the relay with its Zenoh control session (ticks in, control in, counters out).
     ``host``: the relay of joining host k: it publishes no counters (the launching host's relay
     does, for the recorder) and answers the world's ``host/<k>`` query with where it runs;
-    ``on_armed()``: called once, when the world's first state arrives (its first tick)."""
+    ``on_armed()``: called once, when the world's first state arrives (its first tick);
+    ``hub``: a :class:`~commgen_swarm.runtime.radio_hub.BundleHub` on this relay's decisions and
+    counters, run on its own radio session (``hub_kwargs``) beside the datapath."""
     session = None
     report = None
+    hub_thread = None
     if run_id is not None:
         import zenoh
 
@@ -729,9 +771,15 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
             about = json.dumps({"host": host, "hostname": socket.gethostname(), "agents": relay.decide.agents})
             subs.append(session.declare_queryable(
                 keys.host(host), guard("host_query", lambda q: q.reply(keys.host(host), about))))
+        if hub is not None:
+            from commgen_swarm.runtime.radio_hub import serve_hub
+
+            hub_thread = serve_hub(hub, keys, hub_kwargs or {}, relay._stop, lockstep)
     try:
         relay.run(on_tick=report)
     finally:
+        if hub_thread is not None:
+            hub_thread.join(timeout=5.0)
         if session is not None:
             try:
                 if report is not None:

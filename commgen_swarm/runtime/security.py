@@ -164,20 +164,26 @@ def sensing_acl(run_id: str, n: int, remote_hosts: int = 0) -> dict:
 
 
 def radio_acl(run_id: str, n: int, hosts: dict[int, list[int]] | None = None,
-              agents: list[int] | None = None, upstream: str = "tcp") -> dict:
+              agents: list[int] | None = None, upstream: str = "tcp", bundle: bool = False) -> dict:
     """The radio router's rules: agent i's radio session puts only ``radio/<i>`` and declares only
     its own radio token, and hears every agent's radio; its link upstream (the only ``upstream``
     link: the radio router listens on UDP, and on TLS for joining hosts' radio routers) carries
     what the router there admitted: the sensing router (``tcp``) on the launching host, the
     launching host's radio router (``tls``) on a joining host. ``hosts``: remote host k -> its
     agents, whose radio router (user ``radio_h<k>``) may put only those agents' messages and
-    tokens; ``agents``: the agents of this host's own sessions (default all)."""
+    tokens; ``agents``: the agents of this host's own sessions (default all). ``bundle``
+    (``runtime.radio_bundle_ms``, one host): agent i hears only its bundles, ``radio_in/<i>``,
+    which only the relay's hub puts, and the hub hears every ``radio/<j>``."""
     p = f"commgen/{run_id}"
     policies = [({"id": "upstream_link", "link_protocols": [upstream]},
                  [_rule("upstream_link:all", _ALL, ["ingress", "egress"], [f"{p}/**"])])]
     for i in (range(n) if agents is None else agents):
         policies.append(({"id": f"agent{i}", "usernames": [f"agent{i}"]}, _role_rules(
-            f"agent{i}", p, puts=[f"radio/{i}"], reads=["radio/*"], tokens=[f"alive/radio/{i}"])))
+            f"agent{i}", p, puts=[f"radio/{i}"], reads=[f"radio_in/{i}"] if bundle else ["radio/*"],
+            tokens=[f"alive/radio/{i}"])))
+    if bundle:
+        policies.append(({"id": "relay", "usernames": ["relay"]}, _role_rules(
+            "relay", p, puts=["radio_in/*"], reads=["radio/*"], tokens=["alive/hub/0"])))
     for k, theirs in sorted((hosts or {}).items()):
         name = host_radio(k)
         policies.append(({"id": name, "usernames": [name]}, _role_rules(

@@ -66,6 +66,9 @@ msgpack arrays. ``N`` is the run's number of agents (from Meta), ``d`` a radio m
                [stale:[int]] (radio datagrams that reached the relay after the world left their tick)
                [expired:[int]] (... after their lifetime, ``NetworkSection.lifetime_ms``)
     RadioControl  any subset of the NetworkSection fields (validated by the relay)
+    RadioBundle  (``runtime.radio_bundle_ms``: the relay's hub to one receiver, ``radio_in/<i>``)
+               k radio payloads, each ``len:u16`` then its bytes, then ``k:u16`` and
+               magic:b"CGbd" (not a radio trailer: a bundle is never judged as one message)
 
 Every ``decode_*`` validates strictly and raises :class:`WireError` (never anything else) on:
 malformed msgpack (or a malformed radio layout), payloads over the type's byte limit, a missing, unknown or mistyped field, a
@@ -102,7 +105,7 @@ MAX_PLAN = 128
 RADIO_MIN_PAYLOAD = 72
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 _INDEX = re.compile(r"[0-9]{1,6}")  # ASCII digits only: str.isdigit() also takes "²", which int() refuses
-ROLES = ("agent", "radio", "recorder", "relay", "world")  # radio: agent i's radio session
+ROLES = ("agent", "hub", "radio", "recorder", "relay", "world")  # radio: agent i's radio session
 EVENT_KINDS = ("arrival", "collision", "timeout", "late_action", "agent_lost")
 
 # byte limits per message type (N <= MAX_AGENTS); a payload above its limit is rejected unparsed
@@ -209,6 +212,7 @@ class Keys:
         self.radio_control = f"{p}/ctrl/radio"
         self.act_all = f"{p}/act/*"
         self.radio_all = f"{p}/radio/*"
+        self.radio_in_all = f"{p}/radio_in/*"
         self.telemetry_all = f"{p}/telemetry/*"
         self.obs_all = f"{p}/obs/*"
         self.alive_all = f"{p}/alive/**"
@@ -229,6 +233,10 @@ class Keys:
 
     def radio(self, i: int) -> str:
         return f"{self.prefix}/radio/{int(i)}"
+
+    def radio_in(self, i: int) -> str:
+        """Agent i's bundles (``runtime.radio_bundle_ms``): the messages the hub kept for it."""
+        return f"{self.prefix}/radio_in/{int(i)}"
 
     def telemetry(self, i: int) -> str:
         return f"{self.prefix}/telemetry/{int(i)}"
@@ -884,6 +892,62 @@ def decode_radio(payload, n: int, key_agent: int | None = None, dim: int | None 
     if not finite[0]:
         raise WireError("nonfinite", "msg")
     return Radio(tick=h.tick, sender=h.sender, msg=msgs[0])
+
+
+BUNDLE_MAGIC = b"CGbd"
+_BUNDLE_LEN = struct.Struct("<H")
+BUNDLE_OVERHEAD = _BUNDLE_LEN.size + len(BUNDLE_MAGIC)  # a bundle's bytes beyond its items'
+BUNDLE_ITEM_OVERHEAD = _BUNDLE_LEN.size
+
+
+def encode_bundle(payloads: list[bytes]) -> bytes:
+    """Radio payloads for one receiver as one sample (see the module docstring)."""
+    if len(payloads) > 0xFFFF:
+        raise ValueError(f"a bundle holds at most 65535 payloads, got {len(payloads)}")
+    parts = []
+    for p in payloads:
+        if not 0 < len(p) <= LIMITS["radio"]:
+            raise ValueError(f"a bundled radio payload must be 1..{LIMITS['radio']} bytes, got {len(p)}")
+        parts += [_BUNDLE_LEN.pack(len(p)), p]
+    parts += [_BUNDLE_LEN.pack(len(payloads)), BUNDLE_MAGIC]
+    return b"".join(parts)
+
+
+def bundle_count(payload: bytes) -> int:
+    """How many payloads a bundle says it holds (0 if it is not one): cheap, unchecked (a
+    receiver's wake-up count; :func:`decode_bundle` checks)."""
+    if len(payload) < BUNDLE_OVERHEAD or payload[-4:] != BUNDLE_MAGIC:
+        return 0
+    return _BUNDLE_LEN.unpack_from(payload, len(payload) - BUNDLE_OVERHEAD)[0]
+
+
+def decode_bundle(payload, n: int) -> list[bytes]:
+    """The radio payloads of a bundle, each still to be checked as any radio payload
+    (:func:`radio_header`); raises WireError on a bundle that is not exactly ``k`` length-prefixed
+    payloads of 1..``LIMITS['radio']`` bytes with ``k <= 2 n`` (a receiver hears each peer once
+    a tick, twice when a late one rides with the next tick's)."""
+    payload = _as_bytes(payload)
+    size = len(payload)
+    if size > 2 * _n(n) * (LIMITS["radio"] + BUNDLE_ITEM_OVERHEAD) + BUNDLE_OVERHEAD:
+        raise WireError("oversized", f"radio bundle of {size} bytes for n={n}")
+    if size < BUNDLE_OVERHEAD or payload[-4:] != BUNDLE_MAGIC:
+        raise WireError("malformed", "radio bundle: no magic")
+    (k,) = _BUNDLE_LEN.unpack_from(payload, size - BUNDLE_OVERHEAD)
+    if k > 2 * n:
+        raise WireError("shape", f"radio bundle of {k} payloads for n={n}")
+    out, at, end = [], 0, size - BUNDLE_OVERHEAD
+    for _ in range(k):
+        if at + BUNDLE_ITEM_OVERHEAD > end:
+            raise WireError("malformed", "radio bundle: truncated")
+        (length,) = _BUNDLE_LEN.unpack_from(payload, at)
+        at += BUNDLE_ITEM_OVERHEAD
+        if not 0 < length <= LIMITS["radio"] or at + length > end:
+            raise WireError("malformed", f"radio bundle: an item of {length} bytes does not fit")
+        out.append(payload[at:at + length])
+        at += length
+    if at != end:
+        raise WireError("malformed", f"radio bundle: {end - at} bytes after its {k} payloads")
+    return out
 
 
 @dataclass
