@@ -94,7 +94,10 @@ def test_a_non_finite_or_huge_goal(tmp_path, capsys, goal):
                                           (["--connect-viewer", "not-a-url"], "--connect-viewer"),
                                           (["--connect-viewer", "rerun+http://host/proxy"], "port"),
                                           (["--config", "/no/such.json5"], "--config"),
-                                          (["--deadline", "-3"], "action_deadline_s")])
+                                          (["--deadline", "-3"], "action_deadline_s"),
+                                          (["--radio-bundle-ms", "0"], "radio_bundle_ms"),
+                                          (["--radio-bundle-ms", "2", "--listen", "tls/127.0.0.1:47999",
+                                            "--remote-agents", "1"], "one host")])
 def test_bad_flags(tmp_path, capsys, flags, names):
     _one_line_exit_2(capsys, tmp_path / "run", _scenario(tmp_path), *flags, names=names)
 

@@ -806,6 +806,9 @@ def add_run_args(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--latency-ms", type=float, default=None, help="added one-way radio latency")
     ap.add_argument("--jitter-ms", type=float, default=None, help="radio latency jitter (std)")
     ap.add_argument("--comm-window-ms", type=float, default=None, help="how long agents wait for peers")
+    ap.add_argument("--radio-bundle-ms", type=float, default=None, metavar="MS",
+                    help="bundled radio: the relay's hub sends each receiver its messages as one sample "
+                    "every MS ms (one host; docs/RUNTIME.md#bundled-radio-many-agents-on-one-host)")
     ap.add_argument("--out", default=None, help="output folder (default runs/<run id>)")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -819,7 +822,8 @@ def overrides_from(ns) -> tuple[dict, dict]:
                              ("blackout", getattr(ns, "blackout", None) if not isinstance(getattr(ns, "blackout", None), list) else None))
            if v is not None}
     rt = {k: v for k, v in (("mode", ns.mode), ("speed", ns.speed), ("action_deadline_s", ns.deadline),
-                            ("max_steps", ns.max_steps)) if v is not None}
+                            ("max_steps", ns.max_steps),
+                            ("radio_bundle_ms", getattr(ns, "radio_bundle_ms", None))) if v is not None}
     return net, rt
 
 
@@ -980,7 +984,11 @@ def _remote_spec(spec: RunSpec, ns) -> RunSpec:
     runtime = spec.runtime
     if ns.join_timeout is not None or groups:
         runtime = runtime.model_copy(update={"startup_timeout_s": ns.join_timeout or JOIN_TIMEOUT_S})
-    return spec.model_copy(update={"agent_hosts": hosts, "runtime": runtime})
+    try:  # validated again: some settings hold on one host only (runtime.radio_bundle_ms)
+        return RunSpec.model_validate({**spec.model_dump(), "agent_hosts": hosts, "runtime": runtime.model_dump()})
+    except ValueError as e:  # pydantic's ValidationError: its messages, without the spec it echoes
+        why = "; ".join(err["msg"] for err in e.errors()) if hasattr(e, "errors") else str(e)
+        raise LaunchError(f"--remote-agents: {_one_line(why)}") from None
 
 
 JOIN_TIMEOUT_S = 300.0  # a run with remote agents waits this long for them by default
