@@ -97,9 +97,12 @@ class BundleHub:
         """The verdict of each receiver link, as the relay's :meth:`LossDecider.downlink` gives
         it per datagram: the message's own (stale, expired) once, then per receiver the radio
         range and that link's loss draw (in the order of the links, one draw per receiver the
-        message reaches)."""
+        message reaches). With nothing to draw (no loss, jitter or blackout) every receiver in
+        range gets it, the loss models untouched as a draw would leave them."""
         d = self.decide
-        latency = d.settings.latency_ms * 1e-3
+        net = d.settings
+        latency = net.latency_ms * 1e-3
+        item = wire.bundle_item(payload)
         up = self.link_of.get(sender)
         lost_for_all = False
         if up is not None:  # a sender's uplink loss: the message is lost for every receiver
@@ -110,6 +113,7 @@ class BundleHub:
         late = None if lost_for_all else d.message_verdict(tick, now)
         near = d.range_row(tick, sender)
         blacked = tick in d.blackout
+        certain = net.loss <= 0.0 and net.jitter_ms <= 0.0 and not blacked  # DELIVER, no draw
         agents = d.agents
         tombstone = None
         for k in self.receivers:
@@ -119,7 +123,7 @@ class BundleHub:
             c = self.counters[k]
             if lost_for_all:
                 if d.tombstones:
-                    tombstone = tombstone or wire.mark_lost(payload)
+                    tombstone = tombstone or wire.bundle_item(wire.mark_lost(payload))
                     c.exempt += 1
                     self._queue(k, now + latency, tombstone)
                 continue
@@ -130,15 +134,20 @@ class BundleHub:
                 c.out_of_range += 1
                 continue
             c.down_sent += 1
+            if certain:
+                d.links[k].bad = False  # what a draw at loss 0 leaves a Gilbert-Elliott link in
+                c.down_delivered += 1
+                self._queue(k, now + latency, item)
+                continue
             verdict, delay = d.link_verdict(k, blacked)
             if verdict == DROP:
                 c.down_dropped += 1
                 if d.tombstones:  # lockstep: the receiver learns the message's fate
-                    tombstone = tombstone or wire.mark_lost(payload)
+                    tombstone = tombstone or wire.bundle_item(wire.mark_lost(payload))
                     self._queue(k, now + latency, tombstone)
                 continue
             c.down_delivered += 1
-            self._queue(k, now + delay, payload)
+            self._queue(k, now + delay, item)
         heard = self.heard.setdefault(tick, set())
         heard.add(sender)
         if len(heard) >= self.n_talkers:
@@ -174,17 +183,22 @@ class BundleHub:
         return out
 
     def _pack(self, items: list[bytes]) -> list[bytes]:
-        """``items`` as bundles of at most ``max_bytes`` (in order)."""
+        """``items`` (:func:`~commgen_swarm.runtime.wire.bundle_item`) as bundles of at most
+        ``max_bytes`` (in order)."""
+        if sum(map(len, items)) + wire.BUNDLE_OVERHEAD <= self.max_bytes:  # the common case: one
+            bundles = [wire.join_bundle(items)]
+            self.bundles += 1
+            self.bundled += len(items)
+            return bundles
         bundles, part, size = [], [], wire.BUNDLE_OVERHEAD
         for p in items:
-            add = len(p) + wire.BUNDLE_ITEM_OVERHEAD
-            if part and size + add > self.max_bytes:
-                bundles.append(wire.encode_bundle(part))
+            if part and size + len(p) > self.max_bytes:
+                bundles.append(wire.join_bundle(part))
                 part, size = [], wire.BUNDLE_OVERHEAD
             part.append(p)
-            size += add
+            size += len(p)
         if part:
-            bundles.append(wire.encode_bundle(part))
+            bundles.append(wire.join_bundle(part))
         self.bundles += len(bundles)
         self.bundled += len(items)
         return bundles

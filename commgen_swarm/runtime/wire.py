@@ -900,17 +900,24 @@ BUNDLE_OVERHEAD = _BUNDLE_LEN.size + len(BUNDLE_MAGIC)  # a bundle's bytes beyon
 BUNDLE_ITEM_OVERHEAD = _BUNDLE_LEN.size
 
 
+def bundle_item(payload: bytes) -> bytes:
+    """One radio payload as it sits in a bundle (its length, then its bytes): made once per
+    message, joined into each of its receivers' bundles by :func:`join_bundle`."""
+    if not 0 < len(payload) <= LIMITS["radio"]:
+        raise ValueError(f"a bundled radio payload must be 1..{LIMITS['radio']} bytes, got {len(payload)}")
+    return _BUNDLE_LEN.pack(len(payload)) + payload
+
+
+def join_bundle(items: list[bytes]) -> bytes:
+    """A bundle of ``items`` made by :func:`bundle_item`, in order."""
+    if len(items) > 0xFFFF:
+        raise ValueError(f"a bundle holds at most 65535 payloads, got {len(items)}")
+    return b"".join(items) + _BUNDLE_LEN.pack(len(items)) + BUNDLE_MAGIC
+
+
 def encode_bundle(payloads: list[bytes]) -> bytes:
     """Radio payloads for one receiver as one sample (see the module docstring)."""
-    if len(payloads) > 0xFFFF:
-        raise ValueError(f"a bundle holds at most 65535 payloads, got {len(payloads)}")
-    parts = []
-    for p in payloads:
-        if not 0 < len(p) <= LIMITS["radio"]:
-            raise ValueError(f"a bundled radio payload must be 1..{LIMITS['radio']} bytes, got {len(p)}")
-        parts += [_BUNDLE_LEN.pack(len(p)), p]
-    parts += [_BUNDLE_LEN.pack(len(payloads)), BUNDLE_MAGIC]
-    return b"".join(parts)
+    return join_bundle([bundle_item(p) for p in payloads])
 
 
 def bundle_count(payload: bytes) -> int:
