@@ -3,6 +3,8 @@
     .venv/bin/python benchmarks/runtime_scale.py --agents 8,16,32,64 --steps 30 [--policy echo]
         [--radio-range-m 10] [--loss 0.2] [--comm-window-ms 40] [--pause 10]
         [--json results/runtime_scale.json] [--png results/runtime_scale.png]
+    .venv/bin/python benchmarks/runtime_scale.py --agents 32,64 --policy commgen --steps 150 \
+        --runtime-set radio_bundle_ms=2      # bundled radio (docs/RUNTIME.md); alternate with plain runs
     .venv/bin/python benchmarks/runtime_scale.py --plot results/runtime_scale.json [more.json ...]
         --png results/runtime_scale.png      # plot saved rows again, no new run
 
