@@ -242,7 +242,8 @@ class AgentProcess:
                 continue
             self._want = missing
             self._rx_ready.clear()
-            waiting = (self._items_in - self._items_out) if self._bundled else len(self._rx)
+            # (a bundle the full queue pushed out stays counted in _items_in: an empty queue says 0)
+            waiting = ((self._items_in - self._items_out) if self._rx else 0) if self._bundled else len(self._rx)
             if waiting >= missing:
                 continue
             self._rx_ready.wait(left)

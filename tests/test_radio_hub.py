@@ -99,16 +99,51 @@ def test_the_hub_draws_each_receiver_links_loss_as_the_relay_does():
     ref.set_tick(0, np.zeros((5, 2)), now=0.0)
     kept = {k: [] for k in range(5)}
     for t in range(30):
+        hub.decide.set_tick(t, now=0.0)
+        ref.set_tick(t, now=0.0)
         for j in range(5):
-            hub.take(j, _msg(0, j), now=0.0)
+            hub.take(j, _msg(t, j), now=0.0)
             for k in range(5):
-                if k != j and ref.downlink(k, 72, (0, j), 0.0)[0] == "deliver":
+                if k != j and ref.downlink(k, 72, (t, j), 0.0)[0] == "deliver":
                     kept[k].append(j)
     got = _unbundle(hub.flush(10.0))
     assert {k: [s for _, s, _ in v] for k, v in got.items()} == {k: v for k, v in kept.items() if v}
     dropped = sum(c.down_dropped for c in hub.counters)
     assert 0.3 < dropped / (30 * 5 * 4) < 0.5
     assert [c.down_sent for c in hub.counters] == [120] * 5
+
+
+def test_a_complete_tick_goes_out_as_soon_as_its_latency_has_passed():
+    hub = _hub(4, bundle_s=0.005, latency_ms=10.0)
+    for j in range(4):
+        hub.take(j, _msg(0, j), now=0.0)
+    assert hub.flush(0.0) == [] and hub.next_due() == pytest.approx(0.010)
+    assert len(hub.flush(0.010)) == 4  # due, and its tick complete: no bundle_s wait after the latency
+
+
+def test_a_sender_is_heard_once_a_tick_and_not_far_ahead_of_the_world():
+    hub = _hub(4)
+    hub.take(1, _msg(0, 1), now=0.0)
+    for _ in range(20):  # a peer repeating itself on its own key crowds nobody's bundle
+        with pytest.raises(wire.WireError, match="duplicate"):
+            hub.take(1, _msg(0, 1), now=0.0)
+    for tick in (10**6, 5):  # the world is at tick 0: a message of a tick it has not begun
+        with pytest.raises(wire.WireError, match="future"):
+            hub.take(2, _msg(tick, 2), now=0.0)
+    hub.take(2, _msg(4, 2), now=0.0)  # up to STATE_AHEAD ticks ahead is the world's own spread
+    got = _unbundle(hub.flush(1.0))
+    assert got[0] == [(0, 1, False), (4, 2, False)] and got[3] == got[0]
+
+
+def test_no_bundle_holds_more_messages_than_a_receiver_takes():
+    hub = _hub(3)
+    for t in range(5):  # a receiver behind by five ticks: ten messages waiting, 2n = 6 a bundle
+        hub.decide.set_tick(t, now=0.0)
+        hub.take(1, _msg(t, 1), now=0.0)
+        hub.take(2, _msg(t, 2), now=0.0)
+    sent = [b for k, b in hub.flush(1.0) if k == 0]
+    assert [wire.bundle_count(b) for b in sent] == [6, 4]
+    assert [len(wire.decode_bundle(b, 3)) for b in sent] == [6, 4]
 
 
 def test_lockstep_passes_a_dropped_message_as_its_tombstone_in_the_bundle():

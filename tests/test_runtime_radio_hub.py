@@ -78,7 +78,8 @@ def test_bundled_commgen_lockstep_reproduces_the_batched_simulator(tmp_path):
 
 def _peer(spec) -> int:
     """Agent 1's credential on the radio plane: listen to agent 0's bundles and messages, put
-    a bundle on agent 0's key, and a message claiming agent 0 on its own key."""
+    a bundle on agent 0's key (claiming agent 2: agent 0 would count it, a future tick), and a
+    message claiming agent 0 on its own key."""
     import zenoh
 
     k = wire.Keys(spec.run_id)
@@ -88,11 +89,11 @@ def _peer(spec) -> int:
     for key in (k.radio_in(0), k.radio_in_all, k.radio(0)):
         radio.declare_subscriber(key, lambda s: got.append(str(s.key_expr)), allowed_origin=remote)
     time.sleep(0.5)
-    forged = wire.encode_radio(wire.Radio(10, 0, np.full(16, 9.0)))
+    forged = wire.encode_radio(wire.Radio(10**6, 2, np.full(16, 9.0)))
     t_end = time.monotonic() + 2.0
     while time.monotonic() < t_end:
         radio.put(k.radio_in(0), wire.encode_bundle([forged]))
-        radio.put(k.radio(1), forged)  # sender 0 on agent 1's key: the hub refuses it
+        radio.put(k.radio(1), wire.encode_radio(wire.Radio(10, 0, np.full(16, 9.0))))  # sender 0 on agent 1's key
         time.sleep(0.05)
     Path(spec.out_dir, "peer.json").write_text(json.dumps(sorted(set(got))))
     radio.close()

@@ -734,6 +734,8 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
     session = None
     report = None
     hub_thread = None
+    if hub is not None and run_id is None:
+        raise ValueError("the radio hub needs the run's keys (run_id)")
     if run_id is not None:
         import zenoh
 
@@ -747,6 +749,8 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
             relay.check_state_tick(st.tick)
             first = not relay.armed
             relay.set_tick(st.tick, st.position)
+            if hub is not None and hub.held and hub.wake is not None:  # messages wait for these positions
+                hub.wake.set()
             if first and on_armed is not None:
                 on_armed()
 
@@ -771,11 +775,11 @@ def serve(relay: Relay, run_id: str | None, n_agents: int, zenoh_kwargs: dict | 
             about = json.dumps({"host": host, "hostname": socket.gethostname(), "agents": relay.decide.agents})
             subs.append(session.declare_queryable(
                 keys.host(host), guard("host_query", lambda q: q.reply(keys.host(host), about))))
+    try:
         if hub is not None:
             from commgen_swarm.runtime.radio_hub import serve_hub
 
             hub_thread = serve_hub(hub, keys, hub_kwargs or {}, relay._stop, lockstep)
-    try:
         relay.run(on_tick=report)
     finally:
         if hub_thread is not None:

@@ -34,7 +34,7 @@ import threading
 import time
 
 from commgen_swarm.runtime import wire
-from commgen_swarm.runtime.radio import DROP, STATE_WAIT_S, LossDecider
+from commgen_swarm.runtime.radio import DROP, STATE_AHEAD, STATE_WAIT_S, LossDecider
 from commgen_swarm.runtime.zenoh_config import RADIO_RX_BUFFER_BYTES
 
 # largest bundle: one Zenoh batch on the radio plane (its tx batch and the agents' rx buffer,
@@ -61,12 +61,16 @@ class BundleHub:
         self.link_of = {a: k for k, a in enumerate(decide.agents)}
         self.receivers = [k for k, a in enumerate(decide.agents) if a in talkers]
         self.n_talkers = len(talkers)
-        self.pending: dict[int, collections.deque] = {}  # link -> (due, payload), due ascending
+        self.pending: dict[int, collections.deque] = {}  # link -> (due, tick, item), due ascending
         self.last_due = [0.0] * len(decide.agents)  # link -> latest due queued (order kept)
         self.held: list[tuple[float, int, bytes]] = []  # (give up at, sender, payload): radio range
-        self.heard: dict[int, set[int]] = {}  # tick -> senders whose message came (the last few)
-        self.complete = False  # a tick's last talker came: send what is due without waiting
+        self.taken: dict[int, set[int]] = {}  # tick -> senders taken (one message each a tick)
+        self.heard: dict[int, set[int]] = {}  # tick -> senders decided (the tick completes at all)
+        self.complete_tick = -1  # the latest tick every talker's message was decided for: its
+        # messages go out once due, without waiting bundle_s
+        self.max_items = 2 * self.n  # what a receiver takes in one bundle (wire.decode_bundle)
         self.rejected = rejected if rejected is not None else wire.RejectCounter()
+        self.wake: threading.Event | None = None  # set by serve_hub: wakes its thread
         self.bundles = 0  # samples sent
         self.bundled = 0  # payloads in them
 
@@ -77,6 +81,16 @@ class BundleHub:
         h = wire.radio_header(payload, self.n, key_agent=sender)
         if h.lost:
             raise wire.WireError("field", "radio: a sender does not send tombstones")
+        latest = self.decide.tick
+        if latest >= 0 and h.tick > latest + STATE_AHEAD:  # not a tick the world has begun
+            raise wire.WireError("future", f"radio tick {h.tick} > latest {latest} + {STATE_AHEAD}")
+        taken = self.taken.setdefault(h.tick, set())
+        if h.sender in taken:  # a sender speaks once a tick: a repeat would crowd the bundles
+            raise wire.WireError("duplicate", f"a second message of tick {h.tick} from {h.sender}")
+        taken.add(h.sender)
+        if len(self.taken) > 2 * STATE_AHEAD + 8:
+            for t in sorted(self.taken)[:-(2 * STATE_AHEAD + 8)]:
+                del self.taken[t]
         if self.decide.awaits_state((h.tick, h.sender)):
             self.held.append((now + STATE_WAIT_S, h.sender, payload))
             return
@@ -109,6 +123,7 @@ class BundleHub:
             self.counters[up].up_sent += 1
             if d.uplink(up, len(payload), True, now) == DROP:
                 self.counters[up].up_dropped += 1
+                self.counters[up].exempt += int(d.tombstones)  # as the relay counts the tombstone it sends up
                 lost_for_all = True
         late = None if lost_for_all else d.message_verdict(tick, now)
         near = d.range_row(tick, sender)
@@ -125,7 +140,7 @@ class BundleHub:
                 if d.tombstones:
                     tombstone = tombstone or wire.bundle_item(wire.mark_lost(payload))
                     c.exempt += 1
-                    self._queue(k, now + latency, tombstone)
+                    self._queue(k, now + latency, tick, tombstone)
                 continue
             if late is not None:  # not sent to the receiver: not a loss
                 setattr(c, late, getattr(c, late) + 1)
@@ -137,46 +152,50 @@ class BundleHub:
             if certain:
                 d.links[k].bad = False  # what a draw at loss 0 leaves a Gilbert-Elliott link in
                 c.down_delivered += 1
-                self._queue(k, now + latency, item)
+                self._queue(k, now + latency, tick, item)
                 continue
             verdict, delay = d.link_verdict(k, blacked)
             if verdict == DROP:
                 c.down_dropped += 1
                 if d.tombstones:  # lockstep: the receiver learns the message's fate
                     tombstone = tombstone or wire.bundle_item(wire.mark_lost(payload))
-                    self._queue(k, now + latency, tombstone)
+                    self._queue(k, now + latency, tick, tombstone)
                 continue
             c.down_delivered += 1
-            self._queue(k, now + delay, item)
+            self._queue(k, now + delay, tick, item)
         heard = self.heard.setdefault(tick, set())
         heard.add(sender)
         if len(heard) >= self.n_talkers:
-            self.complete = True
+            self.complete_tick = max(self.complete_tick, tick)
         if len(self.heard) > 8:
             for t in sorted(self.heard)[:-8]:
                 del self.heard[t]
 
-    def _queue(self, link: int, due: float, payload: bytes) -> None:
+    def _queue(self, link: int, due: float, tick: int, item: bytes) -> None:
         due = max(due, self.last_due[link])  # a link's messages keep their order under jitter
         self.last_due[link] = due
         q = self.pending.get(link)
         if q is None:
             q = self.pending[link] = collections.deque()
-        q.append((due, payload))
+        q.append((due, tick, item))
+
+    def _send_at(self, q) -> float:
+        """When a link's queue goes out: its first message's due time, plus ``bundle_s`` unless
+        that message's tick is complete (every talker's message of it decided)."""
+        due, tick, _ = q[0]
+        return due if tick <= self.complete_tick else due + self.bundle_s
 
     def flush(self, now: float) -> list[tuple[int, bytes]]:
-        """The bundles to send now, ``[(link, bundle)]``: each link's messages that are due,
-        once a tick is complete or the oldest of them has waited ``bundle_s``."""
+        """The bundles to send now, ``[(link, bundle)]``: each link's messages that are due, once
+        the first of them belongs to a complete tick or has waited ``bundle_s``."""
         out: list[tuple[int, bytes]] = []
-        complete, self.complete = self.complete, False
         for link in list(self.pending):
             q = self.pending[link]
-            first = q[0][0]
-            if first > now or (not complete and now < first + self.bundle_s):
+            if now < self._send_at(q):
                 continue
             items = []
             while q and q[0][0] <= now:
-                items.append(q.popleft()[1])
+                items.append(q.popleft()[2])
             if not q:
                 del self.pending[link]
             out += [(link, b) for b in self._pack(items)]
@@ -185,14 +204,14 @@ class BundleHub:
     def _pack(self, items: list[bytes]) -> list[bytes]:
         """``items`` (:func:`~commgen_swarm.runtime.wire.bundle_item`) as bundles of at most
         ``max_bytes`` (in order)."""
-        if sum(map(len, items)) + wire.BUNDLE_OVERHEAD <= self.max_bytes:  # the common case: one
-            bundles = [wire.join_bundle(items)]
+        if len(items) <= self.max_items and sum(map(len, items)) + wire.BUNDLE_OVERHEAD <= self.max_bytes:
+            bundles = [wire.join_bundle(items)]  # the common case: one
             self.bundles += 1
             self.bundled += len(items)
             return bundles
         bundles, part, size = [], [], wire.BUNDLE_OVERHEAD
         for p in items:
-            if part and size + len(p) > self.max_bytes:
+            if part and (size + len(p) > self.max_bytes or len(part) >= self.max_items):
                 bundles.append(wire.join_bundle(part))
                 part, size = [], wire.BUNDLE_OVERHEAD
             part.append(p)
@@ -205,7 +224,7 @@ class BundleHub:
 
     def next_due(self) -> float | None:
         """When :meth:`flush` or :meth:`release_held` next has something to do (monotonic), or None."""
-        due = [q[0][0] + (0.0 if self.complete else self.bundle_s) for q in self.pending.values()]
+        due = [self._send_at(q) for q in self.pending.values()]
         if self.held:
             due.append(self.held[0][0])
         return min(due) if due else None
@@ -224,48 +243,73 @@ def serve_hub(hub: BundleHub, keys: wire.Keys, session_kwargs: dict, stop: threa
 
     session = zenoh.open(session_config(radio=True, **session_kwargs))
     inbox: collections.deque = collections.deque(maxlen=max(4096, 16 * hub.n))
-    wake = threading.Event()
+    overflow = [0]  # messages the full inbox pushed out (written by the callback only)
+    hub.wake = wake = threading.Event()  # also set when a tick's positions come (held messages)
 
     def on_radio(sample) -> None:  # Zenoh's thread: queue only
+        if len(inbox) == inbox.maxlen:
+            overflow[0] += 1
         inbox.append((str(sample.key_expr), sample.payload.to_bytes()))
         wake.set()
 
-    cc = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
-    pubs = {k: session.declare_publisher(keys.radio_in(hub.decide.agents[k]), reliability=zenoh.Reliability.BEST_EFFORT,
-                                         congestion_control=cc, express=True, allowed_destination=zenoh.Locality.REMOTE)
-            for k in hub.receivers}
-    sub = session.declare_subscriber(keys.radio_all, zenoh.handlers.Callback(kept(on_radio), indirect=False),
-                                     allowed_origin=zenoh.Locality.REMOTE)
-    token = session.liveliness().declare_token(keys.alive("hub", 0))
+    declared = []
+    try:
+        cc = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        pubs = {}
+        for k in hub.receivers:
+            pubs[k] = session.declare_publisher(
+                keys.radio_in(hub.decide.agents[k]), reliability=zenoh.Reliability.BEST_EFFORT,
+                congestion_control=cc, express=True, allowed_destination=zenoh.Locality.REMOTE)
+            declared.append(pubs[k])
+        declared.append(session.declare_subscriber(
+            keys.radio_all, zenoh.handlers.Callback(kept(on_radio), indirect=False),
+            allowed_origin=zenoh.Locality.REMOTE))
+        declared.append(session.liveliness().declare_token(keys.alive("hub", 0)))
+    except BaseException:
+        _close(session, declared)
+        raise
+
+    def one_round(counted: int) -> int:
+        due = hub.next_due()
+        wait = 0.05 if due is None else max(0.0, min(0.05, due - time.monotonic()))
+        if wait > 0 and not inbox:
+            wake.wait(wait)
+        wake.clear()
+        now = time.monotonic()
+        while inbox:
+            key, data = inbox.popleft()
+            try:
+                hub.take(wire.Keys.last_index(key), data, now)
+            except wire.WireError as e:
+                hub.rejected.add("radio", e)
+        hub.release_held(now)
+        for link, bundle in hub.flush(time.monotonic()):
+            pubs[link].put(bundle)
+        lost = overflow[0]
+        if lost > counted:
+            hub.rejected.add("radio", wire.WireError("overflow", "the hub's inbox was full"), lost - counted)
+        return lost
 
     def loop() -> None:
+        counted = 0
         try:
             while not stop.is_set():
-                due = hub.next_due()
-                wait = 0.05 if due is None else max(0.0, min(0.05, due - time.monotonic()))
-                if wait > 0 and not inbox:
-                    wake.wait(wait)
-                wake.clear()
-                now = time.monotonic()
-                while inbox:
-                    key, data = inbox.popleft()
-                    try:
-                        hub.take(wire.Keys.last_index(key), data, now)
-                    except wire.WireError as e:
-                        hub.rejected.add("radio", e)
-                    except Exception as e:  # never let one message end the hub
-                        hub.rejected.add("radio", wire.WireError("internal", type(e).__name__))
-                hub.release_held(now)
-                for link, bundle in hub.flush(time.monotonic()):
-                    pubs[link].put(bundle)
-        finally:
-            for d in [token, sub, *pubs.values()]:
                 try:
-                    d.undeclare()
-                except Exception:
-                    pass
-            session.close()
+                    counted = one_round(counted)
+                except Exception as e:  # never let one message or one put end the hub
+                    hub.rejected.add("hub", wire.WireError("internal", type(e).__name__))
+        finally:
+            _close(session, declared)
 
     thread = threading.Thread(target=loop, name="radio-hub", daemon=True)
     thread.start()
     return thread
+
+
+def _close(session, declared) -> None:
+    for d in reversed(declared):
+        try:
+            d.undeclare()
+        except Exception:
+            pass
+    session.close()

@@ -161,9 +161,9 @@ class RejectCounter:
         self._lock = threading.Lock()
         self.counts: Counter = Counter()
 
-    def add(self, kind: str, error: WireError) -> None:
+    def add(self, kind: str, error: WireError, count: int = 1) -> None:
         with self._lock:
-            self.counts[(kind, error.reason)] += 1
+            self.counts[(kind, error.reason)] += int(count)
 
     @property
     def total(self) -> int:
