@@ -68,6 +68,7 @@ import os
 import signal
 import socket
 import sys
+import tempfile
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -231,6 +232,18 @@ def write_rejects(spec: RunSpec, name: str, counts: dict[str, int]) -> None:
         pass
 
 
+def hub_endpoint(spec: RunSpec) -> str | None:
+    """Where the radio router listens for the relay's hub (``runtime.radio_bundle_ms``), or None:
+    a Unix stream socket, so the hub's bursts of bundles (one per receiver, several kilobytes
+    each) meet flow control instead of the router's UDP receive buffer, which dropped a few
+    percent of them when the router lagged (measured: 136 buffer overflows in a 32-agent run, 0
+    without bundles). Its file is in the system's temporary folder (a socket path is limited to
+    ~100 bytes), named after the run; the router still asks the hub's credential."""
+    if spec.runtime.radio_bundle_ms is None:
+        return None
+    return f"unixsock-stream/{Path(tempfile.gettempdir()) / f'commgen-{spec.run_id}-hub.sock'}"
+
+
 def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[str],
               agents: list[int] | None = None, name: str = "relay", host: int | None = None) -> int:
     """The lossy relay of this host's agents (``agents``, default all; ``name``: its credential;
@@ -249,7 +262,7 @@ def run_relay(spec: RunSpec, router_udp: int, ports: list[int], sensing: list[st
 
         talkers = [i for i, p in enumerate(spec.policies) if p in COMMUNICATING_POLICIES]
         hub = BundleHub(relay.decide, relay.counters, talkers, spec.n, bundle_ms * 1e-3, rejected=relay.rejected)
-        hub_kwargs = {**spec.session_kwargs(name), "connect": [f"udp/127.0.0.1:{router_udp}"], "tls": None}
+        hub_kwargs = {**spec.session_kwargs(name), "connect": [hub_endpoint(spec)], "tls": None}
     signal.signal(signal.SIGTERM, lambda *_: relay.stop())
     signal.signal(signal.SIGINT, lambda *_: relay.stop())
     try:
@@ -507,9 +520,10 @@ class Launcher:
             # TCP link is the one it opens to the sensing router (the access rules rely on that)
             radio_ready = out / "logs" / ".radio_router.ready"
             radio_ready.unlink(missing_ok=True)
+            hub = hub_endpoint(spec)  # bundled radio: the relay's hub reaches the radio router here
             self.children.append(fork_child(
                 "radio_router", "router",
-                lambda: run_router([f"udp/127.0.0.1:{udp}"] + remote["radio"], sensing,
+                lambda: run_router([f"udp/127.0.0.1:{udp}"] + ([hub] if hub else []) + remote["radio"], sensing,
                                    config_file=spec.zenoh_config, ready=str(radio_ready),
                                    security=router_security(spec, "radio"),
                                    lockstep=spec.runtime.mode == "lockstep", tls=spec.tls),
