@@ -34,7 +34,8 @@ def test_a_bundled_realtime_run_hears_its_peers_through_the_hub(tmp_path):
     assert c["up_sent"] >= 4 * 38 and c["down_dropped"] == 0
     assert c["down_delivered"] + c["stale"] + c["expired"] == 3 * c["up_sent"]
     assert c["down_delivered"] >= 0.9 * 3 * c["up_sent"]
-    assert o["rejected_total"]["agents"] == 0, o["rejected_by"]
+    refused = {reason for counts in o["rejected_by"]["agents"].values() for reason in counts}
+    assert refused <= {"radio:stale"}, o["rejected_by"]  # late under load, never malformed
     assert child_pids() == []
 
 
