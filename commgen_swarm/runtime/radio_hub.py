@@ -8,10 +8,13 @@ process also runs this hub: a Zenoh session on the radio router that subscribes 
 :class:`~commgen_swarm.runtime.radio.LossDecider` (loss model, blackout, radio range, lifetime,
 uplink loss: each receiver link draws from its own generator, as in the relay), and sends each
 receiver the payloads it kept, byte for byte, as one sample on ``radio_in/<i>``
-(:func:`~commgen_swarm.runtime.wire.encode_bundle`): once every talker's message of a tick is
-in, or ``radio_bundle_ms`` after the oldest waiting one. The relay then decides nothing and
-passes every datagram: the bundles still cross its UDP ports and the radio router, so a socket
-that overflows under load still loses real datagrams.
+(:func:`~commgen_swarm.runtime.wire.encode_bundle`): as soon as they are due once every
+talker's message of their tick is in, else ``radio_bundle_ms`` after the first of them. The hub
+reaches the radio router over a Unix stream socket (``launcher.hub_endpoint``: on UDP its bursts
+overflowed the router's receive buffer); the relay then decides nothing and passes every
+datagram: the bundles still cross its UDP ports to the agents, so a socket that overflows under
+load still loses real datagrams. A sender is heard once a tick and not beyond ``STATE_AHEAD``
+ticks ahead of the world; no bundle holds more than a receiver takes (2n messages).
 
 What differs from the datagram relay, stated plainly: the configured loss is drawn per message in
 this process rather than per datagram on the wire (same model, same rate per receiver link); a
