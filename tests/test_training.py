@@ -1,4 +1,5 @@
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -456,6 +457,45 @@ def test_shielded_distillation_targets_take_the_filters_command_and_keep_the_res
     assert new[0, 0, 0].tolist() == pytest.approx(expected[0].tolist(), abs=1e-5)
     assert new[0, 0, 1:, 1].tolist() == pytest.approx(first[0, 0, 1:, 1].tolist(), abs=1e-5)
     assert new[0, 0, 1:, 0].tolist() == pytest.approx(first[0, 0, 1:, 0].tolist(), abs=1e-5)
+
+
+def test_shielded_distillation_gives_a_silent_mover_room_as_the_run_time_filter_does():
+    """distill_shield with the filter's ``messages`` option and ``silent_*`` settings: two agents
+    about to pass 1.2 m apart (centres; radii 0.5) at a closing 2 m/s. Heard by each other, the
+    default look-ahead (1 s, 5 cm) finds the pass safe; silent (no message places the observed
+    neighbour), each gives the other 1.5 s and 0.4 m and turns away, as the run-time filter does
+    with the same inputs. Without who-heard-whom the option is refused."""
+    from commgen_swarm.agent_model import AgentLimits
+    from commgen_swarm.model.network import CommGenModel
+    from commgen_swarm.shield import ShieldConfig, message_obstacles, shield_commands
+    from commgen_swarm.training.train import shielded_plans
+
+    model = CommGenModel(TINY)
+    with torch.no_grad():
+        model.normalizer.action_mean.copy_(torch.tensor([1.0, 0.0]))  # a zero plan: full speed, straight on
+        model.normalizer.action_std.copy_(torch.tensor([0.3, 0.4]))
+    one = [6.0, 0.0, 1.0, 0.5, 3.0, 1.2, -2.0, 0.0]  # each sees the other 3 m ahead, 1.2 m aside, closing at 2 m/s
+    obs = torch.tensor([[one, one]])
+    pose = torch.tensor([[[0.0, 0.0, 0.0, 1.0, 0.0], [3.0, 1.2, math.pi, -1.0, 0.0]]])
+    plans = torch.zeros(1, 2, TINY.horizon, 2)
+    shield = ShieldConfig(messages="senders", silent_horizon_s=1.5, silent_margin=0.4)
+    talking = torch.ones(1, 2, 2, dtype=torch.bool)
+    _, replaced = shielded_plans(model, plans, obs, pose, shield, talking)
+    assert replaced.tolist() == [[False, False]]
+    _, replaced = shielded_plans(model, plans, obs, pose, ShieldConfig(), None)  # the observed neighbour only
+    assert replaced.tolist() == [[False, False]]
+    silent = ~talking
+    out, replaced = shielded_plans(model, plans, obs, pose, shield, silent)
+    assert replaced.tolist() == [[True, True]]
+    inputs = torch.cat([obs, pose], dim=-1)[0].double().numpy()
+    others = message_obstacles(inputs, np.broadcast_to(inputs[None], (2, 2, 13)), np.zeros((2, 2), bool), 0, shield)
+    expected, _ = shield_commands(obs[0].double().numpy(), np.array([[1.0, 0.0], [1.0, 0.0]]), np.ones(2),
+                                  AgentLimits(), shield, others)
+    new = model.normalizer.denormalize_actions(out, obs[..., 2], obs[..., 1])[0, :, 0]
+    assert new.flatten().tolist() == pytest.approx(expected.flatten().tolist(), abs=1e-5)
+    assert abs(new[0, 1].item()) > 0.05  # it turns away
+    with pytest.raises(ValueError, match="who heard whom"):
+        shielded_plans(model, plans, obs, pose, shield, None)
 
 
 @pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parent.parent / "training" / "configs")

@@ -174,8 +174,8 @@ def distillation_losses(model: CommGenModel, teacher: CommGenModel, batch: dict[
     obs = batch["obs"]
     learn = batch["active"] & batch["expert"]
     with torch.no_grad():
-        features, m_bar, has_message = model.encode(model_inputs(model, batch),
-                                                    training_comm_mask(batch, config, generator))
+        comm_mask = training_comm_mask(batch, config, generator)
+        features, m_bar, has_message = model.encode(model_inputs(model, batch), comm_mask)
     shape = (*obs.shape[:2], model.config.horizon, model.config.action_dim)
     noise = torch.randn(shape, generator=generator, device=obs.device) * config.inference.noise_scale
     if config.distill_shield is None:
@@ -184,7 +184,7 @@ def distillation_losses(model: CommGenModel, teacher: CommGenModel, batch: dict[
         return {"total": loss, "distill": loss}
     with torch.no_grad():
         plans = one_step_decision(teacher.velocity_field, noise, features, m_bar, has_message, config.distill_guidance)
-        target, replaced = shielded_plans(teacher, plans, obs, batch["pose"], config.distill_shield)
+        target, replaced = shielded_plans(teacher, plans, obs, batch["pose"], config.distill_shield, comm_mask)
         if not config.distill_shield_silent:  # the rows that heard nothing keep the teacher's decision
             replaced = replaced & has_message
             target = torch.where(has_message[..., None, None], target, plans)
@@ -203,20 +203,34 @@ def distillation_losses(model: CommGenModel, teacher: CommGenModel, batch: dict[
 
 
 def shielded_plans(model: CommGenModel, plans: torch.Tensor, obs: torch.Tensor, pose: torch.Tensor,
-                   shield) -> tuple[torch.Tensor, torch.Tensor]:
+                   shield, heard: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Standardised plans [B, N, K, 2] after the local safety filter (``shield``, a ShieldConfig)
     judged their first commands as the run time does (clipped to the agent model's limits; the
     agent's last speed from its pose [B, N, 5]; obs [B, N, 8] raw): where the filter replaced a
     command, the plan's first step becomes the filter's command and every later heading turns by
-    as much (the plan's later heading changes kept). -> (plans, replaced [B, N] bool)."""
+    as much (the plan's later heading changes kept). -> (plans, replaced [B, N] bool).
+
+    With the filter's ``messages`` option (and its ``silent_*`` settings) ``heard`` [B, N, N] (i
+    heard j this step; the diagonal is ignored) says whose messages each agent has: the filter
+    keeps clear of them at the poses their messages carry, and gives an observed neighbour that no
+    heard sender places (a silent one) its own look-ahead and clearance, as at run time."""
     from commgen_swarm.agent_model import AgentLimits
-    from commgen_swarm.shield import shield_commands
+    from commgen_swarm.shield import message_obstacles, shield_commands
 
     first = model.normalizer.denormalize_actions(plans[..., :1, :], obs[..., 2], obs[..., 1])[..., 0, :]
     flat_obs = obs.reshape(-1, obs.shape[-1]).double().cpu().numpy()
     last_speed = torch.linalg.norm(pose[..., 3:5], dim=-1).reshape(-1).double().cpu().numpy()
+    others = None
+    if shield.messages != "off":
+        if heard is None:
+            raise ValueError("the filter's messages option needs who heard whom (shielded_plans(..., heard=...))")
+        b, n = obs.shape[:2]
+        inputs = torch.cat([obs, pose], dim=-1).double().cpu().numpy()                 # [B, N, 13]
+        received = heard.cpu().numpy() & ~np.eye(n, dtype=bool)                         # [B, N, N]
+        senders = np.broadcast_to(inputs[:, None], (b, n, n, inputs.shape[-1])).reshape(b * n, n, -1)
+        others = message_obstacles(inputs.reshape(b * n, -1), senders, received.reshape(b * n, n), 0, shield)
     commands, replaced = shield_commands(flat_obs, first.reshape(-1, 2).double().cpu().numpy(), last_speed,
-                                         AgentLimits(), shield)
+                                         AgentLimits(), shield, others)
     commands = torch.as_tensor(commands, dtype=plans.dtype, device=plans.device).reshape(first.shape)
     replaced = torch.as_tensor(replaced, device=plans.device).reshape(first.shape[:-1]) & (obs[..., 2] > 0)
     out = plans.clone()
