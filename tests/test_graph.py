@@ -82,8 +82,9 @@ def test_the_graphs_are_valid_onnx_models():
                   _aggregate_model(own_first, net.interaction, net.compatibility, net.pair_first[2]),
                   _aggregate_model(own_first, net.interaction, net.compatibility, net.pair_first[2],
                                    pairs_first=net.pair_first[0][d:]),
-                  _decide_one_model((own_first, net.interaction, net.compatibility, net.pair_first[2],
-                                     net.pair_first[0][d:]), (net.inp, net.blocks, net.out, net._eps), net.null)):
+                  *(_decide_one_model((own_first, net.interaction, net.compatibility, net.pair_first[2],
+                                       net.pair_first[0][d:]), (net.inp, net.blocks, net.out, net._eps), net.null,
+                                      guided) for guided in (True, False))):
         onnx.checker.check_model(onnx.load_from_string(model), full_check=True)
 
 
@@ -144,4 +145,8 @@ def test_one_agents_fused_step_is_the_aggregation_then_the_euler_step():
         # the same function in fewer nodes (softmax as one node, the mix before the affine output
         # layer): equal up to float32 rounding, not bit for bit
         np.testing.assert_allclose(fused, two, rtol=1e-5, atol=1e-6)
+        # w = 1 (a guidance-distilled network): the conditioned row alone, the same numbers as euler_rows'
+        alone = net.euler_heard(a, features, 0.5, heard, coef, None)
+        np.testing.assert_allclose(alone, net.euler_rows(a, features, 0.5, m_bar, coef), rtol=1e-5, atol=1e-6)
+        assert not np.allclose(alone, fused, atol=1e-3)  # the guidance does change the step
     assert net.heard_one(own, peers[:, :0]) is None  # nobody heard: the caller's other path

@@ -119,10 +119,8 @@ class FastNetwork:
             (self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
             self.pair_first[2], pairs_first=self.pair_first[0][self.message_dim:])
         # ... and its aggregation and guided Euler step as one graph (:meth:`euler_heard`)
-        self._decide_one = None if self.pair_first is None or not self.pair else decide_one_session(
-            ((self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
-             self.pair_first[2], self.pair_first[0][self.message_dim:]),
-            (self.inp, self.blocks, self.out, self._eps), self.null)
+        # (built at first use: guided, the null and the conditioned row mixed; or the conditioned row alone, w = 1)
+        self._decide_one = None if self.pair_first is None or not self.pair else {}
         self._field = field_session(self.inp, self.blocks, self.out, eps=self._eps)
         self._message = mlp_session(self.message, self.raw_width)  # the whole message: learned part, observation
         # the Euler step's graphs (euler_rows), guided or not: built here, not at an agent's first tick
@@ -189,19 +187,32 @@ class FastNetwork:
         return HeardPairs(np.ascontiguousarray(own[:, :d]), pairs, self._all_heard((1, k)))
 
     def euler_heard(self, a: np.ndarray, features: np.ndarray, tau: float, heard: "HeardPairs", coef: np.ndarray,
-                    mix: np.ndarray) -> np.ndarray:
+                    mix: np.ndarray | None) -> np.ndarray:
         """One guided Euler step of one agent (a [1, K, 2], features [1, F], tau, coef float32 [1], mix
         (1 - w, w) float32 [2]) conditioned on what it heard: the aggregation, both rows of the
         field, the mix and the step in one graph; the numbers of :meth:`HeardPairs.m_bar` then
-        :meth:`euler_rows` to float32 rounding -> [1, K, 2]."""
+        :meth:`euler_rows` to float32 rounding -> [1, K, 2]. ``mix`` None (w = 1): the conditioned
+        row alone."""
         k, f = a.shape[1] * a.shape[2], features.shape[1]
         base = np.empty((1, k + f + self.tau_dim), dtype=np.float32)
         flat = a.reshape(1, k)
         base[:, :k] = flat
         base[:, k:k + f] = features
         base[:, k + f:] = self._tau_row(float(np.float32(tau)))
-        return self._decide_one(own=heard.own, pairs=heard.pairs[0], base=base, a=np.ascontiguousarray(flat),
-                                coef=coef, mix=mix.reshape(1, 2)).reshape(a.shape)
+        if mix is None:
+            return self._decide_one_graph(False)(own=heard.own, pairs=heard.pairs[0], base=base,
+                                                 a=np.ascontiguousarray(flat), coef=coef).reshape(a.shape)
+        return self._decide_one_graph(True)(own=heard.own, pairs=heard.pairs[0], base=base,
+                                            a=np.ascontiguousarray(flat), coef=coef, mix=mix.reshape(1, 2)).reshape(a.shape)
+
+    def _decide_one_graph(self, guided: bool):
+        graph = self._decide_one.get(guided)
+        if graph is None:
+            graph = self._decide_one[guided] = decide_one_session(
+                ((self.pair_first[0][:self.message_dim], self.pair_first[1]), self.interaction, self.compatibility,
+                 self.pair_first[2], self.pair_first[0][self.message_dim:]),
+                (self.inp, self.blocks, self.out, self._eps), self.null, guided)
+        return graph
 
     def aggregate_pairs(self, own: np.ndarray, peers: np.ndarray, received: np.ndarray | None = None,
                         one_agent: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -383,6 +394,8 @@ def guided_step(net: FastNetwork, guidance_weight: float, features: np.ndarray, 
         if nc == 1 and nu == 1:
             mix = _f32(1.0 - w, w)
             return lambda a, tau, coef: net.euler_heard(a, features, tau, m_bar, coef, mix)
+        if nc == 1 and nu == 0:  # w = 1: the conditioned row alone
+            return lambda a, tau, coef: net.euler_heard(a, features, tau, m_bar, coef, None)
         m_bar = m_bar.m_bar(net)
     conditions = np.empty((nc + nu, net.null.shape[0]), dtype=np.float32)
     conditions[nc:] = net.null

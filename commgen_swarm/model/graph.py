@@ -253,7 +253,7 @@ def _aggregate_layers(g: _Graph, own_first, interaction, compatibility, split: i
     return g.node("Identity", [g.linear(pooled, w_last, b_last, "i_last")], output)
 
 
-def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray) -> bytes:
+def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray, guided: bool = True) -> bytes:
     """Serialised ONNX model of one agent's guided Euler step from what it heard (the per-agent
     form's aggregation and step as one graph)::
 
@@ -273,7 +273,10 @@ def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray) -> byt
     pair heard: nothing to mask), the weighted sum one product, and the guidance mix taken on
     the output layer's input (the layer is affine and the mix's weights sum to 1, so mixing
     before it is mixing after it), which then runs on one row. Equal to the two graphs up to
-    float32 rounding (``tests/test_graph.py``)."""
+    float32 rounding (``tests/test_graph.py``).
+
+    ``guided=False`` (a network run at w = 1, such as a guidance-distilled one): the field runs on
+    the conditioned row alone, without ``mix`` (``a + coef * y_cond``)."""
     g = _Graph()
     own_first, interaction, compatibility, split, pairs_first = aggregation
     own = g.linear("own", *own_first, "own_part")                                   # [1, 2h]
@@ -291,12 +294,16 @@ def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray) -> byt
     weights = g.node("Softmax", [c], "weights", axis=0)                            # [k, 1]
     pooled = g.node("Gemm", [weights, z], "pooled", transA=1)                       # [1, h]
     m_bar = g.linear(pooled, *interaction[-1], "m_bar")                             # [1, d_c]
-    empty = g.node("Concat", ["base", g.const("d.null", np.asarray(null, np.float32)[None])], "x.null", axis=1)
     cond = g.node("Concat", ["base", m_bar], "x.cond", axis=1)
-    h = g.node("Concat", [empty, cond], "x.both", axis=0)                           # [2, IN]: null, cond
+    if guided:
+        empty = g.node("Concat", ["base", g.const("d.null", np.asarray(null, np.float32)[None])], "x.null", axis=1)
+        h = g.node("Concat", [empty, cond], "x.both", axis=0)                       # [2, IN]: null, cond
+    else:
+        h = cond                                                                    # [1, IN]
     inp, blocks, (nw, nb, w, b), eps = field
     h = _field_layers(g, inp, blocks, None, eps, x=h)
-    mixed = g.node("MatMul", ["mix", g.silu(g.norm(h, nw, nb, eps, "out.norm"), "out.s")], "mixed")  # [1, W]
+    h = g.silu(g.norm(h, nw, nb, eps, "out.norm"), "out.s")
+    mixed = g.node("MatMul", ["mix", h], "mixed") if guided else h                 # [1, W]
     u = g.linear(mixed, w, b, "out.fc")
     g.node("Add", ["a", g.node("Mul", ["coef", u], "step")], "next")
     k2, width_in = int(w.shape[1]), int(inp[0].shape[0])
@@ -304,7 +311,8 @@ def _decide_one_model(aggregation: tuple, field: tuple, null: np.ndarray) -> byt
         value_info("own", _FLOAT, [1, int(own_first[0].shape[0])]),
         value_info("pairs", _FLOAT, ["peers", int(np.shape(pairs_first)[0])]),
         value_info("base", _FLOAT, [1, width_in - int(np.shape(null)[0])]),
-        value_info("a", _FLOAT, [1, k2]), value_info("coef", _FLOAT, [1]), value_info("mix", _FLOAT, [1, 2])],
+        value_info("a", _FLOAT, [1, k2]), value_info("coef", _FLOAT, [1])]
+        + ([value_info("mix", _FLOAT, [1, 2])] if guided else []),
         [value_info("next", _FLOAT, [1, k2])])
 
 
@@ -385,10 +393,10 @@ def aggregate_session(own_first, interaction, compatibility, split: int, pairs_f
     return Compiled(_aggregate_model(own_first, interaction, compatibility, split, pairs_first), "m_bar")
 
 
-def decide_one_session(aggregation: tuple, field: tuple, null: np.ndarray) -> Compiled:
-    """:func:`_decide_one_model` compiled: ``graph(own=, pairs=, base=, a=, coef=, mix=)``
-    -> the plan after one guided Euler step [1, K * 2] float32."""
-    return Compiled(_decide_one_model(aggregation, field, null), "next")
+def decide_one_session(aggregation: tuple, field: tuple, null: np.ndarray, guided: bool = True) -> Compiled:
+    """:func:`_decide_one_model` compiled: ``graph(own=, pairs=, base=, a=, coef=, mix=)`` (no
+    ``mix`` unless ``guided``) -> the plan after one Euler step [1, K * 2] float32."""
+    return Compiled(_decide_one_model(aggregation, field, null, guided), "next")
 
 
 def euler_session(inp, blocks, out, eps: float = 1e-5, guided: bool = True) -> Compiled:
