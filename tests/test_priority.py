@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from commgen_swarm.runtime.priority import idle_process, leave_idle_class, lower_process
+from commgen_swarm.runtime.priority import idle_process, leave_idle_class, lower_process, restore_nice
 
 needs_linux = pytest.mark.skipif(not hasattr(os, "SCHED_IDLE") or not os.path.isdir("/proc/self/task"),
                                  reason="Linux scheduling classes and /proc")
@@ -42,6 +42,8 @@ def test_idle_process_moves_every_thread_to_the_idle_class_and_keeps_lowering():
             assert leave_idle_class(child.pid) == len(tids)  # asked to stop: back to the normal class
             assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_OTHER}
             assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {min(before + 2, 19)}
+            assert restore_nice(child.pid) == len(tids)  # and back to this process's nice value
+            assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {os.getpriority(os.PRIO_PROCESS, 0)}
     finally:
         child.communicate("")
     assert child.returncode == 0
@@ -53,3 +55,4 @@ def test_priority_helpers_on_a_gone_process_do_nothing():
     assert idle_process(child.pid) == 0
     assert leave_idle_class(child.pid) == 0
     assert lower_process(child.pid, 3) == 0
+    assert restore_nice(child.pid) == 0

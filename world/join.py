@@ -28,7 +28,7 @@ from pathlib import Path
 
 from commgen_swarm.runtime.multihost import (EndpointError, JoinFile, RADIO_PORT_OFFSET, endpoint, format_agents,
                                      parse_agents, parse_endpoint)
-from commgen_swarm.runtime.priority import idle_process, lower_process
+from commgen_swarm.runtime.priority import idle_process, leave_idle_class, lower_process, restore_nice
 from commgen_swarm.runtime.config import STARTED_FILE, RunSpec
 from commgen_swarm.world.launcher import (ROUTER_GRACE_S, Child, LaunchError, _one_line, _Parser, _wait_file, describe_exit,
                             fork_child, run_agent, run_relay, run_router)
@@ -161,6 +161,9 @@ class Joiner:
         for role in roles:
             group = [c for c in self.children if c.role == role and c.rc is None]
             for c in group:
+                if c.role in ("router", "relay"):  # a lowered radio plane gets the CPU back to exit
+                    leave_idle_class(c.pid)
+                    restore_nice(c.pid)
                 try:
                     os.kill(c.pid, signal.SIGTERM)
                 except ProcessLookupError:

@@ -74,7 +74,8 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from commgen_swarm.runtime.priority import idle_process, leave_idle_class, lower_own_priority, lower_process
+from commgen_swarm.runtime.priority import (idle_process, leave_idle_class, lower_own_priority, lower_process,
+                                           restore_nice)
 from commgen_swarm.runtime.radio_losses import describe as describe_radio_losses
 from commgen_swarm.runtime.radio_losses import radio_losses
 from commgen_swarm.runtime.config import STARTED_FILE, NetworkSection, RunSpec, RuntimeSection
@@ -452,10 +453,12 @@ class Launcher:
         SIGKILL what is left."""
         for role in roles:
             group = self._running(role)
-            if self.spec.runtime.radio_idle:  # the idle class may not get the CPU to exit on a busy machine
-                for c in group:
-                    if c.name in ("radio_router", "relay"):
+            for c in group:  # a lowered radio plane may not get the CPU to exit on a busy machine
+                if c.name in ("radio_router", "relay") and c.rc is None:
+                    if self.spec.runtime.radio_idle:
                         leave_idle_class(c.pid)
+                    if self.spec.runtime.radio_nice:
+                        restore_nice(c.pid)
             self._signal(group, sig)
             deadline = time.monotonic() + timeout
             while any(c.rc is None for c in group) and time.monotonic() < deadline:

@@ -1,6 +1,7 @@
 """CPU priorities of the runtime's processes and threads (Linux nice values, the idle class).
 
-Only ever *lowered* (any user may); on a system without ``/proc`` (or without ``SCHED_IDLE``)
+Lowered while a run goes (any user may), raised back only to stop (:func:`restore_nice`, where
+the user's ``RLIMIT_NICE`` allows it); on a system without ``/proc`` (or without ``SCHED_IDLE``)
 the thread-level calls do nothing. Why each process gets which priority: :mod:`world.launcher`.
 """
 
@@ -86,3 +87,13 @@ def leave_idle_class(pid: int) -> int:
             os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
 
     return _for_each_thread(pid, normal)
+
+
+def restore_nice(pid: int, nice: int | None = None) -> int:
+    """Set every thread of ``pid`` back to ``nice`` (default: this process's own nice value), so
+    that a lowered process asked to stop gets the CPU to do it while other processes keep the
+    machine busy (at nice 11 beside a busy swarm a router took over 3 s to close). Raising a
+    priority needs root or a ``RLIMIT_NICE`` that allows it; elsewhere nothing changes. Returns
+    how many threads were set."""
+    target = os.getpriority(os.PRIO_PROCESS, 0) if nice is None else int(nice)
+    return _set_threads_nice(pid, lambda tid: target)
