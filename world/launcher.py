@@ -193,6 +193,8 @@ def run_router(listen: list[str], connect: list[str] = (), radio_plane: bool = T
         if ready:
             Path(ready).write_text("")
         stop.wait()
+        t_close = time.monotonic()
+    print(f"router closed its sessions in {time.monotonic() - t_close:.2f} s", flush=True)
     return 0
 
 
