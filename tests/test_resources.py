@@ -13,7 +13,7 @@ def test_shipped_names_resolve_from_another_folder(tmp_path, monkeypatch):
     assert checkpoint_folder("commgen-default") == str(shipped_checkpoint())
     assert scenario_file("scenarios/random_4.yaml") == shipped_scenario("random_4.yaml")
     policy = SwarmPolicy.from_pretrained("checkpoints/commgen-default")
-    assert policy.euler_steps == 1 and policy.guidance_weight == 2.0  # the shipped inference settings
+    assert policy.euler_steps == 1 and policy.guidance_weight == 1.0  # the shipped inference settings (guidance distilled)
     assert load_scenario("scenarios/diagonal_swap_4.yaml").name
 
 

@@ -51,11 +51,12 @@ def test_messages_matter():
 @pytest.mark.slow
 def test_held_messages_help_when_messages_are_lost():
     # the shipped network copes with 75% of steps silent even without holding; at 95% silent with
-    # 8 agents holding is worth .09 on these cases (.883 against .792; clear 1: .875 against .763)
+    # 8 agents holding is worth .06 on these cases (.904 against .842; clear 3: .883 against .792,
+    # clear 1: .875 against .763: the later networks need the held messages less)
     cases = generate("random", 8, 30, 4244)
     held = _success(cases, shield=False, dropout=0.95)
     not_held = _success(cases, shield=False, dropout=0.95, message_hold=0)
-    assert held >= not_held + 0.07
+    assert held >= not_held + 0.04
     # without loss the held messages are never used: fed the same states, holding and not holding
     # decide alike (to float rounding: the two aggregation paths sum in different orders, which the
     # closed loop can amplify into a different episode, so outcomes are not compared here)

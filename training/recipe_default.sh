@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole recipe of checkpoints/commgen-default (and, on the way, commgen-local), start to end
-# (CPU, about 3 h on 2 cores):
-#   bash training/recipe_default.sh            # then ship it with training/ship_checkpoint.py (last line)
+# (CPU, about 3.5 h on 2 cores):
+#   bash training/recipe_default.sh            # then ship it as its last stage says
 # Every step skips what already exists, so a killed run picks up where it stopped (training
 # itself resumes from its output_dir/latest). Run nothing else heavy meanwhile: two torch jobs on
 # two cores slow each other down many times over (OpenMP threads spin).
@@ -134,11 +134,21 @@ relabel_n8 runs/clearance/ns05 1802 300 0.5 50 8 0.0 data/dagger_c1_n8
 relabel_n8 runs/clearance/ns05 1803 200 0.3 40 16 0.0 data/dagger_c1_n16
 relabel_n8 runs/clearance/ns05 1804 150 0.3 50 4 0.95 data/dagger_c1_n4drop
 train training/configs/stage8_clear3_silent6.yaml runs/clear3-silent6
-echo "done: runs/clear3-silent6/final (ship it: python -m commgen_swarm.training.ship_checkpoint runs/clear3-silent6/final checkpoints/commgen-default --refine-without-messages --message-hold 20 --noise-scale 0.5)"
+ship runs/clear3-silent6/final checkpoints/commgen-clear3  # the default 2026-12-22 to 12-25; the teacher below
+# the default since 2026-12-25 ("clear 3, the filter distilled"; beyond the paper): a round with clear 3
+# driving, then clear 3's guided decision, passed through the filter random_8_noncoop_2.yaml ships where a
+# message was heard, distilled into one field evaluation (run at w = 1; its card)
+relabel_n8 checkpoints/commgen-clear3 2601 300 0.8 50 4 0.0 data/dagger_c3_n4nc
+relabel_n8 checkpoints/commgen-clear3 2602 300 0.5 50 8 0.0 data/dagger_c3_n8
+relabel_n8 checkpoints/commgen-clear3 2603 200 0.3 40 16 0.0 data/dagger_c3_n16
+relabel_n8 checkpoints/commgen-clear3 2604 150 0.3 50 4 0.95 data/dagger_c3_n4drop
+train training/configs/distill_clear3_shield_silent.yaml runs/distill-shield-silent
+echo "done: runs/distill-shield-silent/final (ship it as it is: cp runs/distill-shield-silent/final/{config.json,model.safetensors} checkpoints/commgen-default/)"
 # the other fine-tunes of clear 1 on the same round (tried, not shipped; docs/POLICY.md): without the silent
 # clearance (stage8_clear3.yaml), with the look-ahead (stage8_clear3_hold.yaml), silent weight 3 and 10
 # (stage8_clear3_silent3.yaml, stage8_clear3_silent.yaml)
 # checkpoints/commgen-distilled (2026-12-22, beyond the paper, not the default): clear 3's guided decision
+# (without the filter)
 # distilled into one field evaluation (run at w = 1; level quality, 1.1-1.6x batched evaluation; its card).
 # It trains on the 4-agent demonstrations and the round above (dagger_c1_*; clear 1 was runs/clearance/ns05)
 train training/configs/distill_clear3.yaml runs/distill-clear3-6k   # (--set steps=3000 for the 3,000-step row)

@@ -3,7 +3,7 @@
 #   commgen-swarm train training/configs/distill_clear3_shield_heard.yaml --set num_threads=1
 data: [data/cadrl_4agents_margin010, data/dagger_c1_n4nc, data/dagger_c1_n8, data/dagger_c1_n16, data/dagger_c1_n4drop]
 data_weights: [0.3, 0.3, 0.15, 0.15, 0.1]
-init_checkpoint: checkpoints/commgen-default  # clear 3, the teacher (frozen) and the student's start
+init_checkpoint: checkpoints/commgen-clear3  # clear 3, the teacher (frozen) and the student's start
 output_dir: runs/distill-shield-heard
 model: {horizon: 8, message_dim: 32, comm_dim: 64, comm_hidden: 128, pair_geometry: true, message_pose: true,
   field_hidden: 256, field_layers: 2}

@@ -11,7 +11,7 @@ model: {horizon: 8, message_dim: 32, comm_dim: 64, comm_hidden: 128, pair_geomet
 inference: {euler_steps: 1, guidance_weight: 1.0, noise_scale: 0.5, refine_without_messages: true, message_hold: 20}
 distill_guidance: 2.0
 distill_shield: {messages: senders, silent_horizon_s: 1.5, silent_margin: 0.4}  # the filter random_8_noncoop_2.yaml ships
-distill_shield_weight: 4.0  # its corrections are a few percent of the rows
+distill_shield_weight: 16.0  # its corrections are 2% of the rows (4: less, docs/POLICY.md)
 distill_shield_silent: false  # only the rows that heard a message are filtered; w = 0 stays the teacher's
 link_dropout: 0.3  # the teacher's decision on partial message sets too (lost or held messages at run time)
 lr: 0.0003

@@ -5,7 +5,7 @@
 #   commgen-swarm train training/configs/stage8_c3_hard.yaml
 data: [data/cadrl_4agents_margin010, data/dagger_c3_n4nc, data/dagger_c3_n8, data/dagger_c3_n16, data/dagger_c3_n4drop, data/dagger_c3_hard]
 data_weights: [0.255, 0.255, 0.1275, 0.1275, 0.085, 0.15]
-init_checkpoint: checkpoints/commgen-default  # clear 3 (the weights of runs/clear3-silent6/final, training/recipe_default.sh)
+init_checkpoint: checkpoints/commgen-clear3  # clear 3 (the weights of runs/clear3-silent6/final, training/recipe_default.sh)
 output_dir: runs/c3-hard
 model: {horizon: 8, message_dim: 32, comm_dim: 64, comm_hidden: 128, pair_geometry: true, message_pose: true,
   field_hidden: 256, field_layers: 2}

@@ -2,7 +2,7 @@
 #   commgen-swarm train training/configs/stage8_clear4_c3round_orca.yaml   # needs data/dagger_c3_n4nc_orca (training/dagger.py --seed 1951 --noncooperative-fraction 0.8 --expert orca)
 data: [data/cadrl_4agents_margin010, data/dagger_c3_n4nc_orca, data/dagger_c1_n8, data/dagger_c1_n16, data/dagger_c1_n4drop]
 data_weights: [0.3, 0.3, 0.15, 0.15, 0.1]
-init_checkpoint: checkpoints/commgen-default  # clear 3 (the weights of runs/clear3-silent6/final, training/recipe_default.sh)
+init_checkpoint: checkpoints/commgen-clear3  # clear 3 (the weights of runs/clear3-silent6/final, training/recipe_default.sh)
 output_dir: runs/clear4-c3r-orca
 model: {horizon: 8, message_dim: 32, comm_dim: 64, comm_hidden: 128, pair_geometry: true, message_pose: true,
   field_hidden: 256, field_layers: 2}
