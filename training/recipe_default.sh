@@ -136,14 +136,16 @@ relabel_n8 runs/clearance/ns05 1804 150 0.3 50 4 0.95 data/dagger_c1_n4drop
 train training/configs/stage8_clear3_silent6.yaml runs/clear3-silent6
 ship runs/clear3-silent6/final checkpoints/commgen-clear3  # the default 2026-12-22 to 12-25; the teacher below
 # the default since 2026-12-25 ("clear 3, the filter distilled"; beyond the paper): a round with clear 3
-# driving, then clear 3's guided decision, passed through the filter random_8_noncoop_2.yaml ships where a
-# message was heard, distilled into one field evaluation (run at w = 1; its card)
+# driving, then clear 3's guided decision, passed through the default filter where a message was heard
+# (those rows weighted 16), distilled into one field evaluation (run at w = 1; its card)
 relabel_n8 checkpoints/commgen-clear3 2601 300 0.8 50 4 0.0 data/dagger_c3_n4nc
 relabel_n8 checkpoints/commgen-clear3 2602 300 0.5 50 8 0.0 data/dagger_c3_n8
 relabel_n8 checkpoints/commgen-clear3 2603 200 0.3 40 16 0.0 data/dagger_c3_n16
 relabel_n8 checkpoints/commgen-clear3 2604 150 0.3 50 4 0.95 data/dagger_c3_n4drop
-train training/configs/distill_clear3_shield_silent.yaml runs/distill-shield-silent
-echo "done: runs/distill-shield-silent/final (ship it as it is: cp runs/distill-shield-silent/final/{config.json,model.safetensors} checkpoints/commgen-default/)"
+train training/configs/distill_clear3_shield_heard16.yaml runs/distill-shield-heard16
+echo "done: runs/distill-shield-heard16/final (ship it as it is: cp runs/distill-shield-heard16/final/{config.json,model.safetensors} checkpoints/commgen-default/)"
+# tried beside it (docs/POLICY.md): --set distill_shield_weight=4 (weaker), and the silent-mover filter
+#   train training/configs/distill_clear3_shield_silent.yaml runs/distill-shield-silent
 # the other fine-tunes of clear 1 on the same round (tried, not shipped; docs/POLICY.md): without the silent
 # clearance (stage8_clear3.yaml), with the look-ahead (stage8_clear3_hold.yaml), silent weight 3 and 10
 # (stage8_clear3_silent3.yaml, stage8_clear3_silent.yaml)

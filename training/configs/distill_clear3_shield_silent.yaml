@@ -1,6 +1,7 @@
-# As distill_clear3_shield_heard.yaml, with the filter random_8_noncoop_2.yaml ships (it keeps clear of the
-# senders heard and gives an observed neighbour no message places 1.5 s and 0.4 m), and the shipped
-# network's own DAgger rounds (data/dagger_c3_*, recipe_default.sh).
+# As distill_clear3_shield_heard16.yaml (the shipped network's recipe), with the filter random_8_noncoop_2.yaml
+# ships instead of the default one: it keeps clear of the senders heard and gives an observed neighbour no
+# message places 1.5 s and 0.4 m (shielded_plans(..., heard=) gives it who heard whom in the training scene).
+# Tried 2026-12-25, not shipped (docs/POLICY.md).
 #   commgen-swarm train training/configs/distill_clear3_shield_silent.yaml
 data: [data/cadrl_4agents_margin010, data/dagger_c3_n4nc, data/dagger_c3_n8, data/dagger_c3_n16, data/dagger_c3_n4drop]
 data_weights: [0.3, 0.3, 0.15, 0.15, 0.1]
